@@ -1,0 +1,128 @@
+"""Exogenous signals of eqs. (1), (2), (6): d1(t), d2(t), the uncertainty F(t) with ‖F‖ ≤ 1,
+and the unknown nonlinearity f(x). Each is a named preset with parameters, read from a
+scenario's [disturbance] table. All evaluate vectorised over time or episodes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from arm_testbed.config import Table
+
+SIGNAL_KINDS = ("zero", "constant", "sine", "decaying_sine", "step", "pulse")
+
+
+@dataclass(frozen=True)
+class Signal:
+    """A scalar signal of time t (s).
+
+    kinds: ``zero``; ``constant`` (value); ``sine`` (amplitude, freq_rad_s, phase_rad);
+    ``decaying_sine`` (amplitude · e^(−decay_per_s·t) · sin(freq_rad_s·t), an L2 signal);
+    ``step`` (amplitude from t_on_s on); ``pulse`` (amplitude on [t_on_s, t_off_s), L2).
+    """
+
+    kind: str = "zero"
+    amplitude: float = 0.0
+    freq_rad_s: float = 1.0
+    phase_rad: float = 0.0
+    decay_per_s: float = 0.0
+    t_on_s: float = 0.0
+    t_off_s: float = 0.0
+
+    def __call__(self, t: float | np.ndarray) -> float | np.ndarray:
+        t = np.asarray(t, dtype=float)
+        k = self.kind
+        if k == "zero":
+            out = np.zeros_like(t)
+        elif k == "constant":
+            out = np.full_like(t, self.amplitude)
+        elif k == "sine":
+            out = self.amplitude * np.sin(self.freq_rad_s * t + self.phase_rad)
+        elif k == "decaying_sine":
+            out = self.amplitude * np.exp(-self.decay_per_s * t) * np.sin(self.freq_rad_s * t)
+        elif k == "step":
+            out = np.where(t >= self.t_on_s, self.amplitude, 0.0)
+        else:  # pulse
+            out = np.where((t >= self.t_on_s) & (t < self.t_off_s), self.amplitude, 0.0)
+        return out if out.ndim else float(out)
+
+    @property
+    def bound(self) -> float:
+        """sup_t |signal(t)|."""
+        return 0.0 if self.kind == "zero" else abs(self.amplitude)
+
+
+def read_signal(parent: Table, name: str, default: dict | None = None, *, bound: float | None = None
+                ) -> Signal:
+    """Read ``name = { kind = ..., ... }`` (or the bare string ``"zero"``)."""
+    raw = parent.data.get(name, default if default is not None else {"kind": "zero"})
+    parent._used.add(name)
+    if isinstance(raw, str):
+        raw = {"kind": raw}
+    t = Table(raw, parent.source, parent.key(name))
+    kind = t.str("kind", choices=SIGNAL_KINDS)
+    sig = Signal(kind=kind)
+    if kind == "constant":
+        sig = Signal(kind=kind, amplitude=t.float("value"))
+    elif kind == "sine":
+        sig = Signal(kind=kind, amplitude=t.float("amplitude"), freq_rad_s=t.float("freq_rad_s"),
+                     phase_rad=t.float("phase_rad", 0.0))
+    elif kind == "decaying_sine":
+        sig = Signal(kind=kind, amplitude=t.float("amplitude"), freq_rad_s=t.float("freq_rad_s"),
+                     decay_per_s=t.float("decay_per_s", positive=True))
+    elif kind == "step":
+        sig = Signal(kind=kind, amplitude=t.float("amplitude"), t_on_s=t.float("t_on_s", 0.0))
+    elif kind == "pulse":
+        on = t.float("t_on_s", 0.0, nonnegative=True)
+        off = t.float("t_off_s", positive=True)
+        if off <= on:
+            raise t.error("t_off_s", f"must be after t_on_s = {on}")
+        sig = Signal(kind=kind, amplitude=t.float("amplitude"), t_on_s=on, t_off_s=off)
+    t.done()
+    if bound is not None and sig.bound > bound:
+        raise t.error("amplitude", f"|{name}| must stay <= {bound} (eq. 6: FᵀF <= I), got {sig.bound}")
+    return sig
+
+
+NONLINEARITIES = ("x1_sin_x2", "zero", "x1_squared", "sin_x1")
+
+
+@dataclass(frozen=True)
+class Nonlinearity:
+    """The unknown smooth f(x) of eq. (1), torque units (N·m) on the arm; x is (..., n)."""
+
+    kind: str = "x1_sin_x2"
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        if self.kind == "x1_sin_x2":
+            return x[..., 0] * np.sin(x[..., 1])
+        if self.kind == "x1_squared":
+            return x[..., 0] ** 2
+        if self.kind == "sin_x1":
+            return np.sin(x[..., 0])
+        return np.zeros(x.shape[:-1])
+
+
+@dataclass(frozen=True)
+class Disturbances:
+    d1: Signal | None  # None on the arm: d1 = sin(x1) is gravity, physics not a signal
+    d2: Signal
+    F: Signal
+    f: Nonlinearity
+
+
+def read_disturbances(t: Table, *, d1_is_gravity: bool) -> Disturbances:
+    d1 = None
+    if d1_is_gravity:
+        if t.has("d1"):
+            raise t.error("d1", "on the arm d1 = sin(x1) is MuJoCo's gravity; it cannot be set")
+    else:
+        d1 = read_signal(t, "d1")
+    d2 = read_signal(t, "d2")
+    F = read_signal(t, "F", bound=1.0)
+    f = Nonlinearity(t.str("f", "x1_sin_x2", choices=NONLINEARITIES))
+    t.done()
+    return Disturbances(d1=d1, d2=d2, F=F, f=f)

@@ -1,0 +1,178 @@
+"""The mode process r(t): a continuous-time homogeneous Markov chain with a partially known
+generator (transition-rate matrix, TRM) Λ = [λij], eq. (3) and eq. (48) of the paper.
+
+The designer sees only the known entries (``?``/NaN are unknown); the simulation needs a full
+generator, given explicitly or drawn from the valid completions with the run's Generator.
+Paths are sampled exactly: exponential holding times with rate −λii, then the jump chain
+P(i→j) = λij / −λii.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from arm_testbed.errors import InputError
+
+#: Tolerance for "a row sums to zero" (1/s).
+ROW_SUM_TOL = 1e-9
+
+
+@dataclass(frozen=True)
+class RateMatrix:
+    """A partially known generator: ``known`` holds NaN where λij is unknown (units 1/s)."""
+
+    known: np.ndarray
+
+    @property
+    def s(self) -> int:
+        return self.known.shape[0]
+
+    @property
+    def unknown_mask(self) -> np.ndarray:
+        return np.isnan(self.known)
+
+    def known_set(self, i: int) -> list[int]:
+        """S_k^i: indices j (0-based) with λij known."""
+        return [j for j in range(self.s) if not np.isnan(self.known[i, j])]
+
+    def unknown_set(self, i: int) -> list[int]:
+        """S_uk^i: indices j (0-based) with λij unknown."""
+        return [j for j in range(self.s) if np.isnan(self.known[i, j])]
+
+    def admits(self, full: np.ndarray, tol: float = 1e-9) -> bool:
+        """Whether a full generator is a completion of this partially known one."""
+        mask = ~self.unknown_mask
+        return bool(np.allclose(full[mask], self.known[mask], atol=tol, rtol=0.0))
+
+
+def validate_generator(
+    known: np.ndarray, source: str, key: str, s_expected: int | None = None
+) -> RateMatrix:
+    """Check a partially known TRM and return it; raise InputError naming what is wrong."""
+    q = np.asarray(known, dtype=float)
+    if q.ndim != 2 or q.shape[0] != q.shape[1]:
+        raise InputError(source, key, f"transition-rate matrix must be square, got shape {q.shape}")
+    s = q.shape[0]
+    if s_expected is not None and s != s_expected:
+        raise InputError(
+            source, key, f"transition-rate matrix is {s}x{s} but the mode table has {s_expected} modes"
+        )
+    if np.any(np.isinf(q)):
+        raise InputError(source, key, "transition rates must be finite")
+    for i in range(s):
+        row = q[i]
+        off = np.delete(row, i)
+        off_known = off[~np.isnan(off)]
+        if np.any(off_known < 0):
+            raise InputError(
+                source, f"{key}[{i}]", f"off-diagonal rate {off_known.min()} < 0 (must be >= 0)"
+            )
+        diag = row[i]
+        n_unknown_off = int(np.isnan(off).sum())
+        if not np.isnan(diag):
+            if diag > 0 or (diag == 0 and np.any(off_known > 0)):
+                raise InputError(
+                    source, f"{key}[{i}][{i}]",
+                    f"diagonal rate {diag} must be negative when off-diagonal rates are positive "
+                    "(rows sum to 0)",
+                )
+            rest = -diag - off_known.sum()
+            if rest < -ROW_SUM_TOL:
+                raise InputError(
+                    source, f"{key}[{i}]",
+                    f"row cannot be completed: known off-diagonal rates sum to {off_known.sum()} "
+                    f"> -λii = {-diag}",
+                )
+            if n_unknown_off == 0 and abs(rest) > ROW_SUM_TOL:
+                raise InputError(
+                    source, f"{key}[{i}]", f"row sums to {row.sum()}, must sum to 0"
+                )
+    return RateMatrix(known=q)
+
+
+def validate_full(full: np.ndarray, rates: RateMatrix, source: str, key: str) -> np.ndarray:
+    """Check an explicit ("true") generator: no NaN, valid, and consistent with the known part."""
+    q = np.asarray(full, dtype=float)
+    if q.shape != rates.known.shape:
+        raise InputError(
+            source, key, f"true rates have shape {q.shape}, expected {rates.known.shape}"
+        )
+    if np.any(~np.isfinite(q)):
+        raise InputError(source, key, "true rates must be finite numbers (no '?', NaN or inf)")
+    validate_generator(q, source, key)
+    if not rates.admits(q):
+        raise InputError(source, key, "true rates disagree with the known entries of the generator")
+    return q
+
+
+def complete(rates: RateMatrix, rng: np.random.Generator, unknown_rate_max: float = 1.0) -> np.ndarray:
+    """Draw a valid completion of the unknown rates (units 1/s).
+
+    Per row: if λii is known, the unknown off-diagonal rates share the remaining mass
+    −λii − Σ known off-diagonals with weights from a flat Dirichlet; if λii is unknown, each
+    unknown off-diagonal rate is Uniform(0, ``unknown_rate_max``) and λii = −Σ off-diagonals.
+    """
+    q = rates.known.copy()
+    for i in range(rates.s):
+        unknown_off = [j for j in rates.unknown_set(i) if j != i]
+        if not np.isnan(q[i, i]):
+            rest = max(0.0, -q[i, i] - np.nansum(np.delete(q[i], i)))
+            if unknown_off:
+                w = rng.dirichlet(np.ones(len(unknown_off)))
+                q[i, unknown_off] = rest * w
+        else:
+            for j in unknown_off:
+                q[i, j] = rng.uniform(0.0, unknown_rate_max)
+            q[i, i] = -np.sum(np.delete(q[i], i))
+    return q
+
+
+@dataclass(frozen=True)
+class ModePath:
+    """A sampled mode path: mode ``modes[k]`` (0-based) holds on [times[k], times[k+1])."""
+
+    times: np.ndarray  # switch times, s; times[0] = 0
+    modes: np.ndarray  # int, 0-based
+
+    def mode_at(self, t: float | np.ndarray) -> np.ndarray:
+        idx = np.searchsorted(self.times, t, side="right") - 1
+        return self.modes[idx]
+
+    @property
+    def n_switches(self) -> int:
+        return len(self.times) - 1
+
+
+def sample_path(
+    generator: np.ndarray, initial_mode: int, horizon_s: float, rng: np.random.Generator
+) -> ModePath:
+    """Sample r(t) on [0, horizon_s] exactly (exponential holding times and the jump chain)."""
+    times = [0.0]
+    modes = [int(initial_mode)]
+    t = 0.0
+    i = int(initial_mode)
+    while True:
+        rate = -generator[i, i]
+        if rate <= 0:
+            break  # absorbing mode
+        t += rng.exponential(1.0 / rate)
+        if t >= horizon_s:
+            break
+        p = np.clip(generator[i], 0.0, None)
+        p[i] = 0.0
+        i = int(rng.choice(len(p), p=p / p.sum()))
+        times.append(t)
+        modes.append(i)
+    return ModePath(times=np.array(times), modes=np.array(modes, dtype=int))
+
+
+def stationary_distribution(generator: np.ndarray) -> np.ndarray:
+    """π with π Λ = 0, Σπ = 1 (least squares; for an irreducible chain it is unique)."""
+    s = generator.shape[0]
+    a = np.vstack([generator.T, np.ones((1, s))])
+    b = np.zeros(s + 1)
+    b[-1] = 1.0
+    pi, *_ = np.linalg.lstsq(a, b, rcond=None)
+    return pi

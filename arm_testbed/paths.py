@@ -1,0 +1,23 @@
+"""Where the project's data folders are (models/, controllers/, scenarios/, logs/)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+#: The repository root: the folder holding models/, controllers/ and scenarios/.
+ROOT = Path(os.environ.get("ARM_TESTBED_ROOT", Path(__file__).resolve().parents[1]))
+MODELS = ROOT / "models"
+CONTROLLERS = ROOT / "controllers"
+SCENARIOS = ROOT / "scenarios"
+LOGS = ROOT / "logs"
+
+
+def resolve(path: str | Path, relative_to: Path | None = None) -> Path:
+    """Resolve a path from a data file: absolute, relative to the file, or to the repo root."""
+    p = Path(path)
+    if p.is_absolute():
+        return p
+    if relative_to is not None and (relative_to / p).exists():
+        return relative_to / p
+    return ROOT / p

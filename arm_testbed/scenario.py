@@ -1,0 +1,141 @@
+"""A scenario ties together the plant (MJCF + mode table, or explicit MJS matrices), the
+transition rates, the disturbances, the physics step, the horizon, the seed, the initial
+state and the default controller. Shipped scenarios live in scenarios/ and are found by name.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from arm_testbed import paths
+from arm_testbed.config import Table, load_toml
+from arm_testbed.disturbance import Disturbances, read_disturbances
+from arm_testbed.errors import InputError
+from arm_testbed.system import MJSystem, load_arm_table, read_explicit_system, read_rates
+
+BACKENDS = ("mujoco", "ode")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    path: Path
+    text: str  # the file's contents, for the reproduction record
+    backend: str
+    system: MJSystem
+    disturbances: Disturbances
+    duration_s: float
+    physics_dt_s: float
+    seed: int
+    divergence_bound: float
+    controller_path: Path | None
+    model_path: Path | None  # MJCF (mujoco backend)
+    mode_table_path: Path | None
+    mode_table_text: str = ""
+    synthesis: dict[str, Any] = field(default_factory=dict)
+    description: str = ""
+
+    @property
+    def sha256(self) -> str:
+        """Hash of everything the plant depends on (scenario + mode table + MJCF text)."""
+        h = hashlib.sha256(self.text.encode())
+        h.update(self.mode_table_text.encode())
+        if self.model_path is not None:
+            h.update(self.model_path.read_bytes())
+        return h.hexdigest()
+
+    def with_overrides(self, **kw: Any) -> Scenario:
+        return replace(self, **kw)
+
+
+def find(name_or_path: str | Path) -> Path:
+    """A shipped scenario by name (``example2``) or any scenario file by path."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists() or "/" in str(name_or_path):
+        if not p.exists():
+            raise InputError(str(p), None, "scenario file not found")
+        return p
+    shipped = paths.SCENARIOS / f"{name_or_path}.toml"
+    if not shipped.exists():
+        names = ", ".join(sorted(q.stem for q in paths.SCENARIOS.glob("*.toml")))
+        raise InputError(str(name_or_path), None, f"unknown scenario (shipped: {names})")
+    return shipped
+
+
+def load(name_or_path: str | Path = "example2") -> Scenario:
+    path = find(name_or_path)
+    src = str(path)
+    text = path.read_text(encoding="utf-8", errors="replace")
+    root = Table(load_toml(path), src)
+    sc = root.table("scenario", required=True)
+    name = sc.str("name", path.stem)
+    description = sc.str("description", "")
+    backend = sc.str("backend", "mujoco", choices=BACKENDS)
+    duration = sc.float("duration_s", 70.0, positive=True)
+    dt = sc.float("physics_dt_s", 0.0005, positive=True)
+    if dt > 0.01:
+        raise sc.error("physics_dt_s", f"physics step {dt} s is too coarse (max 0.01 s)")
+    seed = sc.int("seed", 1, minimum=0)
+    bound = sc.float("divergence_bound", 100.0, positive=True)
+    ctrl = sc.str("controller", "")
+    controller_path = paths.resolve(ctrl, path.parent) if ctrl else None
+    model_path = mode_table_path = None
+    mode_table_text = ""
+    if backend == "mujoco":
+        model_path = paths.resolve(sc.str("model"), path.parent)
+        if not model_path.exists():
+            raise sc.error("model", f"MJCF file not found: {model_path}")
+        mode_table_path = paths.resolve(sc.str("mode_table"), path.parent)
+        if not mode_table_path.exists():
+            raise sc.error("mode_table", f"mode table not found: {mode_table_path}")
+        system = load_arm_table(mode_table_path)
+        mode_table_text = mode_table_path.read_text(encoding="utf-8", errors="replace")
+        if root.has("system"):
+            raise root.error("system", "explicit [system] matrices need backend = \"ode\"")
+    else:
+        system = read_explicit_system(root.table("system", required=True))
+    rho = sc.optional_float("torque_limit", positive=True)
+    sc.done()
+    if rho is not None:
+        system = replace(system, torque_limit=rho)
+    if root.has("rates"):  # scenario-level override of the mode table's rates
+        rates, true = read_rates(root.table("rates"), system.s)
+        system = replace(system, rates=rates, true_rates=true)
+    if root.has("initial"):
+        system = _override_initial(system, root.table("initial"))
+    disturbances = read_disturbances(root.table("disturbance"), d1_is_gravity=backend == "mujoco")
+    synthesis = root.table("synthesis").data
+    root.done()
+    return Scenario(
+        name=name,
+        path=path,
+        text=text,
+        backend=backend,
+        system=system,
+        disturbances=disturbances,
+        duration_s=duration,
+        physics_dt_s=dt,
+        seed=seed,
+        divergence_bound=bound,
+        controller_path=controller_path,
+        model_path=model_path,
+        mode_table_path=mode_table_path,
+        mode_table_text=mode_table_text,
+        synthesis=synthesis,
+        description=description,
+    )
+
+
+def _override_initial(system: MJSystem, t: Table) -> MJSystem:
+    x0 = t.array("x", (system.n,), system.x0.tolist())
+    omega0 = t.array("omega", (system.r,), system.omega0.tolist())
+    mode = t.int("mode", system.initial_mode + 1, minimum=1)
+    if mode > system.s:
+        raise t.error("mode", f"initial mode {mode} but only {system.s} modes")
+    t.done()
+    return replace(system, x0=np.asarray(x0), omega0=np.asarray(omega0), initial_mode=mode - 1)
