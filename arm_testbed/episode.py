@@ -1,0 +1,171 @@
+"""One closed-loop episode: the mode path, the plant (MuJoCo or ODE), the fixed-rate controller,
+and the per-tick recorder.
+
+Every random draw comes from one ``numpy.random.Generator`` seeded with the episode's seed, in a
+fixed order: (1) the completion of the unknown rates, when the scenario gives none, (2) the
+mode path. The same seed therefore gives bit-identical logs.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from arm_testbed import markov
+from arm_testbed.control.law import CompositeController
+from arm_testbed.control.params import ControllerParams
+from arm_testbed.errors import InputError
+from arm_testbed.scenario import Scenario
+from arm_testbed.telemetry.recorder import Recorder, column_shapes
+
+#: Why an episode stopped early (exit code 3 from `run`).
+STOP_REASONS = ("diverged", "nonfinite", "mujoco_warning", "interrupted")
+
+
+@dataclass(frozen=True)
+class Exogenous:
+    """Everything random about an episode, drawn before it starts."""
+
+    seed: int
+    generator: np.ndarray  # full transition-rate matrix used (1/s)
+    rates_drawn: bool  # True when the unknown rates were drawn from the seed
+    path: markov.ModePath
+
+
+def draw_exogenous(sc: Scenario, seed: int, duration_s: float, sample_rates: bool = False
+                   ) -> Exogenous:
+    rng = np.random.default_rng(seed)
+    system = sc.system
+    drawn = sample_rates or system.true_rates is None
+    generator = markov.complete(system.rates, rng) if drawn else system.true_rates
+    path = markov.sample_path(generator, system.initial_mode, duration_s, rng)
+    return Exogenous(seed=seed, generator=generator, rates_drawn=drawn, path=path)
+
+
+@dataclass
+class EpisodeResult:
+    scenario: str
+    seed: int
+    duration_s: float  # requested horizon
+    physics_dt_s: float
+    control_dt_s: float
+    exogenous: Exogenous
+    recorder: Recorder
+    wall_s: float
+    stop_reason: str | None = None  # None: ran to the end
+    stop_time_s: float | None = None
+    stop_detail: str = ""
+    controller_state: dict = field(default_factory=dict)
+
+    @property
+    def columns(self) -> dict[str, np.ndarray]:
+        return self.recorder.view()
+
+
+def make_plant(sc: Scenario):
+    """The scenario's plant backend: the MuJoCo arm, or the scipy ODE reference."""
+    if sc.backend == "mujoco":
+        from arm_testbed.plant.mujoco_arm import ArmPhysics
+
+        return ArmPhysics(sc)
+    from arm_testbed.plant.ode import OdePlant
+
+    return OdePlant(sc)
+
+
+def run_episode(
+    sc: Scenario,
+    params: ControllerParams,
+    *,
+    seed: int | None = None,
+    duration_s: float | None = None,
+    plant=None,
+    exogenous: Exogenous | None = None,
+    on_tick=None,
+    should_stop=None,
+) -> EpisodeResult:
+    """Run one episode and return its per-tick record.
+
+    ``on_tick(result, k)`` is called after every tick (telemetry flushing); ``should_stop()``
+    returning True stops the episode at the next tick (signals).
+    """
+    seed = sc.seed if seed is None else seed
+    duration = sc.duration_s if duration_s is None else duration_s
+    dt = sc.physics_dt_s
+    Tc = params.period_s
+    spt = int(round(Tc / dt))
+    if spt < 1 or abs(spt * dt - Tc) > 1e-9 * Tc:
+        raise InputError(str(params.path), "controller.period_s",
+                         f"control period {Tc} s is not an integer multiple of the physics "
+                         f"step {dt} s")
+    n_ticks = int(math.floor(duration / Tc + 1e-9))
+    exo = exogenous or draw_exogenous(sc, seed, duration)
+    system = sc.system
+    plant = plant or make_plant(sc)
+    plant.begin(exo.path, n_ticks * spt, spt)
+    ctrl = CompositeController(params, system)
+    shapes = column_shapes(system.n, system.r, params.rbf.size, system.modes[0].C1.shape[0])
+    rec = Recorder(shapes, n_ticks)
+    result = EpisodeResult(sc.name, seed, duration, dt, Tc, exo, rec, 0.0)
+    for k_switch, t_switch in enumerate(exo.path.times[1:], start=1):
+        rec.events.append({"t": float(t_switch), "kind": "mode_switch",
+                           "from": int(exo.path.modes[k_switch - 1]) + 1,
+                           "to": int(exo.path.modes[k_switch]) + 1})
+    C1, C2 = system.stacked("C1"), system.stacked("C2")
+    bound = sc.divergence_bound
+    state = ctrl.initial_state(plant.x[None, :])
+    mode_arr = np.zeros(1, dtype=np.int64)
+    t0 = time.perf_counter()
+    for k in range(n_ticks):
+        t = k * Tc
+        x = plant.x
+        omega = plant.omega
+        mode = plant.mode
+        norm_x = float(np.sqrt(x @ x))
+        if not (math.isfinite(norm_x) and np.all(np.isfinite(omega))):
+            _stop(result, "nonfinite", t, "plant state is NaN or inf")
+            break
+        if norm_x > bound:
+            _stop(result, "diverged", t, f"||x|| = {norm_x:.3g} > divergence_bound = {bound:g}")
+            break
+        if should_stop is not None and should_stop():
+            _stop(result, "interrupted", t, "stopped by signal")
+            break
+        mode_arr[0] = mode
+        prev_v, prev_theta = state.v[0], state.theta[0]
+        state, out = ctrl.update(state, x[None, :], mode_arr)
+        u = float(out.u[0])
+        if not math.isfinite(u) or not np.all(np.isfinite(state.theta)):
+            _stop(result, "nonfinite", t, "controller state is NaN or inf")
+            break
+        d1, d2, F, f = plant.exogenous_at(t, x)
+        pos, quat = plant.pose_at_tick()
+        applied = plant.advance(u)
+        warning = plant.warning()
+        e_omega = omega - out.omega_hat[0]
+        rec.put(
+            k, t=t, mode=mode + 1, x=x, omega=omega, omega_hat=out.omega_hat[0],
+            d0=float(system.modes[mode].V[0] @ omega), d0_hat=out.d0_hat[0], f=f, nn=out.nn[0],
+            u=u, sat_u=applied, d3=applied - u, theta_norm=out.theta_norm[0],
+            theta=prev_theta, v=prev_v, z=C1[mode] @ x + C2[mode] @ e_omega,
+            d1=d1, d2=d2, F=F, payload_pos=pos, link_quat=quat,
+        )
+        if warning is not None:
+            _stop(result, "mujoco_warning", t + Tc, warning)
+            break
+        if on_tick is not None:
+            on_tick(result, k)
+    result.wall_s = time.perf_counter() - t0
+    result.controller_state = state.as_dict()
+    return result
+
+
+def _stop(result: EpisodeResult, reason: str, t: float, detail: str) -> None:
+    result.stop_reason = reason
+    result.stop_time_s = float(t)
+    result.stop_detail = detail
+    result.recorder.events.append({"t": float(t), "kind": "stop", "reason": reason,
+                                   "detail": detail})

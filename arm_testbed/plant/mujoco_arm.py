@@ -1,0 +1,233 @@
+"""The single-link arm stepped in MuJoCo, with the payload switched per Markov mode.
+
+One ``MjModel`` per mode is compiled from the MJCF at load time: the payload mass m_i, its
+inertia and the link (rotor) inertia are set so that the total inertia about the axis is
+exactly J_i and the gravity torque exactly m_i g L sin(x1); ``mj_setConst`` then recomputes
+every derived quantity. A mode switch swaps the model stepped with the same ``MjData``, so the
+state (qpos, qvel) does not jump. Saturation happens in the actuator (ctrlrange/forcerange ±ρ);
+matched disturbances enter as applied generalised forces (``qfrc_applied``), never through the
+motor.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from arm_testbed import exosystem, markov
+from arm_testbed.errors import InputError
+from arm_testbed.scenario import Scenario
+from arm_testbed.system import MJSystem
+
+JOINT = "shoulder"
+PAYLOAD = "payload"
+LINK = "link"
+MOTOR = "shoulder_motor"
+
+
+def _compile(path: Path) -> mujoco.MjModel:
+    try:
+        return mujoco.MjModel.from_xml_path(str(path))
+    except ValueError as exc:  # MuJoCo reports XML/compile errors as ValueError
+        msg = " ".join(str(exc).split())
+        raise InputError(str(path), None, f"MJCF does not compile: {msg}") from None
+
+
+def _require(model: mujoco.MjModel, obj: mujoco.mjtObj, name: str, what: str, src: str) -> int:
+    idx = mujoco.mj_name2id(model, obj, name)
+    if idx < 0:
+        raise InputError(src, name, f"MJCF has no {what} named {name!r}")
+    return idx
+
+
+class MujocoArm:
+    """MuJoCo plant for the arm. ``models[i]`` is the model of mode i (0-based)."""
+
+    def __init__(self, model_path: Path, system: MJSystem, physics_dt_s: float) -> None:
+        if system.arm is None:
+            raise InputError(system.source, None, "the MuJoCo backend needs an arm mode table")
+        src = str(model_path)
+        base = _compile(model_path)
+        self.joint_id = _require(base, mujoco.mjtObj.mjOBJ_JOINT, JOINT, "joint", src)
+        self.payload_id = _require(base, mujoco.mjtObj.mjOBJ_BODY, PAYLOAD, "body", src)
+        self.link_id = _require(base, mujoco.mjtObj.mjOBJ_BODY, LINK, "body", src)
+        self.motor_id = _require(base, mujoco.mjtObj.mjOBJ_ACTUATOR, MOTOR, "actuator", src)
+        if base.jnt_type[self.joint_id] != mujoco.mjtJoint.mjJNT_HINGE or base.nv != 1:
+            raise InputError(src, JOINT, "must be the model's only joint, a hinge")
+        if base.actuator_trnid[self.motor_id, 0] != self.joint_id:
+            raise InputError(src, MOTOR, f"must drive joint {JOINT!r}")
+        self.payload_geom = _first_geom(base, self.payload_id)
+        arm = system.arm
+        self.system = system
+        self.rho = system.torque_limit
+        self.dt = physics_dt_s
+        self.L = arm.payload_distance_m
+        self.models = [self._mode_model(base, i) for i in range(system.s)]
+        self.data = mujoco.MjData(self.models[0])
+        self.mode = 0
+
+    def _mode_model(self, base: mujoco.MjModel, i: int) -> mujoco.MjModel:
+        arm = self.system.arm
+        assert arm is not None
+        m = copy.deepcopy(base)
+        J, mass = arm.inertia_kgm2[i], arm.payload_mass_kg[i]
+        L, r = arm.payload_distance_m, arm.payload_radius_m
+        # the payload sphere's radius scales with its mass (heavier looks bigger)
+        radius = r * (mass / max(arm.payload_mass_kg)) ** (1.0 / 3.0)
+        i_payload = 0.4 * mass * radius**2  # solid sphere about its centre
+        i_link = J - mass * L**2 - i_payload  # rotor + link, centre of mass on the axis
+        if i_link <= 0:
+            raise InputError(self.system.source, f"modes[{i}].inertia_kgm2",
+                             f"J = {J} is too small for the payload (needs > {mass * L**2 + i_payload:g})")
+        m.opt.timestep = self.dt
+        m.opt.gravity[:] = (0.0, 0.0, -arm.gravity_m_s2)
+        m.body_pos[self.payload_id] = (0.0, 0.0, -L)
+        m.body_ipos[self.payload_id] = 0.0
+        m.body_mass[self.payload_id] = mass
+        m.body_inertia[self.payload_id] = i_payload
+        m.body_ipos[self.link_id] = 0.0
+        m.body_inertia[self.link_id] = i_link
+        m.dof_damping[m.jnt_dofadr[self.joint_id]] = arm.damping_Nms_per_rad
+        m.dof_armature[m.jnt_dofadr[self.joint_id]] = 0.0
+        m.actuator_ctrllimited[self.motor_id] = 1
+        m.actuator_forcelimited[self.motor_id] = 1
+        m.actuator_ctrlrange[self.motor_id] = (-self.rho, self.rho)
+        m.actuator_forcerange[self.motor_id] = (-self.rho, self.rho)
+        m.actuator_gear[self.motor_id, 0] = 1.0
+        if self.payload_geom >= 0:
+            m.geom_size[self.payload_geom, 0] = radius
+        scratch = mujoco.MjData(m)
+        mujoco.mj_setConst(m, scratch)  # derived quantities (subtree mass, invweight, ...)
+        return m
+
+    # -- state ---------------------------------------------------------------------------
+    @property
+    def model(self) -> mujoco.MjModel:
+        return self.models[self.mode]
+
+    def reset(self, x0: np.ndarray, mode: int) -> None:
+        mujoco.mj_resetData(self.models[mode], self.data)
+        self.data.qpos[0] = x0[0]
+        self.data.qvel[0] = x0[1]
+        self.mode = mode
+        mujoco.mj_forward(self.models[mode], self.data)
+
+    def set_mode(self, mode: int) -> None:
+        """Switch the payload: the next step uses mode ``mode``'s model; state is unchanged."""
+        self.mode = int(mode)
+
+    @property
+    def x(self) -> np.ndarray:
+        return np.array([self.data.qpos[0], self.data.qvel[0]])
+
+    def step(self, u: float, tau_ext: float, nstep: int = 1) -> None:
+        """Advance ``nstep`` physics steps with motor command u (clamped to ±ρ by MuJoCo) and
+        external generalised torque tau_ext (N·m) held."""
+        d = self.data
+        d.ctrl[0] = u
+        d.qfrc_applied[0] = tau_ext
+        mujoco.mj_step(self.models[self.mode], d, nstep)
+
+    def applied_torque(self) -> float:
+        """The torque the motor applied in the last step (N·m), |·| ≤ ρ."""
+        return float(self.data.actuator_force[self.motor_id])
+
+    def pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """World position (3,) and quaternion wxyz (4,) of the link frame and payload centre."""
+        mujoco.mj_kinematics(self.models[self.mode], self.data)
+        return self.data.xpos[self.payload_id].copy(), self.data.xquat[self.link_id].copy()
+
+
+def _first_geom(model: mujoco.MjModel, body: int) -> int:
+    for g in range(model.ngeom):
+        if model.geom_bodyid[g] == body:
+            return g
+    return -1
+
+
+class ArmPhysics:
+    """The arm driven over whole control periods, with the exogenous inputs of one episode.
+
+    Mode switches take effect at the first physics step at or after the switch time (the mode
+    path is sampled exactly in continuous time, the physics is stepped on a grid of ``dt``).
+    The matched torque d0 + f(x) + J_i (ΔA_i x)_2 is re-evaluated at every physics step and
+    enters through ``qfrc_applied``; the motor command is held over the control period.
+    """
+
+    def __init__(self, sc: Scenario) -> None:
+        from arm_testbed.plant.analytic import uncertainty_torque_gain
+
+        assert sc.model_path is not None
+        self.sc = sc
+        self.arm = MujocoArm(sc.model_path, sc.system, sc.physics_dt_s)
+        self.dt = sc.physics_dt_s
+        self.h = uncertainty_torque_gain(sc.system)
+        self.V = sc.system.stacked("V")[:, 0, :]
+        self.dist = sc.disturbances
+        self.steps_per_tick = 1
+
+    def begin(self, path: markov.ModePath, nsteps: int, steps_per_tick: int) -> None:
+        sc, dt = self.sc, self.dt
+        t = np.arange(nsteps + 1) * dt
+        self.modes = path.mode_at(t).astype(np.int64)
+        self.F = np.asarray(self.dist.F(t), dtype=float)
+        d2 = np.asarray(self.dist.d2(t), dtype=float)
+        self.omega_steps = exosystem.trajectory(sc.system, self.modes[:-1], d2[:-1],
+                                                sc.system.omega0, dt)
+        self.d0 = np.einsum("jr,jr->j", self.V[self.modes], self.omega_steps)
+        self.steps_per_tick = steps_per_tick
+        self.j = 0
+        self.arm.reset(sc.system.x0, int(self.modes[0]))
+
+    @property
+    def x(self) -> np.ndarray:
+        return self.arm.x
+
+    @property
+    def omega(self) -> np.ndarray:
+        return self.omega_steps[self.j]
+
+    @property
+    def mode(self) -> int:
+        return int(self.modes[self.j])
+
+    def advance(self, u: float) -> float:
+        """One control period with u held; returns the torque the motor applied (N·m)."""
+        arm, d = self.arm, self.arm.data
+        models, modes, F, d0, h = arm.models, self.modes, self.F, self.d0, self.h
+        f = self.dist.f.scalar
+        qpos, qvel, qfrc = d.qpos, d.qvel, d.qfrc_applied
+        d.ctrl[0] = u
+        j = self.j
+        for _ in range(self.steps_per_tick):
+            m = modes[j]
+            x1, x2 = qpos[0], qvel[0]
+            hm = h[m]
+            qfrc[0] = d0[j] + f(x1, x2) + F[j] * (hm[0] * x1 + hm[1] * x2)
+            mujoco.mj_step(models[m], d)
+            j += 1
+        self.j = j
+        arm.mode = int(modes[j])
+        return float(d.actuator_force[0])
+
+    def warning(self) -> str | None:
+        """A MuJoCo warning raised during the last period (bad qacc, instability), if any."""
+        w = self.arm.data.warning
+        for kind in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
+                     mujoco.mjtWarning.mjWARN_BADQVEL):
+            if w[kind].number > 0:
+                return f"MuJoCo warning {kind.name} at time {w[kind].lastinfo}"
+        return None
+
+    def exogenous_at(self, t: float, x: np.ndarray) -> tuple[float, float, float, float]:
+        """(d1, d2, F, f) at t_k; on the arm d1 = sin(x1) is gravity's signal."""
+        j = self.j
+        return (math.sin(x[0]), float(self.dist.d2(t)), float(self.F[j]),
+                self.dist.f.scalar(x[0], x[1]))
+
+    def pose_at_tick(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.arm.pose()

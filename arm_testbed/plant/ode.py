@@ -1,0 +1,107 @@
+"""The scipy ODE reference plant: eq. (1)-(2) integrated with ``solve_ivp`` over each control
+period, the command held, the mode switched at the exact switch times.
+
+It is the backend of Example 1 (not an arm) and, for the arm, an independent cross-check and
+performance baseline of the MuJoCo plant (same analytic model as eq. 51, realizable ΔA only).
+Saturation sat(u) = sign(u) min(|u|, ρ) is applied here, at the plant's input.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from arm_testbed import markov
+from arm_testbed.plant.analytic import realizable_rows
+from arm_testbed.scenario import Scenario
+
+RTOL = 1e-9
+ATOL = 1e-11
+
+
+class OdePlant:
+    def __init__(self, sc: Scenario) -> None:
+        self.sc = sc
+        self.system = sc.system
+        self.dist = sc.disturbances
+        self.rho = sc.system.torque_limit
+        s = self.system
+        self.A, self.B, self.E = s.stacked("A"), s.stacked("B")[:, :, 0], s.stacked("E")[:, :, 0]
+        self.W, self.G, self.V = s.stacked("W"), s.stacked("G")[:, :, 0], s.stacked("V")[:, 0, :]
+        MN = np.einsum("sij,sjk->sik", s.stacked("M"), s.stacked("N"))
+        MN[:, ~realizable_rows(s), :] = 0.0
+        self.MN = MN
+        self.n = s.n
+
+    def begin(self, path: markov.ModePath, nsteps: int, steps_per_tick: int) -> None:
+        self.path = path
+        self.period = self.sc.physics_dt_s * steps_per_tick
+        self.k = 0
+        self.t = 0.0
+        self.y = np.concatenate([self.system.x0, self.system.omega0]).astype(float)
+        self._mode = int(path.modes[0])
+
+    @property
+    def x(self) -> np.ndarray:
+        return self.y[: self.n].copy()
+
+    @property
+    def omega(self) -> np.ndarray:
+        return self.y[self.n :].copy()
+
+    @property
+    def mode(self) -> int:
+        return int(self.path.mode_at(self.t))
+
+    def _d1(self, t: float, x: np.ndarray) -> float:
+        if self.dist.d1 is None:  # the arm: d1 = sin(x1) (gravity)
+            return math.sin(x[0])
+        return float(self.dist.d1(t))
+
+    def _rhs(self, i: int, applied: float):
+        A, B, E, MN = self.A[i], self.B[i], self.E[i], self.MN[i]
+        W, G, V = self.W[i], self.G[i], self.V[i]
+        n, dist = self.n, self.dist
+
+        def rhs(t: float, y: np.ndarray) -> np.ndarray:
+            x, w = y[:n], y[n:]
+            F = float(dist.F(t))
+            dx = A @ x + F * (MN @ x) + B * (applied + V @ w + float(dist.f(x))) \
+                + E * self._d1(t, x)
+            dw = W @ w + G * float(dist.d2(t))
+            return np.concatenate([dx, dw])
+
+        return rhs
+
+    def advance(self, u: float) -> float:
+        applied = min(max(u, -self.rho), self.rho)
+        self.k += 1
+        t_end = self.k * self.period
+        times = self.path.times
+        cuts = times[(times > self.t) & (times < t_end)]
+        for a, b in zip(np.concatenate([[self.t], cuts]), np.concatenate([cuts, [t_end]]),
+                        strict=True):
+            i = int(self.path.mode_at(a))
+            sol = solve_ivp(self._rhs(i, applied), (a, b), self.y, method="DOP853",
+                            rtol=RTOL, atol=ATOL)
+            self.y = sol.y[:, -1]
+        self.t = t_end
+        return applied
+
+    def warning(self) -> str | None:
+        return None
+
+    def exogenous_at(self, t: float, x: np.ndarray) -> tuple[float, float, float, float]:
+        return (self._d1(t, x), float(self.dist.d2(t)), float(self.dist.F(t)),
+                float(self.dist.f(x)))
+
+    def pose_at_tick(self) -> tuple[np.ndarray, np.ndarray]:
+        """The arm's pose from x1 (hinge about y); zeros for a non-arm system."""
+        if self.system.arm is None:
+            return np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0])
+        q = float(self.y[0])
+        L = self.system.arm.payload_distance_m
+        pos = np.array([-L * math.sin(q), 0.0, -L * math.cos(q)])
+        return pos, np.array([math.cos(q / 2), 0.0, math.sin(q / 2), 0.0])

@@ -1,0 +1,49 @@
+"""What is needed to reproduce a run: inputs' contents, seed, the rate completion used,
+package versions, physics and control steps."""
+
+from __future__ import annotations
+
+import platform
+from datetime import UTC, datetime
+from importlib import metadata
+
+from arm_testbed import __version__
+from arm_testbed.control.params import ControllerParams
+from arm_testbed.scenario import Scenario
+
+PACKAGES = ("mujoco", "numpy", "scipy", "cvxpy", "clarabel", "rerun-sdk", "mcap")
+
+
+def versions() -> dict[str, str]:
+    out = {"arm-testbed": __version__, "python": platform.python_version()}
+    for name in PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def run_record(sc: Scenario, params: ControllerParams, seed: int, duration_s: float,
+               generator, rates_drawn: bool, overrides: dict | None = None) -> dict:
+    """A JSON-serialisable record; replay --verify re-simulates from it alone."""
+    return {
+        "format": "arm-testbed-run/1",
+        "scenario_name": sc.name,
+        "scenario_path": str(sc.path),
+        "scenario_toml": sc.text,
+        "mode_table_toml": sc.mode_table_text,
+        "mjcf": sc.model_path.read_text() if sc.model_path else "",
+        "controller_path": str(params.path) if params.path else "",
+        "controller_toml": params.text,
+        "controller_overrides": overrides or {},
+        "seed": int(seed),
+        "duration_s": float(duration_s),
+        "physics_dt_s": sc.physics_dt_s,
+        "control_dt_s": params.period_s,
+        "torque_limit": sc.system.torque_limit,
+        "transition_rates": [[float(v) for v in row] for row in generator],
+        "rates_drawn_from_seed": bool(rates_drawn),
+        "versions": versions(),
+        "created_utc": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+    }

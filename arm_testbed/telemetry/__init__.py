@@ -1,0 +1,1 @@
+"""Telemetry: a columnar per-tick recorder, MCAP and Rerun writers, and log reading."""
