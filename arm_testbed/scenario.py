@@ -94,6 +94,9 @@ def load(name_or_path: str | Path = "example2") -> Scenario:
         if not mode_table_path.exists():
             raise sc.error("mode_table", f"mode table not found: {mode_table_path}")
         system = load_arm_table(mode_table_path)
+        from arm_testbed.plant.mujoco_arm import check_mjcf
+
+        check_mjcf(model_path)  # compiles and names shoulder / payload / shoulder_motor
         mode_table_text = mode_table_path.read_text(encoding="utf-8", errors="replace")
         if root.has("system"):
             raise root.error("system", "explicit [system] matrices need backend = \"ode\"")

@@ -44,22 +44,32 @@ def _require(model: mujoco.MjModel, obj: mujoco.mjtObj, name: str, what: str, sr
     return idx
 
 
+def check_mjcf(path: Path) -> None:
+    """Raise InputError unless the MJCF compiles and has the joint, bodies and motor we drive."""
+    model = _compile(path)
+    src = str(path)
+    joint = _require(model, mujoco.mjtObj.mjOBJ_JOINT, JOINT, "joint", src)
+    _require(model, mujoco.mjtObj.mjOBJ_BODY, PAYLOAD, "body", src)
+    _require(model, mujoco.mjtObj.mjOBJ_BODY, LINK, "body", src)
+    motor = _require(model, mujoco.mjtObj.mjOBJ_ACTUATOR, MOTOR, "actuator", src)
+    if model.jnt_type[joint] != mujoco.mjtJoint.mjJNT_HINGE or model.nv != 1:
+        raise InputError(src, JOINT, "must be the model's only joint, a hinge")
+    if model.actuator_trnid[motor, 0] != joint:
+        raise InputError(src, MOTOR, f"must drive joint {JOINT!r}")
+
+
 class MujocoArm:
     """MuJoCo plant for the arm. ``models[i]`` is the model of mode i (0-based)."""
 
     def __init__(self, model_path: Path, system: MJSystem, physics_dt_s: float) -> None:
         if system.arm is None:
             raise InputError(system.source, None, "the MuJoCo backend needs an arm mode table")
-        src = str(model_path)
+        check_mjcf(model_path)
         base = _compile(model_path)
-        self.joint_id = _require(base, mujoco.mjtObj.mjOBJ_JOINT, JOINT, "joint", src)
-        self.payload_id = _require(base, mujoco.mjtObj.mjOBJ_BODY, PAYLOAD, "body", src)
-        self.link_id = _require(base, mujoco.mjtObj.mjOBJ_BODY, LINK, "body", src)
-        self.motor_id = _require(base, mujoco.mjtObj.mjOBJ_ACTUATOR, MOTOR, "actuator", src)
-        if base.jnt_type[self.joint_id] != mujoco.mjtJoint.mjJNT_HINGE or base.nv != 1:
-            raise InputError(src, JOINT, "must be the model's only joint, a hinge")
-        if base.actuator_trnid[self.motor_id, 0] != self.joint_id:
-            raise InputError(src, MOTOR, f"must drive joint {JOINT!r}")
+        self.joint_id = base.joint(JOINT).id
+        self.payload_id = base.body(PAYLOAD).id
+        self.link_id = base.body(LINK).id
+        self.motor_id = base.actuator(MOTOR).id
         self.payload_geom = _first_geom(base, self.payload_id)
         arm = system.arm
         self.system = system

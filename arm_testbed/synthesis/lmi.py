@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -268,6 +269,8 @@ def to_constraints(blocks: Sequence[Block], eps: float, slack: Any = None) -> li
     """``≺ 0`` as ``⪯ −εI`` and ``≻ 0`` as ``⪰ εI``; with ``slack`` t: ``⪯ (t − ε)I`` etc."""
     cons = []
     for b in blocks:
+        if not is_expr(b.matrix):
+            continue  # a constant block (e.g. μ fixed by the checker): re-checked in numpy
         k = b.matrix.shape[0]
         shift = eps if slack is None else eps - slack
         sym = symmetrize(b.matrix)
@@ -342,41 +345,80 @@ class Solve:
     detail: str = ""
 
 
+def _solve_once(problem: cp.Problem, solver: str, kw: dict[str, Any]) -> str | None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # cvxpy's "solution may be inaccurate": status says it
+        try:
+            problem.solve(solver=SOLVERS[solver], **kw)
+        except cp.error.SolverError:
+            return None
+    return str(problem.status)
+
+
 def solve(problem: cp.Problem, solver: str) -> Solve:
-    """Solve with Clarabel or SCS; never raises on solver failure."""
+    """Solve with Clarabel or SCS; never raises on solver failure.
+
+    Clarabel (default settings) sometimes stops with a NumericalError on an infeasible LMI
+    while its dual certificate diverges; it is then run once more without equilibration,
+    which reports the infeasibility properly. SCS runs with tolerances 1e-9.
+    """
     if solver not in SOLVERS:
         raise ValueError(f"unknown solver {solver!r}")
     kw: dict[str, Any] = {}
     if solver == "scs":
-        kw = dict(eps_abs=1e-9, eps_rel=1e-9, max_iters=200_000)
+        kw = dict(eps_abs=1e-9, eps_rel=1e-9, max_iters=50_000)
     t0 = time.perf_counter()
-    try:
-        problem.solve(solver=SOLVERS[solver], **kw)
-    except cp.error.SolverError as exc:
-        return Solve("solver_error", time.perf_counter() - t0, str(exc).splitlines()[0])
-    return Solve(str(problem.status), time.perf_counter() - t0)
+    status = _solve_once(problem, solver, kw)
+    detail = ""
+    if status is None and solver == "clarabel":
+        detail = "Clarabel numerical error; retried without equilibration"
+        status = _solve_once(problem, solver, dict(equilibrate_enable=False))
+    if status is None:
+        return Solve("solver_error", time.perf_counter() - t0, _join(detail, "solver failed"))
+    return Solve(status, time.perf_counter() - t0, detail)
+
+
+def _join(*parts: str) -> str:
+    return "; ".join(p for p in parts if p)
+
+
+@dataclass(frozen=True)
+class Diagnosis:
+    failing: list[str]
+    slack: float | None  # optimal common slack t* of the phase-one problem (None: unsolved)
+
+    @property
+    def summary(self) -> str:
+        if self.slack is None:
+            return "phase-one diagnosis did not solve"
+        if not self.failing:
+            return f"phase-one slack t* = {self.slack:.3g} (no block singled out)"
+        return (f"phase-one relaxation needs slack t* = {self.slack:.3g} > 0, so the LMIs are "
+                f"infeasible; failing: {', '.join(self.failing)}")
 
 
 def diagnose(blocks: Sequence[Block], hard: Sequence[cp.Constraint], eps: float,
-             solver: str) -> list[str]:
-    """Name the failing blocks of an infeasible problem: relax every block by a common slack
-    t ≥ 0 (``⪯ (t − ε)I``), minimise t, and list the blocks that still violate ``⪯ −εI``
-    at that point (those the relaxation needs). Hard constraints (gain bounds) stay."""
+             solver: str) -> Diagnosis:
+    """Name the failing blocks of an unsolved problem: relax every block by a common slack
+    t ≥ 0 (``⪯ (t − ε)I``), minimise t (a strictly feasible problem), and list the blocks
+    that still violate their ε-margin at the optimum. Hard constraints (gain bounds) stay.
+    Constant blocks are judged directly."""
+    const_bad = [b.name for b in blocks if not is_expr(b.matrix) and block_margin(b) < eps]
     t = cp.Variable(nonneg=True)
     prob = cp.Problem(cp.Minimize(t), [*to_constraints(blocks, eps, slack=t), *hard])
     res = solve(prob, solver)
     if res.status not in ("optimal", "optimal_inaccurate") or t.value is None:
-        return []
+        return Diagnosis(const_bad, None)
     tv = float(t.value)
-    if tv <= 1e-3 * eps:
-        return []
-    out = []
-    for b in blocks:
-        m = np.asarray(b.matrix.value if is_expr(b.matrix) else b.matrix, dtype=float)
-        mg = block_margin(Block(b.name, m, b.sign))
-        if mg < eps - 0.5 * tv:
-            out.append(b.name)
-    return out
+    out = list(const_bad)
+    if tv > 1e-3 * eps:
+        for b in blocks:
+            if not is_expr(b.matrix):
+                continue
+            m = np.asarray(b.matrix.value, dtype=float)
+            if block_margin(Block(b.name, m, b.sign)) < eps - 0.5 * tv:
+                out.append(b.name)
+    return Diagnosis(out, tv)
 
 
 # -- results -----------------------------------------------------------------------------
@@ -432,7 +474,8 @@ def hurwitz_report(system: MJSystem, K: np.ndarray, L: np.ndarray) -> dict[str, 
 
 def run_synthesis(system: MJSystem, *, theorem: int, v: Vars, build: Any, objective: Any,
                   eps: float, solver: str, max_gain: float | None,
-                  max_observer_gain: float | None, **result_kw: Any) -> SynthesisResult:
+                  max_observer_gain: float | None, extra_hard: Sequence[cp.Constraint] = (),
+                  **result_kw: Any) -> SynthesisResult:
     """Impose ``build(v)`` (+ gain bounds), solve, recover K and L, re-check in numpy.
 
     ``build`` maps a :class:`Vars` (cvxpy or numpy) to the theorem's list of blocks. The result
@@ -441,16 +484,17 @@ def run_synthesis(system: MJSystem, *, theorem: int, v: Vars, build: Any, object
     :func:`diagnose` when the solver found no solution).
     """
     blocks = build(v)
-    hard = gain_bound_constraints(v, max_gain, max_observer_gain)
+    hard = [*gain_bound_constraints(v, max_gain, max_observer_gain), *extra_hard]
     prob = cp.Problem(objective, [*to_constraints(blocks, eps), *hard])
     res = solve(prob, solver)
     common = dict(theorem=theorem, solve_s=res.seconds, solver=solver, epsilon=eps,
                   max_gain=max_gain, max_observer_gain=max_observer_gain, **result_kw)
     have_values = all(_val(x) is not None for x in [*v.X, v.P2, v.R2, *v.R1])
     if res.status not in ("optimal", "optimal_inaccurate") or not have_values:
-        failing = diagnose(blocks, hard, eps, solver) if res.status != "solver_error" else []
+        diag = diagnose(blocks, hard, eps, solver)
         return SynthesisResult(status=res.status, K=None, L=None, X1=None, P2=None, gamma=None,
-                               failing=failing, detail=res.detail, **common)
+                               failing=diag.failing, detail=_join(res.detail, diag.summary),
+                               **common)
     K, L = recover_gains(v)
     nv = numeric_vars(v, K, L)
     chk = recheck(build(nv))
