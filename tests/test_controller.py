@@ -1,0 +1,145 @@
+"""The composite controller on the real MuJoCo arm: observer convergence rate, adaptation sign,
+fixed control rate, saturation, parameter drift, and bad controller files."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.signal import place_poles
+
+from arm_testbed import scenario
+from arm_testbed.control.law import CompositeController
+from arm_testbed.control.params import load_controller
+from arm_testbed.episode import run_episode
+from tests.conftest import ROOT, controller_file
+
+K_PAPER = [[-41.4571, -39.0761], [-17.9910, -15.3560], [-32.8456, -28.4849]]
+
+
+def linear_arm(tmp_path: Path) -> scenario.Scenario:
+    """The arm with gravity off, F = 0, d2 = 0, f = 0, ρ huge, mode 1 forever: a linear plant."""
+    table = (ROOT / "models/single_link_arm.toml").read_text()
+    table = table.replace("gravity_m_s2 = 9.8", "gravity_m_s2 = 0.0")
+    table = table.replace("torque_limit_Nm = ", "torque_limit_Nm = 1.0e6 #")
+    (tmp_path / "table.toml").write_text(table)
+    scn = (ROOT / "scenarios/example2.toml").read_text()
+    scn = scn.replace("models/single_link_arm.toml", str(tmp_path / "table.toml"))
+    scn = scn.replace('d2 = { kind = "decaying_sine", amplitude = 0.1, decay_per_s = 1.0, '
+                      'freq_rad_s = 1.0 }', 'd2 = "zero"')
+    scn = scn.replace('F = { kind = "sine", amplitude = 1.0, freq_rad_s = 1.0 }', 'F = "zero"')
+    scn = scn.replace('f = "x1_sin_x2"', 'f = "zero"')
+    scn += "\n[rates]\ngenerator = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]\n"
+    (tmp_path / "linear.toml").write_text(scn)
+    return scenario.load(tmp_path / "linear.toml")
+
+
+def observer_gain(mode, poles) -> np.ndarray:
+    """L with eig(W + L B V) = poles: L B = l, F = W + l V (pole placement on (Wᵀ, Vᵀ))."""
+    k = place_poles(mode.W.T, mode.V.T, poles).gain_matrix
+    L = np.zeros((2, 2))
+    L[:, 1] = -k[0] / mode.B[1, 0]
+    return L
+
+
+def test_observer_error_decays_at_predicted_rate(tmp_path):
+    sc = linear_arm(tmp_path)
+    mode = sc.system.modes[0]
+    L = observer_gain(mode, [-0.5, -1.5])
+    rate = np.linalg.eigvals(mode.W + L @ mode.B @ mode.V).real.max()
+    np.testing.assert_allclose(rate, -0.5)
+    path = controller_file(tmp_path / "c.toml", K=K_PAPER, L=L, kind="dobc")
+    params = load_controller(path, sc.system, sc.physics_dt_s)
+    res = run_episode(sc, params, duration_s=14.0)
+    c = res.columns
+    err = c["d0"] - c["d0_hat"]
+    assert abs(err[0]) > 0.3  # ω̂(0) = 0 while d0(0) = V ω(0)
+    window = (c["t"] >= 4.0) & (c["t"] <= 14.0)
+    assert np.all(np.sign(err[window]) == np.sign(err[window][0]))  # no zero crossing
+    slope = np.polyfit(c["t"][window], np.log(np.abs(err[window])), 1)[0]
+    assert abs(slope - rate) <= 0.1 * abs(rate), (slope, rate)
+    assert abs(err[-1]) < 1e-2 * abs(err[0])
+
+
+def test_control_rate_is_independent_of_physics_step(example2):
+    """T_c = 1 ms fixed; physics 0.5 ms vs 0.25 ms changes the trajectory by < 1e-3 rad."""
+    fine = dataclasses.replace(example2, physics_dt_s=0.00025)
+    params = load_controller(ROOT / "controllers/paper_eq53.toml", example2.system,
+                             example2.physics_dt_s)
+    a = run_episode(example2, params, duration_s=3.0)
+    b = run_episode(fine, params, duration_s=3.0)
+    assert a.recorder.rows == b.recorder.rows == 3000  # one row per control tick, both
+    np.testing.assert_array_equal(a.columns["t"], b.columns["t"])
+    dx = np.abs(a.columns["x"] - b.columns["x"]).max()
+    assert dx < 1e-3, dx
+    assert np.abs(a.columns["u"] - b.columns["u"]).max() < 0.05 * np.abs(a.columns["u"]).max()
+
+
+def test_command_is_held_between_ticks(example2):
+    """Stepping physics one step at a time: the applied torque changes only at t_k."""
+    from arm_testbed.episode import draw_exogenous
+    from arm_testbed.plant.mujoco_arm import ArmPhysics
+
+    sc = dataclasses.replace(example2, physics_dt_s=0.00025,
+                             system=dataclasses.replace(example2.system, torque_limit=100.0))
+    params = load_controller(ROOT / "controllers/paper_eq53.toml", sc.system, sc.physics_dt_s)
+    ctrl = CompositeController(params, sc.system)
+    plant = ArmPhysics(sc)
+    spt = 4  # 1 ms control, 0.25 ms physics
+    plant.begin(draw_exogenous(sc, 1, 1.0).path, 4000, 1)
+    state = ctrl.initial_state(plant.x[None])
+    applied, ticks = [], []
+    for j in range(4000):
+        if j % spt == 0:
+            state, out = ctrl.update(state, plant.x[None], np.array([plant.mode]))
+            u = float(out.u[0])
+            ticks.append(u)
+        applied.append(plant.advance(u))
+    applied = np.array(applied).reshape(-1, spt)
+    assert np.all(applied == applied[:, :1])  # constant within each period
+    np.testing.assert_array_equal(applied[:, 0], np.clip(ticks, -sc.system.torque_limit,
+                                                         sc.system.torque_limit))
+    assert len(np.unique(applied[:, 0])) > 100  # and it does change from tick to tick
+
+
+def test_controller_state_save_and_restore(example2):
+    """The state (v, θ̂, last u) is explicit: restoring it reproduces the next ticks exactly."""
+    params = load_controller(ROOT / "controllers/paper_eq53.toml", example2.system,
+                             example2.physics_dt_s)
+    ctrl = CompositeController(params, example2.system)
+    rng = np.random.default_rng(0)
+    xs = rng.normal(size=(50, 1, 2)) * 0.3
+    modes = rng.integers(0, 3, size=50)
+    state = ctrl.initial_state(xs[0])
+    for k in range(20):
+        state, _ = ctrl.update(state, xs[k], modes[k : k + 1])
+    saved = state.copy()
+    outs1 = []
+    for k in range(20, 50):
+        state, out = ctrl.update(state, xs[k], modes[k : k + 1])
+        outs1.append(out.u.copy())
+    state = saved
+    for k in range(20, 50):
+        state, out = ctrl.update(state, xs[k], modes[k : k + 1])
+        np.testing.assert_array_equal(out.u, outs1[k - 20])
+
+
+def test_batched_update_equals_single(example2):
+    """One implementation for one and many episodes: row e of a batch equals a single run."""
+    params = load_controller(ROOT / "controllers/paper_eq53.toml", example2.system,
+                             example2.physics_dt_s)
+    ctrl = CompositeController(params, example2.system)
+    rng = np.random.default_rng(1)
+    E = 6
+    xs = rng.normal(size=(30, E, 2)) * 0.3
+    modes = rng.integers(0, 3, size=(30, E))
+    batch = ctrl.initial_state(xs[0])
+    singles = [ctrl.initial_state(xs[0, e : e + 1]) for e in range(E)]
+    for k in range(30):
+        batch, bo = ctrl.update(batch, xs[k], modes[k])
+        for e in range(E):
+            singles[e], so = ctrl.update(singles[e], xs[k, e : e + 1], modes[k, e : e + 1])
+            np.testing.assert_allclose(bo.u[e], so.u[0], rtol=1e-14, atol=1e-15)
+            np.testing.assert_allclose(batch.theta[e], singles[e].theta[0], rtol=1e-14, atol=1e-15)
