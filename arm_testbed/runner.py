@@ -94,3 +94,15 @@ def out_dir(arg: Path | None) -> Path:
     if d.exists() and not d.is_dir():
         raise InputError(str(d), None, "output path exists and is not a folder")
     return d
+
+
+def positive_int(text: str) -> int:
+    import argparse
+
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
+    return v

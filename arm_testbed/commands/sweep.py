@@ -1,0 +1,68 @@
+"""`arm-testbed sweep`: Monte Carlo over independent mode paths, streamed statistics."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+from tqdm import tqdm
+
+from arm_testbed import figures, runner
+from arm_testbed.montecarlo import sweep
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "sweep", help="Monte Carlo over mode paths: E‖x(t)‖² band, x_final, saturation, L2 gain",
+        description="Run N episodes over independent mode paths (and, with --sample-rates, "
+        "random completions of the unknown rates) and report streamed statistics.",
+    )
+    runner.add_scenario_args(p)
+    p.add_argument("--episodes", type=runner.positive_int, default=100, metavar="N")
+    p.add_argument("--sample-rates", action="store_true",
+                   help="draw a fresh completion of the unknown transition rates per episode")
+    p.add_argument("--workers", type=runner.positive_int, default=None,
+                   help="worker processes (default: all cores)")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="folder for the E‖x‖² figure (default: logs/)")
+    p.add_argument("--name", default=None, help="base name of the figure")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.set_defaults(func=main)
+
+
+def main(args) -> int:
+    overrides = runner.overrides_from_args(args)
+    sc, params = runner.load_setup(args.scenario, args.controller, overrides)
+    seed = sc.seed if args.seed is None else args.seed
+    duration = sc.duration_s if args.duration is None else args.duration
+    out = runner.out_dir(args.out)
+    t0 = time.perf_counter()
+    with tqdm(total=args.episodes, unit="ep", file=sys.stderr, disable=None,
+              desc="sweep") as bar:
+        res = sweep(args.scenario, args.controller, overrides, episodes=args.episodes,
+                    seed=seed, duration_s=duration, sample_rates=args.sample_rates,
+                    workers=args.workers, progress=bar.update)
+    wall = time.perf_counter() - t0
+    name = args.name or f"sweep_{sc.name}_{params.path.stem}_seed{seed}_n{args.episodes}"
+    png = figures.ms_band(res.t_grid, res.ms_mean, res.ms_lo, res.ms_hi, out / f"{name}.png",
+                          title=f"{sc.name}: E‖x(t)‖² over {args.episodes} mode paths")
+    summary = {"scenario": sc.name, "controller": str(params.path), "seed": seed,
+               "duration_s": duration, "sample_rates": args.sample_rates, **res.summary(),
+               "wall_s": wall, "png": str(png)}
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"sweep: {args.episodes} episodes of {duration:g} s ({sc.name}, "
+              f"{params.path.name}), seed {seed}, {wall:.1f} s wall")
+        print(f"  sup_t E‖x‖² = {summary['ms_bound']:.4g}   x_final p95 = "
+              f"{_fmt(summary['x_final_p95'])}   saturation {100 * summary['saturation_fraction_mean']:.1f} %")
+        print(f"  empirical L2 gain p95 (estimate, zero initial state) = "
+              f"{_fmt(summary['l2_gain_p95'])}   design γ = {_fmt(summary['design_gamma'])}")
+        print(f"  failures: {summary['failures']}   figure: {png}")
+    return 0
+
+
+def _fmt(v) -> str:
+    return "n/a" if v is None else f"{v:.4g}"

@@ -1,0 +1,128 @@
+"""Figures after the paper: Fig. 8 panels for Example 2 — (a) mode r(t), (b) f(x) − θ̂ᵀξ(x),
+(c) d0 − d̂0, (d) x1, x2 — plus u vs sat(u); Figs. 2–7 analogues for Example 1; E‖x‖² bands.
+Matplotlib with the Agg backend (headless)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def _save(fig, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".part.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+    return path
+
+
+def fig8(cols: dict[str, np.ndarray], rho: float, path: Path, title: str = "",
+         arm: bool = True) -> Path:
+    """Fig. 8 of the paper (a)–(d) plus the actuator panel, one PNG."""
+    t = cols["t"]
+    fig, axes = plt.subplots(5, 1, figsize=(10, 12), sharex=True)
+    ax = axes[0]
+    ax.step(t, cols["mode"], where="post", color="k", lw=1)
+    ax.set_ylabel("mode r(t)")
+    ax.set_yticks(sorted(set(int(m) for m in np.unique(cols["mode"]))))
+    ax.set_title("(a) mode")
+    ax = axes[1]
+    ax.plot(t, cols["f"] - cols["nn"], lw=1)
+    ax.set_ylabel("f − θ̂ᵀξ  [N·m]" if arm else "f − θ̂ᵀξ")
+    ax.set_title("(b) network approximation error")
+    ax = axes[2]
+    ax.plot(t, cols["d0"] - cols["d0_hat"], lw=1, color="tab:red")
+    ax.set_ylabel("d0 − d̂0  [N·m]" if arm else "d0 − d̂0")
+    ax.set_title("(c) disturbance observer error")
+    ax = axes[3]
+    x = cols["x"]
+    ax.plot(t, x[:, 0], lw=1, label="x1 [rad]" if arm else "x1")
+    ax.plot(t, x[:, 1], lw=1, label="x2 [rad/s]" if arm else "x2")
+    ax.axhline(0, color="0.7", lw=0.5)
+    ax.legend(loc="upper right")
+    ax.set_ylabel("state")
+    ax.set_title("(d) states")
+    ax = axes[4]
+    ax.plot(t, cols["u"], lw=0.8, color="0.6", label="u (commanded)")
+    ax.plot(t, cols["sat_u"], lw=1, color="tab:green", label="sat(u) (applied)")
+    for s in (rho, -rho):
+        ax.axhline(s, color="tab:green", ls="--", lw=0.7)
+    lim = max(3 * rho, float(np.percentile(np.abs(cols["u"]), 99)) if t.size else rho)
+    ax.set_ylim(-1.1 * lim, 1.1 * lim)
+    ax.legend(loc="upper right")
+    ax.set_ylabel("torque [N·m]" if arm else "input")
+    ax.set_title(f"(e) actuator, ±ρ = ±{rho:g}")
+    ax.set_xlabel("time t [s]")
+    for a in axes:
+        a.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def ms_band(t: np.ndarray, mean: np.ndarray, lo: np.ndarray, hi: np.ndarray, path: Path,
+            title: str = "") -> Path:
+    """E‖x(t)‖² with its confidence band (mean-square boundedness)."""
+    fig, ax = plt.subplots(figsize=(9, 4))
+    ax.fill_between(t, lo, hi, alpha=0.3, label="95 % confidence band")
+    ax.plot(t, mean, lw=1.2, label="E‖x(t)‖² (Monte Carlo mean)")
+    ax.set_xlabel("time t [s]")
+    ax.set_ylabel("E‖x‖²")
+    ax.set_yscale("symlog", linthresh=1e-4)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def example1_figures(runs: dict[str, dict[str, np.ndarray]], out: Path, prefix: str) -> list[Path]:
+    """Analogues of Figs. 2–7: mode path, states without and with disturbances, NN error, z.
+
+    ``runs`` maps labels ("no disturbance", "with disturbance") to columns.
+    """
+    paths = []
+    first = next(iter(runs.values()))
+    fig, ax = plt.subplots(figsize=(9, 2.8))
+    ax.step(first["t"], first["mode"], where="post", color="k")
+    ax.set_xlabel("time t [s]")
+    ax.set_ylabel("mode r(t)")
+    ax.set_title("Fig. 2 analogue: mode path")
+    fig.tight_layout()
+    paths.append(_save(fig, out / f"{prefix}_fig2_modes.png"))
+    for label, cols in runs.items():
+        fig, ax = plt.subplots(figsize=(9, 3.5))
+        ax.plot(cols["t"], cols["x"][:, 0], label="x1")
+        ax.plot(cols["t"], cols["x"][:, 1], label="x2")
+        ax.plot(cols["t"], cols["omega"][:, 0] - cols["omega_hat"][:, 0], "--", label="e_ω1")
+        ax.plot(cols["t"], cols["omega"][:, 1] - cols["omega_hat"][:, 1], "--", label="e_ω2")
+        ax.set_xlabel("time t [s]")
+        ax.set_ylabel("states")
+        ax.legend()
+        ax.grid(alpha=0.3)
+        ax.set_title(f"States {label}")
+        fig.tight_layout()
+        slug = label.replace(" ", "_")
+        paths.append(_save(fig, out / f"{prefix}_states_{slug}.png"))
+    cols = runs[list(runs)[-1]]
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
+    a1.plot(cols["t"], cols["f"] - cols["nn"])
+    a1.set_ylabel("f − θ̂ᵀξ")
+    a1.set_title("NN approximation error")
+    a2.plot(cols["t"], cols["z"])
+    a2.set_ylabel("z")
+    a2.set_xlabel("time t [s]")
+    a2.set_title("controlled output z")
+    for a in (a1, a2):
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    paths.append(_save(fig, out / f"{prefix}_nn_error_and_z.png"))
+    return paths

@@ -1,0 +1,165 @@
+"""Monte Carlo over mode paths (and, optionally, over completions of the unknown rates).
+
+Statistics are streamed: each chunk of episodes returns running sums on a decimated time grid
+and a few scalars per episode, never per-episode traces. Chunks are fixed-size and reduced in
+order, so the same seed gives the same numbers whatever the number of worker processes.
+
+Estimates:
+- E‖x(t)‖² with a 95 % normal confidence band (mean-square boundedness of the paper);
+- x_final (mean ‖x‖ over the last 5 s) per episode: its distribution and 95th percentile;
+- saturation fraction (ticks with |u| > ρ);
+- an *empirical* L2 gain sqrt(∫zᵀz dt / ∫(d1² + d2² + d3²) dt) per episode, from the zero
+  initial state (x = 0, ω = 0) on the same mode path: an estimate, not a certificate — compare
+  it with the design γ, which bounds it only when the H∞ assumptions hold.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from arm_testbed.episode import draw_exogenous, run_episode
+from arm_testbed.metrics import FINAL_WINDOW_S
+from arm_testbed.runner import load_setup
+
+#: Episodes per work unit; fixed so that results do not depend on the number of workers.
+CHUNK = 4
+#: E‖x‖² is kept every GRID_TICKS control ticks (10 ms at T_c = 1 ms).
+GRID_TICKS = 10
+
+
+def episode_seeds(seed: int, n: int) -> list[int]:
+    """Independent per-episode seeds spawned from the sweep's seed."""
+    return [int(c.generate_state(1)[0]) for c in np.random.SeedSequence(seed).spawn(n)]
+
+
+@dataclass
+class ChunkStats:
+    sum_x2: np.ndarray  # Σ‖x(t_g)‖² over episodes alive at t_g
+    sum_x4: np.ndarray
+    count: np.ndarray  # episodes alive at t_g
+    x_final: list[float]
+    saturation: list[float]
+    l2_gain: list[float]
+    failures: list[dict]
+
+
+def _chunk(job: tuple) -> ChunkStats:
+    (scenario_arg, controller, overrides, seeds, indices, duration, sample_rates, n_grid) = job
+    sc, params = load_setup(scenario_arg, controller, overrides)
+    zero = dataclasses.replace(
+        sc, system=dataclasses.replace(sc.system, x0=np.zeros(sc.system.n),
+                                       omega0=np.zeros(sc.system.r)))
+    rho = sc.system.torque_limit
+    st = ChunkStats(np.zeros(n_grid), np.zeros(n_grid), np.zeros(n_grid, dtype=np.int64),
+                    [], [], [], [])
+    for e, seed in zip(indices, seeds, strict=True):
+        exo = draw_exogenous(sc, seed, duration, sample_rates=sample_rates)
+        res = run_episode(sc, params, seed=seed, duration_s=duration, exogenous=exo)
+        c = res.columns
+        x2 = np.einsum("ki,ki->k", c["x"], c["x"])[::GRID_TICKS]
+        m = min(len(x2), n_grid)
+        st.sum_x2[:m] += x2[:m]
+        st.sum_x4[:m] += x2[:m] ** 2
+        st.count[:m] += 1
+        if res.stop_reason is not None:
+            st.failures.append({"episode": e, "seed": seed, "reason": res.stop_reason,
+                                "t": res.stop_time_s})
+            st.x_final.append(float("nan"))
+        else:
+            xn = np.linalg.norm(c["x"], axis=1)
+            final = c["t"] >= c["t"][-1] - FINAL_WINDOW_S + 1e-12
+            st.x_final.append(float(xn[final].mean()))
+        st.saturation.append(float(np.mean(np.abs(c["u"]) > rho)) if len(c["u"]) else 0.0)
+        z = run_episode(zero, params, seed=seed, duration_s=duration, exogenous=exo)
+        zc = z.columns
+        num = float(np.sum(zc["z"] ** 2))
+        den = float(np.sum(zc["d1"] ** 2 + zc["d2"] ** 2 + zc["d3"] ** 2))
+        st.l2_gain.append(float(np.sqrt(num / den)) if den > 0 and z.stop_reason is None
+                          else float("nan"))
+    return st
+
+
+@dataclass
+class SweepResult:
+    episodes: int
+    t_grid: np.ndarray
+    ms_mean: np.ndarray
+    ms_lo: np.ndarray
+    ms_hi: np.ndarray
+    x_final: np.ndarray
+    saturation: np.ndarray
+    l2_gain: np.ndarray
+    failures: list[dict]
+    design_gamma: float | None
+
+    def summary(self) -> dict:
+        def p95(a: np.ndarray) -> float | None:
+            a = a[np.isfinite(a)]
+            return float(np.percentile(a, 95)) if a.size else None
+
+        xf = self.x_final[np.isfinite(self.x_final)]
+        return {
+            "episodes": self.episodes,
+            "ms_bound": float(np.nanmax(self.ms_mean)) if self.ms_mean.size else None,
+            "x_final_p95": p95(self.x_final),
+            "x_final_median": float(np.median(xf)) if xf.size else None,
+            "saturation_fraction_mean": float(np.mean(self.saturation)),
+            "l2_gain_p95": p95(self.l2_gain),
+            "l2_gain_is_estimate": True,
+            "design_gamma": self.design_gamma,
+            "failures": len(self.failures),
+            "failure_list": self.failures[:20],
+        }
+
+
+def sweep(scenario_arg: str, controller, overrides: dict, *, episodes: int, seed: int,
+          duration_s: float, sample_rates: bool = False, workers: int | None = None,
+          progress=None) -> SweepResult:
+    sc, params = load_setup(scenario_arg, controller, overrides)
+    n_ticks = int(np.floor(duration_s / params.period_s + 1e-9))
+    n_grid = (n_ticks + GRID_TICKS - 1) // GRID_TICKS
+    seeds = episode_seeds(seed, episodes)
+    jobs = []
+    for a in range(0, episodes, CHUNK):
+        idx = list(range(a, min(a + CHUNK, episodes)))
+        jobs.append((scenario_arg, controller, overrides, [seeds[i] for i in idx], idx,
+                     duration_s, sample_rates, n_grid))
+    workers = workers or os.cpu_count() or 1
+    if workers == 1 or len(jobs) == 1:
+        results = []
+        for j in jobs:
+            results.append(_chunk(j))
+            if progress:
+                progress(len(j[3]))
+    else:
+        with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
+            futures = [pool.submit(_chunk, j) for j in jobs]
+            results = []
+            for f, j in zip(futures, jobs, strict=True):  # in order: deterministic reduction
+                results.append(f.result())
+                if progress:
+                    progress(len(j[3]))
+    sum_x2 = np.zeros(n_grid)
+    sum_x4 = np.zeros(n_grid)
+    count = np.zeros(n_grid, dtype=np.int64)
+    xf, sat, l2, fails = [], [], [], []
+    for r in results:
+        sum_x2 += r.sum_x2
+        sum_x4 += r.sum_x4
+        count += r.count
+        xf += r.x_final
+        sat += r.saturation
+        l2 += r.l2_gain
+        fails += r.failures
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = sum_x2 / count
+        var = np.maximum(sum_x4 / count - mean**2, 0.0) * count / np.maximum(count - 1, 1)
+        half = 1.96 * np.sqrt(var / count)
+    t_grid = np.arange(n_grid) * GRID_TICKS * params.period_s
+    return SweepResult(episodes, t_grid, mean, mean - half, mean + half, np.array(xf),
+                       np.array(sat), np.array(l2), fails, params.gamma)
