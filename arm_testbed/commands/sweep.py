@@ -56,8 +56,9 @@ def main(args) -> int:
     else:
         print(f"sweep: {args.episodes} episodes of {duration:g} s ({sc.name}, "
               f"{params.path.name}), seed {seed}, {wall:.1f} s wall")
+        sat = 100 * summary["saturation_fraction_mean"]
         print(f"  sup_t E‖x‖² = {summary['ms_bound']:.4g}   x_final p95 = "
-              f"{_fmt(summary['x_final_p95'])}   saturation {100 * summary['saturation_fraction_mean']:.1f} %")
+              f"{_fmt(summary['x_final_p95'])}   saturation {sat:.1f} %")
         print(f"  empirical L2 gain p95 (estimate, zero initial state) = "
               f"{_fmt(summary['l2_gain_p95'])}   design γ = {_fmt(summary['design_gamma'])}")
         print(f"  failures: {summary['failures']}   figure: {png}")

@@ -1,0 +1,50 @@
+"""`arm-testbed ablate`: which component buys what, on the same seeds for every row."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+from tqdm import tqdm
+
+from arm_testbed import runner
+from arm_testbed.ablation import ablate, markdown, rows
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "ablate", help="ablation table: composite vs DOBC vs NN vs state feedback vs paper gains",
+        description="Run every ablation row on the same seeds and print a markdown table.",
+    )
+    p.add_argument("--scenario", default="example2", help="scenario name or path")
+    p.add_argument("--controller", type=Path, default=None,
+                   help="the composite design to ablate (default: the scenario's)")
+    p.add_argument("--episodes", type=runner.positive_int, default=4, metavar="N",
+                   help="seeds per row (default 4)")
+    p.add_argument("--duration", type=runner._positive_float, default=None, metavar="S")
+    p.add_argument("--seed", type=runner._seed, default=None, metavar="N")
+    p.add_argument("--workers", type=runner.positive_int, default=None)
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.set_defaults(func=main)
+
+
+def main(args) -> int:
+    sc, _ = runner.load_setup(args.scenario, args.controller)  # validate before running
+    seed = sc.seed if args.seed is None else args.seed
+    duration = sc.duration_s if args.duration is None else args.duration
+    n_jobs = len(rows(args.controller)) * args.episodes
+    t0 = time.perf_counter()
+    with tqdm(total=n_jobs, unit="ep", file=sys.stderr, disable=None, desc="ablate") as bar:
+        table = ablate(args.scenario, args.controller, episodes=args.episodes, seed=seed,
+                       duration_s=duration, workers=args.workers, progress=bar.update)
+    wall = time.perf_counter() - t0
+    if args.json:
+        print(json.dumps({"scenario": sc.name, "seed": seed, "duration_s": duration,
+                          "episodes": args.episodes, "rows": table, "wall_s": wall}))
+    else:
+        print(f"ablation: {sc.name}, {args.episodes} seeds per row from seed {seed}, "
+              f"{duration:g} s each ({wall:.1f} s wall)\n")
+        print(markdown(table))
+    return 0
