@@ -16,6 +16,7 @@ Estimates:
 from __future__ import annotations
 
 import dataclasses
+import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -23,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from arm_testbed.episode import draw_exogenous, run_episode
+from arm_testbed.interrupt import ignore_signals_in_worker, worker_should_stop
 from arm_testbed.metrics import FINAL_WINDOW_S
 from arm_testbed.runner import load_setup
 
@@ -46,9 +48,11 @@ class ChunkStats:
     saturation: list[float]
     l2_gain: list[float]
     failures: list[dict]
+    done: int = 0
+    interrupted: bool = False
 
 
-def _chunk(job: tuple) -> ChunkStats:
+def _chunk(job: tuple, should_stop=worker_should_stop) -> ChunkStats:
     (scenario_arg, controller, overrides, seeds, indices, duration, sample_rates, n_grid) = job
     sc, params = load_setup(scenario_arg, controller, overrides)
     zero = dataclasses.replace(
@@ -59,7 +63,14 @@ def _chunk(job: tuple) -> ChunkStats:
                     [], [], [], [])
     for e, seed in zip(indices, seeds, strict=True):
         exo = draw_exogenous(sc, seed, duration, sample_rates=sample_rates)
-        res = run_episode(sc, params, seed=seed, duration_s=duration, exogenous=exo)
+        res = run_episode(sc, params, seed=seed, duration_s=duration, exogenous=exo,
+                          should_stop=should_stop)
+        z = run_episode(zero, params, seed=seed, duration_s=duration, exogenous=exo,
+                        should_stop=should_stop)
+        if "interrupted" in (res.stop_reason, z.stop_reason):
+            st.interrupted = True
+            break  # an interrupted episode is not counted at all
+        st.done += 1
         c = res.columns
         x2 = np.einsum("ki,ki->k", c["x"], c["x"])[::GRID_TICKS]
         m = min(len(x2), n_grid)
@@ -75,7 +86,6 @@ def _chunk(job: tuple) -> ChunkStats:
             final = c["t"] >= c["t"][-1] - FINAL_WINDOW_S + 1e-12
             st.x_final.append(float(xn[final].mean()))
         st.saturation.append(float(np.mean(np.abs(c["u"]) > rho)) if len(c["u"]) else 0.0)
-        z = run_episode(zero, params, seed=seed, duration_s=duration, exogenous=exo)
         zc = z.columns
         num = float(np.sum(zc["z"] ** 2))
         den = float(np.sum(zc["d1"] ** 2 + zc["d2"] ** 2 + zc["d3"] ** 2))
@@ -96,6 +106,7 @@ class SweepResult:
     l2_gain: np.ndarray
     failures: list[dict]
     design_gamma: float | None
+    interrupted: bool = False
 
     def summary(self) -> dict:
         def p95(a: np.ndarray) -> float | None:
@@ -113,13 +124,15 @@ class SweepResult:
             "l2_gain_is_estimate": True,
             "design_gamma": self.design_gamma,
             "failures": len(self.failures),
+            "interrupted": self.interrupted,
             "failure_list": self.failures[:20],
         }
 
 
 def sweep(scenario_arg: str, controller, overrides: dict, *, episodes: int, seed: int,
           duration_s: float, sample_rates: bool = False, workers: int | None = None,
-          progress=None) -> SweepResult:
+          progress=None, stop=None) -> SweepResult:
+    """Run the sweep; ``stop`` (a StopFlag) ends it early with the episodes finished so far."""
     sc, params = load_setup(scenario_arg, controller, overrides)
     n_ticks = int(np.floor(duration_s / params.period_s + 1e-9))
     n_grid = (n_ticks + GRID_TICKS - 1) // GRID_TICKS
@@ -130,20 +143,29 @@ def sweep(scenario_arg: str, controller, overrides: dict, *, episodes: int, seed
         jobs.append((scenario_arg, controller, overrides, [seeds[i] for i in idx], idx,
                      duration_s, sample_rates, n_grid))
     workers = workers or os.cpu_count() or 1
+    stop = stop or (lambda: False)
+    results: list[ChunkStats] = []
     if workers == 1 or len(jobs) == 1:
-        results = []
         for j in jobs:
-            results.append(_chunk(j))
+            results.append(_chunk(j, should_stop=stop))
             if progress:
-                progress(len(j[3]))
+                progress(results[-1].done)
+            if stop():
+                break
     else:
-        with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
+        event = multiprocessing.get_context().Event()
+        if hasattr(stop, "attach"):
+            stop.attach(event)
+        with ProcessPoolExecutor(max_workers=min(workers, len(jobs)),
+                                 initializer=ignore_signals_in_worker, initargs=(event,)) as pool:
             futures = [pool.submit(_chunk, j) for j in jobs]
-            results = []
-            for f, j in zip(futures, jobs, strict=True):  # in order: deterministic reduction
+            for f in futures:  # in order: deterministic reduction
+                if stop():
+                    event.set()
                 results.append(f.result())
                 if progress:
-                    progress(len(j[3]))
+                    progress(results[-1].done)
+            pool.shutdown(cancel_futures=True)
     sum_x2 = np.zeros(n_grid)
     sum_x4 = np.zeros(n_grid)
     count = np.zeros(n_grid, dtype=np.int64)
@@ -161,5 +183,7 @@ def sweep(scenario_arg: str, controller, overrides: dict, *, episodes: int, seed
         var = np.maximum(sum_x4 / count - mean**2, 0.0) * count / np.maximum(count - 1, 1)
         half = 1.96 * np.sqrt(var / count)
     t_grid = np.arange(n_grid) * GRID_TICKS * params.period_s
-    return SweepResult(episodes, t_grid, mean, mean - half, mean + half, np.array(xf),
-                       np.array(sat), np.array(l2), fails, params.gamma)
+    done = sum(r.done for r in results)
+    return SweepResult(done, t_grid, mean, mean - half, mean + half, np.array(xf),
+                       np.array(sat), np.array(l2), fails, params.gamma,
+                       interrupted=any(r.interrupted for r in results) or stop())

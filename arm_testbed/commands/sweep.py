@@ -10,6 +10,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from arm_testbed import figures, runner
+from arm_testbed.interrupt import stop_on_signals
 from arm_testbed.montecarlo import sweep
 
 
@@ -39,22 +40,26 @@ def main(args) -> int:
     duration = sc.duration_s if args.duration is None else args.duration
     out = runner.out_dir(args.out)
     t0 = time.perf_counter()
-    with tqdm(total=args.episodes, unit="ep", file=sys.stderr, disable=None,
-              desc="sweep") as bar:
+    with stop_on_signals() as stop, tqdm(total=args.episodes, unit="ep", file=sys.stderr,
+                                         disable=None, desc="sweep") as bar:
         res = sweep(args.scenario, args.controller, overrides, episodes=args.episodes,
                     seed=seed, duration_s=duration, sample_rates=args.sample_rates,
-                    workers=args.workers, progress=bar.update)
+                    workers=args.workers, progress=bar.update, stop=stop)
     wall = time.perf_counter() - t0
+    if res.episodes == 0:
+        print("sweep: interrupted before any episode finished", file=sys.stderr)
+        return stop.exit_code
     name = args.name or f"sweep_{sc.name}_{params.path.stem}_seed{seed}_n{args.episodes}"
     png = figures.ms_band(res.t_grid, res.ms_mean, res.ms_lo, res.ms_hi, out / f"{name}.png",
                           title=f"{sc.name}: E‖x(t)‖² over {args.episodes} mode paths")
     summary = {"scenario": sc.name, "controller": str(params.path), "seed": seed,
+               "episodes_requested": args.episodes,
                "duration_s": duration, "sample_rates": args.sample_rates, **res.summary(),
                "wall_s": wall, "png": str(png)}
     if args.json:
         print(json.dumps(summary))
     else:
-        print(f"sweep: {args.episodes} episodes of {duration:g} s ({sc.name}, "
+        print(f"sweep: {res.episodes} episodes of {duration:g} s ({sc.name}, "
               f"{params.path.name}), seed {seed}, {wall:.1f} s wall")
         sat = 100 * summary["saturation_fraction_mean"]
         print(f"  sup_t E‖x‖² = {summary['ms_bound']:.4g}   x_final p95 = "
@@ -62,6 +67,10 @@ def main(args) -> int:
         print(f"  empirical L2 gain p95 (estimate, zero initial state) = "
               f"{_fmt(summary['l2_gain_p95'])}   design γ = {_fmt(summary['design_gamma'])}")
         print(f"  failures: {summary['failures']}   figure: {png}")
+    if stop():
+        print(f"sweep: interrupted by signal {stop.signum} after {res.episodes} of "
+              f"{args.episodes} episodes; statistics cover those", file=sys.stderr)
+        return stop.exit_code
     return 0
 
 
