@@ -143,3 +143,85 @@ def test_batched_update_equals_single(example2):
             singles[e], so = ctrl.update(singles[e], xs[k, e : e + 1], modes[k, e : e + 1])
             np.testing.assert_allclose(bo.u[e], so.u[0], rtol=1e-14, atol=1e-15)
             np.testing.assert_allclose(batch.theta[e], singles[e].theta[0], rtol=1e-14, atol=1e-15)
+
+
+def _synth(sc):
+    return load_controller(ROOT / "controllers/example2_thm4.toml", sc.system, sc.physics_dt_s)
+
+
+def _quarter_rms(a: np.ndarray, which: int) -> float:
+    n = len(a) // 4
+    part = a[:n] if which == 0 else a[-n:]
+    return float(np.sqrt(np.mean(part**2)))
+
+
+def test_correct_adaptive_sign_beats_printed_sign(example2):
+    """f = x1 sin x2: the approximation error shrinks along the trajectory with the correct
+    sign, and the closed loop ends closer to 0 than with the paper's printed sign."""
+    params = _synth(example2)
+    good = run_episode(example2, params, duration_s=20.0)
+    bad = run_episode(example2, dataclasses.replace(params, paper_sign=True), duration_s=20.0)
+    g, b = good.columns, bad.columns
+    err = g["f"] - g["nn"]
+    assert _quarter_rms(err, 1) < 0.5 * _quarter_rms(err, 0)
+    final = slice(-2000, None)
+    xg = np.linalg.norm(g["x"][final], axis=1).mean()
+    xb = np.linalg.norm(b["x"][final], axis=1).mean()
+    assert xg < 0.1 and xb > 5 * xg, (xg, xb)
+    # the printed sign drives θ̂ the wrong way: its network error grows instead
+    errb = b["f"] - b["nn"]
+    assert _quarter_rms(errb, 1) > _quarter_rms(errb, 0)
+
+
+def _persistent(example2):
+    """Example 2 with a persistent exosystem input d2 = 0.3 sin(2t) and a fast adaptation gain."""
+    from arm_testbed.disturbance import Signal
+
+    return dataclasses.replace(example2, disturbances=dataclasses.replace(
+        example2.disturbances, d2=Signal(kind="sine", amplitude=0.3, freq_rad_s=2.0)))
+
+
+@pytest.fixture(scope="module")
+def drift_runs(example2):
+    sc = _persistent(example2)
+    base = dataclasses.replace(_synth(sc), Q=np.eye(25) * 0.1)
+    laws = {
+        "theorem4": base,
+        "theorem2": dataclasses.replace(base, adaptive_law="theorem2", mu=0.5),
+        "projection": dataclasses.replace(base, projection_bound=1.0),
+    }
+    return {k: (p, run_episode(sc, p, duration_s=70.0)) for k, p in laws.items()}
+
+
+def test_theorem4_law_drifts_without_leakage(drift_runs):
+    """No leakage: θ̂ keeps growing under persistent excitation and the network output ends far
+    beyond |f| (measured here: max |θ̂ᵀξ| ≈ 4.3 vs max |f| ≈ 0.16, ‖θ̂‖ 1.8 → 1.9 over 10–70 s)."""
+    _, res = drift_runs["theorem4"]
+    c = res.columns
+    assert res.stop_reason is None
+    assert c["theta_norm"][-1] > c["theta_norm"][10_000]
+    assert np.abs(c["nn"]).max() > 10 * np.abs(c["f"]).max()
+
+
+def test_sigma_modification_bounds_theta(drift_runs, example2):
+    """σ-modification θ̂' = Q⁻¹(ξ s − μ θ̂): ‖θ̂‖ never exceeds sup ‖ξ s‖ / μ (from the law,
+    Q = qI), and stays below the stated 0.6 over 70 s (measured ≈ 0.44)."""
+    from arm_testbed.control.rbf import basis
+
+    params, res = drift_runs["theorem2"]
+    c = res.columns
+    xi = basis(params.rbf, c["x"])
+    B = example2.system.stacked("B")[:, :, 0]
+    pb = np.einsum("sij,sj->si", params.P1, B)[c["mode"] - 1]  # P1i B_i at each tick
+    s = np.einsum("kn,kn->k", c["x"], pb)  # x_kᵀ P1i B_i
+    bound = np.max(np.linalg.norm(xi, axis=1) * np.abs(s)) / params.mu
+    assert c["theta_norm"].max() <= bound + 1e-12
+    assert c["theta_norm"].max() < 0.6
+    assert c["theta_norm"][-1] < 0.1  # leakage pulls θ̂ back once x is small
+
+
+def test_projection_keeps_theta_in_ball(drift_runs):
+    params, res = drift_runs["projection"]
+    th = res.columns["theta_norm"]
+    assert th.max() <= params.projection_bound * (1 + 1e-12)
+    assert th.max() > 0.99 * params.projection_bound  # the projection is active here
