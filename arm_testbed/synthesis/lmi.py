@@ -58,6 +58,7 @@ class Block:
     name: str  # e.g. "Psi_2 (eq. 46)"
     matrix: Any  # symmetric by construction; cvxpy Expression or numpy array
     sign: int
+    domain: bool = False  # a variable's domain (X1i ≻ 0, ...): never relaxed by diagnose()
 
 
 def is_expr(x: Any) -> bool:
@@ -240,8 +241,8 @@ def upsilon11(m: Mode, row: RateRow, X: Any, S: Any, R1: Any, mu_i: float, q: fl
 
 def positivity_blocks(system: MJSystem, v: Vars) -> list[Block]:
     """X1i ≻ 0, P2 ≻ 0."""
-    out = [Block(f"X1_{i + 1} > 0", v.X[i], +1) for i in range(system.s)]
-    out.append(Block("P2 > 0", v.P2, +1))
+    out = [Block(f"X1_{i + 1} > 0", v.X[i], +1, domain=True) for i in range(system.s)]
+    out.append(Block("P2 > 0", v.P2, +1, domain=True))
     return out
 
 
@@ -265,14 +266,17 @@ def gain_bound_constraints(v: Vars, max_gain: float | None,
     return cons
 
 
-def to_constraints(blocks: Sequence[Block], eps: float, slack: Any = None) -> list[cp.Constraint]:
-    """``≺ 0`` as ``⪯ −εI`` and ``≻ 0`` as ``⪰ εI``; with ``slack`` t: ``⪯ (t − ε)I`` etc."""
+def to_constraints(blocks: Sequence[Block], eps: float, slacks: Sequence[Any] | None = None
+                   ) -> list[cp.Constraint]:
+    """``≺ 0`` as ``⪯ −εI`` and ``≻ 0`` as ``⪰ εI``; with a slack t_b per block:
+    ``⪯ (t_b − ε)I`` and ``⪰ (ε − t_b)I`` (``None`` entries: not relaxed)."""
     cons = []
-    for b in blocks:
+    for idx, b in enumerate(blocks):
         if not is_expr(b.matrix):
             continue  # a constant block (e.g. μ fixed by the checker): re-checked in numpy
         k = b.matrix.shape[0]
-        shift = eps if slack is None else eps - slack
+        t = None if slacks is None else slacks[idx]
+        shift = eps if t is None else eps - t
         sym = symmetrize(b.matrix)
         if b.sign < 0:
             cons.append(sym << -shift * np.eye(k))
@@ -384,41 +388,47 @@ def _join(*parts: str) -> str:
 
 @dataclass(frozen=True)
 class Diagnosis:
-    failing: list[str]
-    slack: float | None  # optimal common slack t* of the phase-one problem (None: unsolved)
+    failing: list[str]  # blocks that need a positive slack, largest first
+    slacks: dict[str, float]  # their slacks t_b
+    solved: bool
 
     @property
     def summary(self) -> str:
-        if self.slack is None:
+        if not self.solved:
             return "phase-one diagnosis did not solve"
         if not self.failing:
-            return f"phase-one slack t* = {self.slack:.3g} (no block singled out)"
-        return (f"phase-one relaxation needs slack t* = {self.slack:.3g} > 0, so the LMIs are "
-                f"infeasible; failing: {', '.join(self.failing)}")
+            return "phase-one diagnosis: no block needs a slack (numerically borderline)"
+        worst = ", ".join(f"{n} (slack {self.slacks[n]:.3g})" if n in self.slacks else n
+                          for n in self.failing)
+        return f"phase-one relaxation: the LMIs are infeasible; failing block(s): {worst}"
 
 
 def diagnose(blocks: Sequence[Block], hard: Sequence[cp.Constraint], eps: float,
              solver: str) -> Diagnosis:
-    """Name the failing blocks of an unsolved problem: relax every block by a common slack
-    t ≥ 0 (``⪯ (t − ε)I``), minimise t (a strictly feasible problem), and list the blocks
-    that still violate their ε-margin at the optimum. Hard constraints (gain bounds) stay.
-    Constant blocks are judged directly."""
-    const_bad = [b.name for b in blocks if not is_expr(b.matrix) and block_margin(b) < eps]
-    t = cp.Variable(nonneg=True)
-    prob = cp.Problem(cp.Minimize(t), [*to_constraints(blocks, eps, slack=t), *hard])
+    """Name the failing blocks of an unsolved problem (phase one).
+
+    Every condition block b gets its own slack t_b ≥ 0 (``⪯ (t_b − ε)I``); the variables'
+    domains (X1i, P2, ... ≻ εI) and the gain bounds stay hard. Minimising Σ t_b (a strictly
+    feasible problem whose ℓ1 objective favours few relaxed blocks) and listing the blocks with
+    t_b > 0 names a set of conditions that cannot hold together. Constant blocks (values fixed
+    by the checker) are judged directly.
+    """
+    const_bad = [b.name for b in blocks if not is_expr(b.matrix) and block_margin(b) <= 0]
+    slacks = [None if (b.domain or not is_expr(b.matrix)) else cp.Variable(nonneg=True)
+              for b in blocks]
+    used = [t for t in slacks if t is not None]
+    if not used:
+        return Diagnosis(const_bad, {}, True)
+    prob = cp.Problem(cp.Minimize(cp.sum(cp.hstack(used))),
+                      [*to_constraints(blocks, eps, slacks), *hard])
     res = solve(prob, solver)
-    if res.status not in ("optimal", "optimal_inaccurate") or t.value is None:
-        return Diagnosis(const_bad, None)
-    tv = float(t.value)
-    out = list(const_bad)
-    if tv > 1e-3 * eps:
-        for b in blocks:
-            if not is_expr(b.matrix):
-                continue
-            m = np.asarray(b.matrix.value, dtype=float)
-            if block_margin(Block(b.name, m, b.sign)) < eps - 0.5 * tv:
-                out.append(b.name)
-    return Diagnosis(out, tv)
+    if res.status not in ("optimal", "optimal_inaccurate") or used[0].value is None:
+        return Diagnosis(const_bad, {}, False)
+    vals = {b.name: float(t.value) for b, t in zip(blocks, slacks, strict=True) if t is not None}
+    top = max(vals.values())
+    thr = max(10 * eps, 1e-3 * top)
+    bad = sorted((n for n, t in vals.items() if t > thr), key=lambda n: -vals[n])
+    return Diagnosis(const_bad + bad, {n: vals[n] for n in bad}, True)
 
 
 # -- results -----------------------------------------------------------------------------
@@ -432,10 +442,11 @@ class SynthesisResult:
     L: np.ndarray | None  # (r, n)
     X1: np.ndarray | None  # (s, n, n)
     P2: np.ndarray | None
-    gamma: float | None  # achieved γ (Theorem 4)
-    solve_s: float
-    solver: str
-    epsilon: float
+    S: np.ndarray | None = None  # (s, n, n); zeros where S_i enters no condition
+    gamma: float | None = None  # achieved γ (Theorem 4)
+    solve_s: float = 0.0
+    solver: str = ""
+    epsilon: float = EPSILON
     margins: dict[str, float] = field(default_factory=dict)
     failing: list[str] = field(default_factory=list)
     mu_i: list[float] = field(default_factory=list)
@@ -475,13 +486,15 @@ def hurwitz_report(system: MJSystem, K: np.ndarray, L: np.ndarray) -> dict[str, 
 def run_synthesis(system: MJSystem, *, theorem: int, v: Vars, build: Any, objective: Any,
                   eps: float, solver: str, max_gain: float | None,
                   max_observer_gain: float | None, extra_hard: Sequence[cp.Constraint] = (),
+                  fixed: tuple[np.ndarray, np.ndarray] | None = None,
                   **result_kw: Any) -> SynthesisResult:
     """Impose ``build(v)`` (+ gain bounds), solve, recover K and L, re-check in numpy.
 
     ``build`` maps a :class:`Vars` (cvxpy or numpy) to the theorem's list of blocks. The result
     is certified (``.ok``) only for solver status ``optimal`` and a passing numpy re-check;
     otherwise ``failing`` names the failing blocks (from the re-check, or from
-    :func:`diagnose` when the solver found no solution).
+    :func:`diagnose` when the solver found no solution). With ``fixed = (K, L)`` (analysis:
+    ``v`` made with K and L given) the re-check uses exactly these gains.
     """
     blocks = build(v)
     hard = [*gain_bound_constraints(v, max_gain, max_observer_gain), *extra_hard]
@@ -495,13 +508,13 @@ def run_synthesis(system: MJSystem, *, theorem: int, v: Vars, build: Any, object
         return SynthesisResult(status=res.status, K=None, L=None, X1=None, P2=None, gamma=None,
                                failing=diag.failing, detail=_join(res.detail, diag.summary),
                                **common)
-    K, L = recover_gains(v)
+    K, L = recover_gains(v) if fixed is None else (np.asarray(fixed[0]), np.asarray(fixed[1]))
     nv = numeric_vars(v, K, L)
     chk = recheck(build(nv))
     failing = chk.failing + check_gain_norms(K, L, max_gain, max_observer_gain)
     gamma = math.sqrt(nv.gamma_sq) if nv.gamma_sq is not None else None
     return SynthesisResult(
-        status=res.status, K=K, L=L, X1=np.stack(nv.X), P2=nv.P2, gamma=gamma,
+        status=res.status, K=K, L=L, X1=np.stack(nv.X), P2=nv.P2, S=np.stack(nv.S), gamma=gamma,
         margins=chk.margins, failing=failing, mu=nv.mu, Q=nv.Q,
         tau=[float(t) for t in nv.tau if t is not None], **common,
     )

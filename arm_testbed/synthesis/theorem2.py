@@ -10,13 +10,16 @@ Given λ, q, μ_i > 0, find τ_i > 0, μ > 0, Q ≻ 0, X1i ≻ 0, S_i = S_iᵀ, 
 
 Choices (the paper gives λ = μ_i = 1 but not q):
 
-- q = :data:`Q_DECAY` = 0.5 (1/s), the decay rate in A V ≤ −q V + p (eq. 30). Override with
-  ``--q`` or ``q`` in the scenario's [synthesis] table.
+- q = :data:`Q_DECAY` = 0.1 (1/s), the decay rate in A V ≤ −q V + p (eq. 30). It is feasible
+  for both examples with and without a gain bound κ = 10 (q = 0.5 is not feasible for the arm
+  with κ = 10; q = 1 not for Example 1 with κ = 10). Override with ``--q`` or ``q`` in the
+  scenario's [synthesis] table.
 - Q = Q·I is a scalar: the θ block is decoupled from the rest of Ψ_i, so a matrix Q gains
   nothing (the condition only involves λmax(Q)).
-- Q ≥ :data:`Q_MIN` = 1 and the objective is to minimise μ (the σ-modification leakage,
-  which sets the ultimate bound p/q = μ‖θ*‖²/q of eq. 30–32); without an objective μ and Q are
-  free along a ray and the solver may return any point on it.
+- The problem is solved as a pure feasibility problem, like the paper (objective 0; the
+  interior-point solver returns a well-centred point: for Example 1 μ ≈ 48, Q ≈ 19, the same
+  order as the paper's μ = 82.76, Q = 75.63). Minimising μ instead is degenerate: it drives
+  τ_i, P2 and R2 to the ε-margin (an observer LMI satisfied only at round-off level).
 - λ bounds ‖ξ(x)‖² (Assumption 1, used in eq. 23): λ = 1 holds for a normalised RBF network
   (Σ ξ_j = 1); for an unnormalised one it is conservative only if ‖ξ‖² ≤ 1 on the state set.
 """
@@ -47,11 +50,9 @@ from arm_testbed.synthesis.lmi import (
 from arm_testbed.system import MJSystem
 
 #: Default decay rate q (1/s) of Theorem 2 (not given by the paper).
-Q_DECAY = 0.5
+Q_DECAY = 0.1
 #: Default λ (paper: 1).
 LAMBDA = 1.0
-#: Lower bound on the scalar adaptation gain Q.
-Q_MIN = 1.0
 
 
 def psi(system: MJSystem, i: int, v: Vars, mu_i: float, lam: float, q: float) -> Any:
@@ -88,10 +89,11 @@ def blocks(system: MJSystem, v: Vars, mu_i: Sequence[float], lam: float, q: floa
     out += [Block(f"Psi_{i + 1} (eq. 35)", psi(system, i, v, mu_i[i], lam, q), -1)
             for i in range(system.s)]
     out += positivity_blocks(system, v)
-    out += [Block(f"tau_{i + 1} > 0", t * np.eye(1), +1) for i, t in enumerate(v.tau)]
+    out += [Block(f"tau_{i + 1} > 0", t * np.eye(1), +1, domain=True)
+            for i, t in enumerate(v.tau)]
     for name, x in (("mu > 0", v.mu), ("Q > 0", v.Q)):
         if is_expr(x) or x is not None:
-            out.append(Block(name, x * np.eye(1), +1))
+            out.append(Block(name, x * np.eye(1), +1, domain=True))
     return out
 
 
@@ -105,12 +107,11 @@ def synthesize(
     max_gain: float | None = None,
     max_observer_gain: float | None = None,
     solver: str = "clarabel",
-    q_min: float = Q_MIN,
 ) -> SynthesisResult:
-    """Theorem 2 gains, μ and Q (μ minimised subject to Q ≥ q_min)."""
+    """Theorem 2 gains K_i, L and the adaptive-law parameters μ, Q (feasibility problem)."""
     mu = [1.0] * system.s if mu_i is None else [float(x) for x in mu_i]
     v = make_vars(system, theorem2=True)
-    objective = cp.Minimize(v.mu)
+    objective = cp.Minimize(0)
 
     def build(w: Vars) -> list[Block]:
         return blocks(system, w, mu, lam, q)
@@ -118,5 +119,5 @@ def synthesize(
     return run_synthesis(
         system, theorem=2, v=v, build=build, objective=objective, eps=eps, solver=solver,
         max_gain=max_gain, max_observer_gain=max_observer_gain,
-        extra_hard=[v.Q >= q_min], mu_i=mu, lam=lam, q=q, objective_kind="minimize mu",
+        mu_i=mu, lam=lam, q=q, objective_kind="feasibility",
     )

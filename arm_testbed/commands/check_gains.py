@@ -1,0 +1,120 @@
+"""`arm-testbed check-gains FILE`: check a controller file's K_i and L against the paper.
+
+Per mode: eigenvalues of A_i + B_i K_i and of W_i + L B_i V_i; then the analysis LMIs of
+Theorem 4 (at the claimed γ, and the smallest certified γ) and Theorem 2 with the gains fixed.
+Exit code 0 when the file's claim is certified, 1 when it is not (verdict ``weaker`` or
+``rejected``), 2 for bad input.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from arm_testbed import scenario
+from arm_testbed.commands.synth import (
+    CLI,
+    HELP_EPSILON,
+    HELP_LAMBDA,
+    HELP_Q,
+    SOLVER_NAMES,
+    _mu_list,
+    _positive,
+)
+from arm_testbed.config import Table
+
+if TYPE_CHECKING:  # cvxpy is imported only when the command runs
+    from arm_testbed.synthesis import checker
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "check-gains", help="check a controller file's gains (Hurwitz, Theorem 4/2 LMIs)",
+        description="Report the eigenvalues of A_i + B_i K_i and W_i + L B_i V_i per mode, "
+        "whether the LMIs of Theorem 4 and Theorem 2 can be met with the file's gains fixed, "
+        "and the smallest certified gamma. Exit 0: the file's claim is certified; 1: it is "
+        "not; 2: bad input.",
+    )
+    p.add_argument("file", type=Path, metavar="FILE", help="controller file (TOML)")
+    p.add_argument("--scenario", default=None, metavar="NAME|PATH",
+                   help="system to check against (default: the file's [controller] scenario, "
+                   "else example2)")
+    p.add_argument("--mu", type=float, nargs="+", default=None, metavar="MU",
+                   help="mu_i (default: the scenario's [synthesis] mu, else 1)")
+    p.add_argument("--lambda", dest="lam", type=float, default=None, metavar="LAM",
+                   help=f"Theorem 2: lambda (default {HELP_LAMBDA:g})")
+    p.add_argument("--q", type=float, default=None, metavar="Q",
+                   help=f"Theorem 2: decay rate q, 1/s (default {HELP_Q:g})")
+    p.add_argument("--epsilon", type=float, default=None, metavar="EPS",
+                   help=f"strictness margin (default {HELP_EPSILON:g})")
+    p.add_argument("--solver", choices=SOLVER_NAMES, default="clarabel")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.set_defaults(func=main)
+
+
+def main(args) -> int:
+    from arm_testbed.synthesis import checker, theorem2
+    from arm_testbed.synthesis.lmi import EPSILON
+
+    pre = checker.read_gain_file(args.file)
+    sc = scenario.load(args.scenario or pre.scenario or "example2")
+    gf = checker.read_gain_file(args.file, sc.system)  # shapes against the system
+    t = Table(dict(sc.synthesis), str(sc.path), "synthesis")
+    mu_i = _mu_list(t.data.get("mu", 1.0), sc.system.s, str(sc.path), "synthesis.mu")
+    lam = t.float("lambda", theorem2.LAMBDA, positive=True)
+    q = t.float("q", theorem2.Q_DECAY, positive=True)
+    if args.mu is not None:
+        mu_i = _mu_list(list(args.mu), sc.system.s, CLI, "--mu")
+    lam = _positive(args.lam, "--lambda") or lam
+    q = _positive(args.q, "--q") or q
+    eps = _positive(args.epsilon, "--epsilon") or EPSILON
+    res = checker.check(sc.system, gf, mu_i=mu_i, lam=lam, q=q, eps=eps, solver=args.solver)
+    d = res.as_dict()
+    d["scenario"] = sc.name
+    if args.json:
+        print(json.dumps(d))
+    else:
+        _print(res, sc.name)
+    return 0 if res.verdict == "certified" else 1
+
+
+def _eig(e: np.ndarray) -> str:
+    return ", ".join(f"{z.real:.4g}{z.imag:+.4g}j" if abs(z.imag) > 1e-12 else f"{z.real:.4g}"
+                     for z in e)
+
+
+def _g(x: float | None) -> str:
+    return "none" if x is None else f"{x:.6g}"
+
+
+def _print(r: checker.GainCheck, scen: str) -> None:
+    print(f"arm-testbed check-gains: {r.path} against scenario {scen} "
+          f"(claims Theorem {r.claimed_theorem}"
+          + (f", gamma = {r.claimed_gamma:g})" if r.claimed_theorem == 4 else ")"))
+    for i in range(len(r.K)):
+        cl = "Hurwitz" if r.closed_loop_hurwitz[i] else "NOT Hurwitz"
+        ob = "Hurwitz" if r.observer_hurwitz[i] else "NOT Hurwitz"
+        print(f"  mode {i + 1}: eig(A+BK) = {_eig(r.closed_loop_eig[i])} ({cl}); "
+              f"eig(W+LBV) = {_eig(r.observer_eig[i])} ({ob})")
+
+    def line(name: str, o: checker.Outcome) -> str:
+        if o.feasible:
+            g = f", gamma = {o.gamma:.6g}" if o.gamma is not None else ""
+            return f"  {name}: feasible{g} (min margin {o.min_margin:.3g})"
+        why = f"; failing: {', '.join(o.failing)}" if o.failing else ""
+        return f"  {name}: not met (status {o.status}{why})"
+
+    print(line(f"Theorem 4 at gamma = {r.claimed_gamma:g}", r.theorem4))
+    print(line("Theorem 4, smallest gamma", r.theorem4_min))
+    p = r.theorem2.params
+    fixed = f", mu = {p['mu']:g}, Q = {p['Q']:g} fixed" if p.get("mu") is not None else ""
+    print(line(f"Theorem 2 (lambda = {p['lam']:g}, q = {p['q']:g}{fixed})", r.theorem2))
+    cg = r.certified_gamma
+    print(f"  certified gamma: {_g(cg)}")
+    print(f"  probes: gamma with K fixed and L re-synthesized: {_g(r.gamma_with_L_free)}; "
+          f"with -L: observer Hurwitz {r.negated_L_observer_hurwitz}, certified gamma "
+          f"{_g(r.negated_L_certified_gamma)}")
+    print(f"  verdict: {r.verdict}: " + "; ".join(r.reasons))

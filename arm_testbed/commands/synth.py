@@ -1,0 +1,285 @@
+"""`arm-testbed synth`: LMI synthesis of the composite controller's gains (Theorems 2 and 4).
+
+Settings come from the flags, else from the scenario's [synthesis] table, else from the paper
+(Theorem 4, γ = 1, μ_i = 1; Theorem 2: λ = 1, μ_i = 1 and q = 0.1, our choice). The gain file
+is written only for a certified solution: solver status ``optimal`` and every LMI block
+re-checked in numpy. Otherwise the exit code is 1 and the message names the solver status and
+the failing block(s).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from arm_testbed import paths, scenario
+from arm_testbed.config import Table
+from arm_testbed.errors import InputError, SynthesisError
+
+if TYPE_CHECKING:  # cvxpy is imported only when a command runs (it costs ~1.5 s)
+    from arm_testbed.synthesis.lmi import SynthesisResult
+
+CLI = "command line"
+#: Defaults shown by --help; the synthesis modules hold the same values (a test checks):
+#: lmi.EPSILON, theorem2.LAMBDA, theorem2.Q_DECAY, lmi.SOLVERS.
+HELP_EPSILON = 1e-6
+HELP_LAMBDA = 1.0
+HELP_Q = 0.1
+SOLVER_NAMES = ("clarabel", "scs")
+
+
+@dataclass(frozen=True)
+class Settings:
+    theorem: int
+    gamma: float | None  # None: minimise γ²
+    mu_i: list[float]
+    lam: float
+    q: float
+    eps: float
+    max_gain: float | None
+    max_observer_gain: float | None
+    solver: str
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "synth", help="synthesize K_i, L (Theorem 4 H-infinity or Theorem 2) by LMIs",
+        description="Solve the LMIs of Theorem 4 (eqs. 44-46) or Theorem 2 (eqs. 33-35) for a "
+        "scenario's Markovian jump system with cvxpy + Clarabel, re-check every block in numpy "
+        "and write a controller file usable by `arm-testbed run --controller`. Exit code 1 "
+        "when no certified solution exists (nothing is written), 2 for bad input.",
+    )
+    p.add_argument("--scenario", default="example2", metavar="NAME|PATH",
+                   help="shipped scenario name or scenario file (default: example2, the arm)")
+    p.add_argument("--theorem", type=int, choices=(2, 4), default=None,
+                   help="4: H-infinity design (default); 2: stability design, sigma-modified law")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--gamma", type=float, default=None, metavar="G",
+                   help="prescribed attenuation level (feasibility problem; default 1)")
+    g.add_argument("--minimize-gamma", action="store_true",
+                   help="minimise gamma^2 (use with --max-gain: unbounded gains otherwise)")
+    p.add_argument("--max-gain", type=float, default=None, metavar="K",
+                   help="bound ||K_i||_2 <= K for every mode (convex bound via R1i, X1i)")
+    p.add_argument("--max-observer-gain", type=float, default=None, metavar="KL",
+                   help="bound ||L||_2 <= KL (default: the --max-gain value)")
+    p.add_argument("--mu", type=float, nargs="+", default=None, metavar="MU",
+                   help="mu_i of Lemma 3: one value for all modes or one per mode (paper: 1)")
+    p.add_argument("--lambda", dest="lam", type=float, default=None, metavar="LAM",
+                   help=f"Theorem 2: lambda, bound on ||xi||^2 (paper: 1; default {HELP_LAMBDA:g})")
+    p.add_argument("--q", type=float, default=None, metavar="Q",
+                   help=f"Theorem 2: decay rate q, 1/s (not in the paper; default "
+                   f"{HELP_Q:g})")
+    p.add_argument("--epsilon", type=float, default=None, metavar="EPS",
+                   help=f"strictness margin: < 0 imposed as <= -EPS*I (default {HELP_EPSILON:g})")
+    p.add_argument("--solver", choices=SOLVER_NAMES, default=None,
+                   help="clarabel (default) or scs, for comparison")
+    p.add_argument("--out", type=Path, default=None, metavar="PATH",
+                   help="controller file to write (default: controllers/<scenario>_thm<T>.toml)")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.set_defaults(func=main)
+
+
+def _positive(value: float | None, key: str, source: str = CLI) -> float | None:
+    if value is not None and not (np.isfinite(value) and value > 0):
+        raise InputError(source, key, f"must be a finite number > 0, got {value}")
+    return value
+
+
+def _mu_list(raw: Any, s: int, source: str, key: str) -> list[float]:
+    vals = [raw] if not isinstance(raw, list) else raw
+    if not vals or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in vals):
+        raise InputError(source, key, "must be a number or a list of numbers")
+    vals = [float(v) for v in vals]
+    if len(vals) == 1:
+        vals = vals * s
+    if len(vals) != s:
+        raise InputError(source, key, f"needs 1 or {s} values (one per mode), got {len(vals)}")
+    for v in vals:
+        _positive(v, key, source)
+    return vals
+
+
+def settings(args, sc: scenario.Scenario) -> Settings:
+    """Flags over the scenario's [synthesis] table over the paper's defaults."""
+    from arm_testbed.synthesis import theorem2
+    from arm_testbed.synthesis.lmi import EPSILON, SOLVERS
+
+    src = str(sc.path)
+    t = Table(dict(sc.synthesis), src, "synthesis")
+    s = sc.system.s
+    theorem = t.int("theorem", 4)
+    if theorem not in (2, 4):
+        raise t.error("theorem", f"must be 2 or 4, got {theorem}")
+    gamma = t.optional_float("gamma", positive=True)
+    minimize = t.bool("minimize_gamma", False)
+    mu_raw = t.data.get("mu", 1.0)
+    t._used.add("mu")
+    mu_i = _mu_list(mu_raw, s, src, "synthesis.mu")
+    lam = t.float("lambda", theorem2.LAMBDA, positive=True)
+    q = t.float("q", theorem2.Q_DECAY, positive=True)
+    eps = t.float("epsilon", EPSILON, positive=True)
+    max_gain = t.optional_float("max_gain", positive=True)
+    max_obs = t.optional_float("max_observer_gain", positive=True)
+    solver = t.str("solver", "clarabel", choices=tuple(SOLVERS))
+    t.done()
+
+    if args.theorem is not None:
+        theorem = args.theorem
+    if args.gamma is not None or args.minimize_gamma:
+        gamma = _positive(args.gamma, "--gamma")
+        minimize = bool(args.minimize_gamma)
+    if theorem == 2 and (args.gamma is not None or args.minimize_gamma):
+        raise InputError(CLI, "--gamma" if args.gamma is not None else "--minimize-gamma",
+                         "Theorem 2 has no attenuation level gamma (use --theorem 4)")
+    if args.mu is not None:
+        mu_i = _mu_list(list(args.mu), s, CLI, "--mu")
+    lam = _positive(args.lam, "--lambda") or lam
+    q = _positive(args.q, "--q") or q
+    eps = _positive(args.epsilon, "--epsilon") or eps
+    if args.max_gain is not None:
+        max_gain = _positive(args.max_gain, "--max-gain")
+    if args.max_observer_gain is not None:
+        max_obs = _positive(args.max_observer_gain, "--max-observer-gain")
+    if max_obs is None:
+        max_obs = max_gain
+    solver = args.solver or solver
+    if theorem == 4 and not minimize and gamma is None:
+        gamma = 1.0
+    return Settings(theorem, None if (theorem == 4 and minimize) else gamma, mu_i, lam, q, eps,
+                    max_gain, max_obs, solver)
+
+
+def command_line(sc: scenario.Scenario, st: Settings, out: Path) -> str:
+    parts = ["arm-testbed synth", f"--scenario {sc.name}", f"--theorem {st.theorem}"]
+    if st.theorem == 4:
+        parts.append("--minimize-gamma" if st.gamma is None else f"--gamma {st.gamma:g}")
+    else:
+        parts += [f"--lambda {st.lam:g}", f"--q {st.q:g}"]
+    parts.append("--mu " + " ".join(f"{m:g}" for m in st.mu_i))
+    if st.max_gain is not None:
+        parts.append(f"--max-gain {st.max_gain:g}")
+    if st.max_observer_gain is not None and st.max_observer_gain != st.max_gain:
+        parts.append(f"--max-observer-gain {st.max_observer_gain:g}")
+    from arm_testbed.synthesis.toml_out import relative
+
+    parts += [f"--epsilon {st.eps:g}", f"--solver {st.solver}", f"--out {relative(out)}"]
+    return " ".join(parts)
+
+
+def run_synthesis(sc: scenario.Scenario, st: Settings) -> SynthesisResult:
+    from arm_testbed.synthesis import theorem2, theorem4
+
+    if st.theorem == 4:
+        return theorem4.synthesize(sc.system, gamma=st.gamma, mu_i=st.mu_i, eps=st.eps,
+                                   max_gain=st.max_gain, max_observer_gain=st.max_observer_gain,
+                                   solver=st.solver)
+    return theorem2.synthesize(sc.system, lam=st.lam, q=st.q, mu_i=st.mu_i, eps=st.eps,
+                               max_gain=st.max_gain, max_observer_gain=st.max_observer_gain,
+                               solver=st.solver)
+
+
+def failure_message(r: SynthesisResult) -> str:
+    head = f"Theorem {r.theorem} synthesis failed: solver status '{r.status}' ({r.solver})"
+    if r.status == "optimal" and r.failing:
+        worst = ", ".join(
+            f"{n} (margin {r.margins[n]:.3g})" if n in r.margins else n for n in r.failing)
+        body = f"numpy re-check failed for block(s): {worst}"
+    elif r.failing:
+        body = r.detail or f"failing block(s): {', '.join(r.failing)}"
+    else:
+        body = r.detail or "no failing block could be singled out"
+    return f"{head}; {body}; no gain file written"
+
+
+def main(args) -> int:
+    sc = scenario.load(args.scenario)
+    st = settings(args, sc)
+    out = args.out if args.out is not None else paths.CONTROLLERS / f"{sc.name}_thm{st.theorem}.toml"
+    from arm_testbed.synthesis.toml_out import write_controller
+
+    r = run_synthesis(sc, st)
+    if not r.ok:
+        msg = failure_message(r)
+        if args.json:
+            print(json.dumps(_json(r, None, sc, st, error=msg)))
+            print(f"arm-testbed: {msg}", file=sys.stderr)
+            return SynthesisError.exit_code
+        raise SynthesisError(msg)
+    written = write_controller(Path(out), r, sc, command_line(sc, st, Path(out)))
+    if args.json:
+        print(json.dumps(_json(r, written, sc, st)))
+    else:
+        _print(r, written, sc, st)
+    return 0
+
+
+def _json(r: SynthesisResult, out: Path | None, sc: scenario.Scenario, st: Settings,
+          error: str | None = None) -> dict:
+    d: dict[str, Any] = {
+        "status": r.status,
+        "certified": r.ok,
+        "theorem": r.theorem,
+        "scenario": sc.name,
+        "gamma": r.gamma if r.ok else None,
+        "K": r.K.tolist() if r.ok else None,
+        "L": r.L.tolist() if r.ok else None,
+        "solve_s": r.solve_s,
+        "min_margin": r.min_margin if r.ok else None,
+        "epsilon": r.epsilon,
+        "solver": r.solver,
+        "max_gain": r.max_gain,
+        "max_observer_gain": r.max_observer_gain,
+        "mu_i": r.mu_i,
+        "out": str(out) if out is not None else None,
+        "failing": r.failing,
+    }
+    if r.theorem == 2:
+        d.update(mu=r.mu if r.ok else None, Q=r.Q if r.ok else None, q=st.q, **{"lambda": st.lam})
+    if r.ok:
+        from arm_testbed.synthesis.lmi import hurwitz_report
+
+        h = hurwitz_report(sc.system, r.K, r.L)
+        d.update(closed_loop_hurwitz=h["closed_loop_hurwitz"],
+                 observer_hurwitz=h["observer_hurwitz"])
+    if error:
+        d["error"] = error
+    return d
+
+
+def _fmt(v: np.ndarray) -> str:
+    return "[" + ", ".join(f"{x:.4f}" for x in np.ravel(v)) + "]"
+
+
+def _eig(e: np.ndarray) -> str:
+    return ", ".join(f"{z.real:.3g}{z.imag:+.3g}j" if abs(z.imag) > 1e-12 else f"{z.real:.3g}"
+                     for z in e)
+
+
+def _print(r: SynthesisResult, out: Path, sc: scenario.Scenario, st: Settings) -> None:
+    if r.theorem == 4:
+        how = "minimised" if st.gamma is None else "prescribed"
+        what = f"gamma = {r.gamma:.6g} ({how})"
+    else:
+        what = f"lambda = {st.lam:g}, q = {st.q:g}, mu = {r.mu:.6g}, Q = {r.Q:.6g}"
+    bound = "" if r.max_gain is None else f", ||K_i|| <= {r.max_gain:g}"
+    if r.max_observer_gain is not None:
+        bound += f", ||L|| <= {r.max_observer_gain:g}"
+    print(f"arm-testbed synth: Theorem {r.theorem}, scenario {sc.name}, {what}, "
+          f"mu_i = {_fmt(np.array(r.mu_i))}{bound}")
+    print(f"  status {r.status} ({r.solver}, {r.solve_s:.2f} s); {len(r.margins)} LMI blocks "
+          f"re-checked in numpy, min margin {r.min_margin:.3g} (epsilon {r.epsilon:g})")
+    from arm_testbed.synthesis.lmi import hurwitz_report
+
+    h = hurwitz_report(sc.system, r.K, r.L)
+    for i in range(sc.system.s):
+        print(f"  mode {i + 1}: K = {_fmt(r.K[i])}  eig(A+BK) = {_eig(h['closed_loop_eig'][i])}"
+              f"  eig(W+LBV) = {_eig(h['observer_eig'][i])}")
+    print(f"  L = {np.array2string(r.L, precision=4, suppress_small=True)}".replace("\n", ""))
+    from arm_testbed.synthesis.toml_out import relative
+
+    print(f"  wrote {relative(out)}")
