@@ -90,6 +90,8 @@ class CompositeController:
         self.use_nn = params.uses_network
         self.applied_input = params.observer_input == "applied"
         self.proj = params.projection_bound
+        if params.mu == 0.0:  # Theorem-4 law: Φθ = I exactly, skip the product
+            self.phi_th = np.eye(self.rbf.size)
 
     def initial_state(self, x0: np.ndarray) -> ControllerState:
         """v_0 = L x_0 (so ω̂_0 = 0), θ̂_0 = 0, u = 0; x0 is (E, n)."""
@@ -100,34 +102,42 @@ class CompositeController:
     def update(
         self, state: ControllerState, x: np.ndarray, mode: np.ndarray
     ) -> tuple[ControllerState, TickOutput]:
-        """One tick: outputs at t_k from (state_k, x_k, r_k) and state_{k+1}."""
-        xi = basis(self.rbf, x)  # (E, N)
-        theta = state.theta
-        nn = np.einsum("en,en->e", theta, xi) if self.use_nn else np.zeros(x.shape[0])
-        if self.use_obs:
-            omega_hat = state.v - x @ self.L.T  # ω̂ = v − L x  (10)
-            d0_hat = np.einsum("er,er->e", self.V[mode], omega_hat)
+        """One tick: outputs at t_k from (state_k, x_k, r_k) and state_{k+1}.
+
+        Written with few, whole-array numpy operations (per-tick Python overhead dominates
+        for a single episode); every product is batched over the leading episode axis.
+        """
+        E = x.shape[0]
+        v, theta = state.v, state.theta
+        if self.use_nn:
+            xi = basis(self.rbf, x)
+            nn = (theta * xi).sum(axis=1)
         else:
-            omega_hat = np.zeros_like(state.v)
-            d0_hat = np.zeros(x.shape[0])
-        u = -d0_hat - nn + np.einsum("en,en->e", self.K[mode], x)  # (11)
+            nn = np.zeros(E)
+        if self.use_obs:
+            omega_hat = v - x @ self.L.T  # ω̂ = v − L x  (10)
+            d0_hat = (self.V[mode] * omega_hat).sum(axis=1)
+        else:
+            omega_hat = np.zeros_like(v)
+            d0_hat = np.zeros(E)
+        u = (self.K[mode] * x).sum(axis=1) - d0_hat - nn  # (11)
         if self.use_obs:
             u_o = np.clip(u, -self.rho, self.rho) if self.applied_input else u
-            v = (
-                np.einsum("erq,eq->er", self.phi_v[mode], state.v)
-                + np.einsum("ern,en->er", self.hx[mode], x)
+            v_next = (
+                np.matmul(self.phi_v[mode], v[:, :, None])[:, :, 0]
+                + np.matmul(self.hx[mode], x[:, :, None])[:, :, 0]
                 + self.hu[mode] * (u_o + nn)[:, None]
             )
         else:
-            v = state.v
+            v_next = v
         if self.use_nn:
-            s_k = np.einsum("en,en->e", x, self.pb[mode])  # x_kᵀ P1i B_i
+            s_k = (x * self.pb[mode]).sum(axis=1)  # x_kᵀ P1i B_i
             theta_next = theta @ self.phi_th.T + (xi * s_k[:, None]) @ self.gam_th.T
             if self.proj is not None:  # projection onto ‖θ̂‖ ≤ θ̄ (beyond the paper)
-                norm = np.linalg.norm(theta_next, axis=1, keepdims=True)
+                norm = np.sqrt((theta_next * theta_next).sum(axis=1, keepdims=True))
                 theta_next *= np.minimum(1.0, self.proj / np.maximum(norm, 1e-300))
         else:
             theta_next = theta
         out = TickOutput(u=u, omega_hat=omega_hat, d0_hat=d0_hat, nn=nn,
-                         theta_norm=np.linalg.norm(theta, axis=1))
-        return ControllerState(state.k + 1, v, theta_next, u), out
+                         theta_norm=np.sqrt((theta * theta).sum(axis=1)))
+        return ControllerState(state.k + 1, v_next, theta_next, u), out
