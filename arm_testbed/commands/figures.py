@@ -1,0 +1,51 @@
+"""`arm-testbed figures RUN.mcap`: the paper's Fig. 8 panels (plus u vs sat(u)) from a log."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from arm_testbed import figures
+from arm_testbed.telemetry.mcap_read import read_log
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "figures", help="PNG panels reproducing Fig. 8 of the paper from an MCAP log",
+        description="Read a run's MCAP log and draw (a) mode r(t), (b) f − θ̂ᵀξ, (c) d0 − d̂0, "
+        "(d) x1, x2 and (e) u vs sat(u) with ±ρ.",
+    )
+    p.add_argument("log", type=Path, metavar="RUN.mcap")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="folder for the PNG (default: next to the log)")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.set_defaults(func=main)
+
+
+def draw_run(cols, record: dict | None, run_info: dict, path: Path) -> Path:
+    """Fig. 8 for a run's columns; ρ and labels from the run's record."""
+    rec = record or {}
+    rho = float(rec.get("torque_limit", run_info.get("torque_limit", 1.0)))
+    arm = bool(rec.get("mode_table_toml", "")) or run_info.get("backend") == "mujoco"
+    title = (f"{rec.get('scenario_name', run_info.get('scenario', ''))} — "
+             f"{Path(rec.get('controller_path', run_info.get('controller', ''))).name}, "
+             f"seed {rec.get('seed', run_info.get('seed', ''))}")
+    return figures.fig8(cols, rho, path, title=title, arm=arm)
+
+
+def main(args) -> int:
+    log = read_log(args.log)
+    if log.ticks == 0:
+        print(f"arm-testbed: {args.log}: no control ticks could be read ({log.how_much()})",
+              file=sys.stderr)
+        return 1
+    out = args.out or args.log.parent
+    stem = args.log.name.removesuffix(".part").removesuffix(".mcap")
+    png = draw_run(log.columns, log.record, log.run_info, out / f"{stem}.png")
+    if args.json:
+        print(json.dumps({"log": str(args.log), "png": str(png), "ticks": log.ticks,
+                          "complete": log.complete}))
+    else:
+        print(f"figure: {png}" + ("" if log.complete else f" (partial log: {log.how_much()})"))
+    return 0
