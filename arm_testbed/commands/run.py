@@ -9,6 +9,7 @@ from pathlib import Path
 from arm_testbed import runner
 from arm_testbed.episode import run_episode
 from arm_testbed.metrics import episode_metrics
+from arm_testbed.telemetry.outputs import RunOutputs, Telemetry
 
 EXIT_NUMERICAL_FAULT = 3
 
@@ -24,17 +25,23 @@ def register(sub) -> None:
                    help="folder for the run's files (default: logs/)")
     p.add_argument("--name", default=None, help="base name of the run's files")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--no-mcap", action="store_true", help="do not write <name>.mcap")
+    p.add_argument("--no-rrd", action="store_true", help="do not write <name>.rrd")
+    p.add_argument("--spawn", action="store_true",
+                   help="stream live to a spawned Rerun viewer (besides the .rrd unless --no-rrd)")
+    p.add_argument("--force", action="store_true", help="overwrite existing log files of that name")
     p.set_defaults(func=main)
 
 
 def main(args) -> int:
-    sc, params = runner.load_setup(args.scenario, args.controller, runner.overrides_from_args(args))
+    overrides = runner.overrides_from_args(args)
+    sc, params = runner.load_setup(args.scenario, args.controller, overrides)
     seed = sc.seed if args.seed is None else args.seed
     duration = sc.duration_s if args.duration is None else args.duration
-    result = run_episode(sc, params, seed=seed, duration_s=duration)
-    metrics = episode_metrics(result.columns, sc.system.torque_limit)
-    simulated = result.recorder.rows * params.period_s
-    summary = {
+    outputs = RunOutputs(runner.out_dir(args.out), runner.run_name(sc, params, seed, args.name),
+                         mcap=not args.no_mcap, rrd=not args.no_rrd, force=args.force)
+    outputs.check()  # an existing target: one-line InputError, nothing written
+    info = {
         "scenario": sc.name,
         "controller": str(params.path),
         "kind": params.kind,
@@ -44,12 +51,24 @@ def main(args) -> int:
         "control_dt": params.period_s,
         "backend": sc.backend,
         "torque_limit": sc.system.torque_limit,
-        **metrics,
-        "status": result.stop_reason or "ok",
-        "stop_time_s": result.stop_time_s,
-        "wall_s": result.wall_s,
-        "realtime_factor": simulated / result.wall_s if result.wall_s > 0 else None,
     }
+    telemetry = Telemetry(outputs, sc=sc, params=params, seed=seed, duration_s=duration,
+                          overrides=overrides, run_info=info, spawn=args.spawn)
+    try:
+        result = run_episode(sc, params, seed=seed, duration_s=duration, on_tick=telemetry.on_tick)
+        metrics = episode_metrics(result.columns, sc.system.torque_limit)
+        simulated = result.recorder.rows * params.period_s
+        summary = {
+            **info,
+            **metrics,
+            "status": result.stop_reason or "ok",
+            "stop_time_s": result.stop_time_s,
+            "wall_s": result.wall_s,
+            "realtime_factor": simulated / result.wall_s if result.wall_s > 0 else None,
+        }
+        summary.update(telemetry.close(result, summary))
+    finally:
+        telemetry.abort()  # no-op after close; otherwise keeps readable .part files
     if args.json:
         print(json.dumps(summary))
     else:
@@ -71,3 +90,6 @@ def _print_summary(s: dict, result) -> None:
           f"{s['applied_max']:.3g}, max |theta| {s['theta_norm_max']:.3g}", file=out)
     print(f"  {s['mode_switches']} mode switches; wall {s['wall_s']:.2f} s "
           f"({s['realtime_factor']:.0f}x real time)", file=out)
+    for key in ("mcap", "rrd"):
+        if s.get(key):
+            print(f"  {key}: {s[key]}", file=out)

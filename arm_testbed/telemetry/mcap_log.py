@@ -1,0 +1,538 @@
+"""The run's MCAP log (``logs/<run>.mcap``): one message per control tick on each signal topic.
+
+Topics (log and publish times are nanoseconds of *simulated* time, t_k = k T_c):
+
+======================== ============================ ============================================
+topic                    schema (protobuf)            content, per control tick unless noted
+======================== ============================ ============================================
+``/arm/state``           ``arm_testbed.ArmState``     t (s), mode (1-based), x, z
+``/arm/pose``            ``foxglove.FrameTransform``  world → payload: MuJoCo's payload position
+                                                      and the link's orientation
+``/controller/observer`` ``arm_testbed.Observer``     ω̂, d̂0, observer state v
+``/controller/network``  ``arm_testbed.Network``      θ̂ᵀξ(x), ‖θ̂‖, θ̂
+``/controller/command``  ``arm_testbed.Command``      u, sat(u), d3 = sat(u) − u
+``/disturbance``         ``arm_testbed.Disturbance``  ω, d0, d1, d2, F(t), f(x)
+``/arm/mode``            ``arm_testbed.ModeSwitch``   the initial mode at t = 0, then each switch
+``/arm/scene``           ``foxglove.SceneUpdate``     link and payload (its size shows the mode),
+                                                      at t = 0 and at each switch
+``/run/log``             ``foxglove.Log``             start, mode switches, stop, end
+======================== ============================ ============================================
+
+Every value is a protobuf ``double`` (or ``fixed32`` for the mode), so the log is lossless: the
+replayed columns are bit-identical to the run's. The reproduction record is the metadata record
+``arm_testbed.run`` plus attachments (scenario, controller, mode table, MJCF, the record as
+JSON); ``arm_testbed.summary`` (metrics, stop reason) is written when the run ends.
+
+Speed: messages are encoded a whole block of ticks at a time with numpy (protobuf's wire format
+for fixed-width fields is a fixed byte layout, built column-wise), and a block becomes one
+chunk that is handed to the ``mcap`` library's writer, which does the compression, the indexes
+and the summary. Where that writer's internals are not what this module expects, it falls back
+to ``Writer.add_message`` per message (same bytes, slower).
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.Log_pb2 import Log
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from mcap.opcode import Opcode
+from mcap.records import MessageIndex
+from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
+from mcap_protobuf.schema import build_file_descriptor_set
+
+from arm_testbed import __version__
+
+PACKAGE = "arm_testbed"
+PROTO_FILE = "arm_testbed/telemetry.proto"
+PROFILE = ""  # no MCAP profile: plain protobuf channels
+LIBRARY = f"arm-testbed/{__version__}; {LIBRARY_IDENTIFIER}"
+
+#: Metadata record names.
+RUN_METADATA = "arm_testbed.run"
+SUMMARY_METADATA = "arm_testbed.summary"
+
+#: Per-tick signal topics: (topic, message, ((field, column, kind), ...)); kind is "double",
+#: "fixed32" or "doubles" (a packed repeated double holding a vector column).
+SIGNAL_TOPICS: tuple[tuple[str, str, tuple[tuple[str, str, str], ...]], ...] = (
+    ("/arm/state", "ArmState", (
+        ("t", "t", "double"), ("mode", "mode", "fixed32"), ("x", "x", "doubles"),
+        ("z", "z", "doubles"))),
+    ("/controller/observer", "Observer", (
+        ("omega_hat", "omega_hat", "doubles"), ("d0_hat", "d0_hat", "double"),
+        ("v", "v", "doubles"))),
+    ("/controller/network", "Network", (
+        ("nn", "nn", "double"), ("theta_norm", "theta_norm", "double"),
+        ("theta", "theta", "doubles"))),
+    ("/controller/command", "Command", (
+        ("u", "u", "double"), ("sat_u", "sat_u", "double"), ("d3", "d3", "double"))),
+    ("/disturbance", "Disturbance", (
+        ("omega", "omega", "doubles"), ("d0", "d0", "double"), ("d1", "d1", "double"),
+        ("d2", "d2", "double"), ("F_t", "F", "double"), ("f_x", "f", "double"))),
+)
+POSE_TOPIC = "/arm/pose"  # foxglove.FrameTransform world -> payload
+MODE_TOPIC = "/arm/mode"
+SCENE_TOPIC = "/arm/scene"
+LOG_TOPIC = "/run/log"
+WORLD_FRAME, PAYLOAD_FRAME = "world", "payload"
+
+#: (topic, field) of every recorder column, for messages and ``replay --verify``.
+COLUMN_FIELDS: dict[str, tuple[str, str]] = {
+    col: (topic, fld) for topic, _, fields in SIGNAL_TOPICS for fld, col, _ in fields
+}
+COLUMN_FIELDS["payload_pos"] = (POSE_TOPIC, "translation")
+COLUMN_FIELDS["link_quat"] = (POSE_TOPIC, "rotation")
+TICK_TOPICS = tuple(t for t, _, _ in SIGNAL_TOPICS) + (POSE_TOPIC,)
+
+_MODE_SWITCH = ("ModeSwitch", (("t", "double"), ("from_mode", "fixed32"), ("to_mode", "fixed32")))
+
+
+# -- schemas -------------------------------------------------------------------------------------
+def _build_classes() -> dict[str, type]:
+    F = descriptor_pb2.FieldDescriptorProto
+    kinds = {"double": (F.TYPE_DOUBLE, F.LABEL_OPTIONAL), "fixed32": (F.TYPE_FIXED32, F.LABEL_OPTIONAL),
+             "doubles": (F.TYPE_DOUBLE, F.LABEL_REPEATED)}
+    fdp = descriptor_pb2.FileDescriptorProto(name=PROTO_FILE, package=PACKAGE, syntax="proto3")
+    specs = [(name, [(f, k) for f, _, k in fields]) for _, name, fields in SIGNAL_TOPICS]
+    specs.append((_MODE_SWITCH[0], list(_MODE_SWITCH[1])))
+    for name, fields in specs:
+        msg = fdp.message_type.add(name=name)
+        for number, (fname, kind) in enumerate(fields, start=1):
+            typ, label = kinds[kind]
+            msg.field.add(name=fname, number=number, type=typ, label=label)
+    pool = descriptor_pool.DescriptorPool()
+    pool.Add(fdp)
+    return {name: message_factory.GetMessageClass(pool.FindMessageTypeByName(f"{PACKAGE}.{name}"))
+            for name, _ in specs}
+
+
+MESSAGE_CLASSES = _build_classes()
+
+
+def schema_data(cls) -> bytes:
+    """The MCAP schema data of a protobuf class: its FileDescriptorSet with dependencies."""
+    return build_file_descriptor_set(cls).SerializeToString()
+
+
+# -- vectorised protobuf encoding ----------------------------------------------------------------
+# A segment is (bytes per row as a (rows, width) uint8 array, valid length per row or None when
+# every row uses the whole width). Rows of a block are concatenated segment by segment.
+def _key(number: int, wire: int) -> bytes:
+    return _varint_bytes((number << 3) | wire)
+
+
+def _varint_bytes(v: int) -> bytes:
+    out = bytearray()
+    while True:
+        b = v & 0x7F
+        v >>= 7
+        if v:
+            out.append(b | 0x80)
+        else:
+            out.append(b)
+            return bytes(out)
+
+
+_SHIFTS = np.arange(10, dtype=np.uint64) * np.uint64(7)
+
+
+def _varint_seg(v: np.ndarray):
+    v = np.asarray(v, dtype=np.uint64)
+    shifted = v[:, None] >> _SHIFTS[None, :]
+    lens = np.maximum(1, np.count_nonzero(shifted, axis=1))
+    data = (shifted & np.uint64(0x7F)).astype(np.uint8)
+    data[np.arange(10)[None, :] < (lens[:, None] - 1)] |= 0x80
+    return data, lens
+
+
+def _const_seg(b: bytes, n: int):
+    return np.frombuffer(b, dtype=np.uint8), None  # one row, the same for every row
+
+
+def _num_seg(a: np.ndarray, dtype: str, n: int):
+    a = np.ascontiguousarray(a, dtype=dtype).reshape(n, -1)
+    return a.view(np.uint8), None
+
+
+def _seg_lengths(segs, n: int) -> np.ndarray:
+    total = np.zeros(n, dtype=np.int64)
+    for data, lens in segs:
+        total += data.shape[-1] if lens is None else lens
+    return total
+
+
+def _double(number: int, col: np.ndarray, n: int):
+    return [_const_seg(_key(number, 1), n), _num_seg(col, "<f8", n)]
+
+
+def _submessage(number: int, inner, n: int):
+    length = _seg_lengths(inner, n)
+    if n == 0 or np.all(length == length[0]):  # one length for every row: a constant prefix
+        head = _const_seg(_key(number, 2) + _varint_bytes(int(length[0]) if n else 0), n)
+        return [head, *inner]
+    return [_const_seg(_key(number, 2), n), _varint_seg(length), *inner]
+
+
+def _string(number: int, text: str, n: int):
+    b = text.encode()
+    return [_const_seg(_key(number, 2) + _varint_bytes(len(b)) + b, n)]
+
+
+def _signal_payload(fields, cols: dict[str, np.ndarray], a: int, b: int):
+    n = b - a
+    segs = []
+    for number, (_, col, kind) in enumerate(fields, start=1):
+        values = cols[col][a:b]
+        if kind == "double":
+            segs += _double(number, values, n)
+        elif kind == "fixed32":
+            segs += [_const_seg(_key(number, 5), n), _num_seg(values, "<u4", n)]
+        else:  # packed repeated double
+            width = int(np.prod(values.shape[1:], dtype=np.int64))
+            segs.append(_const_seg(_key(number, 2) + _varint_bytes(8 * width), n))
+            if width:
+                segs.append(_num_seg(values, "<f8", n))
+    return segs
+
+
+def _timestamp(number: int, ns: np.ndarray, n: int):
+    sec, nsec = np.divmod(ns.astype(np.uint64), np.uint64(1_000_000_000))
+    inner = [_const_seg(_key(1, 0), n), _varint_seg(sec), _const_seg(_key(2, 0), n), _varint_seg(nsec)]
+    return _submessage(number, inner, n)
+
+
+def _pose_payload(cols: dict[str, np.ndarray], a: int, b: int, ns: np.ndarray):
+    """foxglove.FrameTransform with every field set (Rerun's importer needs the translation)."""
+    n = b - a
+    pos = cols["payload_pos"][a:b]
+    q = cols["link_quat"][a:b]  # MuJoCo order w x y z -> foxglove x y z w
+    trans = [s for i in range(3) for s in _double(i + 1, pos[:, i], n)]
+    rot = [s for i, j in enumerate((1, 2, 3, 0)) for s in _double(i + 1, q[:, j], n)]
+    return [*_timestamp(1, ns, n), *_string(2, WORLD_FRAME, n), *_string(3, PAYLOAD_FRAME, n),
+            *_submessage(4, trans, n), *_submessage(5, rot, n)]
+
+
+def _flatten(segs, n: int) -> tuple[bytes, np.ndarray]:
+    """Concatenate the rows of segments; returns the bytes and each row's length.
+
+    Rows are cut into runs over which every variable-length segment keeps its length (within
+    one second of ticks a timestamp's varints change length a few times at most), so each run
+    is a plain rectangular block."""
+    lengths = _seg_lengths(segs, n)
+    var = [lens for _, lens in segs if lens is not None]
+    if var:
+        change = np.zeros(n, dtype=bool)
+        change[0] = True
+        for lens in var:
+            change[1:] |= lens[1:] != lens[:-1]
+        starts = np.flatnonzero(change).tolist() + [n]
+    else:
+        starts = [0, n]
+    out = []
+    for s, e in zip(starts[:-1], starts[1:], strict=True):
+        block = np.empty((e - s, int(lengths[s])), dtype=np.uint8)
+        pos = 0
+        for d, lens in segs:
+            if lens is not None:
+                w = int(lens[s])
+                block[:, pos:pos + w] = d[s:e, :w]
+            elif d.ndim == 1:
+                w = d.shape[0]
+                block[:, pos:pos + w] = d
+            else:
+                w = d.shape[1]
+                block[:, pos:pos + w] = d[s:e]
+            pos += w
+        out.append(block.tobytes())
+    return b"".join(out), lengths
+
+
+def _message_record(channel: int, seq: int, ns: int, payload: bytes) -> bytes:
+    return struct.pack("<BQHIQQ", Opcode.MESSAGE, 22 + len(payload), channel, seq, ns, ns) + payload
+
+
+@dataclass
+class _PackedMessageIndex(MessageIndex):
+    """A MessageIndex whose (log time, offset) entries are already packed little-endian."""
+
+    packed: bytes = b""
+
+    def write(self, stream) -> None:
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write2(self.channel_id)
+        stream.write4(len(self.packed))
+        stream.write(self.packed)
+        stream.finish_record()
+
+
+# -- the writer ----------------------------------------------------------------------------------
+def log_time_ns(t) -> np.ndarray:
+    """Simulated time (s) -> MCAP log time (ns)."""
+    return np.rint(np.asarray(t, dtype=np.float64) * 1e9).astype(np.uint64)
+
+
+def payload_radii(geometry: dict) -> list[float]:
+    return [float(r) for r in geometry.get("payload_radius_m", [])] or [0.05]
+
+
+class McapLog:
+    """Streams a run into an MCAP file, one chunk per block of ticks (``write``).
+
+    ``close()`` writes the summary metadata, the indexes and the footer; it is idempotent and
+    safe to call from a ``finally``. Until then the file is a valid MCAP *prefix* (every chunk
+    complete and flushed), which ``replay`` reads.
+    """
+
+    def __init__(self, path: Path, *, record: dict, run_info: dict, shapes: dict[str, tuple],
+                 geometry: dict, bulk: bool = True, create_time_ns: int | None = None) -> None:
+        self.path = Path(path)
+        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._closed = False
+        self._w = Writer(self._file, chunk_size=1 << 40, compression=CompressionType.LZ4,
+                         index_types=IndexType.ALL, enable_crcs=True, enable_data_crcs=True)
+        self._w.start(profile=PROFILE, library=LIBRARY)
+        self.geometry = geometry
+        self._bulk = bulk and _writer_internals(self._w) is not None
+        self._seq: dict[int, int] = {}
+        self.messages = 0
+        self.rows = 0
+        self._channels: dict[str, int] = {}
+        for topic, name, _ in SIGNAL_TOPICS:
+            self._register(topic, MESSAGE_CLASSES[name])
+        self._register(POSE_TOPIC, FrameTransform)
+        self._register(MODE_TOPIC, MESSAGE_CLASSES[_MODE_SWITCH[0]])
+        self._register(SCENE_TOPIC, SceneUpdate)
+        self._register(LOG_TOPIC, Log)
+        layout = {"columns": {k: list(v) for k, v in shapes.items()},
+                  "fields": {k: list(v) for k, v in COLUMN_FIELDS.items()}}
+        meta = {
+            "format": str(record.get("format", "")),
+            "record": json.dumps(record),
+            "run": json.dumps(run_info),
+            "layout": json.dumps(layout),
+            "geometry": json.dumps(geometry),
+            "time_unit": "log_time and publish_time: ns of simulated time (t_k = k T_c)",
+        }
+        for key in ("scenario_name", "seed", "duration_s", "physics_dt_s", "control_dt_s",
+                    "torque_limit", "controller_path"):
+            if key in record:
+                meta[key] = str(record[key])
+        meta["versions"] = json.dumps(record.get("versions", {}))
+        self._w.add_metadata(RUN_METADATA, meta)
+        now = time.time_ns() if create_time_ns is None else int(create_time_ns)
+        for name, media, text in (
+            ("scenario.toml", "application/toml", record.get("scenario_toml", "")),
+            ("controller.toml", "application/toml", record.get("controller_toml", "")),
+            ("mode_table.toml", "application/toml", record.get("mode_table_toml", "")),
+            ("model.xml", "application/xml", record.get("mjcf", "")),
+            ("run_record.json", "application/json", json.dumps(record, indent=1)),
+        ):
+            if text:
+                self._w.add_attachment(create_time=now, log_time=0, name=name, media_type=media,
+                                       data=text.encode())
+        self._file.flush()
+
+    def _register(self, topic: str, cls) -> None:
+        sid = self._w.register_schema(name=cls.DESCRIPTOR.full_name, encoding="protobuf",
+                                      data=schema_data(cls))
+        self._channels[topic] = self._w.register_channel(topic=topic, message_encoding="protobuf",
+                                                         schema_id=sid)
+
+    # -- events (rare messages) -------------------------------------------------------------------
+    def mode_message(self, t: float, from_mode: int, to_mode: int) -> tuple[str, int, bytes]:
+        m = MESSAGE_CLASSES[_MODE_SWITCH[0]](t=t, from_mode=from_mode, to_mode=to_mode)
+        return MODE_TOPIC, int(log_time_ns(t)), m.SerializeToString()
+
+    def scene_message(self, t: float, mode: int) -> tuple[str, int, bytes]:
+        ns = int(log_time_ns(t))
+        radii = payload_radii(self.geometry)
+        r = radii[min(max(mode, 1), len(radii)) - 1]
+        L = float(self.geometry.get("link_length_m", 0.0))
+        colour = _mode_colour(mode)
+        msg = SceneUpdate()
+        e = msg.entities.add(id="arm", frame_id=PAYLOAD_FRAME, frame_locked=True)
+        e.timestamp.FromNanoseconds(ns)
+        e.lifetime.FromNanoseconds(0)  # until replaced
+        s = e.spheres.add()
+        s.pose.position.x = s.pose.position.y = s.pose.position.z = 0.0
+        s.pose.orientation.w = 1.0
+        s.size.x = s.size.y = s.size.z = 2.0 * r
+        s.color.r, s.color.g, s.color.b, s.color.a = colour
+        if L > 0:  # the link, from the payload centre up to the axis (+z in the payload frame)
+            c = e.cylinders.add()
+            c.pose.position.z = L / 2
+            c.pose.orientation.w = 1.0
+            c.size.x = c.size.y = 2.0 * float(self.geometry.get("link_radius_m", 0.012))
+            c.size.z = L
+            c.bottom_scale = c.top_scale = 1.0
+            c.color.r, c.color.g, c.color.b, c.color.a = (0.75, 0.75, 0.8, 1.0)
+        e.metadata.add(key="mode", value=str(mode))
+        e.metadata.add(key="payload_radius_m", value=repr(r))
+        return SCENE_TOPIC, ns, msg.SerializeToString()
+
+    def log_message(self, t: float, text: str, level: int = Log.INFO) -> tuple[str, int, bytes]:
+        ns = int(log_time_ns(t))
+        m = Log(level=level, message=text, name="arm_testbed", file="", line=0)
+        m.timestamp.FromNanoseconds(ns)
+        return LOG_TOPIC, ns, m.SerializeToString()
+
+    # -- blocks -------------------------------------------------------------------------------------
+    def write(self, cols: dict[str, np.ndarray], a: int, b: int,
+              events: list[tuple[str, int, bytes]] = ()) -> None:
+        """Write ticks [a, b) of the columns and the given event messages as one chunk."""
+        if self._closed:
+            return
+        n = max(b - a, 0)
+        events = sorted(events, key=lambda e: e[1])
+        if n == 0 and not events:
+            return
+        ns = log_time_ns(cols["t"][a:b]) if n else np.zeros(0, dtype=np.uint64)
+        chans = [self._channels[t] for t in TICK_TOPICS]
+        payloads = []
+        if n:
+            payloads = [_signal_payload(fields, cols, a, b) for _, _, fields in SIGNAL_TOPICS]
+            payloads.append(_pose_payload(cols, a, b, ns))
+        segs = []
+        rec_len = np.zeros((n, len(chans)), dtype=np.int64)
+        for c, (cid, pay) in enumerate(zip(chans, payloads, strict=False)):
+            plen = _seg_lengths(pay, n)
+            seq = np.arange(self._seq.get(cid, 0), self._seq.get(cid, 0) + n, dtype=np.uint32)
+            self._seq[cid] = self._seq.get(cid, 0) + n
+            segs += [_const_seg(bytes([Opcode.MESSAGE]), n), _num_seg(22 + plen, "<u8", n),
+                     _const_seg(struct.pack("<H", cid), n), _num_seg(seq, "<u4", n),
+                     _num_seg(ns, "<u8", n), _num_seg(ns, "<u8", n), *pay]
+            rec_len[:, c] = 31 + plen
+        body, _ = _flatten(segs, n) if n else (b"", None)
+        # events go before the first tick at or after their log time
+        ev_records = []
+        for topic, t_ns, payload in events:
+            cid = self._channels[topic]
+            seq = self._seq.get(cid, 0)
+            self._seq[cid] = seq + 1
+            ev_records.append((int(np.searchsorted(ns, np.uint64(t_ns), side="left")), cid, t_ns,
+                               _message_record(cid, seq, t_ns, payload)))
+        self._emit(body, rec_len, ns, chans, ev_records)
+        self.messages += n * len(chans) + len(ev_records)
+        self.rows = max(self.rows, b)
+
+    def _emit(self, body: bytes, rec_len: np.ndarray, ns: np.ndarray, chans: list[int],
+              ev_records: list) -> None:
+        n = len(ns)
+        flat = rec_len.ravel()
+        rec_start = np.concatenate(([0], np.cumsum(flat)))  # byte offsets in `body`
+        tick_start = rec_start[:: len(chans)] if n else np.zeros(1, dtype=np.int64)
+        inserted = np.zeros(n + 1, dtype=np.int64)
+        for j, _, _, rec in ev_records:
+            inserted[j] += len(rec)
+        shift = np.cumsum(inserted)  # bytes of events before tick k (inclusive of slot k)
+        pieces: list[bytes] = []
+        ev_entries: dict[int, list[tuple[int, int]]] = {}
+        pos, done = 0, 0
+        for j, cid, t_ns, rec in ev_records:
+            cut = int(tick_start[j]) if j < n else len(body)
+            if cut > pos:
+                pieces.append(body[pos:cut])
+                done += cut - pos
+                pos = cut
+            ev_entries.setdefault(cid, []).append((t_ns, done))
+            pieces.append(rec)
+            done += len(rec)
+        pieces.append(body[pos:])
+        data = b"".join(pieces)
+        offsets = (rec_start[:-1].reshape(n, len(chans)) + shift[:n, None]) if n else None
+        # first appearance order of the channels, as mcap's ChunkBuilder would record it
+        first: list[tuple[int, int]] = [(int(offsets[0, c]), cid) for c, cid in enumerate(chans)] if n else []
+        first += [(entries[0][1], cid) for cid, entries in ev_entries.items()]
+        order = [cid for _, cid in sorted(first)]
+        times = [int(ns.min()) if n else None, int(ns.max()) if n else None]
+        for _, _, t_ns, _ in ev_records:
+            times[0] = t_ns if times[0] is None else min(times[0], t_ns)
+            times[1] = t_ns if times[1] is None else max(times[1], t_ns)
+        if self._bulk:
+            self._emit_bulk(data, order, chans, offsets, ns, ev_entries, times)
+        else:
+            self._emit_slow(data)
+        self._w.flush()
+
+    def _emit_bulk(self, data, order, chans, offsets, ns, ev_entries, times) -> None:
+        cb, stats = _writer_internals(self._w)
+        assert cb.num_messages == 0
+        base = cb.count
+        cb.record_writer.write(data)
+        count = 0
+        for cid in order:
+            if cid in ev_entries:
+                entries = np.array(ev_entries[cid], dtype="<u8").reshape(-1, 2)
+            else:
+                c = chans.index(cid)
+                entries = np.empty((len(ns), 2), dtype="<u8")
+                entries[:, 0] = ns
+                entries[:, 1] = offsets[:, c]
+            entries[:, 1] += np.uint64(base)
+            cb.message_indices[cid] = _PackedMessageIndex(cid, [], entries.tobytes())
+            stats.channel_message_counts[cid] += len(entries)
+            count += len(entries)
+        cb.num_messages = count
+        cb.message_start_time, cb.message_end_time = times
+        if stats.message_count == 0:
+            stats.message_start_time = times[0]
+        else:
+            stats.message_start_time = min(stats.message_start_time, times[0])
+        stats.message_end_time = max(stats.message_end_time, times[1])
+        stats.message_count += count
+
+    def _emit_slow(self, data: bytes) -> None:
+        pos = 0
+        while pos < len(data):
+            _, length, cid, seq, log_time, pub = struct.unpack_from("<BQHIQQ", data, pos)
+            payload = data[pos + 31: pos + 9 + length]
+            self._w.add_message(channel_id=cid, log_time=log_time, data=payload,
+                                publish_time=pub, sequence=seq)
+            pos += 9 + length
+
+    def close(self, summary: dict | None = None, stop: dict | None = None) -> None:
+        """Finish the file (summary metadata, indexes, footer). Idempotent. Without a summary
+        (an aborted run) the file is complete as MCAP but ``replay`` reports it incomplete."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if summary is not None:
+                self._w.add_metadata(SUMMARY_METADATA, {
+                    "summary": json.dumps(summary),
+                    "stop": json.dumps(stop or {}),
+                    "status": str(summary.get("status", "")),
+                    "ticks": str(self.rows),
+                    "messages": str(self.messages),
+                })
+            self._w.finish()
+        finally:
+            self._file.close()
+
+
+def _writer_internals(w: Writer):
+    """mcap's Writer keeps the chunk in progress and the statistics in private attributes."""
+    cb = getattr(w, "_Writer__chunk_builder", None)
+    stats = getattr(w, "_Writer__statistics", None)
+    if cb is None or stats is None:
+        return None
+    if not all(hasattr(cb, a) for a in ("record_writer", "message_indices", "num_messages", "count",
+                                        "message_start_time", "message_end_time")):
+        return None
+    if not all(hasattr(stats, a) for a in ("message_count", "channel_message_counts",
+                                           "message_start_time", "message_end_time")):
+        return None
+    return cb, stats
+
+
+def _mode_colour(mode: int) -> tuple[float, float, float, float]:
+    from arm_testbed.telemetry.rerun_log import mode_colour
+
+    return (*(c / 255.0 for c in mode_colour(mode)), 1.0)

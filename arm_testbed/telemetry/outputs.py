@@ -1,0 +1,238 @@
+"""A run's output files and the telemetry session that fills them while the episode runs.
+
+Files are written under a temporary name (``<name>.mcap.part``, ``<name>.rrd.part``) and renamed
+to ``<name>.mcap`` / ``<name>.rrd`` only when the run ends normally, so a complete-looking name
+is never a half-written file. The ``.part`` MCAP is a valid MCAP prefix at every flush (every
+second of simulated time), which ``replay`` reads after a crash. An existing target is never
+overwritten without ``force``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+from arm_testbed.errors import InputError
+
+PART_SUFFIX = ".part"
+
+
+def part_path(path: Path) -> Path:
+    return path.with_name(path.name + PART_SUFFIX)
+
+
+class RunOutputs:
+    """The target paths of one run (None where an output is off)."""
+
+    def __init__(self, out_dir: Path, name: str, *, mcap: bool = True, rrd: bool = True,
+                 force: bool = False) -> None:
+        if not name or "/" in name or "\\" in name or name in (".", ".."):
+            raise InputError("--name", None, f"not a valid file base name: {name!r}")
+        self.dir = Path(out_dir)
+        self.name = name
+        self.force = force
+        self.mcap = self.dir / f"{name}.mcap" if mcap else None
+        self.rrd = self.dir / f"{name}.rrd" if rrd else None
+
+    def targets(self) -> list[Path]:
+        return [p for p in (self.mcap, self.rrd) if p is not None]
+
+    def check(self) -> None:
+        """InputError (exit 2, nothing written) when a target exists and ``force`` is off."""
+        if self.dir.exists() and not self.dir.is_dir():
+            raise InputError(str(self.dir), None, "output path exists and is not a folder")
+        if self.force:
+            return
+        for p in self.targets():
+            if p.exists():
+                raise InputError(str(p), None, "exists; pass --force to overwrite it")
+
+    def prepare(self) -> None:
+        self.dir.mkdir(parents=True, exist_ok=True)
+
+    @staticmethod
+    def commit(path: Path) -> None:
+        os.replace(part_path(path), path)
+
+
+def arm_geometry(sc) -> dict:
+    """Sizes to draw the arm: link length, per-mode payload radius (as the MuJoCo plant sets
+    the payload sphere: r · (m_i / max m)^(1/3), arm_testbed/plant/mujoco_arm.py)."""
+    arm = sc.system.arm
+    if arm is None:
+        return {"link_length_m": 0.0, "link_radius_m": 0.0, "payload_radius_m": [0.05] * sc.system.s}
+    m_max = max(arm.payload_mass_kg)
+    radii = [arm.payload_radius_m * (m / m_max) ** (1.0 / 3.0) for m in arm.payload_mass_kg]
+    return {"link_length_m": float(arm.payload_distance_m), "link_radius_m": 0.012,
+            "payload_radius_m": [float(r) for r in radii]}
+
+
+class Telemetry:
+    """Feeds the recorder's rows to the MCAP and Rerun writers every ``flush_every_s`` of
+    simulated time (``on_tick``); ``close`` finishes and renames, ``abort`` finishes what was
+    written and keeps the ``.part`` names. Both are idempotent; one of them must run (``finally``).
+    """
+
+    def __init__(self, outputs: RunOutputs, *, sc, params, seed: int, duration_s: float,
+                 overrides: dict | None = None, run_info: dict | None = None, spawn: bool = False,
+                 flush_every_s: float = 1.0) -> None:
+        self.outputs = outputs
+        self.sc, self.params = sc, params
+        self.seed, self.duration_s = seed, duration_s
+        self.overrides = overrides or {}
+        self.run_info = run_info or {}
+        self.spawn = spawn
+        self.Tc = params.period_s
+        self.block = max(1, int(round(flush_every_s / self.Tc)))
+        self.geometry = arm_geometry(sc)
+        self.mcap = None
+        self.rrd = None
+        self._live = None
+        self._opened = False
+        self._done = False
+        self.written = 0  # rows handed to the writers
+        self._ev = 0  # events handed to the writers
+        # import the writers now, so that the episode's wall time does not include it
+        if outputs.mcap is not None:
+            import arm_testbed.telemetry.mcap_log  # noqa: F401
+        if outputs.rrd is not None or spawn:
+            import rerun  # noqa: F401
+            import rerun.blueprint  # noqa: F401
+
+            from arm_testbed.telemetry.rerun_log import check_can_spawn, spawn_viewer
+
+            if spawn:  # start the viewer now, so that its start-up is not in the episode's time
+                check_can_spawn()
+                self._live = spawn_viewer(outputs.name, sc.system.n)
+
+    # -- opening ---------------------------------------------------------------------------------
+    def _open(self, result) -> None:
+        from arm_testbed.provenance import run_record
+
+        self._opened = True
+        out = self.outputs
+        exo = result.exogenous
+        self.record = run_record(self.sc, self.params, self.seed, self.duration_s, exo.generator,
+                                 exo.rates_drawn, self.overrides)
+        shapes = result.recorder.shapes
+        if out.mcap is not None or out.rrd is not None:
+            out.prepare()
+        if out.mcap is not None:
+            from arm_testbed.telemetry.mcap_log import McapLog
+
+            self.mcap = McapLog(part_path(out.mcap), record=self.record, run_info=self.run_info,
+                                shapes=shapes, geometry=self.geometry)
+        if out.rrd is not None or self.spawn:
+            from arm_testbed.telemetry.rerun_log import RerunLog
+
+            n = shapes["x"][0] if shapes.get("x") else 1
+            self.rrd = RerunLog(part_path(out.rrd) if out.rrd is not None else None,
+                                geometry=self.geometry, rho=self.sc.system.torque_limit,
+                                n_states=n, recording_name=out.name, live=self._live)
+
+    # -- streaming -------------------------------------------------------------------------------
+    def on_tick(self, result, k: int) -> None:
+        if not self._opened:
+            self._open(result)
+        if k + 1 - self.written >= self.block:
+            self._write(result, k + 1)
+
+    def _write(self, result, b: int, final: bool = False, summary: dict | None = None) -> None:
+        rec = result.recorder
+        cols = rec.columns  # preallocated arrays; rows [written, b) are filled
+        a = self.written
+        t_end = b * self.Tc  # start time of the next block
+        events = []
+        evs = rec.events  # the mode switches of the whole path (in time order), then any stop
+        while self._ev < len(evs) and evs[self._ev]["t"] < t_end - 1e-12 * max(1.0, t_end):
+            events.append(evs[self._ev])
+            self._ev += 1
+        if final:  # the rest up to the end; switches past the end of a stopped run are left out
+            events += [ev for ev in evs[self._ev:] if ev["kind"] == "stop" or ev["t"] <= t_end + 1e-9]
+            self._ev = len(evs)
+        if self.mcap is not None:
+            msgs = []
+            if a == 0 and b > 0:
+                m0 = int(cols["mode"][0])
+                msgs += [self.mcap.mode_message(0.0, 0, m0), self.mcap.scene_message(0.0, m0),
+                         self.mcap.log_message(0.0, self._start_text())]
+            for ev in events:
+                msgs += self._event_messages(ev)
+            if final and summary is not None:
+                from foxglove_schemas_protobuf.Log_pb2 import Log
+
+                t_last = max([float(cols["t"][b - 1]) if b > 0 else 0.0] + [ev["t"] for ev in events])
+                msgs.append(self.mcap.log_message(t_last, _end_text(summary), Log.INFO))
+            self.mcap.write(cols, a, b, msgs)
+        if self.rrd is not None:
+            self.rrd.write(cols, a, b, events)
+        self.written = b
+
+    def _event_messages(self, ev: dict) -> list:
+        from foxglove_schemas_protobuf.Log_pb2 import Log
+
+        m = self.mcap
+        t = float(ev["t"])
+        if ev.get("kind") == "mode_switch":
+            return [m.mode_message(t, int(ev["from"]), int(ev["to"])), m.scene_message(t, int(ev["to"])),
+                    m.log_message(t, f"mode {ev['from']} -> {ev['to']}")]
+        if ev.get("kind") == "stop":
+            return [m.log_message(t, f"stopped: {ev.get('reason')} ({ev.get('detail', '')})", Log.WARNING)]
+        return []
+
+    def _start_text(self) -> str:
+        i = self.run_info
+        return (f"arm-testbed run: scenario {i.get('scenario', self.sc.name)}, controller "
+                f"{i.get('controller', '')} [{i.get('kind', self.params.kind)}], seed {self.seed}, "
+                f"{self.duration_s:g} s")
+
+    # -- ending ----------------------------------------------------------------------------------
+    def close(self, result, summary: dict | None = None) -> dict[str, str | None]:
+        """Write the rest, finish both files and rename them; returns the final paths."""
+        if self._done:
+            return self.paths()
+        if not self._opened:
+            self._open(result)
+        stop = {}
+        if result.stop_reason:
+            stop = {"reason": result.stop_reason, "t": result.stop_time_s, "detail": result.stop_detail}
+        try:
+            self._write(result, result.recorder.rows, final=True, summary=summary)
+        finally:
+            self._finish(summary, stop)
+        self._done = True
+        for p in self.outputs.targets():
+            self.outputs.commit(p)
+        return self.paths()
+
+    def abort(self) -> None:
+        """Finish what was written (a readable MCAP without a summary); keep the .part names."""
+        if self._done:
+            return
+        self._done = True
+        self._finish(None)
+
+    def _finish(self, summary: dict | None, stop: dict | None = None) -> None:
+        try:
+            if self.mcap is not None:
+                self.mcap.close(summary, stop)
+        finally:
+            if self.rrd is not None:
+                self.rrd.close()
+            elif self._live is not None:  # spawned, but the episode never ticked
+                self._live.disconnect()
+
+    def paths(self) -> dict[str, str | None]:
+        o = self.outputs
+        return {"mcap": str(o.mcap) if o.mcap is not None else None,
+                "rrd": str(o.rrd) if o.rrd is not None else None}
+
+
+def _end_text(s: dict) -> str:
+    def f(v):
+        return f"{v:.4g}" if isinstance(v, float) and math.isfinite(v) else str(v)
+
+    return (f"finished: status {s.get('status')}, x_rms {f(s.get('x_rms'))}, dob_err_rms "
+            f"{f(s.get('dob_err_rms'))}, nn_err_rms {f(s.get('nn_err_rms'))}, saturation "
+            f"{f(s.get('saturation_fraction'))}")

@@ -1,0 +1,267 @@
+"""The run's Rerun recording (``logs/<run>.rrd``): timeline ``sim_time``, one row per control tick,
+sent in columns (``rr.send_columns``) a block of ticks at a time, with a blueprint.
+
+Entities:
+
+- ``world/link``: the link's orientation from MuJoCo (``Transform3D`` per tick) and its capsule;
+  ``world/payload``: a sphere at MuJoCo's payload position, its size and colour showing the mode.
+- time series (one row per control tick; several series per entity where they share a panel):
+  ``signals/x/x1``, ``signals/x/x2``, ``signals/mode``, ``signals/d0`` (d0, d̂0), ``signals/f``
+  (f(x), θ̂ᵀξ(x)), ``signals/u/u`` (u, sat(u)) with ``signals/u/rho`` (+ρ, −ρ: two points per
+  second), ``signals/theta_norm``, ``signals/theta`` (θ̂, one series per weight), ``signals/d3``,
+  ``signals/disturbance`` (d1, d2, F(t)), ``signals/z``, ``signals/omega``, ``signals/omega_hat``.
+- ``events``: a text log of mode switches and the stop reason.
+
+The same writer serves ``run`` (streaming while the episode runs, to a file and/or a spawned
+viewer) and ``replay --rrd`` (from an MCAP log alone).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+
+APP_ID = "arm_testbed"
+TIMELINE = "sim_time"
+
+_MODE_COLOURS = ((217, 89, 51), (51, 153, 217), (77, 191, 89), (204, 179, 51), (153, 102, 204))
+
+
+def mode_colour(mode: int) -> tuple[int, int, int]:
+    return _MODE_COLOURS[(max(int(mode), 1) - 1) % len(_MODE_COLOURS)]
+
+
+def rerun_binary() -> list[str]:
+    """The command that runs the Rerun viewer/CLI shipped with rerun-sdk."""
+    try:
+        import rerun_cli
+
+        exe = Path(rerun_cli.__file__).parent / ("rerun.exe" if sys.platform.startswith("win") else "rerun")
+        if exe.exists() and os.access(exe, os.X_OK):
+            return [str(exe)]
+    except ImportError:
+        pass
+    venv_bin = Path(sys.executable).parent / "rerun"
+    if venv_bin.exists():
+        return [str(venv_bin)]
+    found = shutil.which("rerun")
+    if found:
+        return [found]
+    return [sys.executable, "-m", "rerun"]
+
+
+def blueprint(n_states: int = 2):
+    import rerun.blueprint as rrb
+
+    xs = [rrb.TimeSeriesView(origin=f"signals/x/x{i + 1}", name=f"x{i + 1}")
+          for i in range(max(n_states, 1))]
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial3DView(origin="world", name="arm (MuJoCo pose; payload size = mode)"),
+                rrb.TimeSeriesView(origin="signals/mode", name="mode r(t)"),
+                rrb.TextLogView(origin="events", name="events"),
+                row_shares=[3, 1, 1],
+            ),
+            rrb.Vertical(
+                *xs,
+                rrb.TimeSeriesView(origin="signals/d0", name="d0 vs d̂0"),
+                rrb.TimeSeriesView(origin="signals/f", name="f(x) vs θ̂ᵀξ(x)"),
+                rrb.TimeSeriesView(origin="signals/u", name="u vs sat(u), ±ρ"),
+            ),
+            column_shares=[2, 3],
+        ),
+        rrb.TimePanel(timeline=TIMELINE),
+        collapse_panels=False,
+    )
+
+
+def check_can_spawn() -> None:
+    """InputError (exit 2) when no viewer window can open here (no display on Linux)."""
+    from arm_testbed.errors import InputError
+
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY")
+                                                 or os.environ.get("WAYLAND_DISPLAY")):
+        raise InputError("--spawn", None, "no display to open a Rerun viewer on (DISPLAY and "
+                         "WAYLAND_DISPLAY are unset); keep the .rrd and run `arm-testbed view` "
+                         "where there is one")
+
+
+def spawn_viewer(recording_name: str, n_states: int, port: int = 9876):
+    """Start the Rerun viewer and return a recording streaming to it (call before the episode:
+    the viewer takes a moment to start)."""
+    import rerun as rr
+
+    check_can_spawn()
+    live = rr.RecordingStream(APP_ID, recording_id=recording_name)
+    rr.spawn(port=port, connect=True, default_blueprint=blueprint(n_states), recording=live)
+    return live
+
+
+class RerunLog:
+    """Streams a run's columns into Rerun: a recording written to ``path`` and/or ``live``, a
+    recording streaming to a spawned viewer (``spawn_viewer``; a viewer that goes away only
+    costs a warning). ``close()`` is idempotent and safe in a ``finally``."""
+
+    def __init__(self, path: Path | None, *, geometry: dict, rho: float, n_states: int,
+                 recording_name: str, live=None) -> None:
+        import rerun as rr
+
+        self.rr = rr
+        self.path = Path(path) if path is not None else None
+        self.geometry = geometry
+        self.rho = float(rho)
+        self.rows = 0
+        self._closed = False
+        self._n_states = n_states
+        bp = blueprint(n_states)
+        self.recs = []  # (recording, live)
+        if self.path is not None:
+            rec = rr.RecordingStream(APP_ID, recording_id=recording_name)
+            rec.save(str(self.path), default_blueprint=bp)
+            self.recs.append((rec, False))
+        if live is not None:
+            self.recs.append((live, True))
+        for rec, _ in self.recs:
+            rec.send_blueprint(bp)
+        self._static()
+
+    def _each(self, fn) -> None:
+        for rec, _ in self.recs:
+            fn(rec)
+
+    def _static(self) -> None:
+        rr = self.rr
+        g = self.geometry
+        L = float(g.get("link_length_m", 0.0))
+        items = [
+            ("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP),
+            ("world/axis", rr.Points3D([[0.0, 0.0, 0.0]], radii=[0.02], colors=[(77, 77, 90)])),
+            ("world/payload", rr.Ellipsoids3D.from_fields(fill_mode="solid")),
+        ]
+        if L > 0:
+            items.append(("world/link", rr.Capsules3D(
+                lengths=[L], radii=[float(g.get("link_radius_m", 0.012))],
+                translations=[[0.0, 0.0, -L]], colors=[(191, 191, 204)])))
+        lines = {
+            "signals/mode": (["mode"], [(90, 90, 90)]),
+            "signals/d0": (["d0", "d̂0"], [(31, 119, 180), (255, 127, 14)]),
+            "signals/f": (["f(x)", "θ̂ᵀξ(x)"], [(31, 119, 180), (255, 127, 14)]),
+            "signals/u/u": (["u", "sat(u)"], [(31, 119, 180), (214, 39, 40)]),
+            "signals/u/rho": (["+ρ", "−ρ"], [(127, 127, 127), (127, 127, 127)]),
+            "signals/theta_norm": (["‖θ̂‖"], [(44, 160, 44)]),
+            "signals/d3": (["d3 = sat(u) − u"], [(148, 103, 189)]),
+            "signals/disturbance": (["d1", "d2", "F(t)"], [(31, 119, 180), (255, 127, 14), (44, 160, 44)]),
+        }
+        for i in range(self._n_states):
+            lines[f"signals/x/x{i + 1}"] = ([f"x{i + 1}"], [(31, 119, 180)])
+        for path, (names, colours) in lines.items():
+            items.append((path, rr.SeriesLines(names=names, colors=colours, widths=[1.5] * len(names))))
+        for rec, _ in self.recs:
+            for path, arch in items:
+                rec.log(path, arch, static=True)
+
+    def write(self, cols: dict[str, np.ndarray], a: int, b: int, events: list[dict] = ()) -> None:
+        """Send ticks [a, b) and the given events (dicts with t, kind, ...)."""
+        if self._closed:
+            return
+        if b > a:
+            self._write_rows(cols, a, b)
+        self._events(events)
+
+    def _write_rows(self, cols: dict[str, np.ndarray], a: int, b: int) -> None:
+        rr = self.rr
+        t = cols["t"][a:b]
+        ns = np.rint(t * 1e9).astype(np.int64)
+        times = [rr.TimeColumn(TIMELINE, duration=ns.astype("timedelta64[ns]"))]
+        n = b - a
+        batches = []
+
+        def scalars(path: str, values: np.ndarray) -> None:
+            batches.append((path, times, rr.Scalars.columns(scalars=np.ascontiguousarray(values))))
+
+        x = cols["x"][a:b]
+        for i in range(x.shape[1]):
+            scalars(f"signals/x/x{i + 1}", x[:, i])
+        mode = cols["mode"][a:b]
+        scalars("signals/mode", mode.astype(np.float64))
+        scalars("signals/d0", np.stack((cols["d0"][a:b], cols["d0_hat"][a:b]), axis=1))
+        scalars("signals/f", np.stack((cols["f"][a:b], cols["nn"][a:b]), axis=1))
+        scalars("signals/u/u", np.stack((cols["u"][a:b], cols["sat_u"][a:b]), axis=1))
+        scalars("signals/theta_norm", cols["theta_norm"][a:b])
+        scalars("signals/d3", cols["d3"][a:b])
+        scalars("signals/disturbance", np.stack((cols["d1"][a:b], cols["d2"][a:b], cols["F"][a:b]), axis=1))
+        for name in ("theta", "z", "omega", "omega_hat"):
+            v = cols[name][a:b]
+            if v.ndim == 2 and v.shape[1]:
+                scalars(f"signals/{name}", v)
+        # ±ρ: two points per block draw the limit lines
+        ends = [0, n - 1] if n > 1 else [0]
+        rho_times = [rr.TimeColumn(TIMELINE, duration=ns[ends].astype("timedelta64[ns]"))]
+        batches.append(("signals/u/rho", rho_times,
+                        rr.Scalars.columns(scalars=np.tile([self.rho, -self.rho], (len(ends), 1)))))
+        # 3D: MuJoCo's link orientation (w x y z -> x y z w) and payload position
+        q = cols["link_quat"][a:b]
+        batches.append(("world/link", times, rr.Transform3D.columns(
+            translation=np.zeros((n, 3)), quaternion=np.ascontiguousarray(q[:, [1, 2, 3, 0]]))))
+        radii = np.asarray(self.geometry.get("payload_radius_m") or [0.05], dtype=np.float64)
+        m = np.clip(mode, 1, len(radii)) - 1
+        r = radii[m]
+        colours = np.array([mode_colour(i + 1) for i in range(len(radii))], dtype=np.uint8)[m]
+        batches.append(("world/payload", times, rr.Ellipsoids3D.columns(
+            centers=np.ascontiguousarray(cols["payload_pos"][a:b]),
+            half_sizes=np.repeat(r[:, None], 3, axis=1), colors=colours)))
+        send = rr.send_columns
+        for rec, _ in self.recs:
+            for path, idx, columns in batches:
+                send(path, indexes=idx, columns=columns, recording=rec)
+        self.rows = max(self.rows, b)
+
+    def _events(self, events) -> None:
+        rr = self.rr
+        for ev in events:
+            if ev.get("kind") == "mode_switch":
+                text, level = f"mode {ev['from']} → {ev['to']}", "INFO"
+            elif ev.get("kind") == "stop":
+                text, level = f"stopped: {ev.get('reason')} ({ev.get('detail', '')})", "WARN"
+            else:
+                text, level = str(ev.get("text", ev)), "INFO"
+            when = np.timedelta64(int(np.rint(ev["t"] * 1e9)), "ns")
+            for rec, _ in self.recs:
+                rec.set_time(TIMELINE, duration=when)
+                rec.log("events", rr.TextLog(text, level=level))
+
+    def close(self) -> None:
+        """Flush and close every sink; a live viewer that cannot be reached only warns."""
+        if self._closed:
+            return
+        self._closed = True
+        error = None
+        for rec, live in self.recs:
+            try:
+                rec.flush(timeout_sec=5.0 if live else 600.0)
+            except Exception as exc:  # noqa: BLE001
+                if live:
+                    print(f"arm-testbed: warning: live Rerun viewer: {exc}", file=sys.stderr)
+                else:
+                    error = exc
+            finally:
+                rec.disconnect()
+        if error is not None:
+            raise error
+
+
+def write_rrd(path: Path, cols: dict[str, np.ndarray], events: list[dict], *, geometry: dict,
+              rho: float, recording_name: str) -> None:
+    """A whole recording at once (``replay --rrd``)."""
+    n = len(cols["t"])
+    log = RerunLog(path, geometry=geometry, rho=rho, n_states=cols["x"].shape[1] if cols["x"].ndim == 2
+                   else 1, recording_name=recording_name)
+    try:
+        log.write(cols, 0, n, events)
+    finally:
+        log.close()

@@ -1,0 +1,209 @@
+"""`arm-testbed replay`: metrics from the log equal the run's, --verify re-simulates bit for bit
+(and catches one altered value), --rrd, and damaged logs: cut at a random byte, a flipped byte,
+a run killed with SIGKILL, a file that is not MCAP."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.records import Attachment, Channel, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from arm_testbed import paths
+from arm_testbed.cli import main
+from arm_testbed.metrics import METRIC_KEYS
+from arm_testbed.telemetry.mcap_log import MESSAGE_CLASSES
+from arm_testbed.telemetry.mcap_read import read_log
+
+CONTROLLER = "controllers/paper_eq53.toml"
+
+
+def replay(capsys, *args: str) -> tuple[int, dict | str, str]:
+    rc = main(["replay", *args])
+    cap = capsys.readouterr()
+    out = json.loads(cap.out) if "--json" in args and cap.out.strip() else cap.out
+    return rc, out, cap.err
+
+
+@pytest.fixture(scope="module")
+def run_log(tmp_path_factory):
+    """`arm-testbed run --json` of a 2.5 s episode: the printed summary and the MCAP path."""
+    out = tmp_path_factory.mktemp("logs")
+    proc = subprocess.run(
+        [sys.executable, "-m", "arm_testbed.cli", "run", "--controller", CONTROLLER, "--duration", "2.5",
+         "--seed", "5", "--out", str(out), "--name", "r", "--json", "--no-rrd"],
+        capture_output=True, text=True, cwd=paths.ROOT, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    return summary, Path(summary["mcap"])
+
+
+def test_replay_metrics_equal_the_run(run_log, capsys):
+    summary, log = run_log
+    rc, out, err = replay(capsys, str(log), "--json")
+    assert rc == 0, err
+    assert out["complete"] and out["metrics_match_run"] and out["ticks"] == 2500
+    for key in METRIC_KEYS:  # bit-identical: same floats, same repr
+        assert out[key] == summary[key] and repr(out[key]) == repr(summary[key]), key
+    for key in ("scenario", "controller", "kind", "seed", "duration_s", "status", "torque_limit"):
+        assert out[key] == summary[key], key
+    rc, text, _ = replay(capsys, str(log))
+    assert rc == 0 and "metrics identical to the run's" in text and "complete" in text
+
+
+def test_verify_passes_on_an_untouched_log(run_log, capsys):
+    rc, out, err = replay(capsys, str(run_log[1]), "--verify", "--json")
+    assert rc == 0, err
+    assert out["verify"] == {"identical": True, "compared_ticks": 2500, "first_difference": None}
+
+
+def rewrite(src: Path, dst: Path, alter) -> None:
+    """Copy an MCAP record by record through mcap's Writer, letting ``alter(topic, k, data)``
+    change message k of a topic."""
+    schemas, channels, seen = {}, {}, {}
+    with open(src, "rb") as fh, open(dst, "wb") as out:
+        w = Writer(out, compression=CompressionType.LZ4)
+        w.start()
+        for rec in StreamReader(fh).records:
+            if isinstance(rec, Schema):
+                schemas[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
+            elif isinstance(rec, Channel):
+                channels[rec.id] = (w.register_channel(rec.topic, rec.message_encoding,
+                                                       schemas[rec.schema_id]), rec.topic)
+            elif isinstance(rec, Message):
+                cid, topic = channels[rec.channel_id]
+                k = seen.get(topic, 0)
+                seen[topic] = k + 1
+                w.add_message(cid, rec.log_time, alter(topic, k, rec.data), rec.publish_time, rec.sequence)
+            elif isinstance(rec, Metadata):
+                w.add_metadata(rec.name, rec.metadata)
+            elif isinstance(rec, Attachment):
+                w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
+        w.finish()
+
+
+def test_verify_fails_on_one_altered_value(run_log, tmp_path, capsys):
+    cls = MESSAGE_CLASSES["Command"]
+
+    def alter(topic, k, data):
+        if topic == "/controller/command" and k == 1234:
+            m = cls.FromString(data)
+            m.u = float(np.nextafter(m.u, np.inf))  # one ulp
+            return m.SerializeToString()
+        return data
+
+    bad = tmp_path / "altered.mcap"
+    rewrite(run_log[1], bad, alter)
+    rc, out, err = replay(capsys, str(bad), "--verify", "--json")
+    assert rc == 1
+    assert out["complete"]  # a valid log, just not what the recorded inputs produce
+    diff = out["verify"]["first_difference"]
+    assert (diff["topic"], diff["field"], diff["tick"]) == ("/controller/command", "u", 1234)
+    assert diff["t"] == 1234 * 0.001
+    assert "verify FAILED" in err and "/controller/command" in err and "field u" in err
+    assert "t = 1.234" in err
+    # the untouched copy still verifies (the rewrite itself changes nothing)
+    same = tmp_path / "same.mcap"
+    rewrite(run_log[1], same, lambda topic, k, data: data)
+    assert replay(capsys, str(same), "--verify")[0] == 0
+
+
+def test_rrd_from_the_mcap_alone(run_log, tmp_path, capsys):
+    from test_telemetry import check_rrd
+
+    out = tmp_path / "replayed.rrd"
+    rc, res, err = replay(capsys, str(run_log[1]), "--rrd", str(out), "--json")
+    assert rc == 0, err
+    assert res["rrd"] == str(out)
+    check_rrd(out, 2500)
+    rc, _, err = replay(capsys, str(run_log[1]), "--rrd", str(out))
+    assert rc == 2 and "--force" in err
+
+
+def test_log_cut_at_a_random_byte_replays_its_prefix(run_log, tmp_path, capsys):
+    log = run_log[1]
+    blob = log.read_bytes()
+    full = read_log(log)
+    rng = np.random.default_rng(20190926)
+    cut = int(rng.integers(len(blob) // 2, len(blob) - 1))
+    part = tmp_path / "cut.mcap"
+    part.write_bytes(blob[:cut])
+    rc, out, err = replay(capsys, str(part), "--json")
+    assert rc == 1
+    assert not out["complete"] and out["ticks"] >= 1000 and out["ticks"] % 1000 == 0
+    assert out["messages"] > 0 and out["time_span_s"][0] == 0.0
+    line = err.strip().splitlines()[-1]
+    assert "damaged or incomplete" in line and f"{out['messages']} messages" in line and "t = 0.000" in line
+    prefix = read_log(part)
+    for name, col in prefix.columns.items():
+        assert np.array_equal(col.view(np.uint64) if col.dtype == np.float64 else col,
+                              (full.columns[name][: prefix.ticks].view(np.uint64)
+                               if col.dtype == np.float64 else full.columns[name][: prefix.ticks])), name
+    # any cut: a clear exit 1, never a traceback
+    for cut in rng.integers(8, len(blob) - 1, size=6):
+        part.write_bytes(blob[: int(cut)])
+        rc, out, err = replay(capsys, str(part), "--json")
+        assert rc == 1 and not out["complete"], cut
+        assert "damaged or incomplete" in err
+
+
+def test_corrupt_byte_is_detected(run_log, tmp_path, capsys):
+    blob = bytearray(run_log[1].read_bytes())
+    blob[len(blob) // 2] ^= 0xFF  # inside the second chunk's compressed data
+    bad = tmp_path / "flipped.mcap"
+    bad.write_bytes(bytes(blob))
+    rc, out, err = replay(capsys, str(bad), "--json")
+    assert rc == 1 and not out["complete"] and out["ticks"] == 1000
+    assert "damaged or incomplete" in err
+
+
+def test_not_mcap_is_exit_2(tmp_path, capsys):
+    notes = tmp_path / "notes.mcap"
+    notes.write_text("this is not an MCAP file\n")
+    rc, _, err = replay(capsys, str(notes))
+    assert rc == 2 and "not an MCAP file" in err and len(err.strip().splitlines()) == 1
+    rc, _, err = replay(capsys, str(tmp_path / "missing.mcap"))
+    assert rc == 2 and "file not found" in err
+    foreign = tmp_path / "foreign.mcap"  # a valid MCAP from somewhere else
+    with open(foreign, "wb") as fh:
+        w = Writer(fh, compression=CompressionType.LZ4)
+        w.start()
+        cid = w.register_channel("/chatter", "json", w.register_schema("S", "jsonschema", b"{}"))
+        w.add_message(cid, 0, b'{"a": 1}', 0)
+        w.finish()
+    rc, _, err = replay(capsys, str(foreign))
+    assert rc == 2 and "not an arm-testbed log" in err
+
+
+def test_sigkill_leaves_a_part_file_that_replays(tmp_path, capsys):
+    """A run killed mid-way leaves <name>.mcap.part, a valid MCAP prefix (one chunk per second of
+    simulated time) that replay reads and --verify re-simulates; no complete-looking .mcap."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "arm_testbed.cli", "run", "--controller", CONTROLLER, "--duration", "30",
+         "--out", str(tmp_path), "--name", "k", "--no-rrd"],
+        cwd=paths.ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    part = tmp_path / "k.mcap.part"
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            if part.exists() and part.stat().st_size > 900_000:  # two chunks or more
+                break
+            time.sleep(0.02)
+        assert proc.poll() is None, "the run ended before it could be killed"
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=60)
+    assert not (tmp_path / "k.mcap").exists()
+    rc, out, err = replay(capsys, str(part), "--json", "--verify")
+    assert rc == 1 and not out["complete"], err
+    assert out["ticks"] >= 1000 and out["ticks"] % 1000 == 0
+    assert out["verify"]["identical"] and out["verify"]["compared_ticks"] == out["ticks"]
