@@ -9,7 +9,7 @@
 -->
 <mujoco model="single_link_arm">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.0005" gravity="0 0 -9.8" integrator="RK4">
+  <option timestep="0.0005" gravity="0 0 -9.8" integrator="Euler">
     <flag contact="disable"/>
   </option>
 
