@@ -25,7 +25,7 @@ import numpy as np
 
 from arm_testbed.episode import draw_exogenous, run_episode
 from arm_testbed.interrupt import ignore_signals_in_worker, worker_should_stop
-from arm_testbed.metrics import FINAL_WINDOW_S
+from arm_testbed.metrics import FINAL_WINDOW_S, episode_metrics
 from arm_testbed.runner import load_setup
 
 #: Episodes per work unit; fixed so that results do not depend on the number of workers.
@@ -52,8 +52,34 @@ class ChunkStats:
     interrupted: bool = False
 
 
+def episode_log_name(prefix: str, e: int) -> str:
+    return f"{prefix}_ep{e:04d}"
+
+
+def _logged_episode(sc, params, overrides, seed, duration, exo, should_stop, log):
+    """run_episode with its MCAP written exactly as `run` writes it (same telemetry path)."""
+    from arm_testbed.telemetry.outputs import RunOutputs, Telemetry
+
+    log_dir, name = log
+    outputs = RunOutputs(log_dir, name, mcap=True, rrd=False)
+    tel = Telemetry(outputs, sc=sc, params=params, seed=seed, duration_s=duration,
+                    overrides=overrides, run_info={"scenario": sc.name, "seed": seed,
+                                                   "controller": str(params.path),
+                                                   "kind": params.kind, "sweep_log": name})
+    try:
+        res = run_episode(sc, params, seed=seed, duration_s=duration, exogenous=exo,
+                          on_tick=tel.on_tick, should_stop=should_stop)
+        metrics = episode_metrics(res.columns, sc.system.torque_limit)
+        tel.close(res, {**metrics, "status": res.stop_reason or "ok",
+                        "stop_time_s": res.stop_time_s})
+    finally:
+        tel.abort()
+    return res
+
+
 def _chunk(job: tuple, should_stop=worker_should_stop) -> ChunkStats:
-    (scenario_arg, controller, overrides, seeds, indices, duration, sample_rates, n_grid) = job
+    (scenario_arg, controller, overrides, seeds, indices, duration, sample_rates, n_grid,
+     log) = job
     sc, params = load_setup(scenario_arg, controller, overrides)
     zero = dataclasses.replace(
         sc, system=dataclasses.replace(sc.system, x0=np.zeros(sc.system.n),
@@ -63,8 +89,12 @@ def _chunk(job: tuple, should_stop=worker_should_stop) -> ChunkStats:
                     [], [], [], [])
     for e, seed in zip(indices, seeds, strict=True):
         exo = draw_exogenous(sc, seed, duration, sample_rates=sample_rates)
-        res = run_episode(sc, params, seed=seed, duration_s=duration, exogenous=exo,
-                          should_stop=should_stop)
+        if log is not None and e < log[2]:
+            res = _logged_episode(sc, params, overrides, seed, duration, exo, should_stop,
+                                  (log[0], episode_log_name(log[1], e)))
+        else:
+            res = run_episode(sc, params, seed=seed, duration_s=duration, exogenous=exo,
+                              should_stop=should_stop)
         z = run_episode(zero, params, seed=seed, duration_s=duration, exogenous=exo,
                         should_stop=should_stop)
         if "interrupted" in (res.stop_reason, z.stop_reason):
@@ -131,8 +161,11 @@ class SweepResult:
 
 def sweep(scenario_arg: str, controller, overrides: dict, *, episodes: int, seed: int,
           duration_s: float, sample_rates: bool = False, workers: int | None = None,
-          progress=None, stop=None) -> SweepResult:
-    """Run the sweep; ``stop`` (a StopFlag) ends it early with the episodes finished so far."""
+          progress=None, stop=None, log: tuple | None = None) -> SweepResult:
+    """Run the sweep; ``stop`` (a StopFlag) ends it early with the episodes finished so far.
+
+    ``log = (folder, prefix, k)`` writes the MCAP of the first k episodes (as `run` would).
+    """
     sc, params = load_setup(scenario_arg, controller, overrides)
     n_ticks = int(np.floor(duration_s / params.period_s + 1e-9))
     n_grid = (n_ticks + GRID_TICKS - 1) // GRID_TICKS
@@ -141,7 +174,7 @@ def sweep(scenario_arg: str, controller, overrides: dict, *, episodes: int, seed
     for a in range(0, episodes, CHUNK):
         idx = list(range(a, min(a + CHUNK, episodes)))
         jobs.append((scenario_arg, controller, overrides, [seeds[i] for i in idx], idx,
-                     duration_s, sample_rates, n_grid))
+                     duration_s, sample_rates, n_grid, log))
     workers = workers or os.cpu_count() or 1
     stop = stop or (lambda: False)
     results: list[ChunkStats] = []

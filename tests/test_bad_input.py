@@ -159,7 +159,29 @@ def test_unmodified_copy_runs(tmp_path, capsys):
     """The harness itself is sound: the untouched copies run."""
     scn, logs = _prepare(tmp_path, "scn", lambda t: t)
     assert main(["run", "--scenario", str(scn), "--duration", "0.01", "--out", str(logs),
-                 "--json"]) == 0
+                 "--json", "--allow-unverified"]) == 0
+
+
+def test_rejected_gains_are_refused_unless_allowed(tmp_path, capsys):
+    """The printed eq. (53) gains fail the checker: `run` refuses them (exit 2, nothing
+    written) unless --allow-unverified is given, and then the log records it."""
+    logs = tmp_path / "logs"
+    ctrl = str(ROOT / "controllers/paper_eq53.toml")
+    rc = main(["run", "--controller", ctrl, "--duration", "0.01", "--out", str(logs)])
+    err = capsys.readouterr().err
+    assert rc == 2 and len(err.strip().splitlines()) == 1
+    assert "paper_eq53.toml: gains:" in err and "--allow-unverified" in err
+    assert not logs.exists() or not any(logs.iterdir())
+    rc = main(["run", "--controller", ctrl, "--duration", "0.05", "--out", str(logs),
+               "--allow-unverified", "--json", "--name", "unverified"])
+    assert rc == 0
+    import json
+
+    from arm_testbed.telemetry.mcap_read import read_log
+
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["gains_unverified"] is True and summary["gain_verdict"] == "rejected"
+    assert read_log(logs / "unverified.mcap").run_info["gains_unverified"] is True
 
 
 @pytest.mark.parametrize(

@@ -24,7 +24,7 @@ from arm_testbed.metrics import METRIC_KEYS
 from arm_testbed.telemetry.mcap_log import MESSAGE_CLASSES
 from arm_testbed.telemetry.mcap_read import read_log
 
-CONTROLLER = "controllers/paper_eq53.toml"
+CONTROLLER = "controllers/example2_thm4.toml"
 
 
 def replay(capsys, *args: str) -> tuple[int, dict | str, str]:

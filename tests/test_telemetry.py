@@ -24,7 +24,7 @@ from arm_testbed.telemetry.mcap_read import read_log
 from arm_testbed.telemetry.outputs import RunOutputs, Telemetry
 from arm_testbed.telemetry.rerun_log import rerun_binary
 
-CONTROLLER = "controllers/paper_eq53.toml"
+CONTROLLER = "controllers/example2_thm4.toml"
 DURATION = 2.5  # three chunks: 1000 + 1000 + 500 ticks
 RERUN = rerun_binary()
 
@@ -217,15 +217,17 @@ def test_run_writes_both_files_and_reports_them(tmp_path, capsys):
     assert rc == 0
     s = json.loads(out)
     assert s["mcap"] == str(tmp_path / "a.mcap") and s["rrd"] == str(tmp_path / "a.rrd")
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.mcap", "a.rrd"]  # no .part left
+    assert s["png"] == str(tmp_path / "a.png")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.mcap", "a.png", "a.rrd"]  # no .part
     for key in ("x_rms", "status", "wall_s", "seed", "kind"):
         assert key in s
     rc, out, _ = run_cli(capsys, "--out", str(tmp_path), "--name", "b", "--json", "--no-rrd")
     s = json.loads(out)
     assert rc == 0 and s["rrd"] is None and Path(s["mcap"]).exists()
-    rc, out, _ = run_cli(capsys, "--out", str(tmp_path), "--name", "c", "--json", "--no-mcap", "--no-rrd")
+    rc, out, _ = run_cli(capsys, "--out", str(tmp_path), "--name", "c", "--json", "--no-mcap", "--no-rrd",
+                         "--no-figure")
     s = json.loads(out)
-    assert rc == 0 and s["mcap"] is None and s["rrd"] is None
+    assert rc == 0 and s["mcap"] is None and s["rrd"] is None and s["png"] is None
     assert not list(tmp_path.glob("c.*"))
 
 
@@ -236,7 +238,7 @@ def test_existing_log_needs_force(tmp_path, capsys):
     assert rc == 2 and out == ""
     assert len(err.strip().splitlines()) == 1 and "--force" in err and "a.mcap" in err
     assert (tmp_path / "a.mcap").read_bytes() == before
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.mcap"]  # nothing written
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.mcap", "a.png"]  # nothing written
     rc, _, _ = run_cli(capsys, "--out", str(tmp_path), "--name", "a", "--seed", "7", "--force")
     assert rc == 0 and (tmp_path / "a.mcap").read_bytes() != before
     assert read_log(tmp_path / "a.mcap").record["seed"] == 7

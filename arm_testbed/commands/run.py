@@ -6,8 +6,11 @@ import json
 import sys
 from pathlib import Path
 
-from arm_testbed import runner
+from arm_testbed import gainguard, runner
+from arm_testbed.commands.figures import draw_run
 from arm_testbed.episode import run_episode
+from arm_testbed.errors import InputError
+from arm_testbed.interrupt import stop_on_signals
 from arm_testbed.metrics import episode_metrics
 from arm_testbed.telemetry.outputs import RunOutputs, Telemetry
 
@@ -30,6 +33,10 @@ def register(sub) -> None:
     p.add_argument("--spawn", action="store_true",
                    help="stream live to a spawned Rerun viewer (besides the .rrd unless --no-rrd)")
     p.add_argument("--force", action="store_true", help="overwrite existing log files of that name")
+    p.add_argument("--no-figure", action="store_true", help="do not draw <name>.png (Fig. 8)")
+    p.add_argument("--allow-unverified", action="store_true",
+                   help="run even when the gain checker rejects the controller's gains "
+                   "(the run's log says so)")
     p.set_defaults(func=main)
 
 
@@ -38,9 +45,15 @@ def main(args) -> int:
     sc, params = runner.load_setup(args.scenario, args.controller, overrides)
     seed = sc.seed if args.seed is None else args.seed
     duration = sc.duration_s if args.duration is None else args.duration
-    outputs = RunOutputs(runner.out_dir(args.out), runner.run_name(sc, params, seed, args.name),
-                         mcap=not args.no_mcap, rrd=not args.no_rrd, force=args.force)
+    out_dir = runner.out_dir(args.out)
+    name = runner.run_name(sc, params, seed, args.name)
+    outputs = RunOutputs(out_dir, name, mcap=not args.no_mcap, rrd=not args.no_rrd,
+                         force=args.force)
     outputs.check()  # an existing target: one-line InputError, nothing written
+    png = None if args.no_figure else out_dir / f"{name}.png"
+    if png is not None and png.exists() and not args.force:
+        raise InputError(str(png), None, "exists; pass --force to overwrite or --name to rename")
+    verdict = gainguard.require_verified(sc, params, args.allow_unverified)
     info = {
         "scenario": sc.name,
         "controller": str(params.path),
@@ -51,11 +64,18 @@ def main(args) -> int:
         "control_dt": params.period_s,
         "backend": sc.backend,
         "torque_limit": sc.system.torque_limit,
+        "gain_verdict": verdict["verdict"],
+        "gains_unverified": verdict["verdict"] == "rejected",
     }
+    if info["gains_unverified"]:
+        print(f"arm-testbed: warning: running with gains the checker rejects "
+              f"({params.path}); --allow-unverified given, recorded in the log", file=sys.stderr)
     telemetry = Telemetry(outputs, sc=sc, params=params, seed=seed, duration_s=duration,
                           overrides=overrides, run_info=info, spawn=args.spawn)
     try:
-        result = run_episode(sc, params, seed=seed, duration_s=duration, on_tick=telemetry.on_tick)
+        with stop_on_signals() as stop:
+            result = run_episode(sc, params, seed=seed, duration_s=duration,
+                                 on_tick=telemetry.on_tick, should_stop=stop)
         metrics = episode_metrics(result.columns, sc.system.torque_limit)
         simulated = result.recorder.rows * params.period_s
         summary = {
@@ -69,11 +89,19 @@ def main(args) -> int:
         summary.update(telemetry.close(result, summary))
     finally:
         telemetry.abort()  # no-op after close; otherwise keeps readable .part files
+    summary["png"] = None
+    if png is not None and result.recorder.rows > 0:
+        summary["png"] = str(draw_run(result.columns, None, info, png))
     if args.json:
         print(json.dumps(summary))
     else:
         _print_summary(summary, result)
-    return EXIT_NUMERICAL_FAULT if result.stop_reason not in (None,) else 0
+    if result.stop_reason == "interrupted":
+        print(f"arm-testbed: interrupted by signal {stop.signum} at t = {result.stop_time_s:.3f} s;"
+              f" files closed: {', '.join(v for k in ('mcap', 'rrd') if (v := summary.get(k)))}",
+              file=sys.stderr)
+        return stop.exit_code
+    return EXIT_NUMERICAL_FAULT if result.stop_reason is not None else 0
 
 
 def _print_summary(s: dict, result) -> None:
@@ -90,6 +118,14 @@ def _print_summary(s: dict, result) -> None:
           f"{s['applied_max']:.3g}, max |theta| {s['theta_norm_max']:.3g}", file=out)
     print(f"  {s['mode_switches']} mode switches; wall {s['wall_s']:.2f} s "
           f"({s['realtime_factor']:.0f}x real time)", file=out)
-    for key in ("mcap", "rrd"):
-        if s.get(key):
-            print(f"  {key}: {s[key]}", file=out)
+    if s.get("gains_unverified"):
+        print("  WARNING: the gain checker rejects these gains (run with --allow-unverified)",
+              file=out)
+    if s.get("mcap"):
+        print(f"  MCAP log:  {s['mcap']}   (arm-testbed replay FILE; opens in Foxglove and "
+              "`rerun FILE`)", file=out)
+    if s.get("rrd"):
+        print(f"  Rerun:     {s['rrd']}   (arm-testbed view FILE)", file=out)
+    if s.get("png"):
+        print(f"  figure:    {s['png']}   (Fig. 8 panels; `arm-testbed figures LOG.mcap` redraws)",
+              file=out)

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from arm_testbed import figures, runner
+from arm_testbed import figures, gainguard, runner
 from arm_testbed.interrupt import stop_on_signals
 from arm_testbed.montecarlo import sweep
 
@@ -30,6 +30,10 @@ def register(sub) -> None:
                    help="folder for the E‖x‖² figure (default: logs/)")
     p.add_argument("--name", default=None, help="base name of the figure")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--log-episodes", type=runner.positive_int, default=None, metavar="K",
+                   help="also write the MCAP log of the first K episodes into --out")
+    p.add_argument("--allow-unverified", action="store_true",
+                   help="sweep even when the gain checker rejects the controller's gains")
     p.set_defaults(func=main)
 
 
@@ -39,21 +43,31 @@ def main(args) -> int:
     seed = sc.seed if args.seed is None else args.seed
     duration = sc.duration_s if args.duration is None else args.duration
     out = runner.out_dir(args.out)
+    verdict = gainguard.require_verified(sc, params, args.allow_unverified)
+    name = args.name or f"sweep_{sc.name}_{params.path.stem}_seed{seed}_n{args.episodes}"
+    log = None
+    if args.log_episodes:
+        from arm_testbed.montecarlo import episode_log_name
+        from arm_testbed.telemetry.outputs import RunOutputs
+
+        for e in range(min(args.log_episodes, args.episodes)):  # fail before running
+            RunOutputs(out, episode_log_name(name, e), mcap=True, rrd=False).check()
+        log = (out, name, args.log_episodes)
     t0 = time.perf_counter()
     with stop_on_signals() as stop, tqdm(total=args.episodes, unit="ep", file=sys.stderr,
                                          disable=None, desc="sweep") as bar:
         res = sweep(args.scenario, args.controller, overrides, episodes=args.episodes,
                     seed=seed, duration_s=duration, sample_rates=args.sample_rates,
-                    workers=args.workers, progress=bar.update, stop=stop)
+                    workers=args.workers, progress=bar.update, stop=stop, log=log)
     wall = time.perf_counter() - t0
     if res.episodes == 0:
         print("sweep: interrupted before any episode finished", file=sys.stderr)
         return stop.exit_code
-    name = args.name or f"sweep_{sc.name}_{params.path.stem}_seed{seed}_n{args.episodes}"
     png = figures.ms_band(res.t_grid, res.ms_mean, res.ms_lo, res.ms_hi, out / f"{name}.png",
                           title=f"{sc.name}: E‖x(t)‖² over {args.episodes} mode paths")
     summary = {"scenario": sc.name, "controller": str(params.path), "seed": seed,
-               "episodes_requested": args.episodes,
+               "episode_seeds_from": "numpy SeedSequence(seed).spawn(episodes)",
+               "episodes_requested": args.episodes, "gain_verdict": verdict["verdict"],
                "duration_s": duration, "sample_rates": args.sample_rates, **res.summary(),
                "wall_s": wall, "png": str(png)}
     if args.json:

@@ -159,6 +159,11 @@ def _first_geom(model: mujoco.MjModel, body: int) -> int:
     return -1
 
 
+#: MuJoCo warnings raised since the current episode began (MuJoCo reports them through one
+#: process-wide callback; an episode checks this list once per control tick, at no cost).
+_WARNINGS: list[str] = []
+
+
 class ArmPhysics:
     """The arm driven over whole control periods, with the exogenous inputs of one episode.
 
@@ -191,6 +196,8 @@ class ArmPhysics:
         self.d0 = np.einsum("jr,jr->j", self.V[self.modes], self.omega_steps)
         self.steps_per_tick = steps_per_tick
         self.j = 0
+        mujoco.set_mju_user_warning(_WARNINGS.append)  # collect, instead of printing
+        _WARNINGS.clear()
         self.arm.reset(sc.system.x0, int(self.modes[0]))
 
     @property
@@ -225,13 +232,8 @@ class ArmPhysics:
         return float(d.actuator_force[0])
 
     def warning(self) -> str | None:
-        """A MuJoCo warning raised during the last period (bad qacc, instability), if any."""
-        w = self.arm.data.warning
-        for kind in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
-                     mujoco.mjtWarning.mjWARN_BADQVEL):
-            if w[kind].number > 0:
-                return f"MuJoCo warning {kind.name} at time {w[kind].lastinfo}"
-        return None
+        """The first MuJoCo warning (bad qacc/qpos/qvel/ctrl, instability) since ``begin``."""
+        return f"MuJoCo warning: {_WARNINGS[0]}" if _WARNINGS else None
 
     def exogenous_at(self, t: float, x: np.ndarray) -> tuple[float, float, float, float]:
         """(d1, d2, F, f) at t_k; on the arm d1 = sin(x1) is gravity's signal."""
