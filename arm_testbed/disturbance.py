@@ -5,7 +5,6 @@ scenario's [disturbance] table. All evaluate vectorised over time or episodes.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -105,16 +104,6 @@ class Nonlinearity:
         if self.kind == "sin_x1":
             return np.sin(x[..., 0])
         return np.zeros(x.shape[:-1])
-
-    def scalar(self, x1: float, x2: float) -> float:
-        """f for a two-state plant with Python floats (the physics inner loop)."""
-        if self.kind == "x1_sin_x2":
-            return x1 * math.sin(x2)
-        if self.kind == "x1_squared":
-            return x1 * x1
-        if self.kind == "sin_x1":
-            return math.sin(x1)
-        return 0.0
 
 
 @dataclass(frozen=True)

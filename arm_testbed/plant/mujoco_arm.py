@@ -18,7 +18,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from arm_testbed import exosystem, markov
+from arm_testbed import markov
 from arm_testbed.errors import InputError
 from arm_testbed.scenario import Scenario
 from arm_testbed.system import MJSystem
@@ -167,35 +167,35 @@ _WARNINGS: list[str] = []
 class ArmPhysics:
     """The arm driven over whole control periods, with the exogenous inputs of one episode.
 
-    Mode switches take effect at the first physics step at or after the switch time (the mode
-    path is sampled exactly in continuous time, the physics is stepped on a grid of ``dt``).
-    The matched torque d0 + f(x) + J_i (ΔA_i x)_2 is re-evaluated at every physics step and
-    enters through ``qfrc_applied``; the motor command is held over the control period.
+    Per control period [t_k, t_{k+1}): the motor command u_k is held, and so is the matched
+    torque τ_k = d0(t_k) + f(x_k) + F(t_k) J_i (M_i N_i x_k)_2 applied through ``qfrc_applied``
+    (the plant's disturbance inputs are sampled at the control rate, 1 kHz by default); MuJoCo
+    then takes ``steps_per_tick`` physics steps in C (``mj_step(..., nstep)``). Mode switches take
+    effect at the first control tick at or after the switch time (the path itself is sampled
+    exactly in continuous time). The exosystem ω is advanced exactly over each period.
+    The per-tick arithmetic is :class:`~arm_testbed.plant.matched.MatchedInputs`, shared with the
+    batched Monte Carlo path so that both give the same numbers.
     """
 
     def __init__(self, sc: Scenario) -> None:
-        from arm_testbed.plant.analytic import uncertainty_torque_gain
+        from arm_testbed.plant.matched import MatchedInputs
 
         assert sc.model_path is not None
         self.sc = sc
         self.arm = MujocoArm(sc.model_path, sc.system, sc.physics_dt_s)
         self.dt = sc.physics_dt_s
-        self.h = uncertainty_torque_gain(sc.system)
-        self.V = sc.system.stacked("V")[:, 0, :]
-        self.dist = sc.disturbances
+        self.inputs_cls = MatchedInputs
         self.steps_per_tick = 1
 
     def begin(self, path: markov.ModePath, nsteps: int, steps_per_tick: int) -> None:
-        sc, dt = self.sc, self.dt
-        t = np.arange(nsteps + 1) * dt
-        self.modes = path.mode_at(t).astype(np.int64)
-        self.F = np.asarray(self.dist.F(t), dtype=float)
-        d2 = np.asarray(self.dist.d2(t), dtype=float)
-        self.omega_steps = exosystem.trajectory(sc.system, self.modes[:-1], d2[:-1],
-                                                sc.system.omega0, dt)
-        self.d0 = np.einsum("jr,jr->j", self.V[self.modes], self.omega_steps)
+        sc = self.sc
         self.steps_per_tick = steps_per_tick
-        self.j = 0
+        n_ticks = nsteps // steps_per_tick
+        self.inputs = self.inputs_cls(sc, self.dt * steps_per_tick, n_ticks)
+        self.modes = self.inputs.tick_modes(path)
+        self.k = 0
+        self.mode_arr = self.modes[:1].copy()
+        self.omega_arr = np.asarray(sc.system.omega0, dtype=float)[None, :].copy()
         mujoco.set_mju_user_warning(_WARNINGS.append)  # collect, instead of printing
         _WARNINGS.clear()
         self.arm.reset(sc.system.x0, int(self.modes[0]))
@@ -206,29 +206,24 @@ class ArmPhysics:
 
     @property
     def omega(self) -> np.ndarray:
-        return self.omega_steps[self.j]
+        return self.omega_arr[0]
 
     @property
     def mode(self) -> int:
-        return int(self.modes[self.j])
+        return int(self.modes[self.k])
 
     def advance(self, u: float) -> float:
         """One control period with u held; returns the torque the motor applied (N·m)."""
-        arm, d = self.arm, self.arm.data
-        models, modes, F, d0, h = arm.models, self.modes, self.F, self.d0, self.h
-        f = self.dist.f.scalar
-        qpos, qvel, qfrc = d.qpos, d.qvel, d.qfrc_applied
+        arm, d, k = self.arm, self.arm.data, self.k
+        self.mode_arr[0] = m = self.modes[k]
+        x = np.array([[d.qpos[0], d.qvel[0]]])
+        tau = self.inputs.torque(self.omega_arr, x, self.mode_arr, k)
         d.ctrl[0] = u
-        j = self.j
-        for _ in range(self.steps_per_tick):
-            m = modes[j]
-            x1, x2 = qpos[0], qvel[0]
-            hm = h[m]
-            qfrc[0] = d0[j] + f(x1, x2) + F[j] * (hm[0] * x1 + hm[1] * x2)
-            mujoco.mj_step(models[m], d)
-            j += 1
-        self.j = j
-        arm.mode = int(modes[j])
+        d.qfrc_applied[0] = tau[0]
+        mujoco.mj_step(arm.models[m], d, self.steps_per_tick)
+        self.omega_arr = self.inputs.step_omega(self.omega_arr, self.mode_arr, k)
+        self.k = k + 1
+        arm.mode = int(self.modes[self.k])
         return float(d.actuator_force[0])
 
     def warning(self) -> str | None:
@@ -237,9 +232,8 @@ class ArmPhysics:
 
     def exogenous_at(self, t: float, x: np.ndarray) -> tuple[float, float, float, float]:
         """(d1, d2, F, f) at t_k; on the arm d1 = sin(x1) is gravity's signal."""
-        j = self.j
-        return (math.sin(x[0]), float(self.dist.d2(t)), float(self.F[j]),
-                self.dist.f.scalar(x[0], x[1]))
+        inp, k = self.inputs, self.k
+        return (math.sin(x[0]), float(inp.d2[k]), float(inp.F[k]), float(inp.f(x[None, :])[0]))
 
     def pose_at_tick(self) -> tuple[np.ndarray, np.ndarray]:
         return self.arm.pose()
