@@ -124,6 +124,54 @@ def _chunk(job: tuple, should_stop=worker_should_stop) -> ChunkStats:
     return st
 
 
+#: Episodes stepped in lockstep per batch on the MuJoCo backend (fixed, so that results do
+#: not depend on the number of threads).
+BATCH = 1000
+#: Zero-initial-state episodes run for the empirical L2 gain (the first ones of the sweep).
+L2_EPISODES = 100
+
+
+def _batched(sc, params, seeds, duration, sample_rates, n_grid, threads, stop, progress,
+             l2_episodes):
+    """The MuJoCo backend: batches of episodes through mujoco.rollout (arm_testbed.batch_episodes)."""
+    from arm_testbed.batch_episodes import run_batch
+
+    zero = dataclasses.replace(
+        sc, system=dataclasses.replace(sc.system, x0=np.zeros(sc.system.n),
+                                       omega0=np.zeros(sc.system.r)))
+    results: list[ChunkStats] = []
+    arm_steps = 0
+    for a in range(0, len(seeds), BATCH):
+        idx = list(range(a, min(a + BATCH, len(seeds))))
+        exos = [draw_exogenous(sc, seeds[i], duration, sample_rates=sample_rates) for i in idx]
+        b = run_batch(sc, params, exos, duration, n_grid, GRID_TICKS, nthread=threads,
+                      should_stop=stop)
+        arm_steps += b.arm_steps
+        l2 = [float("nan")] * len(idx)
+        n_l2 = max(0, min(len(idx), l2_episodes - a))
+        if n_l2 and not b.interrupted:
+            z = run_batch(zero, params, exos[:n_l2], duration, n_grid, GRID_TICKS,
+                          nthread=threads, should_stop=stop)
+            arm_steps += z.arm_steps
+            with np.errstate(invalid="ignore", divide="ignore"):
+                g = np.sqrt(z.l2_num / z.l2_den)
+            l2[:n_l2] = [float(v) if not f else float("nan") for v, f in zip(g, z.failed,
+                                                                             strict=True)]
+        fails = [{"episode": i, "seed": seeds[i], "reason": b.stop_reason[j],
+                  "t": float(b.stop_time[j])} for j, i in enumerate(idx) if b.failed[j]]
+        done = 0 if b.interrupted else len(idx)
+        results.append(ChunkStats(b.sum_x2, b.sum_x4, b.count,
+                                  [] if b.interrupted else b.x_final.tolist(),
+                                  [] if b.interrupted else b.saturation.tolist(),
+                                  [] if b.interrupted else l2, fails, done=done,
+                                  interrupted=b.interrupted))
+        if progress:
+            progress(done)
+        if b.interrupted:
+            break
+    return results, arm_steps
+
+
 @dataclass
 class SweepResult:
     episodes: int
@@ -137,6 +185,8 @@ class SweepResult:
     failures: list[dict]
     design_gamma: float | None
     interrupted: bool = False
+    arm_steps: int = 0
+    path: str = "episodes"
 
     def summary(self) -> dict:
         def p95(a: np.ndarray) -> float | None:
@@ -155,16 +205,22 @@ class SweepResult:
             "design_gamma": self.design_gamma,
             "failures": len(self.failures),
             "interrupted": self.interrupted,
+            "arm_steps": self.arm_steps,
+            "engine": self.path,
             "failure_list": self.failures[:20],
         }
 
 
 def sweep(scenario_arg: str, controller, overrides: dict, *, episodes: int, seed: int,
           duration_s: float, sample_rates: bool = False, workers: int | None = None,
-          progress=None, stop=None, log: tuple | None = None) -> SweepResult:
+          progress=None, stop=None, log: tuple | None = None,
+          l2_episodes: int = L2_EPISODES, engine: str = "auto") -> SweepResult:
     """Run the sweep; ``stop`` (a StopFlag) ends it early with the episodes finished so far.
 
     ``log = (folder, prefix, k)`` writes the MCAP of the first k episodes (as `run` would).
+    ``engine``: "batched" (MuJoCo episodes in lockstep through mujoco.rollout; the default on
+    the MuJoCo backend), "episodes" (one episode at a time per worker process; the ODE
+    backend's), or "auto".
     """
     sc, params = load_setup(scenario_arg, controller, overrides)
     n_ticks = int(np.floor(duration_s / params.period_s + 1e-9))
@@ -178,7 +234,20 @@ def sweep(scenario_arg: str, controller, overrides: dict, *, episodes: int, seed
     workers = workers or os.cpu_count() or 1
     stop = stop or (lambda: False)
     results: list[ChunkStats] = []
-    if workers == 1 or len(jobs) == 1:
+    arm_steps = 0
+    if engine == "auto":
+        engine = "batched" if sc.backend == "mujoco" else "episodes"
+    if engine == "batched" and sc.backend != "mujoco":
+        raise ValueError("the batched engine needs the MuJoCo backend")
+    if engine == "batched":
+        results, arm_steps = _batched(sc, params, seeds, duration_s, sample_rates, n_grid,
+                                      workers, stop, progress, l2_episodes)
+        if log is not None:  # logged episodes: the single-episode path, exactly as `run`
+            for e in range(min(log[2], episodes)):
+                exo = draw_exogenous(sc, seeds[e], duration_s, sample_rates=sample_rates)
+                _logged_episode(sc, params, overrides, seeds[e], duration_s, exo, stop,
+                                (log[0], episode_log_name(log[1], e)))
+    elif workers == 1 or len(jobs) == 1:
         for j in jobs:
             results.append(_chunk(j, should_stop=stop))
             if progress:
@@ -219,4 +288,5 @@ def sweep(scenario_arg: str, controller, overrides: dict, *, episodes: int, seed
     done = sum(r.done for r in results)
     return SweepResult(done, t_grid, mean, mean - half, mean + half, np.array(xf),
                        np.array(sat), np.array(l2), fails, params.gamma,
-                       interrupted=any(r.interrupted for r in results) or stop())
+                       interrupted=any(r.interrupted for r in results) or stop(),
+                       arm_steps=arm_steps, path=engine)

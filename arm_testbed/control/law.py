@@ -85,18 +85,21 @@ class CompositeController:
         Qinv = np.linalg.inv(params.Q)
         sign = -1.0 if params.paper_sign else 1.0  # paper prints −; correct is + (READING §2)
         self.phi_th, self.gam_th = zoh(-params.mu * Qinv, sign * Qinv, T)
+        # a diagonal Q (the usual Q = q I) keeps the adaptation elementwise: cheaper, and the
+        # same bits for an episode whatever the batch it runs in (no BLAS reduction order)
+        self.diag_q = bool(np.all(params.Q == np.diag(np.diag(params.Q))))
+        if self.diag_q:
+            self.phi_th_d, self.gam_th_d = np.diag(self.phi_th).copy(), np.diag(self.gam_th).copy()
         self.rbf = params.rbf
         self.use_obs = params.uses_observer
         self.use_nn = params.uses_network
         self.applied_input = params.observer_input == "applied"
         self.proj = params.projection_bound
-        if params.mu == 0.0:  # Theorem-4 law: Φθ = I exactly, skip the product
-            self.phi_th = np.eye(self.rbf.size)
 
     def initial_state(self, x0: np.ndarray) -> ControllerState:
         """v_0 = L x_0 (so ω̂_0 = 0), θ̂_0 = 0, u = 0; x0 is (E, n)."""
         E = x0.shape[0]
-        v = x0 @ self.L.T if self.use_obs else np.zeros((E, self.L.shape[0]))
+        v = (x0[:, None, :] * self.L).sum(axis=2) if self.use_obs else np.zeros((E, self.L.shape[0]))
         return ControllerState(0, v, np.zeros((E, self.rbf.size)), np.zeros(E))
 
     def update(
@@ -115,7 +118,7 @@ class CompositeController:
         else:
             nn = np.zeros(E)
         if self.use_obs:
-            omega_hat = v - x @ self.L.T  # ω̂ = v − L x  (10)
+            omega_hat = v - (x[:, None, :] * self.L).sum(axis=2)  # ω̂ = v − L x  (10)
             d0_hat = (self.V[mode] * omega_hat).sum(axis=1)
         else:
             omega_hat = np.zeros_like(v)
@@ -132,7 +135,10 @@ class CompositeController:
             v_next = v
         if self.use_nn:
             s_k = (x * self.pb[mode]).sum(axis=1)  # x_kᵀ P1i B_i
-            theta_next = theta @ self.phi_th.T + (xi * s_k[:, None]) @ self.gam_th.T
+            if self.diag_q:
+                theta_next = theta * self.phi_th_d + (xi * s_k[:, None]) * self.gam_th_d
+            else:
+                theta_next = theta @ self.phi_th.T + (xi * s_k[:, None]) @ self.gam_th.T
             if self.proj is not None:  # projection onto ‖θ̂‖ ≤ θ̄ (beyond the paper)
                 norm = np.sqrt((theta_next * theta_next).sum(axis=1, keepdims=True))
                 theta_next *= np.minimum(1.0, self.proj / np.maximum(norm, 1e-300))

@@ -1,0 +1,73 @@
+"""E arms stepped in lockstep by ``mujoco.rollout`` (its C++ thread pool), one call per tick.
+
+Each episode has its own mode, hence its own compiled per-mode ``MjModel`` (the same models as
+the single-episode plant); the motor command and the matched torque are held over the control
+period through rollout's control spec (ctrl + qfrc_applied), exactly as the single-episode
+plant does with ``mj_step(model, data, nstep)``.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+from mujoco import rollout
+
+from arm_testbed.plant.mujoco_arm import MujocoArm
+from arm_testbed.scenario import Scenario
+
+STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
+CONTROL_SPEC = mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_QFRC_APPLIED
+#: MuJoCo's mjMAXVAL: larger controls are rejected (zeroed with a warning) by mj_step.
+MJ_MAXVAL = 1e10
+
+
+class BatchArm:
+    def __init__(self, sc: Scenario, E: int, steps_per_tick: int, nthread: int) -> None:
+        assert sc.model_path is not None
+        self.arm = MujocoArm(sc.model_path, sc.system, sc.physics_dt_s)
+        m0 = self.arm.models[0]
+        self.nstate = mujoco.mj_stateSize(m0, STATE_SPEC)
+        self.ncontrol = mujoco.mj_stateSize(m0, CONTROL_SPEC)
+        assert self.ncontrol == 2  # one motor, one dof
+        self.E, self.spt = E, steps_per_tick
+        self.pool = rollout.Rollout(nthread=nthread)
+        self.datas = [mujoco.MjData(m0) for _ in range(max(1, nthread))]
+        d = mujoco.MjData(m0)
+        d.qpos[0], d.qvel[0] = sc.system.x0
+        row = np.empty(self.nstate)
+        mujoco.mj_getState(m0, d, row, STATE_SPEC)
+        self.initial_row = row
+        self.state = np.tile(row, (E, 1))
+        self.control = np.zeros((E, steps_per_tick, self.ncontrol))
+        self.out = np.zeros((E, steps_per_tick, self.nstate))
+        self.dt = sc.physics_dt_s
+        self.k = 0
+
+    @property
+    def x(self) -> np.ndarray:
+        """(E, 2): x1 = qpos, x2 = qvel (state layout: time, qpos, qvel, ...)."""
+        return self.state[:, 1:3].copy()
+
+    def advance(self, u: np.ndarray, tau: np.ndarray, modes: np.ndarray) -> None:
+        self.control[:, :, 0] = u[:, None]
+        self.control[:, :, 1] = tau[:, None]
+        models = [self.arm.models[m] for m in modes]
+        self.pool.rollout(models, self.datas, self.state, self.control, control_spec=CONTROL_SPEC,
+                          skip_checks=True, nstep=self.spt, state=self.out)
+        self.state = self.out[:, -1, :].copy()
+        self.k += 1
+
+    def park(self, mask: np.ndarray) -> None:
+        """Hold finished episodes at a finite state so they cannot disturb the batch."""
+        if mask.any():
+            self.state[mask] = self.initial_row
+            self.state[mask, 0] = self.k * self.spt * self.dt
+
+    def reset_detected(self) -> np.ndarray:
+        """Episodes whose MuJoCo time did not advance as expected: mj_step resets the data on
+        a bad qacc (the warning path), so a time mismatch flags a MuJoCo instability."""
+        expected = self.k * self.spt * self.dt
+        return np.abs(self.state[:, 0] - expected) > 1e-6 * max(1.0, expected)
+
+    def close(self) -> None:
+        self.pool.close()
