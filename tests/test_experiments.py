@@ -1,0 +1,96 @@
+"""Short versions of the experiment commands: structure and sanity (finite, bounded, same
+seed → same result). Full horizons belong to the main job and the report."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from arm_testbed.cli import main
+
+RUN_KEYS = ("scenario", "seed", "duration_s", "physics_dt", "mode_switches", "wall_s",
+            "realtime_factor", "x_rms", "x_final", "dob_err_rms", "nn_err_rms",
+            "saturation_fraction", "u_max", "applied_max", "theta_norm_max", "mcap", "rrd")
+
+
+def run_json(capsys, *argv: str) -> tuple[int, dict]:
+    rc = main(list(argv))
+    return rc, json.loads(capsys.readouterr().out)
+
+
+@pytest.mark.parametrize("kind", ["composite", "dobc", "nn", "state_feedback"])
+def test_every_controller_kind_runs_on_the_arm(kind, tmp_path, capsys):
+    rc, out = run_json(capsys, "run", "--kind", kind, "--duration", "1", "--out", str(tmp_path),
+                       "--json", "--no-rrd", "--no-figure")
+    assert rc == 0 and out["kind"] == kind
+    for key in RUN_KEYS:
+        assert key in out, key
+    assert out["applied_max"] <= out["torque_limit"] < out["u_max"]
+    if kind in ("state_feedback", "dobc"):
+        assert out["theta_norm_max"] == 0.0
+
+
+def test_example1_runs_on_the_ode_backend(tmp_path, capsys):
+    rc, out = run_json(capsys, "run", "--scenario", "example1", "--duration", "1", "--out",
+                       str(tmp_path), "--json", "--no-rrd")
+    assert rc == 0 and out["backend"] == "ode" and out["status"] == "ok"
+    assert math.isfinite(out["x_rms"]) and out["x_rms"] < 1.0
+    assert (tmp_path / f"{out['mcap'].rsplit('/', 1)[-1]}").exists()
+
+
+def test_sweep_structure_and_same_seed_same_numbers(tmp_path, capsys):
+    argv = ["sweep", "--episodes", "8", "--duration", "2", "--out", str(tmp_path), "--json"]
+    rc, a = run_json(capsys, *argv, "--name", "a")
+    assert rc == 0
+    for key in ("episodes", "ms_bound", "x_final_p95", "l2_gain_p95", "wall_s"):
+        assert key in a, key
+    assert a["episodes"] == 8 and a["failures"] == 0
+    assert 0 < a["ms_bound"] < 10 and math.isfinite(a["x_final_p95"])
+    assert 0 < a["l2_gain_p95"] < 10
+    assert (tmp_path / "a.png").exists()
+    rc, b = run_json(capsys, *argv, "--name", "b", "--workers", "1")
+    for key in ("ms_bound", "x_final_p95", "l2_gain_p95", "saturation_fraction_mean"):
+        assert a[key] == b[key], key
+    rc, c = run_json(capsys, *argv, "--name", "c", "--sample-rates")
+    assert rc == 0 and c["sample_rates"] and c["ms_bound"] == a["ms_bound"]  # same x(0)
+
+
+def test_ablate_short(capsys):
+    rc, out = run_json(capsys, "ablate", "--episodes", "2", "--duration", "2", "--json")
+    assert rc == 0
+    rows = {r["row"]: r for r in out["rows"]}
+    assert len(rows) == 6
+    for r in rows.values():
+        for key in ("x_rms", "x_final", "dob_err_rms", "nn_err_rms", "saturation_fraction",
+                    "failures"):
+            assert key in r
+        assert r["failures"] == 0 and math.isfinite(r["x_rms"])
+    sf = rows["state feedback only"]
+    comp = rows["composite (observer fed u, paper)"]
+    assert comp["dob_err_rms"] < sf["dob_err_rms"]  # the observer does estimate d0
+    rc, again = run_json(capsys, "ablate", "--episodes", "2", "--duration", "2", "--json")
+    assert [r["x_rms"] for r in again["rows"]] == [r["x_rms"] for r in out["rows"]]
+
+
+def test_figures_from_a_log(tmp_path, capsys):
+    rc, out = run_json(capsys, "run", "--duration", "1", "--out", str(tmp_path), "--name", "f",
+                       "--json", "--no-rrd", "--no-figure")
+    rc = main(["figures", out["mcap"], "--out", str(tmp_path / "figs"), "--json"])
+    fig = json.loads(capsys.readouterr().out)
+    assert rc == 0 and fig["ticks"] == 1000
+    png = tmp_path / "figs" / "f.png"
+    assert png.exists() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_report_quick(tmp_path, capsys):
+    out = tmp_path / "docs" / "reproduction.md"
+    assert main(["report", "--quick", "--out", str(out)]) == 0
+    text = out.read_text()
+    for heading in ("## Gains", "## Example 2", "## Example 1", "## Monte Carlo", "## Ablation"):
+        assert heading in text
+    assert "rejected" in text and "certified" in text
+    for ref in ("figures/example2_example2_thm4.png", "figures/example2_sweep.png",
+                "figures/example1_thm4_fig2_modes.png"):
+        assert ref in text and (out.parent / ref).exists(), ref
