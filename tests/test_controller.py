@@ -225,3 +225,18 @@ def test_projection_keeps_theta_in_ball(drift_runs):
     th = res.columns["theta_norm"]
     assert th.max() <= params.projection_bound * (1 + 1e-12)
     assert th.max() > 0.99 * params.projection_bound  # the projection is active here
+
+
+def test_compiled_tick_matches_the_numpy_reference(example2):
+    """The compiled tick's network output equals θ̂ᵀξ(x) from the numpy basis (control/rbf.py)."""
+    from arm_testbed.control.rbf import basis
+
+    params = _synth(example2)
+    ctrl = CompositeController(params, example2.system)
+    rng = np.random.default_rng(2)
+    x = rng.normal(size=(7, 2)) * 0.5
+    state = ctrl.initial_state(x)
+    state.theta[:] = rng.normal(size=state.theta.shape)
+    _, out = ctrl.update(state, x, rng.integers(0, 3, size=7))
+    np.testing.assert_allclose(out.nn, (state.theta * basis(params.rbf, x)).sum(axis=1),
+                               rtol=1e-13, atol=1e-14)

@@ -24,8 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from arm_testbed.control.kernel import composite_tick
 from arm_testbed.control.params import ControllerParams
-from arm_testbed.control.rbf import basis
 from arm_testbed.discretize import zoh
 from arm_testbed.system import MJSystem
 
@@ -85,12 +85,11 @@ class CompositeController:
         Qinv = np.linalg.inv(params.Q)
         sign = -1.0 if params.paper_sign else 1.0  # paper prints −; correct is + (READING §2)
         self.phi_th, self.gam_th = zoh(-params.mu * Qinv, sign * Qinv, T)
-        # a diagonal Q (the usual Q = q I) keeps the adaptation elementwise: cheaper, and the
-        # same bits for an episode whatever the batch it runs in (no BLAS reduction order)
-        self.diag_q = bool(np.all(params.Q == np.diag(np.diag(params.Q))))
-        if self.diag_q:
-            self.phi_th_d, self.gam_th_d = np.diag(self.phi_th).copy(), np.diag(self.gam_th).copy()
+        self.diag_q = bool(np.all(params.Q == np.diag(np.diag(params.Q))))  # elementwise law
         self.rbf = params.rbf
+        self._neg_inv_2s2 = -0.5 / self.rbf.width**2
+        for name in ("K", "L", "V", "phi_v", "hx", "hu", "pb", "phi_th", "gam_th"):
+            setattr(self, name, np.ascontiguousarray(getattr(self, name), dtype=np.float64))
         self.use_obs = params.uses_observer
         self.use_nn = params.uses_network
         self.applied_input = params.observer_input == "applied"
@@ -105,45 +104,19 @@ class CompositeController:
     def update(
         self, state: ControllerState, x: np.ndarray, mode: np.ndarray
     ) -> tuple[ControllerState, TickOutput]:
-        """One tick: outputs at t_k from (state_k, x_k, r_k) and state_{k+1}.
-
-        Written with few, whole-array numpy operations (per-tick Python overhead dominates
-        for a single episode); every product is batched over the leading episode axis.
-        """
+        """One tick: outputs at t_k from (state_k, x_k, r_k) and state_{k+1} (the compiled
+        loop of :mod:`arm_testbed.control.kernel`, episode by episode)."""
         E = x.shape[0]
-        v, theta = state.v, state.theta
-        if self.use_nn:
-            xi = basis(self.rbf, x)
-            nn = (theta * xi).sum(axis=1)
-        else:
-            nn = np.zeros(E)
-        if self.use_obs:
-            omega_hat = v - (x[:, None, :] * self.L).sum(axis=2)  # ω̂ = v − L x  (10)
-            d0_hat = (self.V[mode] * omega_hat).sum(axis=1)
-        else:
-            omega_hat = np.zeros_like(v)
-            d0_hat = np.zeros(E)
-        u = (self.K[mode] * x).sum(axis=1) - d0_hat - nn  # (11)
-        if self.use_obs:
-            u_o = np.clip(u, -self.rho, self.rho) if self.applied_input else u
-            v_next = (
-                np.matmul(self.phi_v[mode], v[:, :, None])[:, :, 0]
-                + np.matmul(self.hx[mode], x[:, :, None])[:, :, 0]
-                + self.hu[mode] * (u_o + nn)[:, None]
-            )
-        else:
-            v_next = v
-        if self.use_nn:
-            s_k = (x * self.pb[mode]).sum(axis=1)  # x_kᵀ P1i B_i
-            if self.diag_q:
-                theta_next = theta * self.phi_th_d + (xi * s_k[:, None]) * self.gam_th_d
-            else:
-                theta_next = theta @ self.phi_th.T + (xi * s_k[:, None]) @ self.gam_th.T
-            if self.proj is not None:  # projection onto ‖θ̂‖ ≤ θ̄ (beyond the paper)
-                norm = np.sqrt((theta_next * theta_next).sum(axis=1, keepdims=True))
-                theta_next *= np.minimum(1.0, self.proj / np.maximum(norm, 1e-300))
-        else:
-            theta_next = theta
-        out = TickOutput(u=u, omega_hat=omega_hat, d0_hat=d0_hat, nn=nn,
-                         theta_norm=np.sqrt((theta * theta).sum(axis=1)))
+        r, N = state.v.shape[1], state.theta.shape[1]
+        u, d0_hat, nn, tn = np.empty(E), np.empty(E), np.empty(E), np.empty(E)
+        omega_hat, v_next, theta_next = np.empty((E, r)), np.empty((E, r)), np.empty((E, N))
+        composite_tick(
+            np.ascontiguousarray(x, dtype=np.float64), np.asarray(mode, dtype=np.int64),
+            state.v, state.theta, self.K, self.L, self.V, self.phi_v, self.hx, self.hu, self.pb,
+            self.rbf.centres, self._neg_inv_2s2, self.rbf.normalize, self.phi_th, self.gam_th,
+            self.diag_q, self.use_obs, self.use_nn, self.applied_input, self.rho,
+            self.proj if self.proj is not None else 0.0,
+            u, omega_hat, d0_hat, nn, tn, v_next, theta_next,
+        )
+        out = TickOutput(u=u, omega_hat=omega_hat, d0_hat=d0_hat, nn=nn, theta_norm=tn)
         return ControllerState(state.k + 1, v_next, theta_next, u), out
