@@ -140,9 +140,9 @@ def run_batch(sc: Scenario, params: ControllerParams, exos: list[Exogenous], dur
                 for name, v in (("x", x), ("u", u), ("omega", omega),
                                 ("omega_hat", out.omega_hat), ("mode", mode)):
                     st.trace[name].append(v.copy())
-            tau = inputs.torque(omega, x, mode, k)
+            tau, _, _, omega_next = inputs.tick(omega, x, mode, k)
             arm.advance(u, np.where(alive, tau, 0.0), mode)
-            omega = inputs.step_omega(omega, mode, k)
+            omega = omega_next
             st.ticks_run = k + 1
             st.arm_steps += E * spt
     finally:

@@ -118,18 +118,18 @@ def run_episode(
     bound = sc.divergence_bound
     state = ctrl.initial_state(plant.x[None, :])
     mode_arr = np.zeros(1, dtype=np.int64)
+    col = rec.columns  # rows are written in place: one store per signal per tick
     t0 = time.perf_counter()
     for k in range(n_ticks):
         t = k * Tc
-        x = plant.x
-        omega = plant.omega
-        mode = plant.mode
-        norm_x = float(np.sqrt(x @ x))
-        if not (math.isfinite(norm_x) and np.all(np.isfinite(omega))):
+        x, omega, mode, d0, f = plant.observe()
+        sq = float(x @ x)
+        if not (math.isfinite(sq) and math.isfinite(float(omega.sum()))):
             _stop(result, "nonfinite", t, "plant state is NaN or inf")
             break
-        if norm_x > bound:
-            _stop(result, "diverged", t, f"||x|| = {norm_x:.3g} > divergence_bound = {bound:g}")
+        if sq > bound * bound:
+            _stop(result, "diverged", t,
+                  f"||x|| = {math.sqrt(sq):.3g} > divergence_bound = {bound:g}")
             break
         if should_stop is not None and should_stop():
             _stop(result, "interrupted", t, "stopped by signal")
@@ -138,21 +138,36 @@ def run_episode(
         prev_v, prev_theta = state.v[0], state.theta[0]
         state, out = ctrl.update(state, x[None, :], mode_arr)
         u = float(out.u[0])
-        if not math.isfinite(u) or not np.all(np.isfinite(state.theta)):
+        if not (math.isfinite(u) and math.isfinite(float(out.nn[0]))):
             _stop(result, "nonfinite", t, "controller state is NaN or inf")
             break
-        d1, d2, F, f = plant.exogenous_at(t, x)
+        d1, d2, F = plant.exogenous_at(t, x)
         pos, quat = plant.pose_at_tick()
         applied = plant.advance(u)
         warning = plant.warning()
-        e_omega = omega - out.omega_hat[0]
-        rec.put(
-            k, t=t, mode=mode + 1, x=x, omega=omega, omega_hat=out.omega_hat[0],
-            d0=float(system.modes[mode].V[0] @ omega), d0_hat=out.d0_hat[0], f=f, nn=out.nn[0],
-            u=u, sat_u=applied, d3=applied - u, theta_norm=out.theta_norm[0],
-            theta=prev_theta, v=prev_v, z=C1[mode] @ x + C2[mode] @ e_omega,
-            d1=d1, d2=d2, F=F, payload_pos=pos, link_quat=quat,
-        )
+        omega_hat = out.omega_hat[0]
+        col["t"][k] = t
+        col["mode"][k] = mode + 1
+        col["x"][k] = x
+        col["omega"][k] = omega
+        col["omega_hat"][k] = omega_hat
+        col["d0"][k] = d0
+        col["d0_hat"][k] = out.d0_hat[0]
+        col["f"][k] = f
+        col["nn"][k] = out.nn[0]
+        col["u"][k] = u
+        col["sat_u"][k] = applied
+        col["d3"][k] = applied - u
+        col["theta_norm"][k] = out.theta_norm[0]
+        col["theta"][k] = prev_theta
+        col["v"][k] = prev_v
+        col["z"][k] = C1[mode] @ x + C2[mode] @ (omega - omega_hat)
+        col["d1"][k] = d1
+        col["d2"][k] = d2
+        col["F"][k] = F
+        col["payload_pos"][k] = pos
+        col["link_quat"][k] = quat
+        rec.rows = k + 1
         if warning is not None:
             _stop(result, "mujoco_warning", t + Tc, warning)
             break

@@ -92,8 +92,9 @@ def test_command_is_held_between_ticks(example2):
     state = ctrl.initial_state(plant.x[None])
     applied, ticks = [], []
     for j in range(4000):
+        x, _, mode, _, _ = plant.observe()
         if j % spt == 0:
-            state, out = ctrl.update(state, plant.x[None], np.array([plant.mode]))
+            state, out = ctrl.update(state, x[None], np.array([mode]))
             u = float(out.u[0])
             ticks.append(u)
         applied.append(plant.advance(u))

@@ -14,6 +14,7 @@ import numpy as np
 
 from arm_testbed import exosystem, markov
 from arm_testbed.plant.analytic import uncertainty_torque_gain
+from arm_testbed.plant.matched_kernel import F_CODES, inputs_tick
 from arm_testbed.scenario import Scenario
 
 
@@ -24,7 +25,8 @@ class MatchedInputs:
         self.phi, self.gam = exosystem.discretize(system, period_s)
         self.V = system.stacked("V")[:, 0, :]  # (s, r)
         self.h = uncertainty_torque_gain(system)  # (s, n)
-        self.f = sc.disturbances.f
+        self.fcode = F_CODES[sc.disturbances.f.kind]
+        self.V, self.h = np.ascontiguousarray(self.V), np.ascontiguousarray(self.h)
         t = np.arange(n_ticks + 1) * period_s
         self.t = t
         self.F = np.asarray(sc.disturbances.F(t), dtype=float)  # same values for every episode
@@ -34,13 +36,12 @@ class MatchedInputs:
         """r(t_k) for every tick (a switch takes effect at the first tick at or after it)."""
         return path.mode_at(self.t).astype(np.int64)
 
-    def d0(self, omega: np.ndarray, mode: np.ndarray) -> np.ndarray:
-        return (self.V[mode] * omega).sum(axis=1)
-
-    def torque(self, omega: np.ndarray, x: np.ndarray, mode: np.ndarray, k: int) -> np.ndarray:
-        """τ_k for each episode, (E,)."""
-        return self.d0(omega, mode) + self.f(x) + self.F[k] * (self.h[mode] * x).sum(axis=1)
-
-    def step_omega(self, omega: np.ndarray, mode: np.ndarray, k: int) -> np.ndarray:
-        """ω(t_{k+1}) from ω(t_k), exact for d2 held over the period."""
-        return np.matmul(self.phi[mode], omega[:, :, None])[:, :, 0] + self.gam[mode] * self.d2[k]
+    def tick(self, omega: np.ndarray, x: np.ndarray, mode: np.ndarray, k: int
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(τ_k, d0(t_k), f(x_k), ω(t_{k+1})) for each episode, from ω(t_k), x_k and r_k."""
+        E = x.shape[0]
+        tau, d0, f = np.empty(E), np.empty(E), np.empty(E)
+        omega_next = np.empty_like(omega)
+        inputs_tick(omega, x, mode, self.F[k], self.d2[k], self.V, self.h, self.phi, self.gam,
+                    self.fcode, tau, d0, f, omega_next)
+        return tau, d0, f, omega_next

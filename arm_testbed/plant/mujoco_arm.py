@@ -212,16 +212,23 @@ class ArmPhysics:
     def mode(self) -> int:
         return int(self.modes[self.k])
 
-    def advance(self, u: float) -> float:
-        """One control period with u held; returns the torque the motor applied (N·m)."""
-        arm, d, k = self.arm, self.arm.data, self.k
+    def observe(self) -> tuple[np.ndarray, np.ndarray, int, float, float]:
+        """At t_k: x_k, ω(t_k), r_k, d0(t_k), f(x_k); also fixes this period's inputs."""
+        d, k = self.arm.data, self.k
         self.mode_arr[0] = m = self.modes[k]
         x = np.array([[d.qpos[0], d.qvel[0]]])
-        tau = self.inputs.torque(self.omega_arr, x, self.mode_arr, k)
+        self._tick = self.inputs.tick(self.omega_arr, x, self.mode_arr, k)
+        _, d0, f, _ = self._tick
+        return x[0], self.omega_arr[0], int(m), float(d0[0]), float(f[0])
+
+    def advance(self, u: float) -> float:
+        """One control period with u held (after ``observe``); returns the applied torque (N·m)."""
+        arm, d, k = self.arm, self.arm.data, self.k
+        tau, _, _, omega_next = self._tick
         d.ctrl[0] = u
         d.qfrc_applied[0] = tau[0]
-        mujoco.mj_step(arm.models[m], d, self.steps_per_tick)
-        self.omega_arr = self.inputs.step_omega(self.omega_arr, self.mode_arr, k)
+        mujoco.mj_step(arm.models[self.mode_arr[0]], d, self.steps_per_tick)
+        self.omega_arr = omega_next
         self.k = k + 1
         arm.mode = int(self.modes[self.k])
         return float(d.actuator_force[0])
@@ -230,10 +237,10 @@ class ArmPhysics:
         """The first MuJoCo warning (bad qacc/qpos/qvel/ctrl, instability) since ``begin``."""
         return f"MuJoCo warning: {_WARNINGS[0]}" if _WARNINGS else None
 
-    def exogenous_at(self, t: float, x: np.ndarray) -> tuple[float, float, float, float]:
-        """(d1, d2, F, f) at t_k; on the arm d1 = sin(x1) is gravity's signal."""
+    def exogenous_at(self, t: float, x: np.ndarray) -> tuple[float, float, float]:
+        """(d1, d2, F) at t_k; on the arm d1 = sin(x1) is gravity's signal."""
         inp, k = self.inputs, self.k
-        return (math.sin(x[0]), float(inp.d2[k]), float(inp.F[k]), float(inp.f(x[None, :])[0]))
+        return math.sin(x[0]), float(inp.d2[k]), float(inp.F[k])
 
     def pose_at_tick(self) -> tuple[np.ndarray, np.ndarray]:
         return self.arm.pose()

@@ -55,6 +55,11 @@ class OdePlant:
     def mode(self) -> int:
         return int(self.path.mode_at(self.t))
 
+    def observe(self) -> tuple[np.ndarray, np.ndarray, int, float, float]:
+        """At t_k: x_k, ω(t_k), r_k, d0(t_k), f(x_k)."""
+        x, w, i = self.x, self.omega, self.mode
+        return x, w, i, float(self.V[i] @ w), float(self.dist.f(x))
+
     def _d1(self, t: float, x: np.ndarray) -> float:
         if self.dist.d1 is None:  # the arm: d1 = sin(x1) (gravity)
             return math.sin(x[0])
@@ -93,9 +98,8 @@ class OdePlant:
     def warning(self) -> str | None:
         return None
 
-    def exogenous_at(self, t: float, x: np.ndarray) -> tuple[float, float, float, float]:
-        return (self._d1(t, x), float(self.dist.d2(t)), float(self.dist.F(t)),
-                float(self.dist.f(x)))
+    def exogenous_at(self, t: float, x: np.ndarray) -> tuple[float, float, float]:
+        return self._d1(t, x), float(self.dist.d2(t)), float(self.dist.F(t))
 
     def pose_at_tick(self) -> tuple[np.ndarray, np.ndarray]:
         """The arm's pose from x1 (hinge about y); zeros for a non-arm system."""

@@ -1,0 +1,46 @@
+"""Compiled per-tick plant inputs (see plant/matched.py): one loop per episode, so an episode's
+bits do not depend on its batch and a single run pays ~1 µs per tick."""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+#: Codes of the nonlinearities f(x) (disturbance.NONLINEARITIES) inside the compiled loop.
+F_CODES = {"x1_sin_x2": 0, "zero": 1, "x1_squared": 2, "sin_x1": 3}
+
+
+@njit(cache=True)
+def nonlinearity(code, x0, x1):
+    if code == 0:
+        return x0 * math.sin(x1)
+    if code == 2:
+        return x0 * x0
+    if code == 3:
+        return math.sin(x0)
+    return 0.0
+
+
+@njit(cache=True)
+def inputs_tick(omega, x, mode, F, d2, V, h, phi, gam, fcode, tau, d0, f, omega_next):
+    """τ = d0 + f(x) + F h_i·x and ω_{k+1} = Φ_i ω + Γ_i d2 for every episode."""
+    E, n = x.shape
+    r = omega.shape[1]
+    for e in range(E):
+        i = mode[e]
+        dd = 0.0
+        for a in range(r):
+            dd += V[i, a] * omega[e, a]
+        hx = 0.0
+        for c in range(n):
+            hx += h[i, c] * x[e, c]
+        fe = nonlinearity(fcode, x[e, 0], x[e, 1] if n > 1 else 0.0)
+        d0[e] = dd
+        f[e] = fe
+        tau[e] = dd + fe + F * hx
+        for a in range(r):
+            acc = 0.0
+            for b in range(r):
+                acc += phi[i, a, b] * omega[e, b]
+            omega_next[e, a] = acc + gam[i, a] * d2
