@@ -42,6 +42,9 @@ class BatchArm:
         self.out = np.zeros((E, steps_per_tick, self.nstate))
         self.dt = sc.physics_dt_s
         self.k = 0
+        self.chunk = max(1, -(-E // max(1, nthread)))  # one contiguous chunk per thread
+        self.modes = np.zeros(E, dtype=np.int64)
+        self.models = [self.arm.models[0]] * E
 
     @property
     def x(self) -> np.ndarray:
@@ -51,9 +54,12 @@ class BatchArm:
     def advance(self, u: np.ndarray, tau: np.ndarray, modes: np.ndarray) -> None:
         self.control[:, :, 0] = u[:, None]
         self.control[:, :, 1] = tau[:, None]
-        models = [self.arm.models[m] for m in modes]
-        self.pool.rollout(models, self.datas, self.state, self.control, control_spec=CONTROL_SPEC,
-                          skip_checks=True, nstep=self.spt, state=self.out)
+        for e in np.flatnonzero(modes != self.modes):  # a switch swaps that episode's model
+            self.models[e] = self.arm.models[modes[e]]
+        self.modes[:] = modes
+        self.pool.rollout(self.models, self.datas, self.state, self.control,
+                          control_spec=CONTROL_SPEC, skip_checks=True, nstep=self.spt,
+                          state=self.out, chunk_size=self.chunk)
         self.state = self.out[:, -1, :].copy()
         self.k += 1
 
