@@ -81,6 +81,15 @@ def load_setup(scenario_arg: str, controller: Path | None, overrides: dict | Non
     return sc, params
 
 
+def setup_from_args(args) -> tuple[Scenario, ControllerParams, int, float, dict]:
+    """(scenario, controller, seed, duration, overrides) from the common flags."""
+    overrides = overrides_from_args(args)
+    sc, params = load_setup(args.scenario, args.controller, overrides)
+    seed = sc.seed if args.seed is None else args.seed
+    duration = sc.duration_s if getattr(args, "duration", None) is None else args.duration
+    return sc, params, seed, duration, overrides
+
+
 def run_name(sc: Scenario, params: ControllerParams, seed: int, name: str | None) -> str:
     if name:
         return name

@@ -172,20 +172,8 @@ def load_arm_table(path: Path) -> MJSystem:
         modes.append(Mode(A=A, B=B, E=E, C1=C1, C2=C2, name=name, **mats))
         J_all.append(J)
         m_all.append(m)
-    rates, true = read_rates(root.table("rates", required=True), len(modes))
-    x0, omega0, mode0 = _read_initial(root.table("initial", required=True), n, r, len(modes))
-    root.done()
-    return MJSystem(
-        modes=tuple(modes),
-        rates=rates,
-        true_rates=true,
-        torque_limit=rho,
-        x0=x0,
-        omega0=omega0,
-        initial_mode=mode0,
-        arm=ArmParameters(L, D, g, radius, tuple(J_all), tuple(m_all)),
-        source=src,
-    )
+    return _with_rates_and_initial(root, modes, rho,
+                                   ArmParameters(L, D, g, radius, tuple(J_all), tuple(m_all)))
 
 
 def read_explicit_system(t: Table) -> MJSystem:
@@ -205,19 +193,18 @@ def read_explicit_system(t: Table) -> MJSystem:
         C2 = mt.array("C2", (C1.shape[0], r))
         mt.done()
         modes.append(Mode(A=A, B=B, E=E, C1=C1, C2=C2, name=name, **mats))
+    return _with_rates_and_initial(t, modes, rho, None)
+
+
+def _with_rates_and_initial(t: Table, modes: list[Mode], rho: float, arm: ArmParameters | None
+                            ) -> MJSystem:
+    """Read the [rates] and [initial] tables beside the modes, reject unknown keys, build."""
+    n, r = modes[0].A.shape[0], modes[0].W.shape[0]
     rates, true = read_rates(t.table("rates", required=True), len(modes))
     x0, omega0, mode0 = _read_initial(t.table("initial", required=True), n, r, len(modes))
     t.done()
-    return MJSystem(
-        modes=tuple(modes),
-        rates=rates,
-        true_rates=true,
-        torque_limit=rho,
-        x0=x0,
-        omega0=omega0,
-        initial_mode=mode0,
-        source=t.source,
-    )
+    return MJSystem(modes=tuple(modes), rates=rates, true_rates=true, torque_limit=rho, x0=x0,
+                    omega0=omega0, initial_mode=mode0, arm=arm, source=t.source)
 
 
 def check_consistent(system: MJSystem, source: str) -> None:

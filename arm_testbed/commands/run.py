@@ -41,10 +41,7 @@ def register(sub) -> None:
 
 
 def main(args) -> int:
-    overrides = runner.overrides_from_args(args)
-    sc, params = runner.load_setup(args.scenario, args.controller, overrides)
-    seed = sc.seed if args.seed is None else args.seed
-    duration = sc.duration_s if args.duration is None else args.duration
+    sc, params, seed, duration, overrides = runner.setup_from_args(args)
     out_dir = runner.out_dir(args.out)
     name = runner.run_name(sc, params, seed, args.name)
     outputs = RunOutputs(out_dir, name, mcap=not args.no_mcap, rrd=not args.no_rrd,

@@ -38,10 +38,7 @@ def register(sub) -> None:
 
 
 def main(args) -> int:
-    overrides = runner.overrides_from_args(args)
-    sc, params = runner.load_setup(args.scenario, args.controller, overrides)
-    seed = sc.seed if args.seed is None else args.seed
-    duration = sc.duration_s if args.duration is None else args.duration
+    sc, params, seed, duration, overrides = runner.setup_from_args(args)
     out = runner.out_dir(args.out)
     verdict = gainguard.require_verified(sc, params, args.allow_unverified)
     name = args.name or f"sweep_{sc.name}_{params.path.stem}_seed{seed}_n{args.episodes}"
