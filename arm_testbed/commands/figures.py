@@ -6,9 +6,6 @@ import json
 import sys
 from pathlib import Path
 
-from arm_testbed import figures
-from arm_testbed.telemetry.mcap_read import read_log
-
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -25,6 +22,8 @@ def register(sub) -> None:
 
 def draw_run(cols, record: dict | None, run_info: dict, path: Path) -> Path:
     """Fig. 8 for a run's columns; ρ and labels from the run's record."""
+    from arm_testbed import figures  # matplotlib: imported only when drawing
+
     rec = record or {}
     rho = float(rec.get("torque_limit", run_info.get("torque_limit", 1.0)))
     arm = bool(rec.get("mode_table_toml", "")) or run_info.get("backend") == "mujoco"
@@ -35,6 +34,8 @@ def draw_run(cols, record: dict | None, run_info: dict, path: Path) -> Path:
 
 
 def main(args) -> int:
+    from arm_testbed.telemetry.mcap_read import read_log
+
     log = read_log(args.log)
     if log.ticks == 0:
         print(f"arm-testbed: {args.log}: no control ticks could be read ({log.how_much()})",

@@ -6,7 +6,6 @@ import sys
 from pathlib import Path
 
 from arm_testbed import paths, runner
-from arm_testbed.report import generate
 
 
 def register(sub) -> None:
@@ -24,6 +23,8 @@ def register(sub) -> None:
 
 
 def main(args) -> int:
+    from arm_testbed.report import generate  # runs everything; imported only when asked
+
     out = generate(args.out, quick=args.quick, episodes=args.episodes, workers=args.workers,
                    log=lambda m: print(m, file=sys.stderr))
     print(f"report: {out}")

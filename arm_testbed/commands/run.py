@@ -7,7 +7,6 @@ import sys
 from pathlib import Path
 
 from arm_testbed import gainguard, runner
-from arm_testbed.commands.figures import draw_run
 from arm_testbed.episode import run_episode
 from arm_testbed.errors import InputError
 from arm_testbed.interrupt import stop_on_signals
@@ -88,6 +87,8 @@ def main(args) -> int:
         telemetry.abort()  # no-op after close; otherwise keeps readable .part files
     summary["png"] = None
     if png is not None and result.recorder.rows > 0:
+        from arm_testbed.commands.figures import draw_run  # matplotlib: only when drawing
+
         summary["png"] = str(draw_run(result.columns, None, info, png))
     if args.json:
         print(json.dumps(summary))

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from arm_testbed import figures, gainguard, runner
+from arm_testbed import gainguard, runner
 from arm_testbed.interrupt import stop_on_signals
 from arm_testbed.montecarlo import sweep
 
@@ -60,6 +60,8 @@ def main(args) -> int:
     if res.episodes == 0:
         print("sweep: interrupted before any episode finished", file=sys.stderr)
         return stop.exit_code
+    from arm_testbed import figures  # matplotlib: only when drawing
+
     png = figures.ms_band(res.t_grid, res.ms_mean, res.ms_lo, res.ms_hi, out / f"{name}.png",
                           title=f"{sc.name}: E‖x(t)‖² over {args.episodes} mode paths")
     summary = {"scenario": sc.name, "controller": str(params.path), "seed": seed,
