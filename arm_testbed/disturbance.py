@@ -5,9 +5,11 @@ scenario's [disturbance] table. All evaluate vectorised over time or episodes.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from arm_testbed.config import Table
 
@@ -86,7 +88,20 @@ def read_signal(parent: Table, name: str, default: dict | None = None, *, bound:
     return sig
 
 
+#: The nonlinearities f(x) a scenario can name, and their codes in the compiled loops.
 NONLINEARITIES = ("x1_sin_x2", "zero", "x1_squared", "sin_x1")
+
+
+@njit(cache=True)
+def nonlinearity(code: int, x1: float, x2: float) -> float:
+    """f(x) by code (index into NONLINEARITIES): the one definition, used by every plant."""
+    if code == 0:
+        return x1 * math.sin(x2)
+    if code == 2:
+        return x1 * x1
+    if code == 3:
+        return math.sin(x1)
+    return 0.0
 
 
 @dataclass(frozen=True)
@@ -95,15 +110,17 @@ class Nonlinearity:
 
     kind: str = "x1_sin_x2"
 
-    def __call__(self, x: np.ndarray) -> np.ndarray:
+    @property
+    def code(self) -> int:
+        return NONLINEARITIES.index(self.kind)
+
+    def __call__(self, x: np.ndarray) -> float | np.ndarray:
         x = np.asarray(x, dtype=float)
-        if self.kind == "x1_sin_x2":
-            return x[..., 0] * np.sin(x[..., 1])
-        if self.kind == "x1_squared":
-            return x[..., 0] ** 2
-        if self.kind == "sin_x1":
-            return np.sin(x[..., 0])
-        return np.zeros(x.shape[:-1])
+        if x.ndim == 1:
+            return nonlinearity(self.code, x[0], x[1] if x.shape[0] > 1 else 0.0)
+        flat = x.reshape(-1, x.shape[-1])
+        out = np.array([nonlinearity(self.code, r[0], r[1] if len(r) > 1 else 0.0) for r in flat])
+        return out.reshape(x.shape[:-1])
 
 
 @dataclass(frozen=True)

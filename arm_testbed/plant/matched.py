@@ -14,7 +14,7 @@ import numpy as np
 
 from arm_testbed import exosystem, markov
 from arm_testbed.plant.analytic import uncertainty_torque_gain
-from arm_testbed.plant.matched_kernel import F_CODES, inputs_tick
+from arm_testbed.plant.matched_kernel import inputs_tick
 from arm_testbed.scenario import Scenario
 
 
@@ -25,7 +25,7 @@ class MatchedInputs:
         self.phi, self.gam = exosystem.discretize(system, period_s)
         self.V = system.stacked("V")[:, 0, :]  # (s, r)
         self.h = uncertainty_torque_gain(system)  # (s, n)
-        self.fcode = F_CODES[sc.disturbances.f.kind]
+        self.fcode = sc.disturbances.f.code
         self.V, self.h = np.ascontiguousarray(self.V), np.ascontiguousarray(self.h)
         t = np.arange(n_ticks + 1) * period_s
         self.t = t

@@ -3,23 +3,9 @@ bits do not depend on its batch and a single run pays ~1 µs per tick."""
 
 from __future__ import annotations
 
-import math
-
 from numba import njit
 
-#: Codes of the nonlinearities f(x) (disturbance.NONLINEARITIES) inside the compiled loop.
-F_CODES = {"x1_sin_x2": 0, "zero": 1, "x1_squared": 2, "sin_x1": 3}
-
-
-@njit(cache=True)
-def nonlinearity(code, x0, x1):
-    if code == 0:
-        return x0 * math.sin(x1)
-    if code == 2:
-        return x0 * x0
-    if code == 3:
-        return math.sin(x0)
-    return 0.0
+from arm_testbed.disturbance import nonlinearity
 
 
 @njit(cache=True)

@@ -56,12 +56,6 @@ class Recorder:
             dtype = np.int64 if name in INT_COLUMNS else np.float64
             self.columns[name] = np.zeros((self.capacity, *shape), dtype=dtype)
 
-    def put(self, k: int, **values: object) -> None:
-        cols = self.columns
-        for name, value in values.items():
-            cols[name][k] = value
-        self.rows = k + 1
-
     def view(self) -> dict[str, np.ndarray]:
         """The filled rows of every column."""
         return {k: v[: self.rows] for k, v in self.columns.items()}
