@@ -58,7 +58,10 @@ def _mode_schedule(exos: list[Exogenous], t: np.ndarray) -> tuple[np.ndarray, np
 
 def run_batch(sc: Scenario, params: ControllerParams, exos: list[Exogenous], duration_s: float,
               n_grid: int, grid_ticks: int, *, nthread: int, should_stop=None,
-              trace: bool = False) -> BatchStats:
+              trace: bool = False, zero_start: np.ndarray | None = None) -> BatchStats:
+    """Run ``exos`` in lockstep. ``zero_start`` (E,) bool marks episodes that start from
+    x = 0, ω = 0 (the L2-gain runs) instead of the scenario's initial state; they ride in the
+    same batch but stay out of the E‖x‖² grid sums."""
     system = sc.system
     E = len(exos)
     Tc = params.period_s
@@ -69,12 +72,15 @@ def run_batch(sc: Scenario, params: ControllerParams, exos: list[Exogenous], dur
     seg_start, seg_mode = _mode_schedule(exos, inputs.t)
     ptr = np.zeros(E, dtype=np.int64)
     rows = np.arange(E)
-    arm = BatchArm(sc, E, spt, nthread)
+    zero = np.zeros(E, dtype=bool) if zero_start is None else np.asarray(zero_start, dtype=bool)
+    x0 = np.where(zero[:, None], 0.0, np.asarray(system.x0, dtype=float))
+    arm = BatchArm(sc, E, spt, nthread, x0=x0)
     ctrl = CompositeController(params, system)
     C1, C2 = system.stacked("C1"), system.stacked("C2")
     x = arm.x
     state = ctrl.initial_state(x)
-    omega = np.tile(np.asarray(system.omega0, dtype=float), (E, 1))
+    omega = np.where(zero[:, None], 0.0, np.asarray(system.omega0, dtype=float))
+    nominal = ~zero
     st = BatchStats(np.zeros(n_grid), np.zeros(n_grid), np.zeros(n_grid, dtype=np.int64),
                     np.full(E, np.nan), np.zeros(E), np.zeros(E), np.zeros(E),
                     np.zeros(E, dtype=bool), [None] * E, np.full(E, np.nan))
@@ -115,10 +121,11 @@ def run_batch(sc: Scenario, params: ControllerParams, exos: list[Exogenous], dur
             alive_ticks += alive
             if k % grid_ticks == 0 and k // grid_ticks < n_grid:
                 g = k // grid_ticks
-                xa = x2[alive]
+                counted = alive & nominal
+                xa = x2[counted]
                 st.sum_x2[g] += xa.sum()
                 st.sum_x4[g] += (xa * xa).sum()
-                st.count[g] += alive.sum()
+                st.count[g] += counted.sum()
             state, out = ctrl.update(state, x, mode)
             u = out.u
             huge = alive & ~(np.abs(u) < MJ_MAXVAL)

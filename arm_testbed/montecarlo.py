@@ -133,36 +133,33 @@ L2_EPISODES = 100
 
 def _batched(sc, params, seeds, duration, sample_rates, n_grid, threads, stop, progress,
              l2_episodes):
-    """The MuJoCo backend: batches of episodes through mujoco.rollout (arm_testbed.batch_episodes)."""
+    """The MuJoCo backend: batches of episodes through mujoco.rollout (arm_testbed.batch_episodes).
+
+    The zero-initial-state runs of the L2-gain estimate (on the first ``l2_episodes`` paths)
+    ride in the same batches as extra rows, so they cost physics, not per-tick overhead."""
     from arm_testbed.batch_episodes import run_batch
 
-    zero = dataclasses.replace(
-        sc, system=dataclasses.replace(sc.system, x0=np.zeros(sc.system.n),
-                                       omega0=np.zeros(sc.system.r)))
     results: list[ChunkStats] = []
     arm_steps = 0
     for a in range(0, len(seeds), BATCH):
         idx = list(range(a, min(a + BATCH, len(seeds))))
         exos = [draw_exogenous(sc, seeds[i], duration, sample_rates=sample_rates) for i in idx]
-        b = run_batch(sc, params, exos, duration, n_grid, GRID_TICKS, nthread=threads,
-                      should_stop=stop)
-        arm_steps += b.arm_steps
-        l2 = [float("nan")] * len(idx)
         n_l2 = max(0, min(len(idx), l2_episodes - a))
-        if n_l2 and not b.interrupted:
-            z = run_batch(zero, params, exos[:n_l2], duration, n_grid, GRID_TICKS,
-                          nthread=threads, should_stop=stop)
-            arm_steps += z.arm_steps
-            with np.errstate(invalid="ignore", divide="ignore"):
-                g = np.sqrt(z.l2_num / z.l2_den)
-            l2[:n_l2] = [float(v) if not f else float("nan") for v, f in zip(g, z.failed,
-                                                                             strict=True)]
+        zero = np.r_[np.zeros(len(idx), dtype=bool), np.ones(n_l2, dtype=bool)]
+        b = run_batch(sc, params, exos + exos[:n_l2], duration, n_grid, GRID_TICKS,
+                      nthread=threads, should_stop=stop, zero_start=zero)
+        arm_steps += b.arm_steps
+        m = len(idx)
+        l2 = [float("nan")] * m
+        with np.errstate(invalid="ignore", divide="ignore"):
+            g = np.sqrt(b.l2_num[m:] / b.l2_den[m:])
+        l2[:n_l2] = [float("nan") if f else float(v) for v, f in zip(g, b.failed[m:], strict=True)]
         fails = [{"episode": i, "seed": seeds[i], "reason": b.stop_reason[j],
                   "t": float(b.stop_time[j])} for j, i in enumerate(idx) if b.failed[j]]
-        done = 0 if b.interrupted else len(idx)
+        done = 0 if b.interrupted else m
         results.append(ChunkStats(b.sum_x2, b.sum_x4, b.count,
-                                  [] if b.interrupted else b.x_final.tolist(),
-                                  [] if b.interrupted else b.saturation.tolist(),
+                                  [] if b.interrupted else b.x_final[:m].tolist(),
+                                  [] if b.interrupted else b.saturation[:m].tolist(),
                                   [] if b.interrupted else l2, fails, done=done,
                                   interrupted=b.interrupted))
         if progress:

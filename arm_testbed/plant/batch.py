@@ -22,7 +22,9 @@ MJ_MAXVAL = 1e10
 
 
 class BatchArm:
-    def __init__(self, sc: Scenario, E: int, steps_per_tick: int, nthread: int) -> None:
+    def __init__(self, sc: Scenario, E: int, steps_per_tick: int, nthread: int,
+                 x0: np.ndarray | None = None) -> None:
+        """``x0`` (E, 2): per-episode initial states (default: the scenario's for all)."""
         assert sc.model_path is not None
         self.arm = MujocoArm(sc.model_path, sc.system, sc.physics_dt_s)
         m0 = self.arm.models[0]
@@ -32,12 +34,13 @@ class BatchArm:
         self.E, self.spt = E, steps_per_tick
         self.pool = rollout.Rollout(nthread=nthread)
         self.datas = [mujoco.MjData(m0) for _ in range(max(1, nthread))]
+        x0 = np.tile(sc.system.x0, (E, 1)) if x0 is None else np.asarray(x0, dtype=float)
         d = mujoco.MjData(m0)
-        d.qpos[0], d.qvel[0] = sc.system.x0
-        row = np.empty(self.nstate)
-        mujoco.mj_getState(m0, d, row, STATE_SPEC)
-        self.initial_row = row
-        self.state = np.tile(row, (E, 1))
+        self.state = np.empty((E, self.nstate))
+        for e in range(E):
+            d.qpos[0], d.qvel[0] = x0[e]
+            mujoco.mj_getState(m0, d, self.state[e], STATE_SPEC)
+        self.initial_state = self.state.copy()
         self.control = np.zeros((E, steps_per_tick, self.ncontrol))
         self.out = np.zeros((E, steps_per_tick, self.nstate))
         self.dt = sc.physics_dt_s
@@ -66,7 +69,7 @@ class BatchArm:
     def park(self, mask: np.ndarray) -> None:
         """Hold finished episodes at a finite state so they cannot disturb the batch."""
         if mask.any():
-            self.state[mask] = self.initial_row
+            self.state[mask] = self.initial_state[mask]
             self.state[mask, 0] = self.k * self.spt * self.dt
 
     def reset_detected(self) -> np.ndarray:
