@@ -1,0 +1,71 @@
+"""`arm-testbed bench`: performance figures, each a ratio against a baseline run beside it."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from arm_testbed.errors import InputError
+
+
+def register(sub) -> None:
+    from arm_testbed.bench import KEYS
+
+    p = sub.add_parser(
+        "bench", help="benchmarks: episode, Monte Carlo, synthesis and memory, as ratios to "
+        "baselines measured in the same run",
+        description="Measure the rows of the benchmark table (" + ", ".join(KEYS) + "), each "
+        "against a baseline measured in the same run, and print a markdown table (or, with "
+        "--json, one JSON object). The full run takes about 10-15 min on 2 cores; --quick "
+        "shrinks every size for a smoke test.",
+    )
+    p.add_argument("--quick", action="store_true",
+                   help="tiny sizes (2 s episodes, 8-episode sweep, small synthesis grid)")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--only", default=None, metavar="KEY[,KEY]",
+                   help="run only these rows (" + ", ".join(KEYS) + ")")
+    p.add_argument("--out", type=Path, default=None, metavar="FILE.json",
+                   help="also save the JSON object to FILE.json")
+    p.add_argument("--profile", action="store_true",
+                   help="instead of the benchmarks, profile one episode with full telemetry "
+                   "(pyinstrument if installed, else cProfile) and print the top of it")
+    p.add_argument("--profile-duration", type=float, default=10.0, metavar="S",
+                   help="horizon of the profiled episode (default 10 s)")
+    p.set_defaults(func=main)
+
+
+def _keys(text: str | None) -> list[str] | None:
+    from arm_testbed.bench import KEYS
+
+    if not text:
+        return None
+    keys = [k.strip() for k in text.split(",") if k.strip()]
+    bad = [k for k in keys if k not in KEYS]
+    if bad or not keys:
+        raise InputError("command line", "--only",
+                         f"unknown row(s) {', '.join(bad) or text!r}; choose from {', '.join(KEYS)}")
+    return keys
+
+
+def main(args) -> int:
+    from arm_testbed import bench
+
+    keys = _keys(args.only)
+    if args.out is not None and args.out.exists() and args.out.is_dir():
+        raise InputError(str(args.out), None, "is a folder; --out takes a file name")
+    if args.profile:
+        if not (args.profile_duration > 0):
+            raise InputError("command line", "--profile-duration", "must be > 0")
+        print(bench.profile(args.profile_duration))
+        return 0
+    result = bench.run(keys, quick=args.quick)
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(result, indent=1) + "\n")
+        print(f"bench: wrote {args.out}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(bench.markdown(result))
+    return 1 if any("error" in result[k] for k in bench.KEYS if k in result) else 0

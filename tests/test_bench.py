@@ -1,0 +1,146 @@
+"""`arm-testbed bench --quick --json`: structure of the report only (no timed assertions: the
+machines are shared and noisy, the bench reports ratios and whether targets are met)."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import math
+
+import numpy as np
+import pytest
+
+from arm_testbed import bench, cli
+
+
+def _finite_positive(x) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) and x > 0
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench") / "bench.json"
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = cli.main(["bench", "--quick", "--json", "--out", str(out)])
+    assert rc == 0
+    lines = buf.getvalue().strip().splitlines()
+    assert len(lines) == 1  # one JSON object, nothing else on stdout
+    data = json.loads(lines[0])
+    assert json.loads(out.read_text()) == data
+    return data
+
+
+def test_every_row_present(report):
+    assert report["quick"] is True
+    for key in bench.KEYS:
+        row = report[key]
+        assert "error" not in row, row
+        assert isinstance(row["met"], bool)
+        assert _finite_positive(row["ratio"]), (key, row["ratio"])
+        assert _finite_positive(row["target"]), (key, row["target"])
+        assert row["measured"] and row["baseline"] and row["target_text"]
+    m = report["machine"]
+    assert m["cores"] >= 1 and m["cpu"] and m["mujoco"] and m["integrator"].startswith("mjINT_")
+
+
+def test_episode_rows_consistent(report):
+    p = report["episode_vs_physics"]
+    for k in ("episode_wall_s", "episode_total_s", "bare_physics_s", "realtime_factor"):
+        assert _finite_positive(p[k]), k
+    assert p["physics_steps"] == round(p["episode_s"] / report["machine"]["physics_dt_s"])
+    assert p["ratio"] == pytest.approx(p["episode_wall_s"] / p["bare_physics_s"])
+    assert p["realtime_factor"] == pytest.approx(p["episode_s"] / p["episode_wall_s"])
+    assert p["met"] == (p["ratio"] <= p["target"] and p["realtime_factor"] >= 100)
+
+    o = report["episode_vs_ode"]
+    for k in ("ode_wall_s", "mujoco_wall_s", "mujoco_telemetry_wall_s"):
+        assert _finite_positive(o[k]), k
+    assert o["ode_status"] == "ok"
+    assert o["ratio"] == pytest.approx(o["mujoco_telemetry_wall_s"] / o["ode_wall_s"])
+    assert o["met"] == (o["ratio"] <= 1.0)
+
+    t = report["telemetry_overhead"]
+    for k in ("with_total_s", "without_total_s", "with_wall_s", "without_wall_s"):
+        assert _finite_positive(t[k]), k
+    assert t["ratio"] == pytest.approx(t["with_total_s"] / t["without_total_s"])
+    assert t["overhead"] == pytest.approx(t["ratio"] - 1.0)
+    assert t["met"] == (t["overhead"] <= 0.15)
+    assert t["mcap_bytes"] > 0 and t["rrd_bytes"] > 0
+
+
+def test_montecarlo_rows_consistent(report):
+    r = report["montecarlo_vs_rollout"]
+    z = report["sizes"]
+    assert r["episodes"] == z["sweep_episodes"]
+    steps_per_episode = round(z["sweep_s"] / report["machine"]["physics_dt_s"])
+    assert r["arm_steps"] >= r["episodes"] * steps_per_episode  # plus the L2-gain episodes
+    for k in ("sweep_wall_s", "rollout_s", "rollout_us_per_arm_step", "sweep_us_per_arm_step"):
+        assert _finite_positive(r[k]), k
+    assert r["ratio"] == pytest.approx(r["sweep_wall_s"] / r["rollout_s"])
+    assert r["rollout_s"] == pytest.approx(r["rollout_us_per_arm_step"] * 1e-6 * r["arm_steps"])
+    assert r["met"] == (r["ratio"] <= 1.5)
+
+    s = report["montecarlo_vs_serial"]
+    for k in ("serial_equivalent_s", "serial_timed_s", "serial_per_episode_s", "speedup"):
+        assert _finite_positive(s[k]), k
+    assert s["serial_episodes_timed"] == z["serial_episodes"]
+    assert s["sweep_wall_s"] == r["sweep_wall_s"]  # one sweep serves both rows
+    assert s["ratio"] == pytest.approx(s["serial_equivalent_s"] / s["sweep_wall_s"])
+    assert s["met"] == (s["speedup"] >= 10.0)
+
+
+def test_memory_row_consistent(report):
+    m = report["memory"]
+    assert _finite_positive(m["peak_rss_small_mb"]) and _finite_positive(m["peak_rss_big_mb"])
+    assert m["ratio"] == pytest.approx(m["peak_rss_big_mb"] / m["peak_rss_small_mb"])
+    assert m["met"] == (m["ratio"] <= 1.5)
+    assert m["episodes_big"] > m["episodes_small"]
+
+
+def test_synth_rows_consistent(report):
+    s = report["synth_scaling"]
+    z = report["sizes"]
+    assert [(c["s"], c["n"]) for c in s["cells"]] == [(a, b) for a in z["synth_modes"]
+                                                      for b in z["synth_states"]]
+    for c in [*s["cells"], {"time_ratio": None, **s["arm"]}]:
+        for sv in ("clarabel", "scs"):
+            assert _finite_positive(c[sv]["seconds"])
+            assert c[sv]["certified"], (c, sv)  # the random problems are built feasible
+            assert _finite_positive(c[sv]["worst_margin"])
+        if c["time_ratio"] is not None:
+            assert c["time_ratio"] == pytest.approx(c["clarabel"]["seconds"] / c["scs"]["seconds"])
+    three = [s["arm"]["clarabel"]["seconds"]] + [c["clarabel"]["seconds"] for c in s["cells"]
+                                                 if c["s"] == 3]
+    assert s["three_mode_max_s"] == pytest.approx(max(three))
+    assert s["met"] == (s["three_mode_max_s"] <= 0.5)
+
+
+def test_markdown_table_has_every_row(report):
+    text = bench.markdown(report)
+    for key in bench.KEYS:
+        assert f"| `{key}` |" in text
+    assert "| arm | 2 |" in text
+
+
+def test_random_systems_reproducible_and_valid():
+    a = bench.random_system(4, 3, np.random.default_rng([7, 4, 3]))
+    b = bench.random_system(4, 3, np.random.default_rng([7, 4, 3]))
+    assert a.s == 4 and a.n == 3 and a.r == 2
+    assert np.array_equal(a.rates.known, b.rates.known, equal_nan=True)
+    assert a.rates.admits(a.true_rates)
+    for m in a.modes:
+        ctrb = np.hstack([np.linalg.matrix_power(m.A, k) @ m.B for k in range(a.n)])
+        assert np.linalg.matrix_rank(ctrb) == a.n  # stabilisable (controllable)
+
+
+def test_only_rejects_unknown_rows(capsys):
+    assert cli.main(["bench", "--only", "nope"]) == 2
+    assert "--only" in capsys.readouterr().err
+
+
+def test_profile_prints_the_episode_loop(capsys):
+    assert cli.main(["bench", "--profile", "--profile-duration", "0.3"]) == 0
+    out = capsys.readouterr().out
+    assert "run_episode" in out
