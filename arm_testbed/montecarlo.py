@@ -1,8 +1,15 @@
 """Monte Carlo over mode paths (and, optionally, over completions of the unknown rates).
 
-Statistics are streamed: each chunk of episodes returns running sums on a decimated time grid
-and a few scalars per episode, never per-episode traces. Chunks are fixed-size and reduced in
-order, so the same seed gives the same numbers whatever the number of worker processes.
+Two engines, one set of statistics:
+- **batched** (the MuJoCo arm): batches of up to 1000 episodes in lockstep — the compiled
+  controller and plant inputs over arrays (E, ·), the arms stepped by mujoco.rollout on
+  ``workers`` threads (arm_testbed.batch_episodes);
+- **episodes** (the ODE backend): one episode at a time in ``workers`` processes, in fixed
+  chunks of 4.
+
+Statistics are streamed: running sums on a decimated time grid and a few scalars per episode,
+never per-episode traces. Batches and chunks are fixed-size and reduced in order, so the same
+seed gives the same numbers whatever the number of threads or processes.
 
 Estimates:
 - E‖x(t)‖² with a 95 % normal confidence band (mean-square boundedness of the paper);

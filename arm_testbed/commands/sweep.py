@@ -25,7 +25,8 @@ def register(sub) -> None:
     p.add_argument("--sample-rates", action="store_true",
                    help="draw a fresh completion of the unknown transition rates per episode")
     p.add_argument("--workers", type=runner.positive_int, default=None,
-                   help="worker processes (default: all cores)")
+                   help="threads for mujoco.rollout (MuJoCo backend) or worker processes "
+                   "(ODE backend); default: all cores")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="folder for the E‖x‖² figure (default: logs/)")
     p.add_argument("--name", default=None, help="base name of the figure")
