@@ -203,6 +203,8 @@ class SweepResult:
             "ms_bound": float(np.nanmax(self.ms_mean)) if self.ms_mean.size else None,
             "x_final_p95": p95(self.x_final),
             "x_final_median": float(np.median(xf)) if xf.size else None,
+            "x_final_quantiles": ({f"p{q}": float(np.percentile(xf, q)) for q in (5, 25, 50, 75, 95)}
+                                  if xf.size else None),
             "saturation_fraction_mean": float(np.mean(self.saturation)),
             "l2_gain_p95": p95(self.l2_gain),
             "l2_gain_is_estimate": True,

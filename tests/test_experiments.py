@@ -94,3 +94,15 @@ def test_report_quick(tmp_path, capsys):
     for ref in ("figures/example2_example2_thm4.png", "figures/example2_sweep.png",
                 "figures/example1_thm4_fig2_modes.png"):
         assert ref in text and (out.parent / ref).exists(), ref
+
+
+def test_help_on_every_command(capsys):
+    from arm_testbed.cli import build_parser
+
+    assert main(["--help"]) == 0
+    commands = build_parser()._subparsers._group_actions[0].choices
+    assert {"run", "synth", "check-gains", "replay", "view", "figures", "sweep", "ablate",
+            "report", "bench"} <= set(commands)
+    for name in commands:
+        assert main([name, "--help"]) == 0, name
+        assert "usage: arm-testbed " + name in capsys.readouterr().out
