@@ -12,11 +12,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from arm_testbed.batch_kernel import DIVERGED, MUJOCO, NONFINITE, accumulate, screen
 from arm_testbed.control.law import CompositeController
 from arm_testbed.control.params import ControllerParams
 from arm_testbed.episode import Exogenous
 from arm_testbed.metrics import FINAL_WINDOW_S
-from arm_testbed.plant.batch import MJ_MAXVAL, BatchArm
+from arm_testbed.plant.batch import BatchArm
 from arm_testbed.plant.matched import MatchedInputs
 from arm_testbed.scenario import Scenario
 
@@ -71,7 +72,6 @@ def run_batch(sc: Scenario, params: ControllerParams, exos: list[Exogenous], dur
     inputs = MatchedInputs(sc, Tc, n_ticks)
     seg_start, seg_mode = _mode_schedule(exos, inputs.t)
     ptr = np.zeros(E, dtype=np.int64)
-    rows = np.arange(E)
     zero = np.zeros(E, dtype=bool) if zero_start is None else np.asarray(zero_start, dtype=bool)
     x0 = np.where(zero[:, None], 0.0, np.asarray(system.x0, dtype=float))
     arm = BatchArm(sc, E, spt, nthread, x0=x0)
@@ -94,55 +94,38 @@ def run_batch(sc: Scenario, params: ControllerParams, exos: list[Exogenous], dur
     if trace:
         for name in ("x", "u", "omega", "omega_hat", "mode"):
             st.trace[name] = []
+    reasons = {NONFINITE: "nonfinite", DIVERGED: "diverged", MUJOCO: "mujoco_warning"}
+    mode = np.zeros(E, dtype=np.int64)
+    x2 = np.empty(E)
+    code = np.zeros(E, dtype=np.int64)
+    C1, C2 = np.ascontiguousarray(C1), np.ascontiguousarray(C2)
+
+    def record_stops(t: float) -> None:
+        for e in np.flatnonzero(code):  # rare: only at the tick an episode stops
+            st.stop_reason[e], st.stop_time[e] = reasons[int(code[e])], t
+
     try:
         for k in range(n_ticks):
             t = k * Tc
-            hit = seg_start[rows, ptr + 1] <= k
-            while np.any(hit):
-                ptr[hit] += 1
-                hit = seg_start[rows, ptr + 1] <= k
-            mode = seg_mode[rows, ptr]
             x = arm.x
-            x2 = (x * x).sum(axis=1)
-            bad = alive & ~np.isfinite(x2)
-            big = alive & ~bad & (np.sqrt(x2) > bound)
-            reset = alive & arm.reset_detected()
-            for mask, why in ((bad, "nonfinite"), (big, "diverged"), (reset, "mujoco_warning")):
-                for e in np.flatnonzero(mask):
-                    st.stop_reason[e], st.stop_time[e] = why, t
-                alive &= ~mask
+            screen(k, x, arm.state[:, 0], k * spt * arm.dt, alive, bound, seg_start, seg_mode,
+                   ptr, mode, x2, code)
+            record_stops(t)
             if should_stop is not None and should_stop():
                 st.interrupted = True
                 break
             if not alive.any():
                 break
             arm.park(~alive)  # finished episodes are parked at their initial state
-            x = np.where(alive[:, None], x, 0.0)
-            alive_ticks += alive
-            if k % grid_ticks == 0 and k // grid_ticks < n_grid:
-                g = k // grid_ticks
-                counted = alive & nominal
-                xa = x2[counted]
-                st.sum_x2[g] += xa.sum()
-                st.sum_x4[g] += (xa * xa).sum()
-                st.count[g] += counted.sum()
             state, out = ctrl.update(state, x, mode)
             u = out.u
-            huge = alive & ~(np.abs(u) < MJ_MAXVAL)
-            for e in np.flatnonzero(huge):  # MuJoCo would reject (zero) this command
-                st.stop_reason[e], st.stop_time[e] = "mujoco_warning", t
-            alive &= ~huge
-            u = np.where(alive, u, 0.0)
-            sat = np.clip(u, -rho, rho)
-            sat_count += alive & (np.abs(u) > rho)
+            g = k // grid_ticks if k % grid_ticks == 0 and k // grid_ticks < n_grid else -1
+            accumulate(g, t >= final_from, x, x2, alive, nominal, u, omega, out.omega_hat, mode,
+                       C1, C2, rho, inputs.d2[k], st.sum_x2, st.sum_x4, st.count, alive_ticks,
+                       sat_count, final_sum, st.l2_num, st.l2_den, code)
+            record_stops(t)
             if t >= final_from:
-                final_sum += np.sqrt(x2) * alive
                 final_n += 1
-            e_omega = omega - out.omega_hat
-            z = np.einsum("epn,en->ep", C1[mode], x) + np.einsum("epr,er->ep", C2[mode], e_omega)
-            d1 = np.sin(x[:, 0])
-            st.l2_num += alive * (z * z).sum(axis=1)
-            st.l2_den += alive * (d1 * d1 + inputs.d2[k] ** 2 + (sat - u) ** 2)
             if trace:
                 for name, v in (("x", x), ("u", u), ("omega", omega),
                                 ("omega_hat", out.omega_hat), ("mode", mode)):

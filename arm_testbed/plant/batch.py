@@ -17,8 +17,6 @@ from arm_testbed.scenario import Scenario
 
 STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 CONTROL_SPEC = mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_QFRC_APPLIED
-#: MuJoCo's mjMAXVAL: larger controls are rejected (zeroed with a warning) by mj_step.
-MJ_MAXVAL = 1e10
 
 
 class BatchArm:
@@ -71,12 +69,6 @@ class BatchArm:
         if mask.any():
             self.state[mask] = self.initial_state[mask]
             self.state[mask, 0] = self.k * self.spt * self.dt
-
-    def reset_detected(self) -> np.ndarray:
-        """Episodes whose MuJoCo time did not advance as expected: mj_step resets the data on
-        a bad qacc (the warning path), so a time mismatch flags a MuJoCo instability."""
-        expected = self.k * self.spt * self.dt
-        return np.abs(self.state[:, 0] - expected) > 1e-6 * max(1.0, expected)
 
     def close(self) -> None:
         self.pool.close()
