@@ -119,6 +119,10 @@ def run_episode(
     state = ctrl.initial_state(plant.x[None, :])
     mode_arr = np.zeros(1, dtype=np.int64)
     col = rec.columns  # rows are written in place: one store per signal per tick
+    if n_ticks:  # compile (or load) the numba kernels before the clock starts; no side effects
+        x_init, _, mode_init, _, _ = plant.observe()
+        mode_arr[0] = mode_init
+        ctrl.update(state, x_init[None, :], mode_arr)
     t0 = time.perf_counter()
     for k in range(n_ticks):
         t = k * Tc
