@@ -11,7 +11,7 @@ from arm_testbed import __version__
 from arm_testbed.control.params import ControllerParams
 from arm_testbed.scenario import Scenario
 
-PACKAGES = ("mujoco", "numpy", "scipy", "cvxpy", "clarabel", "rerun-sdk", "mcap")
+PACKAGES = ("mujoco", "numpy", "numba", "scipy", "cvxpy", "clarabel", "rerun-sdk", "mcap")
 
 
 def versions() -> dict[str, str]:
