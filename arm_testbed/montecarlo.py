@@ -200,7 +200,11 @@ class SweepResult:
         xf = self.x_final[np.isfinite(self.x_final)]
         return {
             "episodes": self.episodes,
-            "ms_bound": float(np.nanmax(self.ms_mean)) if self.ms_mean.size else None,
+            "ms_bound": (float(np.nanmax(self.ms_mean)) if np.isfinite(self.ms_mean).any()
+                         else None),
+            # the batched engine stops all episodes together: E‖x‖² then covers t ≤ this
+            "ms_covers_until_s": (float(self.t_grid[np.isfinite(self.ms_mean)][-1])
+                                  if np.isfinite(self.ms_mean).any() else None),
             "x_final_p95": p95(self.x_final),
             "x_final_median": float(np.median(xf)) if xf.size else None,
             "x_final_quantiles": ({f"p{q}": float(np.percentile(xf, q)) for q in (5, 25, 50, 75, 95)}

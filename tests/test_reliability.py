@@ -212,3 +212,25 @@ def test_same_seed_same_data_alone_in_sweep_and_any_worker_count(tmp_path, capsy
     assert len(alone) > 1500 * 6
     assert data_section(logs["1"]) == alone
     assert data_section(logs["2"]) == alone
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_signal_stops_a_sweep_with_partial_statistics(tmp_path, sig, code):
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "arm_testbed.cli", "sweep", "--episodes", "50", "--duration", "600",
+         "--out", str(tmp_path), "--json"],
+        cwd=paths.ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(6.0)  # imports, the gain check, then the batch is running
+        assert proc.poll() is None, proc.communicate()
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == code, err
+    summary = json.loads(out)
+    assert summary["interrupted"] is True
+    assert 0 < summary["ms_covers_until_s"] < 600 and summary["ms_bound"] > 0
+    assert "interrupted by signal" in err
+    assert "Traceback" not in err

@@ -58,8 +58,8 @@ def main(args) -> int:
                     seed=seed, duration_s=duration, sample_rates=args.sample_rates,
                     workers=args.workers, progress=bar.update, stop=stop, log=log)
     wall = time.perf_counter() - t0
-    if res.episodes == 0:
-        print("sweep: interrupted before any episode finished", file=sys.stderr)
+    if res.episodes == 0 and res.summary()["ms_bound"] is None:
+        print("sweep: interrupted before any statistics were gathered", file=sys.stderr)
         return stop.exit_code
     from arm_testbed import figures  # matplotlib: only when drawing
 
@@ -76,14 +76,16 @@ def main(args) -> int:
         print(f"sweep: {res.episodes} episodes of {duration:g} s ({sc.name}, "
               f"{params.path.name}), seed {seed}, {wall:.1f} s wall")
         sat = 100 * summary["saturation_fraction_mean"]
-        print(f"  sup_t E‖x‖² = {summary['ms_bound']:.4g}   x_final p95 = "
+        print(f"  sup_t E‖x‖² = {_fmt(summary['ms_bound'])} (t ≤ "
+              f"{_fmt(summary['ms_covers_until_s'])} s)   x_final p95 = "
               f"{_fmt(summary['x_final_p95'])}   saturation {sat:.1f} %")
         print(f"  empirical L2 gain p95 (estimate, zero initial state) = "
               f"{_fmt(summary['l2_gain_p95'])}   design γ = {_fmt(summary['design_gamma'])}")
         print(f"  failures: {summary['failures']}   figure: {png}")
     if stop():
-        print(f"sweep: interrupted by signal {stop.signum} after {res.episodes} of "
-              f"{args.episodes} episodes; statistics cover those", file=sys.stderr)
+        print(f"sweep: interrupted by signal {stop.signum}: {res.episodes} of {args.episodes} "
+              f"episodes finished; E‖x‖² covers t ≤ {_fmt(summary['ms_covers_until_s'])} s",
+              file=sys.stderr)
         return stop.exit_code
     return 0
 
