@@ -21,9 +21,6 @@ from arm_testbed.errors import InputError
 from arm_testbed.scenario import Scenario
 from arm_testbed.telemetry.recorder import Recorder, column_shapes
 
-#: Why an episode stopped early (exit code 3 from `run`).
-STOP_REASONS = ("diverged", "nonfinite", "mujoco_warning", "interrupted")
-
 
 @dataclass(frozen=True)
 class Exogenous:

@@ -166,13 +166,3 @@ def sample_path(
         times.append(t)
         modes.append(i)
     return ModePath(times=np.array(times), modes=np.array(modes, dtype=int))
-
-
-def stationary_distribution(generator: np.ndarray) -> np.ndarray:
-    """π with π Λ = 0, Σπ = 1 (least squares; for an irreducible chain it is unique)."""
-    s = generator.shape[0]
-    a = np.vstack([generator.T, np.ones((1, s))])
-    b = np.zeros(s + 1)
-    b[-1] = 1.0
-    pi, *_ = np.linalg.lstsq(a, b, rcond=None)
-    return pi

@@ -49,9 +49,6 @@ class Scenario:
             h.update(self.model_path.read_bytes())
         return h.hexdigest()
 
-    def with_overrides(self, **kw: Any) -> Scenario:
-        return replace(self, **kw)
-
 
 def find(name_or_path: str | Path) -> Path:
     """A shipped scenario by name (``example2``) or any scenario file by path."""

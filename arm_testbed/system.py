@@ -15,7 +15,6 @@ from pathlib import Path
 import numpy as np
 
 from arm_testbed.config import Table, load_toml
-from arm_testbed.errors import InputError
 from arm_testbed.markov import RateMatrix, validate_full, validate_generator
 
 
@@ -205,10 +204,3 @@ def _with_rates_and_initial(t: Table, modes: list[Mode], rho: float, arm: ArmPar
     t.done()
     return MJSystem(modes=tuple(modes), rates=rates, true_rates=true, torque_limit=rho, x0=x0,
                     omega0=omega0, initial_mode=mode0, arm=arm, source=t.source)
-
-
-def check_consistent(system: MJSystem, source: str) -> None:
-    """All modes share n and r (guaranteed by the readers); B must not vanish in any mode."""
-    for i, m in enumerate(system.modes):
-        if not np.any(m.B):
-            raise InputError(source, f"modes[{i}].B", "input matrix is zero: mode is uncontrollable")

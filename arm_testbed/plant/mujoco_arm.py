@@ -20,6 +20,7 @@ import numpy as np
 
 from arm_testbed import markov
 from arm_testbed.errors import InputError
+from arm_testbed.plant.matched import MatchedInputs
 from arm_testbed.scenario import Scenario
 from arm_testbed.system import MJSystem
 
@@ -115,10 +116,6 @@ class MujocoArm:
         return m
 
     # -- state ---------------------------------------------------------------------------
-    @property
-    def model(self) -> mujoco.MjModel:
-        return self.models[self.mode]
-
     def reset(self, x0: np.ndarray, mode: int) -> None:
         mujoco.mj_resetData(self.models[mode], self.data)
         self.data.qpos[0] = x0[0]
@@ -126,25 +123,9 @@ class MujocoArm:
         self.mode = mode
         mujoco.mj_forward(self.models[mode], self.data)
 
-    def set_mode(self, mode: int) -> None:
-        """Switch the payload: the next step uses mode ``mode``'s model; state is unchanged."""
-        self.mode = int(mode)
-
     @property
     def x(self) -> np.ndarray:
         return np.array([self.data.qpos[0], self.data.qvel[0]])
-
-    def step(self, u: float, tau_ext: float, nstep: int = 1) -> None:
-        """Advance ``nstep`` physics steps with motor command u (clamped to ±ρ by MuJoCo) and
-        external generalised torque tau_ext (N·m) held."""
-        d = self.data
-        d.ctrl[0] = u
-        d.qfrc_applied[0] = tau_ext
-        mujoco.mj_step(self.models[self.mode], d, nstep)
-
-    def applied_torque(self) -> float:
-        """The torque the motor applied in the last step (N·m), |·| ≤ ρ."""
-        return float(self.data.actuator_force[self.motor_id])
 
     def pose(self) -> tuple[np.ndarray, np.ndarray]:
         """World position (3,) and quaternion wxyz (4,) of the link frame and payload centre."""
@@ -178,20 +159,17 @@ class ArmPhysics:
     """
 
     def __init__(self, sc: Scenario) -> None:
-        from arm_testbed.plant.matched import MatchedInputs
-
         assert sc.model_path is not None
         self.sc = sc
         self.arm = MujocoArm(sc.model_path, sc.system, sc.physics_dt_s)
         self.dt = sc.physics_dt_s
-        self.inputs_cls = MatchedInputs
         self.steps_per_tick = 1
 
     def begin(self, path: markov.ModePath, nsteps: int, steps_per_tick: int) -> None:
         sc = self.sc
         self.steps_per_tick = steps_per_tick
         n_ticks = nsteps // steps_per_tick
-        self.inputs = self.inputs_cls(sc, self.dt * steps_per_tick, n_ticks)
+        self.inputs = MatchedInputs(sc, self.dt * steps_per_tick, n_ticks)
         self.modes = self.inputs.tick_modes(path)
         self.k = 0
         self.mode_arr = self.modes[:1].copy()
@@ -203,14 +181,6 @@ class ArmPhysics:
     @property
     def x(self) -> np.ndarray:
         return self.arm.x
-
-    @property
-    def omega(self) -> np.ndarray:
-        return self.omega_arr[0]
-
-    @property
-    def mode(self) -> int:
-        return int(self.modes[self.k])
 
     def observe(self) -> tuple[np.ndarray, np.ndarray, int, float, float]:
         """At t_k: x_k, ω(t_k), r_k, d0(t_k), f(x_k); also fixes this period's inputs."""
