@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from arm_testbed import paths, scenario
+from arm_testbed import paths
+from arm_testbed.model import scenario
 
 ROOT = paths.ROOT
 

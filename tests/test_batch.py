@@ -7,10 +7,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from arm_testbed import runner
-from arm_testbed.batch_episodes import run_batch
-from arm_testbed.episode import draw_exogenous, run_episode
-from arm_testbed.montecarlo import episode_seeds, sweep
+from arm_testbed.commands import runner
+from arm_testbed.sim.batch_episodes import run_batch
+from arm_testbed.sim.episode import draw_exogenous, run_episode
+from arm_testbed.sim.montecarlo import episode_seeds, sweep
 
 FIELDS = ("x", "u", "omega", "omega_hat")
 

@@ -11,7 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from arm_testbed import bench, cli
+from arm_testbed import cli
+from arm_testbed.experiments import bench
 
 
 def _finite_positive(x) -> bool:

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 from scipy.signal import place_poles
 
-from arm_testbed import scenario
 from arm_testbed.control.law import CompositeController
 from arm_testbed.control.params import load_controller
-from arm_testbed.episode import run_episode
+from arm_testbed.model import scenario
+from arm_testbed.sim.episode import run_episode
 from tests.conftest import ROOT, controller_file
 
 K_PAPER = [[-41.4571, -39.0761], [-17.9910, -15.3560], [-32.8456, -28.4849]]
@@ -79,8 +79,8 @@ def test_control_rate_is_independent_of_physics_step(example2):
 
 def test_command_is_held_between_ticks(example2):
     """Stepping physics one step at a time: the applied torque changes only at t_k."""
-    from arm_testbed.episode import draw_exogenous
     from arm_testbed.plant.mujoco_arm import ArmPhysics
+    from arm_testbed.sim.episode import draw_exogenous
 
     sc = dataclasses.replace(example2, physics_dt_s=0.00025,
                              system=dataclasses.replace(example2.system, torque_limit=100.0))
@@ -176,7 +176,7 @@ def test_correct_adaptive_sign_beats_printed_sign(example2):
 
 def _persistent(example2):
     """Example 2 with a persistent exosystem input d2 = 0.3 sin(2t) and a fast adaptation gain."""
-    from arm_testbed.disturbance import Signal
+    from arm_testbed.model.disturbance import Signal
 
     return dataclasses.replace(example2, disturbances=dataclasses.replace(
         example2.disturbances, d2=Signal(kind="sine", amplitude=0.3, freq_rad_s=2.0)))

@@ -5,12 +5,12 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from arm_testbed import markov
 from arm_testbed.control.params import load_controller
-from arm_testbed.episode import Exogenous, run_episode
+from arm_testbed.model import markov
 from arm_testbed.plant.analytic import arm_acceleration, mjs_xdot, uncertainty_torque_gain
 from arm_testbed.plant.mujoco_arm import ArmPhysics, MujocoArm
 from arm_testbed.plant.ode import OdePlant
+from arm_testbed.sim.episode import Exogenous, run_episode
 from tests.conftest import ROOT
 
 

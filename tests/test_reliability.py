@@ -18,7 +18,7 @@ from mcap.reader import make_reader
 
 from arm_testbed import paths
 from arm_testbed.cli import main
-from arm_testbed.montecarlo import episode_seeds
+from arm_testbed.sim.montecarlo import episode_seeds
 from arm_testbed.telemetry.mcap_read import read_log
 from tests.conftest import ROOT, controller_file
 

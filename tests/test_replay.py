@@ -20,7 +20,7 @@ from mcap.writer import CompressionType, Writer
 
 from arm_testbed import paths
 from arm_testbed.cli import main
-from arm_testbed.metrics import METRIC_KEYS
+from arm_testbed.sim.metrics import METRIC_KEYS
 from arm_testbed.telemetry.mcap_log import MESSAGE_CLASSES
 from arm_testbed.telemetry.mcap_read import read_log
 

@@ -276,7 +276,7 @@ mode = 1
 def test_any_dimensions(tmp_path, capsys):
     """s = 2 modes, n = 3 states, r = 1 exosystem state, 2 uncertainty channels, a TRM row
     that is entirely unknown: both theorems solve and the file loads."""
-    from arm_testbed import scenario
+    from arm_testbed.model import scenario
 
     scen = write(tmp_path, "generic3.toml", GENERIC)
     sc = scenario.load(scen)

@@ -16,9 +16,9 @@ import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from arm_testbed import runner
 from arm_testbed.cli import main
-from arm_testbed.episode import run_episode
+from arm_testbed.commands import runner
+from arm_testbed.sim.episode import run_episode
 from arm_testbed.telemetry import mcap_log
 from arm_testbed.telemetry.mcap_read import read_log
 from arm_testbed.telemetry.outputs import RunOutputs, Telemetry

@@ -9,8 +9,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from arm_testbed import runner
-from arm_testbed.ablation import ablate, markdown, rows
+from arm_testbed.commands import runner
+from arm_testbed.experiments.ablation import ablate, markdown, rows
 
 
 def register(sub) -> None:

@@ -10,7 +10,7 @@ from arm_testbed.errors import InputError
 
 
 def register(sub) -> None:
-    from arm_testbed.bench import KEYS
+    from arm_testbed.experiments.bench import KEYS
 
     p = sub.add_parser(
         "bench", help="benchmarks: episode, Monte Carlo, synthesis and memory, as ratios to "
@@ -36,7 +36,7 @@ def register(sub) -> None:
 
 
 def _keys(text: str | None) -> list[str] | None:
-    from arm_testbed.bench import KEYS
+    from arm_testbed.experiments.bench import KEYS
 
     if not text:
         return None
@@ -49,7 +49,7 @@ def _keys(text: str | None) -> list[str] | None:
 
 
 def main(args) -> int:
-    from arm_testbed import bench
+    from arm_testbed.experiments import bench
 
     keys = _keys(args.only)
     if args.out is not None and args.out.exists() and args.out.is_dir():

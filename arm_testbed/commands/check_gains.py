@@ -14,7 +14,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from arm_testbed import scenario
 from arm_testbed.commands.synth import (
     CLI,
     HELP_EPSILON,
@@ -24,7 +23,8 @@ from arm_testbed.commands.synth import (
     _mu_list,
     _positive,
 )
-from arm_testbed.config import Table
+from arm_testbed.model import scenario
+from arm_testbed.model.config import Table
 
 if TYPE_CHECKING:  # cvxpy is imported only when the command runs
     from arm_testbed.synthesis import checker

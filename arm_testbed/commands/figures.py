@@ -22,7 +22,7 @@ def register(sub) -> None:
 
 def draw_run(cols, record: dict | None, run_info: dict, path: Path) -> Path:
     """Fig. 8 for a run's columns; ρ and labels from the run's record."""
-    from arm_testbed import figures  # matplotlib: imported only when drawing
+    from arm_testbed.experiments import figures  # matplotlib: imported only when drawing
 
     rec = record or {}
     rho = float(rec.get("torque_limit", run_info.get("torque_limit", 1.0)))

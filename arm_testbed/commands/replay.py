@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from arm_testbed.errors import InputError
-from arm_testbed.metrics import METRIC_KEYS, episode_metrics
+from arm_testbed.sim.metrics import METRIC_KEYS, episode_metrics
 
 #: Keys of `run --json` that come from the run itself rather than from its signals.
 RUN_KEYS = ("scenario", "controller", "kind", "seed", "duration_s", "physics_dt", "control_dt",
@@ -175,9 +175,9 @@ def _write_rrd(path: Path, data, rho: float) -> Path:
 def resimulate(record: dict):
     """Run the recorded episode again from the record alone (scenario, mode table, MJCF and
     controller texts, overrides, seed, horizon)."""
-    from arm_testbed import scenario
     from arm_testbed.control.params import load_controller
-    from arm_testbed.episode import run_episode
+    from arm_testbed.model import scenario
+    from arm_testbed.sim.episode import run_episode
 
     with tempfile.TemporaryDirectory(prefix="arm_testbed_verify_") as tmp:
         d = Path(tmp)

@@ -5,7 +5,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from arm_testbed import paths, runner
+from arm_testbed import paths
+from arm_testbed.commands import runner
 
 
 def register(sub) -> None:
@@ -23,7 +24,7 @@ def register(sub) -> None:
 
 
 def main(args) -> int:
-    from arm_testbed.report import generate  # runs everything; imported only when asked
+    from arm_testbed.experiments.report import generate  # runs everything; imported only when asked
 
     out = generate(args.out, quick=args.quick, episodes=args.episodes, workers=args.workers,
                    log=lambda m: print(m, file=sys.stderr))

@@ -6,11 +6,12 @@ import json
 import sys
 from pathlib import Path
 
-from arm_testbed import gainguard, runner
-from arm_testbed.episode import run_episode
+from arm_testbed.commands import runner
 from arm_testbed.errors import InputError
 from arm_testbed.interrupt import stop_on_signals
-from arm_testbed.metrics import episode_metrics
+from arm_testbed.sim.episode import run_episode
+from arm_testbed.sim.metrics import episode_metrics
+from arm_testbed.synthesis import gainguard
 from arm_testbed.telemetry.outputs import RunOutputs, Telemetry
 
 EXIT_NUMERICAL_FAULT = 3

@@ -9,9 +9,10 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from arm_testbed import gainguard, runner
+from arm_testbed.commands import runner
 from arm_testbed.interrupt import stop_on_signals
-from arm_testbed.montecarlo import sweep
+from arm_testbed.sim.montecarlo import sweep
+from arm_testbed.synthesis import gainguard
 
 
 def register(sub) -> None:
@@ -45,7 +46,7 @@ def main(args) -> int:
     name = args.name or f"sweep_{sc.name}_{params.path.stem}_seed{seed}_n{args.episodes}"
     log = None
     if args.log_episodes:
-        from arm_testbed.montecarlo import episode_log_name
+        from arm_testbed.sim.montecarlo import episode_log_name
         from arm_testbed.telemetry.outputs import RunOutputs
 
         for e in range(min(args.log_episodes, args.episodes)):  # fail before running
@@ -61,7 +62,7 @@ def main(args) -> int:
     if res.episodes == 0 and res.summary()["ms_bound"] is None:
         print("sweep: interrupted before any statistics were gathered", file=sys.stderr)
         return stop.exit_code
-    from arm_testbed import figures  # matplotlib: only when drawing
+    from arm_testbed.experiments import figures  # matplotlib: only when drawing
 
     png = figures.ms_band(res.t_grid, res.ms_mean, res.ms_lo, res.ms_hi, out / f"{name}.png",
                           title=f"{sc.name}: E‖x(t)‖² over {args.episodes} mode paths")

@@ -17,9 +17,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from arm_testbed import paths, scenario
-from arm_testbed.config import Table
+from arm_testbed import paths
 from arm_testbed.errors import InputError, SynthesisError
+from arm_testbed.model import scenario
+from arm_testbed.model.config import Table
 
 if TYPE_CHECKING:  # cvxpy is imported only when a command runs (it costs ~1.5 s)
     from arm_testbed.synthesis.lmi import SynthesisResult

@@ -26,8 +26,8 @@ import numpy as np
 
 from arm_testbed.control.kernel import composite_tick
 from arm_testbed.control.params import ControllerParams
-from arm_testbed.discretize import zoh
-from arm_testbed.system import MJSystem
+from arm_testbed.model.discretize import zoh
+from arm_testbed.model.system import MJSystem
 
 
 @dataclass

@@ -14,9 +14,9 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
-from arm_testbed.config import Table, load_toml
 from arm_testbed.errors import InputError
-from arm_testbed.system import MJSystem
+from arm_testbed.model.config import Table, load_toml
+from arm_testbed.model.system import MJSystem
 
 KINDS = ("composite", "dobc", "nn", "state_feedback")
 LAWS = ("theorem4", "theorem2")

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from arm_testbed.system import MJSystem
+from arm_testbed.model.system import MJSystem
 
 
 def realizable_rows(system: MJSystem) -> np.ndarray:

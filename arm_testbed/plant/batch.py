@@ -12,8 +12,8 @@ import mujoco
 import numpy as np
 from mujoco import rollout
 
+from arm_testbed.model.scenario import Scenario
 from arm_testbed.plant.mujoco_arm import MujocoArm
-from arm_testbed.scenario import Scenario
 
 STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 CONTROL_SPEC = mujoco.mjtState.mjSTATE_CTRL | mujoco.mjtState.mjSTATE_QFRC_APPLIED

@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from arm_testbed import exosystem, markov
+from arm_testbed.model import exosystem, markov
+from arm_testbed.model.scenario import Scenario
 from arm_testbed.plant.analytic import uncertainty_torque_gain
 from arm_testbed.plant.matched_kernel import inputs_tick
-from arm_testbed.scenario import Scenario
 
 
 class MatchedInputs:

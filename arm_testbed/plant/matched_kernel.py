@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from numba import njit
 
-from arm_testbed.disturbance import nonlinearity
+from arm_testbed.model.disturbance import nonlinearity
 
 
 @njit(cache=True)

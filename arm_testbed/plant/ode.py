@@ -13,9 +13,9 @@ import math
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from arm_testbed import markov
+from arm_testbed.model import markov
+from arm_testbed.model.scenario import Scenario
 from arm_testbed.plant.analytic import realizable_rows
-from arm_testbed.scenario import Scenario
 
 RTOL = 1e-9
 ATOL = 1e-11

@@ -29,9 +29,10 @@ from typing import Any
 import cvxpy as cp
 import numpy as np
 
-from arm_testbed.config import Table, load_toml
 from arm_testbed.control.params import LAWS
 from arm_testbed.errors import InputError
+from arm_testbed.model.config import Table, load_toml
+from arm_testbed.model.system import MJSystem
 from arm_testbed.synthesis import theorem2, theorem4
 from arm_testbed.synthesis.lmi import (
     EPSILON,
@@ -40,7 +41,6 @@ from arm_testbed.synthesis.lmi import (
     make_vars,
     run_synthesis,
 )
-from arm_testbed.system import MJSystem
 
 
 @dataclass(frozen=True)

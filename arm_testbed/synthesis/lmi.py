@@ -39,8 +39,8 @@ from typing import Any
 import cvxpy as cp
 import numpy as np
 
-from arm_testbed.markov import RateMatrix
-from arm_testbed.system import MJSystem, Mode
+from arm_testbed.model.markov import RateMatrix
+from arm_testbed.model.system import MJSystem, Mode
 
 #: Default strictness margin ε of ``≺ 0`` / ``≻ 0`` (absolute).
 EPSILON = 1e-6

@@ -32,6 +32,7 @@ from typing import Any
 import cvxpy as cp
 import numpy as np
 
+from arm_testbed.model.system import MJSystem
 from arm_testbed.synthesis.lmi import (
     EPSILON,
     Block,
@@ -47,7 +48,6 @@ from arm_testbed.synthesis.lmi import (
     unknown_rate_blocks,
     upsilon11,
 )
-from arm_testbed.system import MJSystem
 
 #: Default decay rate q (1/s) of Theorem 2 (not given by the paper).
 Q_DECAY = 0.1

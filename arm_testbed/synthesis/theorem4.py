@@ -24,6 +24,7 @@ from typing import Any
 import cvxpy as cp
 import numpy as np
 
+from arm_testbed.model.system import MJSystem
 from arm_testbed.synthesis.lmi import (
     EPSILON,
     Block,
@@ -39,7 +40,6 @@ from arm_testbed.synthesis.lmi import (
     unknown_rate_blocks,
     upsilon11,
 )
-from arm_testbed.system import MJSystem
 
 
 def psi(system: MJSystem, i: int, v: Vars, gamma_sq: Any, mu_i: float) -> Any:

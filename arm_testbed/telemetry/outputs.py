@@ -108,7 +108,7 @@ class Telemetry:
 
     # -- opening ---------------------------------------------------------------------------------
     def _open(self, result) -> None:
-        from arm_testbed.provenance import run_record
+        from arm_testbed.telemetry.provenance import run_record
 
         self._opened = True
         out = self.outputs

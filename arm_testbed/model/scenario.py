@@ -13,10 +13,11 @@ from typing import Any
 import numpy as np
 
 from arm_testbed import paths
-from arm_testbed.config import Table, load_toml
-from arm_testbed.disturbance import Disturbances, read_disturbances
 from arm_testbed.errors import InputError
-from arm_testbed.system import MJSystem, load_arm_table, read_explicit_system, read_rates
+from arm_testbed.model.config import Table, load_toml
+from arm_testbed.model.disturbance import Disturbances, read_disturbances
+from arm_testbed.model.system import MJSystem, load_arm_table, read_explicit_system, read_rates
+from arm_testbed.plant.mjcf import check_mjcf
 
 BACKENDS = ("mujoco", "ode")
 
@@ -91,8 +92,6 @@ def load(name_or_path: str | Path = "example2") -> Scenario:
         if not mode_table_path.exists():
             raise sc.error("mode_table", f"mode table not found: {mode_table_path}")
         system = load_arm_table(mode_table_path)
-        from arm_testbed.plant.mujoco_arm import check_mjcf
-
         check_mjcf(model_path)  # compiles and names shoulder / payload / shoulder_motor
         mode_table_text = mode_table_path.read_text(encoding="utf-8", errors="replace")
         if root.has("system"):

@@ -3,7 +3,7 @@
 Two engines, one set of statistics:
 - **batched** (the MuJoCo arm): batches of up to 1000 episodes in lockstep — the compiled
   controller and plant inputs over arrays (E, ·), the arms stepped by mujoco.rollout on
-  ``workers`` threads (arm_testbed.batch_episodes);
+  ``workers`` threads (arm_testbed.sim.batch_episodes);
 - **episodes** (the ODE backend): one episode at a time in ``workers`` processes, in fixed
   chunks of 4.
 
@@ -30,10 +30,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from arm_testbed.episode import draw_exogenous, run_episode
+from arm_testbed.commands.runner import load_setup
 from arm_testbed.interrupt import ignore_signals_in_worker, worker_should_stop
-from arm_testbed.metrics import FINAL_WINDOW_S, episode_metrics
-from arm_testbed.runner import load_setup
+from arm_testbed.sim.episode import draw_exogenous, run_episode
+from arm_testbed.sim.metrics import FINAL_WINDOW_S, episode_metrics
 
 #: Episodes per work unit; fixed so that results do not depend on the number of workers.
 CHUNK = 4
@@ -140,11 +140,11 @@ L2_EPISODES = 100
 
 def _batched(sc, params, seeds, duration, sample_rates, n_grid, threads, stop, progress,
              l2_episodes):
-    """The MuJoCo backend: batches of episodes through mujoco.rollout (arm_testbed.batch_episodes).
+    """The MuJoCo backend: batches of episodes through mujoco.rollout (arm_testbed.sim.batch_episodes).
 
     The zero-initial-state runs of the L2-gain estimate (on the first ``l2_episodes`` paths)
     ride in the same batches as extra rows, so they cost physics, not per-tick overhead."""
-    from arm_testbed.batch_episodes import run_batch
+    from arm_testbed.sim.batch_episodes import run_batch
 
     results: list[ChunkStats] = []
     arm_steps = 0

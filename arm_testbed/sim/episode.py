@@ -14,11 +14,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from arm_testbed import markov
 from arm_testbed.control.law import CompositeController
 from arm_testbed.control.params import ControllerParams
 from arm_testbed.errors import InputError
-from arm_testbed.scenario import Scenario
+from arm_testbed.model import markov
+from arm_testbed.model.scenario import Scenario
 from arm_testbed.telemetry.recorder import Recorder, column_shapes
 
 

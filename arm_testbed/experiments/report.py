@@ -9,14 +9,17 @@ from pathlib import Path
 
 import numpy as np
 
-from arm_testbed import figures, gainguard, paths, provenance
-from arm_testbed.ablation import ablate, markdown
-from arm_testbed.config import load_toml
-from arm_testbed.disturbance import Signal
-from arm_testbed.episode import run_episode
-from arm_testbed.metrics import episode_metrics
-from arm_testbed.montecarlo import sweep
-from arm_testbed.runner import load_setup
+from arm_testbed import paths
+from arm_testbed.commands.runner import load_setup
+from arm_testbed.experiments import figures
+from arm_testbed.experiments.ablation import ablate, markdown
+from arm_testbed.model.config import load_toml
+from arm_testbed.model.disturbance import Signal
+from arm_testbed.sim.episode import run_episode
+from arm_testbed.sim.metrics import episode_metrics
+from arm_testbed.sim.montecarlo import sweep
+from arm_testbed.synthesis import gainguard
+from arm_testbed.telemetry import provenance
 
 AFTER_TRANSIENT_S = 10.0
 

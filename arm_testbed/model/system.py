@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from arm_testbed.config import Table, load_toml
-from arm_testbed.markov import RateMatrix, validate_full, validate_generator
+from arm_testbed.model.config import Table, load_toml
+from arm_testbed.model.markov import RateMatrix, validate_full, validate_generator
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""Compiled per-tick bookkeeping of the batched sweep (arm_testbed.batch_episodes): mode
+"""Compiled per-tick bookkeeping of the batched sweep (arm_testbed.sim.batch_episodes): mode
 schedule, failure screening and the streamed statistics, one loop over the episodes instead
 of dozens of numpy calls per tick."""
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from arm_testbed.control.params import ControllerParams
 from arm_testbed.errors import InputError
-from arm_testbed.scenario import Scenario
+from arm_testbed.model.scenario import Scenario
 
 #: Bump when the checker's conditions change, so stale verdicts are not reused.
 CHECKER_VERSION = "1"

@@ -122,7 +122,7 @@ def machine_info() -> dict:
 
 
 def _arm_models():
-    from arm_testbed import scenario
+    from arm_testbed.model import scenario
     from arm_testbed.plant.mujoco_arm import MujocoArm
 
     sc = scenario.load(SCENARIO)
@@ -152,7 +152,7 @@ def bare_physics_s(nstep: int, repeats: int) -> tuple[float, list[float]]:
     """Best time of ``mj_step(model, data, nstep)`` on the arm's model (mode 1) from x0."""
     import mujoco
 
-    from arm_testbed import scenario
+    from arm_testbed.model import scenario
 
     sc = scenario.load(SCENARIO)
     model = _arm_models()[0]
@@ -188,7 +188,7 @@ class Bench:
 
     def _episodes(self) -> dict:
         z = self.z
-        from arm_testbed import scenario
+        from arm_testbed.model import scenario
 
         sc = scenario.load(SCENARIO)
         nstep = int(round(z.episode_s / sc.physics_dt_s))
@@ -263,9 +263,9 @@ class Bench:
         }
 
     def episode_vs_ode(self) -> dict:
-        from arm_testbed import runner
-        from arm_testbed.episode import run_episode
+        from arm_testbed.commands import runner
         from arm_testbed.plant.ode import OdePlant
+        from arm_testbed.sim.episode import run_episode
 
         z = self.z
         sc, params = runner.load_setup(SCENARIO, None)
@@ -300,7 +300,7 @@ class Bench:
                 f"{duration:g}", "--seed", str(SEED), "--json", "--out", str(out)]
         _log(f"sweep of {episodes} episodes x {duration:g} s in a child process")
         t0 = time.perf_counter()
-        proc = subprocess.run([sys.executable, "-m", "arm_testbed.bench", "--child", str(res),
+        proc = subprocess.run([sys.executable, "-m", "arm_testbed.experiments.bench", "--child", str(res),
                                "--", *argv], stdout=subprocess.DEVNULL, check=False)
         wall = time.perf_counter() - t0
         if proc.returncode != 0 or not res.exists():
@@ -317,7 +317,7 @@ class Bench:
         return {"small": small, "big": big}
 
     def _arm_steps(self, summary: dict, episodes: int, duration: float) -> tuple[int, str]:
-        from arm_testbed import scenario
+        from arm_testbed.model import scenario
 
         per = int(round(duration / scenario.load(SCENARIO).physics_dt_s))
         if summary.get("arm_steps") is not None:
@@ -426,7 +426,7 @@ def rollout_baseline(arm_steps: int, budget_s: float, nstep_block: int = 1000,
     import mujoco
     from mujoco import rollout
 
-    from arm_testbed import scenario
+    from arm_testbed.model import scenario
 
     sc = scenario.load(SCENARIO)
     models = _arm_models()
@@ -475,9 +475,9 @@ def serial_baseline(episodes: int, duration_s: float, budget_s: float) -> dict:
     """Time ``episodes`` single episodes through ``run_episode`` (the sweep's seeds); when the
     first shows that all of them would overrun ``budget_s``, the others run a shorter horizon
     (the time per arm-step is what is extrapolated)."""
-    from arm_testbed import runner
-    from arm_testbed.episode import run_episode
-    from arm_testbed.montecarlo import episode_seeds
+    from arm_testbed.commands import runner
+    from arm_testbed.sim.episode import run_episode
+    from arm_testbed.sim.montecarlo import episode_seeds
 
     sc, params = runner.load_setup(SCENARIO, None)
     seeds = episode_seeds(SEED, episodes)
@@ -518,7 +518,7 @@ def random_rates(s: int, rng: np.random.Generator):
     a cycle of such rows would force equalities and leave no strictly feasible point, so among
     them unknown entries point only to higher-numbered rows.
     """
-    from arm_testbed.markov import validate_generator
+    from arm_testbed.model.markov import validate_generator
 
     full = rng.uniform(0.05, 0.5, (s, s))
     np.fill_diagonal(full, 0.0)
@@ -549,7 +549,7 @@ def random_system(s: int, n: int, rng: np.random.Generator, r: int = 2):
     (controllable generically); W a common rotation with V_i near a common V0 (a common
     observer gain L exists); M, N, E, G small; z = x.
     """
-    from arm_testbed.system import MJSystem, Mode
+    from arm_testbed.model.system import MJSystem, Mode
 
     a0 = rng.normal(0.0, 0.5 / np.sqrt(n), (n, n))
     a0 -= (np.linalg.eigvals(a0).real.max() - SYNTH_ABSCISSA) * np.eye(n)
@@ -590,8 +590,8 @@ def _arm_synthesis_kw() -> tuple[Any, dict]:
     """The arm (example2) with its scenario's [synthesis] settings, as `arm-testbed synth`."""
     import argparse
 
-    from arm_testbed import scenario
     from arm_testbed.commands import synth
+    from arm_testbed.model import scenario
 
     sc = scenario.load(SCENARIO)
     args = argparse.Namespace(theorem=None, gamma=None, minimize_gamma=False, mu=None, lam=None,
@@ -808,7 +808,7 @@ class _RssSampler(threading.Thread):
 
 
 def _child(out: str, argv: list[str]) -> int:
-    """``python -m arm_testbed.bench --child OUT -- ARGV``: run ``arm-testbed ARGV`` (a sweep
+    """``python -m arm_testbed.experiments.bench --child OUT -- ARGV``: run ``arm-testbed ARGV`` (a sweep
     with --json) and write its JSON, wall and peak RSS to OUT."""
     from arm_testbed import cli
 
@@ -841,4 +841,4 @@ def _size(path: str | None) -> int | None:
 if __name__ == "__main__":
     if len(sys.argv) >= 4 and sys.argv[1] == "--child" and sys.argv[3] == "--":
         sys.exit(_child(sys.argv[2], sys.argv[4:]))
-    sys.exit("usage: python -m arm_testbed.bench --child OUT.json -- SWEEP-ARGS")
+    sys.exit("usage: python -m arm_testbed.experiments.bench --child OUT.json -- SWEEP-ARGS")

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from arm_testbed.discretize import zoh
-from arm_testbed.system import MJSystem
+from arm_testbed.model.discretize import zoh
+from arm_testbed.model.system import MJSystem
 
 
 def discretize(system: MJSystem, h: float) -> tuple[np.ndarray, np.ndarray]:

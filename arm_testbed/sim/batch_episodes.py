@@ -12,14 +12,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from arm_testbed.batch_kernel import DIVERGED, MUJOCO, NONFINITE, accumulate, screen
 from arm_testbed.control.law import CompositeController
 from arm_testbed.control.params import ControllerParams
-from arm_testbed.episode import Exogenous
-from arm_testbed.metrics import FINAL_WINDOW_S
+from arm_testbed.model.scenario import Scenario
 from arm_testbed.plant.batch import BatchArm
 from arm_testbed.plant.matched import MatchedInputs
-from arm_testbed.scenario import Scenario
+from arm_testbed.sim.batch_kernel import DIVERGED, MUJOCO, NONFINITE, accumulate, screen
+from arm_testbed.sim.episode import Exogenous
+from arm_testbed.sim.metrics import FINAL_WINDOW_S
 
 
 @dataclass

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from arm_testbed.config import Table
+from arm_testbed.model.config import Table
 
 SIGNAL_KINDS = ("zero", "constant", "sine", "decaying_sine", "step", "pulse")
 

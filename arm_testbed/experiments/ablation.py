@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 
 from arm_testbed import paths
-from arm_testbed.episode import run_episode
-from arm_testbed.metrics import episode_metrics
-from arm_testbed.montecarlo import episode_seeds
-from arm_testbed.runner import load_setup
+from arm_testbed.commands.runner import load_setup
+from arm_testbed.sim.episode import run_episode
+from arm_testbed.sim.metrics import episode_metrics
+from arm_testbed.sim.montecarlo import episode_seeds
 
 TABLE_KEYS = ("x_rms", "x_final", "dob_err_rms", "nn_err_rms", "saturation_fraction")
 

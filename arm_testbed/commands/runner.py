@@ -7,10 +7,11 @@ import dataclasses
 from datetime import UTC, datetime
 from pathlib import Path
 
-from arm_testbed import paths, scenario
+from arm_testbed import paths
 from arm_testbed.control.params import KINDS, OBSERVER_INPUTS, ControllerParams, load_controller
 from arm_testbed.errors import InputError
-from arm_testbed.scenario import Scenario
+from arm_testbed.model import scenario
+from arm_testbed.model.scenario import Scenario
 
 
 def add_scenario_args(p, *, duration: bool = True) -> None:

@@ -9,7 +9,7 @@ from importlib import metadata
 
 from arm_testbed import __version__
 from arm_testbed.control.params import ControllerParams
-from arm_testbed.scenario import Scenario
+from arm_testbed.model.scenario import Scenario
 
 PACKAGES = ("mujoco", "numpy", "numba", "scipy", "cvxpy", "clarabel", "rerun-sdk", "mcap")
 

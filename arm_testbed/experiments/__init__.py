@@ -1,0 +1,1 @@
+"""Experiments built on the simulator: ablation, the reproduction report, figures and benchmarks."""
