@@ -16,7 +16,9 @@ from arm_testbed import paths
 from arm_testbed.errors import InputError
 from arm_testbed.model.config import Table, load_toml
 from arm_testbed.model.disturbance import Disturbances, read_disturbances
+from arm_testbed.model.mode_observation import EXACT, ModeObservationConfig
 from arm_testbed.model.system import MJSystem, load_arm_table, read_explicit_system, read_rates
+from arm_testbed.plant import actuation, sensing
 from arm_testbed.plant.mjcf import check_mjcf
 
 BACKENDS = ("mujoco", "ode")
@@ -40,6 +42,9 @@ class Scenario:
     mode_table_text: str = ""
     synthesis: dict[str, Any] = field(default_factory=dict)
     description: str = ""
+    sensing: sensing.SensingConfig = sensing.IDEAL  # [sensing]
+    actuation: actuation.ActuationConfig = actuation.IDEAL  # [actuation]
+    mode_observation: ModeObservationConfig = EXACT  # [mode_observation]
 
     @property
     def sha256(self) -> str:
