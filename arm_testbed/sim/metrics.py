@@ -1,41 +1,127 @@
 """Metrics of one episode, computed from the per-tick columns alone (so a replayed log gives
-exactly the numbers the run printed)."""
+exactly the numbers the run printed).
+
+The columns arrive in blocks of any size (a run's blocks of ticks, a log's chunks):
+:class:`MetricsStream` regroups them into fixed groups of ``GROUP`` ticks aligned on the tick
+index before reducing, so the result does not depend on how the rows were split, and its memory
+is O(GROUP + final window), whatever the horizon.
+"""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
 #: Window at the end of an episode over which x_final averages ‖x‖ (s).
 FINAL_WINDOW_S = 5.0
+#: Rows reduced together (sums of squares, maxima); fixed so that results are reproducible.
+GROUP = 1000
 
 METRIC_KEYS = (
     "x_rms", "x_final", "dob_err_rms", "nn_err_rms", "saturation_fraction", "u_max",
     "applied_max", "theta_norm_max", "mode_switches",
 )
+#: Columns the metrics read.
+COLUMNS = ("t", "x", "mode", "d0", "d0_hat", "f", "nn", "u", "sat_u", "theta_norm")
 
 
-def _rms(a: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(np.square(a)))) if a.size else float("nan")
+class MetricsStream:
+    """x_rms: RMS of ‖x‖; x_final: mean ‖x‖ over the last 5 s; dob_err_rms: RMS of d0 − d̂0;
+    nn_err_rms: RMS of f − θ̂ᵀξ; saturation_fraction: ticks with |u| > ρ (N·m); u_max: max |u|;
+    applied_max: max |sat(u)| as applied (≤ ρ); theta_norm_max: max ‖θ̂‖; mode_switches.
+
+    ``update(cols)`` takes the next rows (a dict of column arrays, rows in tick order);
+    ``result()`` the metrics of everything seen so far."""
+
+    def __init__(self, rho: float) -> None:
+        self.rho = rho
+        self.rows = 0
+        self._pending: list[dict[str, np.ndarray]] = []
+        self._pending_rows = 0
+        self._sums = {"x2": 0.0, "dob2": 0.0, "nn2": 0.0}
+        self._sat = 0
+        self._max = {"u": 0.0, "sat_u": 0.0, "theta_norm": -math.inf}
+        self._switches = 0
+        self._last_mode: int | None = None
+        self._tail_t: list[np.ndarray] = []  # the last FINAL_WINDOW_S of (t, ‖x‖)
+        self._tail_x: list[np.ndarray] = []
+
+    def update(self, cols: dict[str, np.ndarray]) -> None:
+        n = len(cols["t"])
+        if n == 0:
+            return
+        self._pending.append({k: np.asarray(cols[k]) for k in COLUMNS})
+        self._pending_rows += n
+        while self._pending_rows >= GROUP - self.rows % GROUP:
+            self._reduce(GROUP - self.rows % GROUP)
+
+    def _take(self, n: int) -> dict[str, np.ndarray]:
+        out: dict[str, list[np.ndarray]] = {k: [] for k in COLUMNS}
+        need = n
+        while need:
+            blk = self._pending[0]
+            m = len(blk["t"])
+            if m <= need:
+                self._pending.pop(0)
+                part = blk
+            else:
+                part = {k: v[:need] for k, v in blk.items()}
+                self._pending[0] = {k: v[need:] for k, v in blk.items()}
+                m = need
+            for k in COLUMNS:
+                out[k].append(part[k])
+            need -= m
+        self._pending_rows -= n
+        return {k: np.concatenate(v) for k, v in out.items()}
+
+    def _reduce(self, n: int) -> None:
+        c = self._take(n)
+        xn = np.linalg.norm(c["x"], axis=1)
+        self._sums["x2"] += float(np.sum(np.square(xn)))
+        self._sums["dob2"] += float(np.sum(np.square(c["d0"] - c["d0_hat"])))
+        self._sums["nn2"] += float(np.sum(np.square(c["f"] - c["nn"])))
+        self._sat += int(np.count_nonzero(np.abs(c["u"]) > self.rho))
+        self._max["u"] = max(self._max["u"], float(np.max(np.abs(c["u"]))))
+        self._max["sat_u"] = max(self._max["sat_u"], float(np.max(np.abs(c["sat_u"]))))
+        self._max["theta_norm"] = max(self._max["theta_norm"], float(np.max(c["theta_norm"])))
+        modes = c["mode"]
+        if self._last_mode is not None:
+            self._switches += int(modes[0] != self._last_mode)
+        self._switches += int(np.count_nonzero(np.diff(modes)))
+        self._last_mode = int(modes[-1])
+        self._tail_t.append(c["t"])
+        self._tail_x.append(xn)
+        t_end = float(c["t"][-1])
+        while len(self._tail_t) > 1 and self._tail_t[1][0] < t_end - FINAL_WINDOW_S - 1.0:
+            self._tail_t.pop(0)
+            self._tail_x.pop(0)
+        self.rows += n
+
+    def result(self) -> dict[str, float | int]:
+        if self._pending_rows:
+            self._reduce(self._pending_rows)  # a last, partial group
+        if self.rows == 0:
+            return {k: (0 if k == "mode_switches" else float("nan")) for k in METRIC_KEYS}
+        t = np.concatenate(self._tail_t)
+        xn = np.concatenate(self._tail_x)
+        final = t >= t[-1] - FINAL_WINDOW_S + 1e-12
+        n = self.rows
+        return {
+            "x_rms": math.sqrt(self._sums["x2"] / n),
+            "x_final": float(np.mean(xn[final])),
+            "dob_err_rms": math.sqrt(self._sums["dob2"] / n),
+            "nn_err_rms": math.sqrt(self._sums["nn2"] / n),
+            "saturation_fraction": self._sat / n,
+            "u_max": self._max["u"],
+            "applied_max": self._max["sat_u"],
+            "theta_norm_max": self._max["theta_norm"],
+            "mode_switches": self._switches,
+        }
 
 
 def episode_metrics(cols: dict[str, np.ndarray], rho: float) -> dict[str, float | int]:
-    """x_rms: RMS of ‖x‖; x_final: mean ‖x‖ over the last 5 s; dob_err_rms: RMS of d0 − d̂0;
-    nn_err_rms: RMS of f − θ̂ᵀξ; saturation_fraction: ticks with |u| > ρ; u_max: max |u|;
-    applied_max: max |sat(u)| as applied (≤ ρ); theta_norm_max: max ‖θ̂‖; mode_switches."""
-    t = cols["t"]
-    if t.size == 0:
-        return {k: (0 if k == "mode_switches" else float("nan")) for k in METRIC_KEYS}
-    xn = np.linalg.norm(cols["x"], axis=1)
-    final = t >= t[-1] - FINAL_WINDOW_S + 1e-12
-    modes = cols["mode"]
-    return {
-        "x_rms": _rms(xn),
-        "x_final": float(np.mean(xn[final])),
-        "dob_err_rms": _rms(cols["d0"] - cols["d0_hat"]),
-        "nn_err_rms": _rms(cols["f"] - cols["nn"]),
-        "saturation_fraction": float(np.mean(np.abs(cols["u"]) > rho)),
-        "u_max": float(np.max(np.abs(cols["u"]))),
-        "applied_max": float(np.max(np.abs(cols["sat_u"]))),
-        "theta_norm_max": float(np.max(cols["theta_norm"])),
-        "mode_switches": int(np.count_nonzero(np.diff(modes))),
-    }
+    """The metrics of whole columns (see :class:`MetricsStream`)."""
+    m = MetricsStream(rho)
+    m.update(cols)
+    return m.result()
