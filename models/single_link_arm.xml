@@ -49,4 +49,10 @@
     <!-- saturation sat(u) happens here: ctrl and force are clamped to ±ρ -->
     <motor name="shoulder_motor" joint="shoulder" gear="1" ctrlrange="-2 2" forcerange="-2 2"/>
   </actuator>
+
+  <sensor>
+    <!-- what the controller measures (through arm_testbed/plant/sensing.py), never qpos/qvel -->
+    <jointpos name="shoulder_angle" joint="shoulder"/>
+    <jointvel name="shoulder_rate" joint="shoulder"/>
+  </sensor>
 </mujoco>

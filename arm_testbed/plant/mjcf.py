@@ -30,8 +30,20 @@ def _require(model: mujoco.MjModel, obj: mujoco.mjtObj, name: str, what: str, sr
     return idx
 
 
+def joint_sensors(model: mujoco.MjModel, joint: int) -> tuple[int, int]:
+    """``sensordata`` addresses of the ``jointpos`` and ``jointvel`` sensors on ``joint``
+    (-1 where the MJCF has none)."""
+    found = {mujoco.mjtSensor.mjSENS_JOINTPOS: -1, mujoco.mjtSensor.mjSENS_JOINTVEL: -1}
+    for s in range(model.nsensor):
+        kind = mujoco.mjtSensor(model.sensor_type[s])
+        if kind in found and model.sensor_objid[s] == joint and found[kind] < 0:
+            found[kind] = int(model.sensor_adr[s])
+    return found[mujoco.mjtSensor.mjSENS_JOINTPOS], found[mujoco.mjtSensor.mjSENS_JOINTVEL]
+
+
 def check_mjcf(path: Path) -> None:
-    """Raise InputError unless the MJCF compiles and has the joint, bodies and motor we drive."""
+    """Raise InputError unless the MJCF compiles and has the joint, bodies, motor and joint
+    sensors (``jointpos``, ``jointvel``) the testbed drives and reads."""
     model = _compile(path)
     src = str(path)
     joint = _require(model, mujoco.mjtObj.mjOBJ_JOINT, JOINT, "joint", src)
@@ -42,3 +54,8 @@ def check_mjcf(path: Path) -> None:
         raise InputError(src, JOINT, "must be the model's only joint, a hinge")
     if model.actuator_trnid[motor, 0] != joint:
         raise InputError(src, MOTOR, f"must drive joint {JOINT!r}")
+    pos, vel = joint_sensors(model, joint)
+    for adr, what in ((pos, "jointpos"), (vel, "jointvel")):
+        if adr < 0:
+            raise InputError(src, "sensor", f"MJCF has no <{what}> sensor on joint {JOINT!r} "
+                             "(the controller reads the sensors, never qpos/qvel)")

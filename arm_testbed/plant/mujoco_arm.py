@@ -20,10 +20,8 @@ import mujoco
 import numpy as np
 
 from arm_testbed.errors import InputError
-from arm_testbed.model import markov
 from arm_testbed.model.system import MJSystem
-from arm_testbed.plant.matched import MatchedInputs
-from arm_testbed.plant.mjcf import JOINT, LINK, MOTOR, PAYLOAD, _compile, check_mjcf
+from arm_testbed.plant.mjcf import JOINT, LINK, MOTOR, PAYLOAD, _compile, check_mjcf, joint_sensors
 
 if TYPE_CHECKING:
     from arm_testbed.model.scenario import Scenario
@@ -109,77 +107,52 @@ def _first_geom(model: mujoco.MjModel, body: int) -> int:
     return -1
 
 
-#: MuJoCo warnings raised since the current episode began (MuJoCo reports them through one
-#: process-wide callback; an episode checks this list once per control tick, at no cost).
-_WARNINGS: list[str] = []
-
-
 class ArmPhysics:
-    """The arm driven over whole control periods, with the exogenous inputs of one episode.
+    """The arm as the episode kernel drives it: one ``MjModel`` per mode and one ``MjData``.
 
-    Per control period [t_k, t_{k+1}): the motor command u_k is held, and so is the matched
+    Per control period [t_k, t_{k+1}) the motor command u_k is held, and so is the matched
     torque τ_k = d0(t_k) + f(x_k) + F(t_k) J_i (M_i N_i x_k)_2 applied through ``qfrc_applied``
     (the plant's disturbance inputs are sampled at the control rate, 1 kHz by default); MuJoCo
-    then takes ``steps_per_tick`` physics steps in C (``mj_step(..., nstep)``). Mode switches take
-    effect at the first control tick at or after the switch time (the path itself is sampled
-    exactly in continuous time). The exosystem ω is advanced exactly over each period.
-    The per-tick arithmetic is :class:`~arm_testbed.plant.matched.MatchedInputs`, shared with the
-    batched Monte Carlo path so that both give the same numbers.
+    takes ``steps_per_tick`` physics steps in C (``mj_step1``/``mj_step2`` then ``mj_step``, see
+    arm_testbed/sim/kernel.py). Mode switches take effect at the first control tick at or after
+    the switch time (the path itself is sampled exactly in continuous time). The compiled
+    kernel reads and writes the data through the bindings' numpy views (:meth:`views`) and
+    steps it through the model and data addresses (:meth:`addresses`).
     """
 
-    def __init__(self, sc: Scenario) -> None:
+    def __init__(self, sc: Scenario, data: mujoco.MjData | None = None) -> None:
         assert sc.model_path is not None
         self.sc = sc
         self.arm = MujocoArm(sc.model_path, sc.system, sc.physics_dt_s)
         self.dt = sc.physics_dt_s
-        self.steps_per_tick = 1
+        self.data = data if data is not None else self.arm.data
+        base = self.arm.models[0]
+        self.sensor_adr = joint_sensors(base, self.arm.joint_id)
 
-    def begin(self, path: markov.ModePath, nsteps: int, steps_per_tick: int) -> None:
-        sc = self.sc
-        self.steps_per_tick = steps_per_tick
-        n_ticks = nsteps // steps_per_tick
-        self.inputs = MatchedInputs(sc, self.dt * steps_per_tick, n_ticks)
-        self.modes = self.inputs.tick_modes(path)
-        self.k = 0
-        self.mode_arr = self.modes[:1].copy()
-        self.omega_arr = np.asarray(sc.system.omega0, dtype=float)[None, :].copy()
-        mujoco.set_mju_user_warning(_WARNINGS.append)  # collect, instead of printing
-        _WARNINGS.clear()
-        self.arm.reset(sc.system.x0, int(self.modes[0]))
+    def fresh_data(self) -> mujoco.MjData:
+        """Another MjData for the same models (one per concurrently running episode)."""
+        return mujoco.MjData(self.arm.models[0])
+
+    def reset(self, x0: np.ndarray, mode: int, data: mujoco.MjData | None = None) -> None:
+        """Start an episode at x0 in ``mode`` (0-based): MuJoCo's warnings counters are zeroed."""
+        d = self.data if data is None else data
+        m = self.arm.models[mode]
+        mujoco.mj_resetData(m, d)
+        d.qpos[0] = x0[0]
+        d.qvel[0] = x0[1]
+        mujoco.mj_forward(m, d)
 
     @property
     def x(self) -> np.ndarray:
-        return self.arm.x
+        return np.array([self.data.qpos[0], self.data.qvel[0]])
 
-    def observe(self) -> tuple[np.ndarray, np.ndarray, int, float, float]:
-        """At t_k: x_k, ω(t_k), r_k, d0(t_k), f(x_k); also fixes this period's inputs."""
-        d, k = self.arm.data, self.k
-        self.mode_arr[0] = m = self.modes[k]
-        x = np.array([[d.qpos[0], d.qvel[0]]])
-        self._tick = self.inputs.tick(self.omega_arr, x, self.mode_arr, k)
-        _, d0, f, _ = self._tick
-        return x[0], self.omega_arr[0], int(m), float(d0[0]), float(f[0])
+    def addresses(self, data: mujoco.MjData | None = None) -> tuple[int, np.ndarray]:
+        """(mjData*, per-mode mjModel* as int64 (s,)) for the compiled kernel."""
+        d = self.data if data is None else data
+        return d._address, np.array([m._address for m in self.arm.models], dtype=np.int64)
 
-    def advance(self, u: float) -> float:
-        """One control period with u held (after ``observe``); returns the applied torque (N·m)."""
-        arm, d, k = self.arm, self.arm.data, self.k
-        tau, _, _, omega_next = self._tick
-        d.ctrl[0] = u
-        d.qfrc_applied[0] = tau[0]
-        mujoco.mj_step(arm.models[self.mode_arr[0]], d, self.steps_per_tick)
-        self.omega_arr = omega_next
-        self.k = k + 1
-        arm.mode = int(self.modes[self.k])
-        return float(d.actuator_force[0])
-
-    def warning(self) -> str | None:
-        """The first MuJoCo warning (bad qacc/qpos/qvel/ctrl, instability) since ``begin``."""
-        return f"MuJoCo warning: {_WARNINGS[0]}" if _WARNINGS else None
-
-    def exogenous_at(self, t: float, x: np.ndarray) -> tuple[float, float, float]:
-        """(d1, d2, F) at t_k; on the arm d1 = sin(x1) is gravity's signal."""
-        inp, k = self.inputs, self.k
-        return math.sin(x[0]), float(inp.d2[k]), float(inp.F[k])
-
-    def pose_at_tick(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.arm.pose()
+    @staticmethod
+    def views(d: mujoco.MjData) -> tuple:
+        """The MjData arrays the kernel reads and writes (views, not copies)."""
+        return (d.qpos, d.qvel, d.ctrl, d.qfrc_applied, d.sensordata, d.xpos, d.xquat,
+                d.actuator_force, d.warning.number)

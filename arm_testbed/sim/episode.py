@@ -1,9 +1,21 @@
 """One closed-loop episode: the mode path, the plant (MuJoCo or ODE), the fixed-rate controller,
-and the per-tick recorder.
+recorded one block of ticks at a time.
+
+On the MuJoCo arm the ticks run in the compiled kernel (arm_testbed/sim/kernel.py), one call per
+block (``block_s`` of simulated time, 1 s by default); between blocks Python hands the block to
+``on_block`` (telemetry), the metrics stream and the figure's envelope, and looks at
+``should_stop`` (signals). A run therefore holds O(one block) of columns whatever its horizon;
+``keep_columns=True`` also keeps every row (short runs: tests, ablation, replay --verify).
+
+A Python controller (``controller=``, any object satisfying
+:class:`arm_testbed.control.protocol.Controller`) runs between the same compiled stages
+(``tick_sense``, then its ``step``, then ``tick_act``) from a Python loop.
 
 Every random draw comes from one ``numpy.random.Generator`` seeded with the episode's seed, in a
 fixed order: (1) the completion of the unknown rates, when the scenario gives none, (2) the
-mode path. The same seed therefore gives bit-identical logs.
+mode path, (3) the believed-mode schedule (``mode_observation``), (4) per block, the
+measurement noise (only when the sensing stage has noise). The same seed therefore gives
+bit-identical logs.
 """
 
 from __future__ import annotations
@@ -18,18 +30,35 @@ from arm_testbed.control.law import CompositeController
 from arm_testbed.control.params import ControllerParams
 from arm_testbed.errors import InputError
 from arm_testbed.model import markov
+from arm_testbed.model.mode_observation import believed_schedule
 from arm_testbed.model.scenario import Scenario
-from arm_testbed.telemetry.recorder import Recorder, column_shapes
+from arm_testbed.plant import sensing
+from arm_testbed.sim import kernel
+from arm_testbed.sim.metrics import MetricsStream
+from arm_testbed.telemetry.recorder import Envelope, Recorder, column_shapes
+
+#: Ticks per block when the caller does not say (1 s of simulated time at T_c = 1 ms).
+BLOCK_S = 1.0
+NEVER = np.iinfo(np.int64).max
 
 
 @dataclass(frozen=True)
 class Exogenous:
-    """Everything random about an episode, drawn before it starts."""
+    """Everything random about an episode that is drawn before it starts."""
 
     seed: int
     generator: np.ndarray  # full transition-rate matrix used (1/s)
     rates_drawn: bool  # True when the unknown rates were drawn from the seed
     path: markov.ModePath
+    rng_state: dict | None = None  # the episode Generator's state after the draws above
+
+    def rng(self) -> np.random.Generator:
+        """The episode's Generator, positioned after the mode path (a fresh object per call, so
+        an Exogenous can be reused: the nominal and zero-state runs of a sweep)."""
+        g = np.random.default_rng(self.seed)
+        if self.rng_state is not None:
+            g.bit_generator.state = self.rng_state
+        return g
 
 
 def draw_exogenous(sc: Scenario, seed: int, duration_s: float, sample_rates: bool = False
@@ -39,7 +68,27 @@ def draw_exogenous(sc: Scenario, seed: int, duration_s: float, sample_rates: boo
     drawn = sample_rates or system.true_rates is None
     generator = markov.complete(system.rates, rng) if drawn else system.true_rates
     path = markov.sample_path(generator, system.initial_mode, duration_s, rng)
-    return Exogenous(seed=seed, generator=generator, rates_drawn=drawn, path=path)
+    return Exogenous(seed=seed, generator=generator, rates_drawn=drawn, path=path,
+                     rng_state=rng.bit_generator.state)
+
+
+def tick_schedule(path: markov.ModePath, period_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per path segment, the control tick at which it takes effect (the first t_k = k T_c at or
+    after the switch) and its 0-based mode."""
+    times = np.asarray(path.times, dtype=float)
+    k = np.ceil(times / period_s).astype(np.int64)
+    for i in range(len(k)):  # exact on the float grid t_k = float(k) * T_c
+        while k[i] > 0 and (k[i] - 1) * period_s >= times[i]:
+            k[i] -= 1
+        while k[i] * period_s < times[i]:
+            k[i] += 1
+    k[0] = 0
+    return k, np.asarray(path.modes, dtype=np.int64).copy()
+
+
+def _with_sentinel(start: np.ndarray, mode: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return (np.concatenate([np.asarray(start, dtype=np.int64), [NEVER]]),
+            np.concatenate([np.asarray(mode, dtype=np.int64), [mode[-1]]]))
 
 
 @dataclass
@@ -50,16 +99,33 @@ class EpisodeResult:
     physics_dt_s: float
     control_dt_s: float
     exogenous: Exogenous
-    recorder: Recorder
+    recorder: Recorder  # the block buffer; ``rows``: ticks recorded; ``events``
     wall_s: float
     stop_reason: str | None = None  # None: ran to the end
     stop_time_s: float | None = None
     stop_detail: str = ""
     controller_state: dict = field(default_factory=dict)
+    metrics: dict = field(default_factory=dict)  # sim/metrics.py keys, streamed over blocks
+    envelope: Envelope | None = None  # bounded copy of the figure's signals
+    signal_names: tuple[str, ...] = ()  # a Python controller's signals() (columns signals/NAME)
+    kept: dict[str, np.ndarray] | None = None
 
     @property
     def columns(self) -> dict[str, np.ndarray]:
-        return self.recorder.view()
+        """Every recorded row (only with ``run_episode(..., keep_columns=True)``)."""
+        if self.kept is None:
+            raise RuntimeError("the episode kept only its last block: run it with "
+                               "keep_columns=True for whole columns, or use on_block")
+        return self.kept
+
+    def figure_columns(self) -> dict[str, np.ndarray]:
+        """Columns for :func:`arm_testbed.commands.figures.draw_run` from the envelope."""
+        assert self.envelope is not None
+        t, s = self.envelope.series()
+        x = np.stack([s["x1"], s["x2"]], axis=1) if "x2" in s else s["x1"][:, None]
+        zero = np.zeros_like(t)
+        return {"t": t, "mode": s["mode"], "x": x, "f": s["f_err"], "nn": zero,
+                "d0": s["d0_err"], "d0_hat": zero, "u": s["u"], "sat_u": s["sat_u"]}
 
 
 def make_plant(sc: Scenario):
@@ -73,6 +139,156 @@ def make_plant(sc: Scenario):
     return OdePlant(sc)
 
 
+def control_ticks(sc: Scenario, params: ControllerParams, duration_s: float) -> tuple[int, int]:
+    """(steps per tick, ticks) of a horizon; InputError when T_c is not a multiple of the step."""
+    dt, Tc = sc.physics_dt_s, params.period_s
+    spt = int(round(Tc / dt))
+    if spt < 1 or abs(spt * dt - Tc) > 1e-9 * Tc:
+        raise InputError(str(params.path), "controller.period_s",
+                         f"control period {Tc} s is not an integer multiple of the physics "
+                         f"step {dt} s")
+    return spt, int(math.floor(duration_s / Tc + 1e-9))
+
+
+class KernelEpisode:
+    """The compiled kernel's argument bundles for one episode on one MjData (see
+    arm_testbed/sim/kernel.py), and the block loop around them."""
+
+    def __init__(self, sc: Scenario, params: ControllerParams, physics, exo: Exogenous,
+                 n_ticks: int, block_ticks: int, *, data=None, x0=None, omega0=None,
+                 builtin: bool = True, law: CompositeController | None = None,
+                 inputs=None) -> None:
+        from arm_testbed.plant.matched import MatchedInputs
+        from arm_testbed.plant.mj_ctypes import silence_warnings
+
+        system = sc.system
+        Tc = params.period_s
+        self.sc, self.params, self.physics, self.n_ticks = sc, params, physics, n_ticks
+        self.B = block_ticks
+        self.Tc = Tc
+        self.spt = int(round(Tc / sc.physics_dt_s))
+        self.data = physics.data if data is None else data
+        self.inputs = inputs or MatchedInputs(sc, Tc)
+        law = law or CompositeController(params, system)
+        self.law_obj = law
+        self.rng = exo.rng()
+        seg_start, seg_mode = tick_schedule(exo.path, Tc)
+        sig_start, sig_mode = believed_schedule(sc.mode_observation, seg_start, seg_mode, Tc,
+                                                self.rng)
+        self.seg = _with_sentinel(seg_start, seg_mode)
+        self.sig = _with_sentinel(sig_start, sig_mode)
+        self.ptr = np.zeros(2, dtype=np.int64)
+        self.sched = (*self.seg, *self.sig, self.ptr)
+        self.x0 = np.asarray(system.x0 if x0 is None else x0, dtype=float)
+        w0 = np.asarray(system.omega0 if omega0 is None else omega0, dtype=float)
+        silence_warnings()
+        physics.reset(self.x0, int(seg_mode[0]), self.data)
+        dptr, mptr = physics.addresses(self.data)
+        self.mptr = mptr
+        adr_q, adr_qd = physics.sensor_adr
+        arm = physics.arm
+        self.ip = np.zeros(kernel.N_IP, dtype=np.int64)
+        self.ip[kernel.I_DATA] = dptr
+        self.ip[kernel.I_ADR_Q], self.ip[kernel.I_ADR_QD] = adr_q, adr_qd
+        self.ip[kernel.I_PAYLOAD], self.ip[kernel.I_LINK] = arm.payload_id, arm.link_id
+        self.ip[kernel.I_SPT] = self.spt
+        self.ip[kernel.I_FCODE] = self.inputs.fcode
+        self.ip[kernel.I_DELAY] = sc.actuation.computation_delay_ticks
+        self.ip[kernel.I_USE_OBS] = law.use_obs
+        self.ip[kernel.I_USE_NN] = law.use_nn
+        self.ip[kernel.I_NORMALIZE] = law.rbf.normalize
+        self.ip[kernel.I_DIAG_Q] = law.diag_q
+        self.ip[kernel.I_APPLIED] = law.applied_input
+        self.ip[kernel.I_BUILTIN] = builtin
+        self.fp = np.zeros(kernel.N_FP)
+        self.fp[kernel.F_TC] = Tc
+        self.fp[kernel.F_BOUND] = sc.divergence_bound
+        self.fp[kernel.F_RHO] = law.rho
+        self.fp[kernel.F_NEG_INV_2S2] = law._neg_inv_2s2
+        self.fp[kernel.F_PROJ] = law.proj if law.proj is not None else 0.0
+        self.views = physics.views(self.data)
+        self.sense = (sc.sensing.params(Tc), np.zeros(sc.sensing.state_size()),
+                      np.zeros(sc.actuation.state_size()))
+        self.needs_noise = sc.sensing.needs_noise
+        self.law = (law.K, law.L, law.V, law.phi_v, law.hx, law.hu, law.pb,
+                    np.ascontiguousarray(law.rbf.centres, dtype=np.float64), law.phi_th,
+                    law.gam_th)
+        inp = self.inputs
+        C1 = np.ascontiguousarray(system.stacked("C1"), dtype=np.float64)
+        C2 = np.ascontiguousarray(system.stacked("C2"), dtype=np.float64)
+        self.plant = (inp.V, inp.h, inp.phi, inp.gam, C1, C2)
+        n, r, N = system.n, system.r, law.rbf.size
+        init = law.initial_state(self.x0[None, :])  # v_0 = L x_0, θ̂_0 = 0
+        v0 = init.v if builtin else np.zeros((1, r))
+        self.st = (np.zeros((1, n)), np.zeros((1, n)), w0[None, :].copy(), np.zeros((1, r)),
+                   np.ascontiguousarray(v0, dtype=np.float64), np.zeros((1, N)),
+                   np.ascontiguousarray(v0, dtype=np.float64).copy(), np.zeros((1, N)),
+                   np.zeros(2, dtype=np.int64), np.zeros(kernel.N_OUT), np.zeros((1, r)))
+        self.noise = np.zeros((block_ticks, sensing.NOISE_PER_TICK))
+        self.shapes = column_shapes(n, r, N, C1.shape[1])
+        self.rec = Recorder(self.shapes, block_ticks)
+        self.cols = tuple(self.rec.columns.values())
+        self.blk = None
+
+    # -- per block -------------------------------------------------------------------------------
+    def prepare_block(self, k0: int, k1: int) -> None:
+        """This block's exogenous samples: F, d2 and (when the sensors are noisy) the noise."""
+        F, d2 = self.inputs.signals(k0, k1)
+        if self.needs_noise:
+            self.noise[: k1 - k0] = self.rng.standard_normal((k1 - k0, sensing.NOISE_PER_TICK))
+        self.blk = (F, d2, self.noise)
+        self.rec.block_start = k0
+
+    def run_block(self, k0: int, k1: int) -> tuple[int, int]:
+        """The built-in law over ticks k0 .. k1 − 1: (rows, stop code)."""
+        rows, code = kernel.run_block(k0, k1, self.ip, self.fp, self.mptr, self.views,
+                                      self.sched, self.sense, self.law, self.plant, self.st,
+                                      self.blk, self.cols)
+        return int(rows), int(code)
+
+    def sense_tick(self, k: int, j: int) -> int:
+        return int(kernel.tick_sense(k, j, self.ip, self.fp, self.mptr, self.views, self.sched,
+                                     self.sense, self.st, self.blk, self.cols))
+
+    def act_tick(self, k: int, j: int, u: float) -> int:
+        self.st[9][kernel.O_U] = u
+        return int(kernel.tick_act(k, j, self.ip, self.fp, self.mptr, self.views, self.sched,
+                                   self.sense, self.plant, self.st, self.blk, self.cols))
+
+    @property
+    def y(self) -> np.ndarray:
+        return self.st[1][0]
+
+    @property
+    def sigma(self) -> int:
+        return int(self.st[8][1])
+
+    def warmup(self) -> None:
+        """Compile (or load) the kernel before a clock starts: a call over zero ticks."""
+        self.prepare_block(0, 0)
+        self.run_block(0, 0)
+
+    def stop_detail(self, code: int, t: float) -> tuple[str, float, str]:
+        """(reason, time, detail) of a stop code at tick time t."""
+        if code == kernel.NONFINITE:
+            return "nonfinite", t, "plant state is NaN or inf"
+        if code == kernel.DIVERGED:
+            d = self.data
+            nrm = math.sqrt(float(d.qpos[0]) ** 2 + float(d.qvel[0]) ** 2)
+            return ("diverged", t,
+                    f"||x|| = {nrm:.3g} > divergence_bound = {self.sc.divergence_bound:g}")
+        if code == kernel.CONTROLLER_NONFINITE:
+            return "nonfinite", t, "controller state is NaN or inf"
+        from arm_testbed.plant.mj_ctypes import warning_text
+
+        return "mujoco_warning", t + self.Tc, warning_text(self.data) or "MuJoCo warning"
+
+    def controller_state(self) -> dict:
+        st = self.st
+        return {"k": 0, "v": st[4].copy(), "theta": st[5].copy(),
+                "u": np.array([st[9][kernel.O_U]])}
+
+
 def run_episode(
     sc: Scenario,
     params: ControllerParams,
@@ -82,101 +298,185 @@ def run_episode(
     plant=None,
     exogenous: Exogenous | None = None,
     on_tick=None,
+    on_block=None,
     should_stop=None,
+    controller=None,
+    keep_columns: bool = False,
+    block_s: float = BLOCK_S,
 ) -> EpisodeResult:
-    """Run one episode and return its per-tick record.
+    """Run one episode; returns its result with streamed ``metrics`` and the figure's envelope.
 
-    ``on_tick(result, k)`` is called after every tick (telemetry flushing); ``should_stop()``
-    returning True stops the episode at the next tick (signals).
+    ``on_block(result, cols)`` gets each block's rows (a dict of column views into the reused
+    block buffer: copy to keep) with ``result.recorder.block_start`` its first tick;
+    ``on_tick(result, k)`` (older callers) is called after each block with k its last tick.
+    ``should_stop()`` returning True stops the episode at the next block (signals).
+    ``controller``: a Python controller object (``period_s``, ``reset``, ``step``, optional
+    ``signals``) instead of the built-in law ``params`` describes (``params`` still gives the
+    period and the episode's settings). ``keep_columns=True`` keeps every row in
+    ``result.columns`` (memory grows with the horizon: short runs only).
     """
     seed = sc.seed if seed is None else seed
     duration = sc.duration_s if duration_s is None else duration_s
-    dt = sc.physics_dt_s
+    if controller is not None:
+        params = _with_period(params, controller)
+    spt, n_ticks = control_ticks(sc, params, duration)
     Tc = params.period_s
-    spt = int(round(Tc / dt))
-    if spt < 1 or abs(spt * dt - Tc) > 1e-9 * Tc:
-        raise InputError(str(params.path), "controller.period_s",
-                         f"control period {Tc} s is not an integer multiple of the physics "
-                         f"step {dt} s")
-    n_ticks = int(math.floor(duration / Tc + 1e-9))
     exo = exogenous or draw_exogenous(sc, seed, duration)
-    system = sc.system
     plant = plant or make_plant(sc)
-    plant.begin(exo.path, n_ticks * spt, spt)
-    ctrl = CompositeController(params, system)
-    shapes = column_shapes(system.n, system.r, params.rbf.size, system.modes[0].C1.shape[0])
-    rec = Recorder(shapes, n_ticks)
-    result = EpisodeResult(sc.name, seed, duration, dt, Tc, exo, rec, 0.0)
-    for k_switch, t_switch in enumerate(exo.path.times[1:], start=1):
-        rec.events.append({"t": float(t_switch), "kind": "mode_switch",
-                           "from": int(exo.path.modes[k_switch - 1]) + 1,
-                           "to": int(exo.path.modes[k_switch]) + 1})
-    C1, C2 = system.stacked("C1"), system.stacked("C2")
-    bound = sc.divergence_bound
-    state = ctrl.initial_state(plant.x[None, :])
-    mode_arr = np.zeros(1, dtype=np.int64)
-    col = rec.columns  # rows are written in place: one store per signal per tick
-    if n_ticks:  # compile (or load) the numba kernels before the clock starts; no side effects
-        x_init, _, mode_init, _, _ = plant.observe()
-        mode_arr[0] = mode_init
-        ctrl.update(state, x_init[None, :], mode_arr)
+    B = max(1, int(round(block_s / Tc)))
+    from arm_testbed.plant.mujoco_arm import ArmPhysics
+
+    if not isinstance(plant, ArmPhysics):
+        if controller is not None:
+            raise InputError(str(sc.path), "backend", "a Python controller needs the MuJoCo arm")
+        from arm_testbed.sim.reference_loop import run_reference_loop
+
+        return run_reference_loop(sc, params, plant, exo, seed, duration, n_ticks, spt, B,
+                                  on_tick=on_tick, on_block=on_block, should_stop=should_stop,
+                                  keep_columns=keep_columns)
+    ep = KernelEpisode(sc, params, plant, exo, n_ticks, B, builtin=controller is None)
+    rec = ep.rec
+    result = EpisodeResult(sc.name, seed, duration, sc.physics_dt_s, Tc, exo, rec, 0.0)
+    _switch_events(rec, exo.path)
+    sink = _BlockSink(result, sc.system.torque_limit, keep_columns, on_block, on_tick)
+    if n_ticks and controller is None:
+        ep.warmup()
+    elif n_ticks:
+        ep.warmup()
+        controller.reset(ep.x0.copy(), int(ep.sig[1][0]))
     t0 = time.perf_counter()
-    for k in range(n_ticks):
-        t = k * Tc
-        x, omega, mode, d0, f = plant.observe()
-        sq = float(x @ x)
-        if not (math.isfinite(sq) and math.isfinite(float(omega.sum()))):
-            _stop(result, "nonfinite", t, "plant state is NaN or inf")
-            break
-        if sq > bound * bound:
-            _stop(result, "diverged", t,
-                  f"||x|| = {math.sqrt(sq):.3g} > divergence_bound = {bound:g}")
-            break
+    k = 0
+    while k < n_ticks:
         if should_stop is not None and should_stop():
-            _stop(result, "interrupted", t, "stopped by signal")
+            _stop(result, "interrupted", k * Tc, "stopped by signal")
             break
-        mode_arr[0] = mode
-        prev_v, prev_theta = state.v[0], state.theta[0]
-        state, out = ctrl.update(state, x[None, :], mode_arr)
-        u = float(out.u[0])
-        if not (math.isfinite(u) and math.isfinite(float(out.nn[0]))):
-            _stop(result, "nonfinite", t, "controller state is NaN or inf")
+        k1 = min(k + B, n_ticks)
+        ep.prepare_block(k, k1)
+        if controller is None:
+            rows, code = ep.run_block(k, k1)
+            detail = None
+        else:
+            rows, code, detail = _python_block(ep, controller, k, k1, sink, should_stop)
+        rec.block_rows = rows
+        rec.rows = k + rows
+        sink.block(k)
+        if detail is not None:
+            _stop(result, *detail)
             break
-        d1, d2, F = plant.exogenous_at(t, x)
-        pos, quat = plant.pose_at_tick()
-        applied = plant.advance(u)
-        warning = plant.warning()
-        omega_hat = out.omega_hat[0]
-        col["t"][k] = t
-        col["mode"][k] = mode + 1
-        col["x"][k] = x
-        col["omega"][k] = omega
-        col["omega_hat"][k] = omega_hat
-        col["d0"][k] = d0
-        col["d0_hat"][k] = out.d0_hat[0]
-        col["f"][k] = f
-        col["nn"][k] = out.nn[0]
-        col["u"][k] = u
-        col["sat_u"][k] = applied
-        col["d3"][k] = applied - u
-        col["theta_norm"][k] = out.theta_norm[0]
-        col["theta"][k] = prev_theta
-        col["v"][k] = prev_v
-        col["z"][k] = C1[mode] @ x + C2[mode] @ (omega - omega_hat)
-        col["d1"][k] = d1
-        col["d2"][k] = d2
-        col["F"][k] = F
-        col["payload_pos"][k] = pos
-        col["link_quat"][k] = quat
-        rec.rows = k + 1
-        if warning is not None:
-            _stop(result, "mujoco_warning", t + Tc, warning)
+        if code != kernel.OK:
+            _stop(result, *ep.stop_detail(code, (k + (rows if code != kernel.MUJOCO else rows - 1))
+                                          * Tc))
             break
-        if on_tick is not None:
-            on_tick(result, k)
+        k = k1
     result.wall_s = time.perf_counter() - t0
-    result.controller_state = state.as_dict()
+    result.controller_state = ep.controller_state() if controller is None else {}
+    result.signal_names = tuple(sink.signal_names)
+    sink.finish()
     return result
+
+
+def _with_period(params: ControllerParams, controller) -> ControllerParams:
+    import dataclasses
+
+    period = getattr(controller, "period_s", None)
+    if not isinstance(period, int | float) or not math.isfinite(period) or period <= 0:
+        raise InputError(type(controller).__name__, "period_s",
+                         f"must be a positive number of seconds, got {period!r}")
+    return dataclasses.replace(params, period_s=float(period))
+
+
+def _python_block(ep: KernelEpisode, controller, k0: int, k1: int, sink, should_stop):
+    """Ticks k0 .. k1 − 1 with a Python controller between the compiled stages."""
+    Tc = ep.Tc
+    for k in range(k0, k1):
+        j = k - k0
+        code = ep.sense_tick(k, j)
+        if code != kernel.OK:
+            return j, code, None
+        t = k * Tc
+        try:
+            u = controller.step(t, ep.y.copy(), ep.sigma)
+            u = float(u) if isinstance(u, int | float | np.floating | np.integer) else u
+            if not isinstance(u, float) or not math.isfinite(u):
+                raise ValueError(f"step() returned {u!r}, not a finite number")
+            sig = getattr(controller, "signals", None)
+            if callable(sig):
+                sink.signals(j, dict(sig()), ep.B)
+        except Exception as exc:  # noqa: BLE001 - a plug-in's failure stops its episode
+            return j, kernel.OK, ("controller_error", t, f"{type(exc).__name__}: {exc}")
+        code = ep.act_tick(k, j, u)
+        if code != kernel.OK:
+            return j + 1, code, None
+        if should_stop is not None and j % 100 == 99 and should_stop():
+            return j + 1, kernel.OK, ("interrupted", t + Tc, "stopped by signal")
+    return k1 - k0, kernel.OK, None
+
+
+class _BlockSink:
+    """What happens to each block: the caller's callbacks, the metrics stream, the envelope,
+    the optional whole columns, a Python controller's signals."""
+
+    def __init__(self, result: EpisodeResult, rho: float, keep: bool, on_block, on_tick) -> None:
+        self.result = result
+        self.metrics = MetricsStream(rho)
+        self.envelope = Envelope()
+        result.envelope = self.envelope
+        self.keep: list[dict] | None = [] if keep else None
+        self.on_block, self.on_tick = on_block, on_tick
+        self.signal_names: list[str] = []
+        self.extra: dict[str, np.ndarray] = {}
+
+    def signals(self, j: int, values: dict, B: int) -> None:
+        if not self.signal_names and values:
+            self.signal_names = [str(n) for n in values]
+            self.extra = {n: np.full(B, np.nan) for n in self.signal_names}
+        for n in self.signal_names:
+            v = values.get(n, math.nan)
+            self.extra[n][j] = float(v) if isinstance(v, int | float | np.number) else math.nan
+
+    def block(self, k0: int) -> None:
+        rec = self.result.recorder
+        cols = rec.view()
+        for n, v in self.extra.items():
+            cols[f"signals/{n}"] = v[: rec.block_rows]
+        if rec.block_rows:
+            self.metrics.update({k: cols[k].copy() for k in ("t", "x", "mode", "d0", "d0_hat",
+                                                            "f", "nn", "u", "sat_u",
+                                                            "theta_norm")})
+            x = cols["x"]
+            series = {"mode": cols["mode"].astype(np.float64), "x1": x[:, 0],
+                      "f_err": cols["f"] - cols["nn"], "d0_err": cols["d0"] - cols["d0_hat"],
+                      "u": cols["u"], "sat_u": cols["sat_u"]}
+            if x.shape[1] > 1:
+                series["x2"] = x[:, 1]
+            self.envelope.update(k0, cols["t"], series)
+            if self.keep is not None:
+                self.keep.append({k: v.copy() for k, v in cols.items()})
+        if self.on_block is not None:
+            self.on_block(self.result, cols)
+        if self.on_tick is not None and rec.block_rows:
+            self.on_tick(self.result, rec.rows - 1)
+        for v in self.extra.values():
+            v[:] = np.nan
+
+    def finish(self) -> None:
+        self.result.metrics = self.metrics.result()
+        if self.keep is not None:
+            rec = self.result.recorder
+            names = list(rec.shapes) + [f"signals/{n}" for n in self.signal_names]
+            parts = self.keep
+            self.result.kept = {
+                n: (np.concatenate([p[n] for p in parts]) if parts else
+                    np.zeros((0, *rec.shapes.get(n, ())),
+                             dtype=rec.columns[n].dtype if n in rec.columns else np.float64))
+                for n in names}
+
+
+def _switch_events(rec: Recorder, path: markov.ModePath) -> None:
+    for k_switch, t_switch in enumerate(path.times[1:], start=1):
+        rec.events.append({"t": float(t_switch), "kind": "mode_switch",
+                           "from": int(path.modes[k_switch - 1]) + 1,
+                           "to": int(path.modes[k_switch]) + 1})
 
 
 def _stop(result: EpisodeResult, reason: str, t: float, detail: str) -> None:

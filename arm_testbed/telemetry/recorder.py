@@ -1,7 +1,10 @@
-"""A columnar recorder fed once per control tick (never per physics step).
+"""The per-tick record of an episode, held one block of ticks at a time (never per physics
+step, never the whole horizon).
 
-Columns are preallocated numpy arrays (one row per tick) so recording costs a few array
-stores per tick; writers (MCAP, Rerun) consume whole columns or chunks of rows.
+:class:`Recorder` is the block buffer the episode kernel writes: preallocated numpy columns of
+``capacity`` rows (one block, e.g. 1 s of simulated time), reused for every block; between
+blocks the episode hands the filled rows to telemetry, the metrics stream and the figure's
+:class:`Envelope`, so a run's memory does not grow with its horizon.
 """
 
 from __future__ import annotations
@@ -12,11 +15,11 @@ import numpy as np
 
 
 def column_shapes(n: int, r: int, n_basis: int, p: int) -> dict[str, tuple[int, ...]]:
-    """Per-row shape of every column: (), or (width,)."""
+    """Per-row shape of every column: (), or (width,). The order is the kernel's."""
     return {
         "t": (),  # s, t_k = k T_c
         "mode": (),  # 1-based mode r(t_k)
-        "x": (n,),  # sampled plant state (x1 rad, x2 rad/s on the arm)
+        "x": (n,),  # sampled plant state (x1 rad, x2 rad/s on the arm), the true one
         "omega": (r,),  # exosystem state ω
         "omega_hat": (r,),  # observer estimate ω̂
         "d0": (),  # matched disturbance d0 = V ω (N·m)
@@ -25,7 +28,7 @@ def column_shapes(n: int, r: int, n_basis: int, p: int) -> dict[str, tuple[int, 
         "nn": (),  # network output θ̂ᵀ ξ(x_k)
         "u": (),  # commanded torque u_k
         "sat_u": (),  # applied torque sat(u_k), as the actuator applied it
-        "d3": (),  # sat(u) − u
+        "d3": (),  # sat(u) − u (of the command the actuator received)
         "theta_norm": (),  # ‖θ̂_k‖
         "theta": (n_basis,),  # θ̂_k
         "v": (r,),  # observer internal state v_k
@@ -35,20 +38,28 @@ def column_shapes(n: int, r: int, n_basis: int, p: int) -> dict[str, tuple[int, 
         "F": (),  # uncertainty signal F(t)
         "payload_pos": (3,),  # world position of the payload centre (m)
         "link_quat": (4,),  # link orientation, quaternion w x y z
+        "y": (n,),  # measured state the controller saw (sensors through plant/sensing.py)
+        "sigma": (),  # 1-based mode the controller believed σ(t_k)
+        "u_applied_cmd": (),  # command sent to the actuator at t_k (u delayed by the actuation)
     }
 
 
-INT_COLUMNS = ("mode",)
+INT_COLUMNS = ("mode", "sigma")
 
 
 @dataclass
 class Recorder:
-    """Preallocated columns for ``capacity`` ticks; ``rows`` are filled."""
+    """Preallocated columns for one block of ``capacity`` ticks.
+
+    ``block_rows`` rows of the current block are filled; ``rows`` counts every tick recorded
+    since the episode began; ``block_start`` is the tick index of the block's first row."""
 
     shapes: dict[str, tuple[int, ...]]
     capacity: int
     columns: dict[str, np.ndarray] = field(default_factory=dict)
     rows: int = 0
+    block_rows: int = 0
+    block_start: int = 0
     events: list[dict] = field(default_factory=list)  # mode switches, stop reasons
 
     def __post_init__(self) -> None:
@@ -57,5 +68,79 @@ class Recorder:
             self.columns[name] = np.zeros((self.capacity, *shape), dtype=dtype)
 
     def view(self) -> dict[str, np.ndarray]:
-        """The filled rows of every column."""
-        return {k: v[: self.rows] for k, v in self.columns.items()}
+        """The filled rows of the current block (views into the buffer: copy to keep)."""
+        return {k: v[: self.block_rows] for k, v in self.columns.items()}
+
+
+#: Buckets an :class:`Envelope` keeps at most before it halves its resolution.
+ENVELOPE_BUCKETS = 4096
+
+
+class Envelope:
+    """A bounded, decimated copy of a few 1-D series for drawing: per bucket of ``stride``
+    ticks, the minimum and the maximum (the bucket's first and last time). When the buckets
+    exceed ``max_buckets`` pairs are merged (stride doubles), so memory is O(max_buckets)
+    whatever the horizon; with stride 1 the series are the exact samples."""
+
+    def __init__(self, max_buckets: int = ENVELOPE_BUCKETS) -> None:
+        self.max_buckets = max_buckets
+        self.stride = 1
+        self.start: np.ndarray = np.zeros(0, dtype=np.int64)  # first tick of each bucket
+        self.t0 = np.zeros(0)
+        self.t1 = np.zeros(0)
+        self.lo: dict[str, np.ndarray] = {}
+        self.hi: dict[str, np.ndarray] = {}
+        self.ticks = 0
+
+    def update(self, k0: int, t: np.ndarray, series: dict[str, np.ndarray]) -> None:
+        """Add rows k0 .. k0 + len(t) − 1 (tick indices) of each series."""
+        n = len(t)
+        if n == 0:
+            return
+        while (k0 + n - 1) // self.stride >= self.max_buckets:
+            self._halve()
+        b = (k0 + np.arange(n)) // self.stride
+        cut = np.flatnonzero(np.diff(b)) + 1
+        idx = np.concatenate([[0], cut])
+        nb = b[idx]
+        t0, t1 = t[idx], t[np.concatenate([cut - 1, [n - 1]])]
+        merge = len(self.start) > 0 and self.start[-1] // self.stride == nb[0]
+        for name, v in series.items():
+            lo, hi = np.minimum.reduceat(v, idx), np.maximum.reduceat(v, idx)
+            if name not in self.lo:
+                self.lo[name], self.hi[name] = lo, hi
+                continue
+            if merge:
+                self.lo[name][-1] = min(self.lo[name][-1], lo[0])
+                self.hi[name][-1] = max(self.hi[name][-1], hi[0])
+                lo, hi = lo[1:], hi[1:]
+            self.lo[name] = np.concatenate([self.lo[name], lo])
+            self.hi[name] = np.concatenate([self.hi[name], hi])
+        if merge:
+            self.t1[-1] = t1[0]
+            nb, t0, t1 = nb[1:], t0[1:], t1[1:]
+        self.start = np.concatenate([self.start, nb * self.stride])
+        self.t0 = np.concatenate([self.t0, t0])
+        self.t1 = np.concatenate([self.t1, t1])
+        self.ticks = k0 + n
+
+    def _halve(self) -> None:
+        self.stride *= 2
+        if len(self.start) == 0:
+            return
+        g = self.start // self.stride
+        idx = np.concatenate([[0], np.flatnonzero(np.diff(g)) + 1])
+        last = np.concatenate([idx[1:] - 1, [len(g) - 1]])
+        for name in self.lo:
+            self.lo[name] = np.minimum.reduceat(self.lo[name], idx)
+            self.hi[name] = np.maximum.reduceat(self.hi[name], idx)
+        self.start = g[idx] * self.stride
+        self.t0, self.t1 = self.t0[idx], self.t1[last]
+
+    def series(self) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """(t, {name: values}): the exact samples (stride 1), else per bucket the minimum at
+        its first time then the maximum at its last time."""
+        if self.stride == 1:
+            return self.t0.copy(), {k: v.copy() for k, v in self.lo.items()}
+        t = np.stack([self.t0, self.t1], axis=1).ravel()
+        return t, {k: np.stack([self.lo[k], self.hi[k]], axis=1).ravel() for k in self.lo}

@@ -1,0 +1,208 @@
+"""The compiled episode kernel: a block of control ticks in one call, calling libmujoco directly.
+
+Per control tick k (t_k = k T_c), with the true mode r_k and the believed mode σ_k read from
+two segment schedules (start tick, 0-based mode: O(switches) memory):
+
+1. r_k, σ_k from the schedules; the TRUE state x_k = (qpos, qvel) checked (finite, inside the
+   divergence bound);
+2. ``mj_step1`` (positions, velocities, sensors at x_k) with r_k's model; the ``jointpos`` /
+   ``jointvel`` sensors and the payload pose read from ``d.sensordata``, ``d.xpos``, ``d.xquat``;
+3. y_k = ``sensing.measure`` of the sensors (ideal: y = x bit for bit);
+4. the controller: the compiled composite law (control/kernel.py) fed (y_k, σ_k), or a Python
+   controller's ``step`` between :func:`tick_sense` and :func:`tick_act`;
+5. the command sent, ``actuation.delayed_command``;
+6. the plant's matched inputs at x_k, r_k (plant/matched_kernel.py, eqs. 2 and 51);
+7. ``d.ctrl``, ``d.qfrc_applied`` written, ``mj_step2``, then ``mj_step`` × (steps − 1) with r_k's
+   model (a mode switch is another model pointer for the same MjData: the sizes are equal);
+8. the row recorded; MuJoCo's warning counters (``d.warning[i].number``) read.
+
+With MuJoCo's Euler integrator ``mj_step1`` + ``mj_step2`` gives the bits of ``mj_step``, so
+the kernel reproduces the Python tick loop it replaced (tests/test_kernel.py). The functions are
+``nogil``: sweeps run one episode (one MjData) per thread.
+
+Argument bundles (tuples of arrays, built by :class:`arm_testbed.sim.episode_setup`):
+``ip`` int64 parameters (layout ``I_*``), ``fp`` float64 parameters (``F_*``), ``mptr`` the
+per-mode ``mjModel*`` addresses, ``views`` the MjData arrays, ``sched`` the two schedules and
+their cursors, ``sense`` the measurement and actuation stages' arrays, ``law`` and ``plant``
+the per-mode matrices, ``st`` the episode's state, ``blk`` this block's exogenous samples,
+``cols`` the block buffer in :func:`arm_testbed.telemetry.recorder.column_shapes` order.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from arm_testbed.control.kernel import composite_tick
+from arm_testbed.model.disturbance import nonlinearity  # noqa: F401  (inputs_tick's callee)
+from arm_testbed.plant.actuation import delayed_command
+from arm_testbed.plant.matched_kernel import inputs_tick
+from arm_testbed.plant.mj_ctypes import mj_step, mj_step1, mj_step2
+from arm_testbed.plant.sensing import measure
+
+#: Stop codes (0: the tick ran).
+OK, NONFINITE, DIVERGED, MUJOCO, CONTROLLER_NONFINITE = 0, 1, 2, 3, 4
+
+# ip layout
+I_DATA, I_ADR_Q, I_ADR_QD, I_PAYLOAD, I_LINK, I_SPT, I_FCODE, I_DELAY = range(8)
+I_USE_OBS, I_USE_NN, I_NORMALIZE, I_DIAG_Q, I_APPLIED, I_BUILTIN = range(8, 14)
+N_IP = 14
+# fp layout
+F_TC, F_BOUND, F_RHO, F_NEG_INV_2S2, F_PROJ = range(5)
+N_FP = 5
+# st[OUT] layout: this tick's scalars
+O_U, O_D0H, O_NN, O_TN, O_TAU, O_D0, O_F, O_UCMD = range(8)
+N_OUT = 8
+
+
+@njit(nogil=True, cache=True)
+def tick_sense(k, j, ip, fp, mptr, views, sched, sense, st, blk, cols):
+    """Stages 1–3 at tick ``k`` into row ``j`` of the block; returns OK or a stop code
+    (NONFINITE, DIVERGED: the row is not recorded)."""
+    qpos, qvel, ctrl, qfrc, sdata, xpos, xquat, act_force, warn = views
+    seg_start, seg_mode, sig_start, sig_mode, ptr = sched
+    x, y, omega, omega_next, v, theta, v_next, theta_next, imode, out, omega_hat = st
+    noise = blk[2]
+    while seg_start[ptr[0] + 1] <= k:  # 1: r_k and σ_k
+        ptr[0] += 1
+    while sig_start[ptr[1] + 1] <= k:
+        ptr[1] += 1
+    mode = seg_mode[ptr[0]]
+    imode[0] = mode
+    imode[1] = sig_mode[ptr[1]]
+    n = x.shape[1]
+    sq = 0.0
+    for c in range(n):  # the true state, before MuJoCo's own checks could reset it
+        x[0, c] = qpos[0] if c == 0 else qvel[0]
+        sq += x[0, c] * x[0, c]
+    ws = 0.0
+    for a in range(omega.shape[1]):
+        ws += omega[0, a]
+    if not (math.isfinite(sq) and math.isfinite(ws)):
+        return NONFINITE
+    if sq > fp[F_BOUND] * fp[F_BOUND]:
+        return DIVERGED
+    mj_step1(mptr[mode], ip[I_DATA])  # 2: kinematics and sensors at x_k
+    measure(sdata[ip[I_ADR_Q]], sdata[ip[I_ADR_QD]], noise[j], sense[0], sense[1], y[0])  # 3
+    (c_t, c_mode, c_x, c_omega, c_omega_hat, c_d0, c_d0_hat, c_f, c_nn, c_u, c_sat_u, c_d3,
+     c_theta_norm, c_theta, c_v, c_z, c_d1, c_d2, c_F, c_pos, c_quat, c_y, c_sigma,
+     c_ucmd) = cols
+    c_t[j] = k * fp[F_TC]
+    c_mode[j] = mode + 1
+    c_sigma[j] = imode[1] + 1
+    for c in range(n):
+        c_x[j, c] = x[0, c]
+        c_y[j, c] = y[0, c]
+    pid, lid = ip[I_PAYLOAD], ip[I_LINK]
+    for c in range(3):
+        c_pos[j, c] = xpos[pid, c]
+    for c in range(4):
+        c_quat[j, c] = xquat[lid, c]
+    return OK
+
+
+@njit(nogil=True, cache=True)
+def tick_law(ip, fp, law, st):
+    """Stage 4, the built-in composite law (eqs. 10, 11, 24) at (y_k, σ_k); returns OK or
+    CONTROLLER_NONFINITE."""
+    K, L, V, phi_v, hx, hu, pb, centres, phi_th, gam_th = law
+    x, y, omega, omega_next, v, theta, v_next, theta_next, imode, out, omega_hat = st
+    composite_tick(y, imode[1:2], v, theta, K, L, V, phi_v, hx, hu, pb, centres,
+                   fp[F_NEG_INV_2S2], ip[I_NORMALIZE] != 0, phi_th, gam_th, ip[I_DIAG_Q] != 0,
+                   ip[I_USE_OBS] != 0, ip[I_USE_NN] != 0, ip[I_APPLIED] != 0, fp[F_RHO],
+                   fp[F_PROJ], out[O_U:O_U + 1], omega_hat, out[O_D0H:O_D0H + 1],
+                   out[O_NN:O_NN + 1], out[O_TN:O_TN + 1], v_next, theta_next)
+    if not (math.isfinite(out[O_U]) and math.isfinite(out[O_NN])):
+        return CONTROLLER_NONFINITE
+    return OK
+
+
+@njit(nogil=True, cache=True)
+def tick_act(k, j, ip, fp, mptr, views, sched, sense, plant, st, blk, cols):
+    """Stages 5–8 at tick ``k`` with the command ``st[OUT][O_U]``; records row ``j`` and
+    returns OK or MUJOCO (a warning was counted: the row is recorded, the episode stops)."""
+    qpos, qvel, ctrl, qfrc, sdata, xpos, xquat, act_force, warn = views
+    Vd, h, phi, gam, C1, C2 = plant
+    x, y, omega, omega_next, v, theta, v_next, theta_next, imode, out, omega_hat = st
+    F_blk, d2_blk = blk[0], blk[1]
+    mode = imode[0]
+    u = out[O_U]
+    ucmd = delayed_command(k, u, ip[I_DELAY], sense[2])  # 5
+    out[O_UCMD] = ucmd
+    inputs_tick(omega, x, imode[0:1], F_blk[j], d2_blk[j], Vd, h, phi, gam, ip[I_FCODE],
+                out[O_TAU:O_TAU + 1], out[O_D0:O_D0 + 1], out[O_F:O_F + 1], omega_next)  # 6
+    ctrl[0] = ucmd  # 7
+    qfrc[0] = out[O_TAU]
+    m, d = mptr[mode], ip[I_DATA]
+    mj_step2(m, d)
+    for _ in range(ip[I_SPT] - 1):
+        mj_step(m, d)
+    applied = act_force[0]
+    (c_t, c_mode, c_x, c_omega, c_omega_hat, c_d0, c_d0_hat, c_f, c_nn, c_u, c_sat_u, c_d3,
+     c_theta_norm, c_theta, c_v, c_z, c_d1, c_d2, c_F, c_pos, c_quat, c_y, c_sigma,
+     c_ucmd) = cols
+    n, r = x.shape[1], omega.shape[1]
+    for a in range(r):
+        c_omega[j, a] = omega[0, a]
+        c_omega_hat[j, a] = omega_hat[0, a]
+        c_v[j, a] = v[0, a]
+    for q in range(theta.shape[1]):
+        c_theta[j, q] = theta[0, q]
+    c_d0[j] = out[O_D0]
+    c_d0_hat[j] = out[O_D0H]
+    c_f[j] = out[O_F]
+    c_nn[j] = out[O_NN]
+    c_u[j] = u
+    c_sat_u[j] = applied
+    c_d3[j] = applied - ucmd
+    c_theta_norm[j] = out[O_TN]
+    c_ucmd[j] = ucmd
+    for q in range(C1.shape[1]):  # z = C1_i x + C2_i (ω − ω̂), the performance output
+        a1 = 0.0
+        for c in range(n):
+            a1 += C1[mode, q, c] * x[0, c]
+        a2 = 0.0
+        for a in range(r):
+            a2 += C2[mode, q, a] * (omega[0, a] - omega_hat[0, a])
+        c_z[j, q] = a1 + a2
+    c_d1[j] = math.sin(x[0, 0])
+    c_d2[j] = d2_blk[j]
+    c_F[j] = F_blk[j]
+    for a in range(r):  # 8: the states move on to t_{k+1}
+        omega[0, a] = omega_next[0, a]
+        v[0, a] = v_next[0, a]
+    for q in range(theta.shape[1]):
+        theta[0, q] = theta_next[0, q]
+    for i in range(warn.shape[0]):
+        if warn[i] > 0:
+            return MUJOCO
+    return OK
+
+
+@njit(nogil=True, cache=True)
+def run_block(k0, k1, ip, fp, mptr, views, sched, sense, law, plant, st, blk, cols):
+    """Ticks k0 .. k1 − 1 with the built-in law into rows 0 .. k1 − k0 − 1; returns
+    (rows recorded, stop code)."""
+    for k in range(k0, k1):
+        j = k - k0
+        code = tick_sense(k, j, ip, fp, mptr, views, sched, sense, st, blk, cols)
+        if code != OK:
+            return j, code
+        code = tick_law(ip, fp, law, st)
+        if code != OK:
+            return j, code
+        code = tick_act(k, j, ip, fp, mptr, views, sched, sense, plant, st, blk, cols)
+        if code != OK:
+            return j + 1, code
+    return k1 - k0, OK
+
+
+def warmup() -> None:
+    """Nothing: the functions compile (or load from cache) on their first call, which
+    :func:`arm_testbed.sim.episode.run_episode` makes before its clock starts."""
+
+
+__all__ = ["run_block", "tick_sense", "tick_law", "tick_act", "OK", "NONFINITE", "DIVERGED",
+           "MUJOCO", "CONTROLLER_NONFINITE", "np"]

@@ -1,0 +1,90 @@
+"""The episode on a plant object in Python: the scipy ODE reference (Example 1's backend and the
+arm's cross-check), which integrates each control period with ``solve_ivp`` and so has no
+compiled tick. It records the same columns in the same blocks as the compiled kernel
+(arm_testbed/sim/kernel.py runs the MuJoCo arm); ideal sensing (y = x, σ = r)."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from arm_testbed.control.law import CompositeController
+from arm_testbed.control.params import ControllerParams
+from arm_testbed.model.scenario import Scenario
+from arm_testbed.telemetry.recorder import Recorder, column_shapes
+
+
+def run_reference_loop(sc: Scenario, params: ControllerParams, plant, exo, seed: int,
+                       duration: float, n_ticks: int, spt: int, B: int, *, on_tick, on_block,
+                       should_stop, keep_columns: bool):
+    from arm_testbed.sim.episode import EpisodeResult, _BlockSink, _stop, _switch_events
+
+    system = sc.system
+    Tc = params.period_s
+    plant.begin(exo.path, n_ticks * spt, spt)
+    ctrl = CompositeController(params, system)
+    C1, C2 = system.stacked("C1"), system.stacked("C2")
+    rec = Recorder(column_shapes(system.n, system.r, params.rbf.size, C1.shape[1]), B)
+    result = EpisodeResult(sc.name, seed, duration, sc.physics_dt_s, Tc, exo, rec, 0.0)
+    _switch_events(rec, exo.path)
+    sink = _BlockSink(result, system.torque_limit, keep_columns, on_block, on_tick)
+    bound = sc.divergence_bound
+    state = ctrl.initial_state(plant.x[None, :])
+    mode_arr = np.zeros(1, dtype=np.int64)
+    col = rec.columns
+    t0 = time.perf_counter()
+    stopped = False
+    for k0 in range(0, n_ticks, B):
+        if should_stop is not None and should_stop():
+            _stop(result, "interrupted", k0 * Tc, "stopped by signal")
+            break
+        rec.block_start = k0
+        j = 0
+        for k in range(k0, min(k0 + B, n_ticks)):
+            j = k - k0
+            t = k * Tc
+            x, omega, mode, d0, f = plant.observe()
+            sq = float(x @ x)
+            if not (math.isfinite(sq) and math.isfinite(float(omega.sum()))):
+                _stop(result, "nonfinite", t, "plant state is NaN or inf")
+                stopped = True
+                break
+            if sq > bound * bound:
+                _stop(result, "diverged", t,
+                      f"||x|| = {math.sqrt(sq):.3g} > divergence_bound = {bound:g}")
+                stopped = True
+                break
+            mode_arr[0] = mode
+            prev_v, prev_theta = state.v[0], state.theta[0]
+            state, out = ctrl.update(state, x[None, :], mode_arr)
+            u = float(out.u[0])
+            if not (math.isfinite(u) and math.isfinite(float(out.nn[0]))):
+                _stop(result, "nonfinite", t, "controller state is NaN or inf")
+                stopped = True
+                break
+            d1, d2, F = plant.exogenous_at(t, x)
+            pos, quat = plant.pose_at_tick()
+            applied = plant.advance(u)
+            omega_hat = out.omega_hat[0]
+            for name, value in (("t", t), ("mode", mode + 1), ("x", x), ("omega", omega),
+                                ("omega_hat", omega_hat), ("d0", d0), ("d0_hat", out.d0_hat[0]),
+                                ("f", f), ("nn", out.nn[0]), ("u", u), ("sat_u", applied),
+                                ("d3", applied - u), ("theta_norm", out.theta_norm[0]),
+                                ("theta", prev_theta), ("v", prev_v),
+                                ("z", C1[mode] @ x + C2[mode] @ (omega - omega_hat)),
+                                ("d1", d1), ("d2", d2), ("F", F), ("payload_pos", pos),
+                                ("link_quat", quat), ("y", x), ("sigma", mode + 1),
+                                ("u_applied_cmd", u)):
+                col[name][j] = value
+            j += 1
+        rec.block_rows = j
+        rec.rows = k0 + j
+        sink.block(k0)
+        if stopped:
+            break
+    result.wall_s = time.perf_counter() - t0
+    result.controller_state = state.as_dict()
+    sink.finish()
+    return result
