@@ -61,7 +61,7 @@ def main() -> None:
     out = {}
     for case in CASES:
         sc, params, seed, duration = case_setup(case)
-        res = run_episode(sc, params, seed=seed, duration_s=duration)
+        res = run_episode(sc, params, seed=seed, duration_s=duration, keep_columns=True)
         out[case[0]] = describe(res.columns, res.stop_reason)
         print(case[0], out[case[0]]["rows"], int(np.count_nonzero(np.diff(res.columns["mode"]))))
     REFERENCE.write_text(json.dumps(out, indent=1) + "\n")

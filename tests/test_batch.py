@@ -25,7 +25,7 @@ def setup():
 def test_one_episode_batch_equals_single_run(setup):
     sc, params, seeds, exos = setup
     b = run_batch(sc, params, exos[:1], 3.0, 300, 10, nthread=2, trace=True)
-    c = run_episode(sc, params, seed=seeds[0], duration_s=3.0).columns
+    c = run_episode(sc, params, seed=seeds[0], duration_s=3.0, keep_columns=True).columns
     for name in FIELDS:
         np.testing.assert_array_equal(b.trace[name][0], c[name], err_msg=name)
     np.testing.assert_array_equal(b.trace["mode"][0] + 1, c["mode"])
@@ -38,7 +38,7 @@ def test_episode_bits_do_not_depend_on_the_batch(setup):
     for name in FIELDS:
         np.testing.assert_array_equal(b.trace[name][3], b1.trace[name][0], err_msg=name)
     for e in (1, 4):
-        c = run_episode(sc, params, seed=seeds[e], duration_s=3.0).columns
+        c = run_episode(sc, params, seed=seeds[e], duration_s=3.0, keep_columns=True).columns
         np.testing.assert_array_equal(b.trace["x"][e], c["x"])
 
 

@@ -52,7 +52,7 @@ def test_observer_error_decays_at_predicted_rate(tmp_path):
     np.testing.assert_allclose(rate, -0.5)
     path = controller_file(tmp_path / "c.toml", K=K_PAPER, L=L, kind="dobc")
     params = load_controller(path, sc.system, sc.physics_dt_s)
-    res = run_episode(sc, params, duration_s=14.0)
+    res = run_episode(sc, params, duration_s=14.0, keep_columns=True)
     c = res.columns
     err = c["d0"] - c["d0_hat"]
     assert abs(err[0]) > 0.3  # ω̂(0) = 0 while d0(0) = V ω(0)
@@ -68,8 +68,8 @@ def test_control_rate_is_independent_of_physics_step(example2):
     fine = dataclasses.replace(example2, physics_dt_s=0.00025)
     params = load_controller(ROOT / "controllers/paper_eq53.toml", example2.system,
                              example2.physics_dt_s)
-    a = run_episode(example2, params, duration_s=3.0)
-    b = run_episode(fine, params, duration_s=3.0)
+    a = run_episode(example2, params, duration_s=3.0, keep_columns=True)
+    b = run_episode(fine, params, duration_s=3.0, keep_columns=True)
     assert a.recorder.rows == b.recorder.rows == 3000  # one row per control tick, both
     np.testing.assert_array_equal(a.columns["t"], b.columns["t"])
     dx = np.abs(a.columns["x"] - b.columns["x"]).max()
@@ -160,8 +160,8 @@ def test_correct_adaptive_sign_beats_printed_sign(example2):
     """f = x1 sin x2: the approximation error shrinks along the trajectory with the correct
     sign, and the closed loop ends closer to 0 than with the paper's printed sign."""
     params = _synth(example2)
-    good = run_episode(example2, params, duration_s=20.0)
-    bad = run_episode(example2, dataclasses.replace(params, paper_sign=True), duration_s=20.0)
+    good = run_episode(example2, params, duration_s=20.0, keep_columns=True)
+    bad = run_episode(example2, dataclasses.replace(params, paper_sign=True), duration_s=20.0, keep_columns=True)
     g, b = good.columns, bad.columns
     err = g["f"] - g["nn"]
     assert _quarter_rms(err, 1) < 0.5 * _quarter_rms(err, 0)
@@ -191,7 +191,7 @@ def drift_runs(example2):
         "theorem2": dataclasses.replace(base, adaptive_law="theorem2", mu=0.5),
         "projection": dataclasses.replace(base, projection_bound=1.0),
     }
-    return {k: (p, run_episode(sc, p, duration_s=70.0)) for k, p in laws.items()}
+    return {k: (p, run_episode(sc, p, duration_s=70.0, keep_columns=True)) for k, p in laws.items()}
 
 
 def test_theorem4_law_drifts_without_leakage(drift_runs):

@@ -71,7 +71,7 @@ def test_switches_change_inertia_without_state_jump(example2):
     exo = markov.sample_path(example2.system.true_rates, 0, 30.0, np.random.default_rng(3))
     assert exo.n_switches >= 3
     ex = Exogenous(seed=3, generator=example2.system.true_rates, rates_drawn=False, path=exo)
-    res = run_episode(example2, params, duration_s=30.0, plant=plant, exogenous=ex)
+    res = run_episode(example2, params, duration_s=30.0, plant=plant, exogenous=ex, keep_columns=True)
     cols = res.columns
     modes = cols["mode"] - 1
     switch_ticks = np.flatnonzero(np.diff(modes)) + 1
@@ -120,8 +120,8 @@ def test_completion_is_valid_and_seeded(example2):
 def test_ode_reference_agrees_with_mujoco(example2):
     params = load_controller(ROOT / "controllers/paper_eq53.toml", example2.system,
                              example2.physics_dt_s)
-    a = run_episode(example2, params, duration_s=2.0)
-    b = run_episode(example2, params, duration_s=2.0, plant=OdePlant(example2))
+    a = run_episode(example2, params, duration_s=2.0, keep_columns=True)
+    b = run_episode(example2, params, duration_s=2.0, plant=OdePlant(example2), keep_columns=True)
     np.testing.assert_allclose(a.columns["x"], b.columns["x"], atol=2e-4)
     np.testing.assert_allclose(a.columns["omega"], b.columns["omega"], atol=1e-5)
     np.testing.assert_allclose(a.columns["link_quat"], b.columns["link_quat"], atol=1e-4)
@@ -132,7 +132,7 @@ def test_saturation_is_in_the_actuator(example2):
 
     sc = replace(example2, system=replace(example2.system, torque_limit=0.3))
     params = load_controller(ROOT / "controllers/paper_eq53.toml", sc.system, sc.physics_dt_s)
-    res = run_episode(sc, params, duration_s=1.0)
+    res = run_episode(sc, params, duration_s=1.0, keep_columns=True)
     c = res.columns
     assert np.max(np.abs(c["sat_u"])) <= 0.3
     assert np.max(np.abs(c["u"])) > 0.3

@@ -50,7 +50,8 @@ def logged(tmp_path_factory):
     outputs.check()
     tel = Telemetry(outputs, sc=sc, params=params, seed=3, duration_s=DURATION,
                     run_info={"scenario": sc.name})
-    result = run_episode(sc, params, seed=3, duration_s=DURATION, on_tick=tel.on_tick)
+    result = run_episode(sc, params, seed=3, duration_s=DURATION, on_block=tel.on_block,
+                         keep_columns=True)
     paths = tel.close(result, {"status": "ok"})
     return {"result": result, "mcap": Path(paths["mcap"]), "rrd": Path(paths["rrd"]), "dir": out,
             "sc": sc, "params": params}
@@ -94,7 +95,11 @@ def test_every_channel_reads_back_bit_identical(logged):
     data = read_log(logged["mcap"])
     assert data.complete, data.problems
     assert data.ticks == result.recorder.rows
+    from arm_testbed.telemetry.recorder import UNLOGGED_COLUMNS
+
     for name, column in result.columns.items():
+        if name in UNLOGGED_COLUMNS:  # the kernel's y, sigma, u_applied_cmd: no topic yet
+            continue
         assert name in data.columns, name
         assert bits_equal(data.columns[name], column), name
     switches = [e for e in result.recorder.events if e["kind"] == "mode_switch"
@@ -139,7 +144,7 @@ def test_schemas_decode_with_the_file_alone(logged):
 def test_bulk_chunks_equal_mcap_add_message(logged, tmp_path):
     """The vectorised chunk writer produces the very bytes mcap's Writer.add_message would."""
     result = logged["result"]
-    cols = result.recorder.columns
+    cols = result.columns
     record = {"format": "test", "torque_limit": 2.0, "seed": 3, "scenario_toml": "x = 1\n"}
     files = []
     for bulk in (True, False):

@@ -208,7 +208,8 @@ def resimulate(record: dict):
         overrides = record.get("controller_overrides") or {}
         if overrides:
             params = dataclasses.replace(params, **overrides)
-        return run_episode(sc, params, seed=int(record["seed"]), duration_s=float(record["duration_s"]))
+        return run_episode(sc, params, seed=int(record["seed"]), duration_s=float(record["duration_s"]),
+                           keep_columns=True)
 
 
 def _replace_toml_string(text: str, key: str, old: str, new: str) -> str:

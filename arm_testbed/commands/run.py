@@ -10,7 +10,6 @@ from arm_testbed.commands import runner
 from arm_testbed.errors import InputError
 from arm_testbed.interrupt import stop_on_signals
 from arm_testbed.sim.episode import run_episode
-from arm_testbed.sim.metrics import episode_metrics
 from arm_testbed.synthesis import gainguard
 from arm_testbed.telemetry.outputs import RunOutputs, Telemetry
 
@@ -72,8 +71,8 @@ def main(args) -> int:
     try:
         with stop_on_signals() as stop:
             result = run_episode(sc, params, seed=seed, duration_s=duration,
-                                 on_tick=telemetry.on_tick, should_stop=stop)
-        metrics = episode_metrics(result.columns, sc.system.torque_limit)
+                                 on_block=telemetry.on_block, should_stop=stop)
+        metrics = result.metrics  # streamed over the blocks (sim/metrics.py)
         simulated = result.recorder.rows * params.period_s
         summary = {
             **info,
@@ -90,7 +89,8 @@ def main(args) -> int:
     if png is not None and result.recorder.rows > 0:
         from arm_testbed.commands.figures import draw_run  # matplotlib: only when drawing
 
-        summary["png"] = str(draw_run(result.columns, None, info, png))
+        # from the bounded min/max envelope the episode kept (any horizon)
+        summary["png"] = str(draw_run(result.figure_columns(), None, info, png))
     if args.json:
         print(json.dumps(summary))
     else:

@@ -16,7 +16,6 @@ import numpy as np
 from arm_testbed import paths
 from arm_testbed.commands.runner import load_setup
 from arm_testbed.sim.episode import run_episode
-from arm_testbed.sim.metrics import episode_metrics
 from arm_testbed.sim.montecarlo import episode_seeds
 
 TABLE_KEYS = ("x_rms", "x_final", "dob_err_rms", "nn_err_rms", "saturation_fraction")
@@ -41,7 +40,7 @@ def _job(args: tuple) -> dict:
     scenario_arg, controller, overrides, seed, duration = args
     sc, params = load_setup(scenario_arg, controller, overrides)
     res = run_episode(sc, params, seed=seed, duration_s=duration)
-    m = episode_metrics(res.columns, sc.system.torque_limit)
+    m = res.metrics
     m["failed"] = res.stop_reason is not None
     m["stop_reason"] = res.stop_reason
     return m

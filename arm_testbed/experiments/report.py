@@ -116,7 +116,7 @@ def generate(out_md: Path, *, quick: bool = False, episodes: int = 20, workers: 
     for label, f in [("synthesized Theorem 4 (`example2_thm4.toml`)", "example2_thm4.toml"),
                      ("paper's printed gains, eq. (53), correct sign", "paper_eq53.toml")]:
         sc, params = load_setup("example2", paths.CONTROLLERS / f)
-        res = run_episode(sc, params, duration_s=dur2)
+        res = run_episode(sc, params, duration_s=dur2, keep_columns=True)
         m = episode_metrics(res.columns, sc.system.torque_limit)
         runs2[f] = res
         w(f"| {label} | {m['x_rms']:.4g} | {m['x_final']:.4g} | {m['dob_err_rms']:.4g} | "
@@ -161,7 +161,7 @@ def generate(out_md: Path, *, quick: bool = False, episodes: int = 20, workers: 
             system=dataclasses.replace(sc.system, omega0=np.zeros(sc.system.r)))
         runs = {}
         for label, s in (("without disturbances", quiet), ("with disturbances", sc)):
-            res = run_episode(s, params, duration_s=dur1)
+            res = run_episode(s, params, duration_s=dur1, keep_columns=True)
             m = episode_metrics(res.columns, s.system.torque_limit)
             runs[label] = res.columns
             w(f"| `{f}` | {label} | {m['x_rms']:.4g} | {m['x_final']:.4g} | "

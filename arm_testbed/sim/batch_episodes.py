@@ -1,13 +1,16 @@
-"""Many Example-2 episodes in lockstep: the batched controller (arrays shaped (E, ·), the same
-:class:`~arm_testbed.control.law.CompositeController` as a single run), the same per-tick plant
-inputs (:class:`~arm_testbed.plant.matched.MatchedInputs`) and the arms stepped by
-``mujoco.rollout``. Statistics are streamed; no per-episode traces are kept (``trace`` keeps
-them, for tests with a few episodes).
+"""Many Example-2 episodes on threads: each episode is the compiled episode kernel of a single run
+(arm_testbed/sim/kernel.py, ``nogil``) on its own ``MjData``, so an episode gives the same bits
+alone or among a thousand; ``nthread`` episodes run at once in a ThreadPoolExecutor. Statistics
+are accumulated per episode from its blocks of rows (arm_testbed/sim/batch_kernel.py) and
+reduced in episode order, so they do not depend on the number of threads. No per-episode traces
+are kept (``trace`` keeps them, for tests with a few episodes).
 """
 
 from __future__ import annotations
 
 import math
+import queue
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -15,11 +18,23 @@ import numpy as np
 from arm_testbed.control.law import CompositeController
 from arm_testbed.control.params import ControllerParams
 from arm_testbed.model.scenario import Scenario
-from arm_testbed.plant.batch import BatchArm
 from arm_testbed.plant.matched import MatchedInputs
-from arm_testbed.sim.batch_kernel import DIVERGED, MUJOCO, NONFINITE, accumulate, screen
-from arm_testbed.sim.episode import Exogenous
+from arm_testbed.plant.mujoco_arm import ArmPhysics
+from arm_testbed.sim import kernel
+from arm_testbed.sim.batch_kernel import (
+    A_ALIVE,
+    A_FINAL_N,
+    A_FINAL_SUM,
+    A_L2_DEN,
+    A_L2_NUM,
+    A_SAT,
+    N_ACC,
+    episode_stats,
+)
+from arm_testbed.sim.episode import BLOCK_S, Exogenous, KernelEpisode, control_ticks
 from arm_testbed.sim.metrics import FINAL_WINDOW_S
+
+TRACE = ("x", "u", "omega", "omega_hat", "mode")
 
 
 @dataclass
@@ -42,105 +57,133 @@ class BatchStats:
     trace: dict[str, np.ndarray] = field(default_factory=dict)
 
 
-def _mode_schedule(exos: list[Exogenous], t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per episode: the tick at which each path segment starts (first tick at or after the
-    switch, as MatchedInputs.tick_modes) and its mode, padded with a never-reached tick."""
-    width = max(len(e.path.times) for e in exos) + 1
-    start = np.full((len(exos), width), np.iinfo(np.int64).max, dtype=np.int64)
-    modes = np.zeros((len(exos), width), dtype=np.int64)
-    for i, e in enumerate(exos):
-        n = len(e.path.times)
-        start[i, :n] = np.searchsorted(t, e.path.times, side="left")
-        modes[i, :n] = e.path.modes
-        modes[i, n:] = e.path.modes[-1]
-    start[:, 0] = 0
-    return start, modes
+@dataclass
+class _Episode:
+    """One finished episode's statistics (before the in-order reduction)."""
+
+    x2grid: np.ndarray  # NaN where the episode was not running
+    acc: np.ndarray
+    rows: int
+    stop_reason: str | None
+    stop_time: float
+    interrupted: bool
+    trace: dict[str, np.ndarray] | None
 
 
 def run_batch(sc: Scenario, params: ControllerParams, exos: list[Exogenous], duration_s: float,
               n_grid: int, grid_ticks: int, *, nthread: int, should_stop=None,
               trace: bool = False, zero_start: np.ndarray | None = None) -> BatchStats:
-    """Run ``exos`` in lockstep. ``zero_start`` (E,) bool marks episodes that start from
-    x = 0, ω = 0 (the L2-gain runs) instead of the scenario's initial state; they ride in the
-    same batch but stay out of the E‖x‖² grid sums."""
+    """Run the episodes of ``exos``. ``zero_start`` (E,) bool marks episodes that start from
+    x = 0, ω = 0 (the L2-gain runs) instead of the scenario's initial state; they stay out of
+    the E‖x‖² grid sums. ``should_stop()`` stops the running episodes at their next block and
+    starts no more (``interrupted``)."""
     system = sc.system
     E = len(exos)
+    spt, n_ticks = control_ticks(sc, params, duration_s)
     Tc = params.period_s
-    spt = int(round(Tc / sc.physics_dt_s))
-    n_ticks = int(math.floor(duration_s / Tc + 1e-9))
-    rho, bound = system.torque_limit, sc.divergence_bound
-    inputs = MatchedInputs(sc, Tc, n_ticks)
-    seg_start, seg_mode = _mode_schedule(exos, inputs.t)
-    ptr = np.zeros(E, dtype=np.int64)
     zero = np.zeros(E, dtype=bool) if zero_start is None else np.asarray(zero_start, dtype=bool)
-    x0 = np.where(zero[:, None], 0.0, np.asarray(system.x0, dtype=float))
-    arm = BatchArm(sc, E, spt, nthread, x0=x0)
-    ctrl = CompositeController(params, system)
-    C1, C2 = system.stacked("C1"), system.stacked("C2")
-    x = arm.x
-    state = ctrl.initial_state(x)
-    omega = np.where(zero[:, None], 0.0, np.asarray(system.omega0, dtype=float))
-    nominal = ~zero
+    physics = ArmPhysics(sc)
+    law = CompositeController(params, system)
+    inputs = MatchedInputs(sc, Tc)
+    B = max(1, int(round(BLOCK_S / Tc)))
+    nthread = max(1, int(nthread))
+    datas: queue.SimpleQueue = queue.SimpleQueue()
+    for _ in range(min(nthread, max(E, 1))):
+        datas.put(physics.fresh_data())
+    C1 = np.ascontiguousarray(system.stacked("C1"), dtype=np.float64)
+    C2 = np.ascontiguousarray(system.stacked("C2"), dtype=np.float64)
+    t_last = (n_ticks - 1) * Tc
+    final_from = t_last - FINAL_WINDOW_S + 1e-12
+    stop = should_stop or (lambda: False)
+    rho = system.torque_limit
+
+    def one(e: int) -> _Episode | None:
+        if stop():
+            return None
+        d = datas.get()
+        try:
+            x0 = np.zeros(system.n) if zero[e] else None
+            w0 = np.zeros(system.r) if zero[e] else None
+            ep = KernelEpisode(sc, params, physics, exos[e], n_ticks, B, data=d, x0=x0,
+                               omega0=w0, law=law, inputs=inputs)
+            return _run_one(ep, n_ticks, B, n_grid, grid_ticks, C1, C2, rho, Tc, final_from,
+                            stop, trace)
+        finally:
+            datas.put(d)
+
     st = BatchStats(np.zeros(n_grid), np.zeros(n_grid), np.zeros(n_grid, dtype=np.int64),
                     np.full(E, np.nan), np.zeros(E), np.zeros(E), np.zeros(E),
                     np.zeros(E, dtype=bool), [None] * E, np.full(E, np.nan))
-    alive = np.ones(E, dtype=bool)
-    alive_ticks = np.zeros(E)
-    sat_count = np.zeros(E)
-    final_sum = np.zeros(E)
-    final_n = 0
-    t_last = (n_ticks - 1) * Tc
-    final_from = t_last - FINAL_WINDOW_S + 1e-12
-    if trace:
-        for name in ("x", "u", "omega", "omega_hat", "mode"):
-            st.trace[name] = []
-    reasons = {NONFINITE: "nonfinite", DIVERGED: "diverged", MUJOCO: "mujoco_warning"}
-    mode = np.zeros(E, dtype=np.int64)
-    x2 = np.empty(E)
-    code = np.zeros(E, dtype=np.int64)
-    C1, C2 = np.ascontiguousarray(C1), np.ascontiguousarray(C2)
-
-    def record_stops(t: float) -> None:
-        for e in np.flatnonzero(code):  # rare: only at the tick an episode stops
-            st.stop_reason[e], st.stop_time[e] = reasons[int(code[e])], t
-
-    try:
-        for k in range(n_ticks):
-            t = k * Tc
-            x = arm.x
-            screen(k, x, arm.state[:, 0], k * spt * arm.dt, alive, bound, seg_start, seg_mode,
-                   ptr, mode, x2, code)
-            record_stops(t)
-            if should_stop is not None and should_stop():
+    traces: list[dict] = []
+    with ThreadPoolExecutor(max_workers=nthread) as pool:
+        window = 2 * nthread  # episodes in flight; results are reduced in episode order
+        futures = {}
+        nxt = 0
+        for e in range(E):
+            while nxt < E and nxt < e + window:
+                futures[nxt] = pool.submit(one, nxt)
+                nxt += 1
+            res = futures.pop(e).result()
+            if res is None or res.interrupted:
                 st.interrupted = True
-                break
-            if not alive.any():
-                break
-            arm.park(~alive)  # finished episodes are parked at their initial state
-            state, out = ctrl.update(state, x, mode)
-            u = out.u
-            g = k // grid_ticks if k % grid_ticks == 0 and k // grid_ticks < n_grid else -1
-            accumulate(g, t >= final_from, x, x2, alive, nominal, u, omega, out.omega_hat, mode,
-                       C1, C2, rho, inputs.d2[k], st.sum_x2, st.sum_x4, st.count, alive_ticks,
-                       sat_count, final_sum, st.l2_num, st.l2_den, code)
-            record_stops(t)
-            if t >= final_from:
-                final_n += 1
-            if trace:
-                for name, v in (("x", x), ("u", u), ("omega", omega),
-                                ("omega_hat", out.omega_hat), ("mode", mode)):
-                    st.trace[name].append(v.copy())
-            tau, _, _, omega_next = inputs.tick(omega, x, mode, k)
-            arm.advance(u, np.where(alive, tau, 0.0), mode)
-            omega = omega_next
-            st.ticks_run = k + 1
-            st.arm_steps += E * spt
-    finally:
-        arm.close()
-    st.failed = ~alive & np.array([r is not None for r in st.stop_reason])
-    st.saturation = sat_count / np.maximum(alive_ticks, 1)
-    if final_n:
-        st.x_final = np.where(st.failed, np.nan, final_sum / final_n)
-    if trace:
-        st.trace = {k: np.stack(v, axis=1) for k, v in st.trace.items()}
+            if res is None:
+                continue
+            _reduce(st, e, res, zero[e], spt)
+            if trace and res.trace is not None:
+                traces.append(res.trace)
+    if trace and traces:
+        st.trace = {k: np.stack([tr[k] for tr in traces]) for k in TRACE}
     return st
+
+
+def _run_one(ep: KernelEpisode, n_ticks: int, B: int, n_grid: int, grid_ticks: int, C1, C2,
+             rho: float, Tc: float, final_from: float, stop, trace: bool) -> _Episode:
+    x2grid = np.full(n_grid, np.nan)
+    acc = np.zeros(N_ACC)
+    ep.warmup()
+    cols = ep.rec.columns
+    kept: dict[str, list] = {k: [] for k in TRACE} if trace else {}
+    reason, t_stop, interrupted = None, math.nan, False
+    k = 0
+    while k < n_ticks:
+        if stop():
+            interrupted = True
+            break
+        k1 = min(k + B, n_ticks)
+        ep.prepare_block(k, k1)
+        rows, code = ep.run_block(k, k1)
+        episode_stats(k, rows, cols["x"], cols["u"], cols["omega"], cols["omega_hat"],
+                      cols["mode"], cols["d2"], C1, C2, rho, Tc, final_from, grid_ticks,
+                      x2grid, acc)
+        if trace:
+            for name in TRACE:
+                v = cols[name][:rows].copy()
+                kept[name].append(v - 1 if name == "mode" else v)
+        if code != kernel.OK:
+            t_row = (k + (rows - 1 if code == kernel.MUJOCO else rows)) * Tc
+            reason, t_stop, _ = ep.stop_detail(code, t_row)
+            k += rows
+            break
+        k = k1
+    tr = {n: np.concatenate(v) for n, v in kept.items()} if trace else None
+    return _Episode(x2grid, acc, k, reason, t_stop, interrupted, tr)
+
+
+def _reduce(st: BatchStats, e: int, res: _Episode, zero: bool, spt: int) -> None:
+    """Add episode e (in episode order: the sums are the same whatever the threads)."""
+    if not zero:
+        g = np.isfinite(res.x2grid)
+        st.sum_x2[g] += res.x2grid[g]
+        st.sum_x4[g] += res.x2grid[g] * res.x2grid[g]
+        st.count[g] += 1
+    acc = res.acc
+    st.saturation[e] = acc[A_SAT] / max(acc[A_ALIVE], 1)
+    st.l2_num[e], st.l2_den[e] = acc[A_L2_NUM], acc[A_L2_DEN]
+    st.stop_reason[e] = res.stop_reason
+    st.failed[e] = res.stop_reason is not None
+    if res.stop_reason is not None:
+        st.stop_time[e] = res.stop_time
+    elif acc[A_FINAL_N] > 0:
+        st.x_final[e] = acc[A_FINAL_SUM] / acc[A_FINAL_N]
+    st.ticks_run = max(st.ticks_run, res.rows)
+    st.arm_steps += res.rows * spt

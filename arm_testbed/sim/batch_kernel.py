@@ -1,6 +1,7 @@
-"""Compiled per-tick bookkeeping of the batched sweep (arm_testbed.sim.batch_episodes): mode
-schedule, failure screening and the streamed statistics, one loop over the episodes instead
-of dozens of numpy calls per tick."""
+"""Compiled per-episode statistics of a sweep (arm_testbed.sim.batch_episodes), from one block
+of an episode's rows as the episode kernel recorded them: ‖x‖² on the decimated time grid,
+saturation counts, the final-window ‖x‖ sums and the L2-gain integrals. Episodes are reduced
+in episode order afterwards, so the sums do not depend on the number of threads."""
 
 from __future__ import annotations
 
@@ -8,79 +9,44 @@ import math
 
 from numba import njit
 
-NONFINITE, DIVERGED, MUJOCO = 1, 2, 3
-#: MuJoCo's mjMAXVAL: larger controls are rejected (zeroed with a warning) by mj_step.
-MJ_MAXVAL = 1e10
+#: acc layout (per episode)
+A_ALIVE, A_SAT, A_FINAL_SUM, A_FINAL_N, A_L2_NUM, A_L2_DEN = range(6)
+N_ACC = 6
 
 
-@njit(cache=True)
-def screen(k, x, sim_time, expected_time, alive, bound, seg_start, seg_mode, ptr, mode, x2, code):
-    """Advance each episode's mode schedule to tick k, compute ‖x‖², and stop episodes whose
-    state is non-finite, beyond ``bound``, or whose MuJoCo time did not advance (mj_step resets
-    the data on a bad qacc). ``code[e]`` says why an episode stopped at this tick (0: it did not);
-    stopped episodes get x = 0 (parked)."""
-    E, n = x.shape
-    tol = 1e-6 * max(1.0, expected_time)
-    for e in range(E):
-        while seg_start[e, ptr[e] + 1] <= k:
-            ptr[e] += 1
-        mode[e] = seg_mode[e, ptr[e]]
-        s = 0.0
-        for c in range(n):
-            s += x[e, c] * x[e, c]
-        x2[e] = s
-        code[e] = 0
-        if alive[e]:
-            if not math.isfinite(s):
-                code[e] = NONFINITE
-            elif math.sqrt(s) > bound:
-                code[e] = DIVERGED
-            elif abs(sim_time[e] - expected_time) > tol:
-                code[e] = MUJOCO
-            if code[e] != 0:
-                alive[e] = False
-        if not alive[e]:
-            for c in range(n):
-                x[e, c] = 0.0
-
-
-@njit(cache=True)
-def accumulate(g, in_final, x, x2, alive, nominal, u, omega, omega_hat, mode, C1, C2, rho, d2,
-               sum_x2, sum_x4, count, alive_ticks, sat_count, final_sum, l2_num, l2_den, code):
-    """After the controller: reject commands MuJoCo would zero, then add this tick to the grid
-    sums (g ≥ 0), saturation counts, the final-window ‖x‖ sums and the L2-gain integrals.
-    Stopped episodes get u = 0."""
-    E, n = x.shape
+@njit(nogil=True, cache=True)
+def episode_stats(k0, rows, x, u, omega, omega_hat, mode, d2, C1, C2, rho, Tc, final_from,
+                  grid_ticks, x2grid, acc):
+    """Rows 0 .. rows − 1 (ticks k0 + j): ‖x‖² into ``x2grid[g]`` at grid ticks, and the sums
+    ``acc`` (layout A_*). ``mode`` is the recorded 1-based mode."""
+    n = x.shape[1]
     p = C1.shape[1]
     r = omega.shape[1]
-    for e in range(E):
-        code[e] = 0
-        if alive[e] and not abs(u[e]) < MJ_MAXVAL:
-            code[e] = MUJOCO
-            alive[e] = False
-        if not alive[e]:
-            u[e] = 0.0
-            continue
-        alive_ticks[e] += 1
-        if g >= 0 and nominal[e]:
-            sum_x2[g] += x2[e]
-            sum_x4[g] += x2[e] * x2[e]
-            count[g] += 1
-        sat = min(max(u[e], -rho), rho)
-        if abs(u[e]) > rho:
-            sat_count[e] += 1
-        if in_final:
-            final_sum[e] += math.sqrt(x2[e])
-        i = mode[e]
+    n_grid = x2grid.shape[0]
+    for j in range(rows):
+        k = k0 + j
+        s = 0.0
+        for c in range(n):
+            s += x[j, c] * x[j, c]
+        if k % grid_ticks == 0 and k // grid_ticks < n_grid:
+            x2grid[k // grid_ticks] = s
+        acc[A_ALIVE] += 1
+        sat = min(max(u[j], -rho), rho)
+        if abs(u[j]) > rho:
+            acc[A_SAT] += 1
+        if k * Tc >= final_from:
+            acc[A_FINAL_SUM] += math.sqrt(s)
+            acc[A_FINAL_N] += 1
+        i = mode[j] - 1
         zz = 0.0
         for q in range(p):  # z = C1_i x + C2_i (ω − ω̂)
             zq = 0.0
             for c in range(n):
-                zq += C1[i, q, c] * x[e, c]
+                zq += C1[i, q, c] * x[j, c]
             for a in range(r):
-                zq += C2[i, q, a] * (omega[e, a] - omega_hat[e, a])
+                zq += C2[i, q, a] * (omega[j, a] - omega_hat[j, a])
             zz += zq * zq
-        d1 = math.sin(x[e, 0])
-        d3 = sat - u[e]
-        l2_num[e] += zz
-        l2_den[e] += d1 * d1 + d2 * d2 + d3 * d3
+        d1 = math.sin(x[j, 0])
+        d3 = sat - u[j]
+        acc[A_L2_NUM] += zz
+        acc[A_L2_DEN] += d1 * d1 + d2[j] * d2[j] + d3 * d3

@@ -33,7 +33,7 @@ import numpy as np
 from arm_testbed.commands.runner import load_setup
 from arm_testbed.interrupt import ignore_signals_in_worker, worker_should_stop
 from arm_testbed.sim.episode import draw_exogenous, run_episode
-from arm_testbed.sim.metrics import FINAL_WINDOW_S, episode_metrics
+from arm_testbed.sim.metrics import FINAL_WINDOW_S
 
 #: Episodes per work unit; fixed so that results do not depend on the number of workers.
 CHUNK = 4
@@ -63,7 +63,8 @@ def episode_log_name(prefix: str, e: int) -> str:
     return f"{prefix}_ep{e:04d}"
 
 
-def _logged_episode(sc, params, overrides, seed, duration, exo, should_stop, log):
+def _logged_episode(sc, params, overrides, seed, duration, exo, should_stop, log,
+                    keep: bool = False):
     """run_episode with its MCAP written exactly as `run` writes it (same telemetry path)."""
     from arm_testbed.telemetry.outputs import RunOutputs, Telemetry
 
@@ -75,8 +76,8 @@ def _logged_episode(sc, params, overrides, seed, duration, exo, should_stop, log
                                                    "kind": params.kind, "sweep_log": name})
     try:
         res = run_episode(sc, params, seed=seed, duration_s=duration, exogenous=exo,
-                          on_tick=tel.on_tick, should_stop=should_stop)
-        metrics = episode_metrics(res.columns, sc.system.torque_limit)
+                          on_block=tel.on_block, should_stop=should_stop, keep_columns=keep)
+        metrics = res.metrics
         tel.close(res, {**metrics, "status": res.stop_reason or "ok",
                         "stop_time_s": res.stop_time_s})
     finally:
@@ -98,12 +99,12 @@ def _chunk(job: tuple, should_stop=worker_should_stop) -> ChunkStats:
         exo = draw_exogenous(sc, seed, duration, sample_rates=sample_rates)
         if log is not None and e < log[2]:
             res = _logged_episode(sc, params, overrides, seed, duration, exo, should_stop,
-                                  (log[0], episode_log_name(log[1], e)))
+                                  (log[0], episode_log_name(log[1], e)), keep=True)
         else:
             res = run_episode(sc, params, seed=seed, duration_s=duration, exogenous=exo,
-                              should_stop=should_stop)
+                              should_stop=should_stop, keep_columns=True)
         z = run_episode(zero, params, seed=seed, duration_s=duration, exogenous=exo,
-                        should_stop=should_stop)
+                        should_stop=should_stop, keep_columns=True)
         if "interrupted" in (res.stop_reason, z.stop_reason):
             st.interrupted = True
             break  # an interrupted episode is not counted at all

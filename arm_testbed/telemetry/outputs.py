@@ -13,6 +13,8 @@ import math
 import os
 from pathlib import Path
 
+import numpy as np
+
 from arm_testbed.errors import InputError
 
 PART_SUFFIX = ".part"
@@ -69,8 +71,8 @@ def arm_geometry(sc) -> dict:
 
 
 class Telemetry:
-    """Feeds the recorder's rows to the MCAP and Rerun writers every ``flush_every_s`` of
-    simulated time (``on_tick``); ``close`` finishes and renames, ``abort`` finishes what was
+    """Feeds the episode's blocks of rows to the MCAP and Rerun writers every ``flush_every_s``
+    of simulated time (``on_block``); ``close`` finishes and renames, ``abort`` finishes what was
     written and keeps the ``.part`` names. Both are idempotent; one of them must run (``finally``).
     """
 
@@ -93,6 +95,9 @@ class Telemetry:
         self._done = False
         self.written = 0  # rows handed to the writers
         self._ev = 0  # events handed to the writers
+        self._held: dict | None = None  # a short last block, written by close()
+        self._last_t: float | None = None
+        self._events_src: list[dict] = []
         # import the writers now, so that the episode's wall time does not include it
         if outputs.mcap is not None:
             import arm_testbed.telemetry.mcap_log  # noqa: F401
@@ -115,7 +120,11 @@ class Telemetry:
         exo = result.exogenous
         self.record = run_record(self.sc, self.params, self.seed, self.duration_s, exo.generator,
                                  exo.rates_drawn, self.overrides)
-        shapes = result.recorder.shapes
+        self._events_src = result.recorder.events
+        # the columns the log carries (the kernel's y, sigma, u_applied_cmd have no topic yet)
+        from arm_testbed.telemetry.recorder import UNLOGGED_COLUMNS
+
+        shapes = {k: v for k, v in result.recorder.shapes.items() if k not in UNLOGGED_COLUMNS}
         if out.mcap is not None or out.rrd is not None:
             out.prepare()
         if out.mcap is not None:
@@ -132,28 +141,44 @@ class Telemetry:
                                 n_states=n, recording_name=out.name, live=self._live)
 
     # -- streaming -------------------------------------------------------------------------------
-    def on_tick(self, result, k: int) -> None:
+    def on_block(self, result, cols: dict) -> None:
+        """The episode's next block of rows (``run_episode(on_block=...)``). Whole blocks of
+        ``flush_every_s`` are written at once (one MCAP chunk each); a shorter block (the last
+        one) is held and written by ``close`` with the run's last events, so the files have the
+        same bytes whatever the episode's own block size."""
         if not self._opened:
             self._open(result)
-        if k + 1 - self.written >= self.block:
-            self._write(result, k + 1)
+        n = len(cols["t"])
+        if n == 0:
+            return
+        if self._held is not None:
+            held, self._held = self._held, None
+            self._write(held, len(held["t"]))
+        if n >= self.block:
+            self._write(cols, n)
+        else:
+            self._held = {k: np.array(v) for k, v in cols.items()}
 
-    def _write(self, result, b: int, final: bool = False, summary: dict | None = None) -> None:
-        rec = result.recorder
-        cols = rec.columns  # preallocated arrays; rows [written, b) are filled
-        a = self.written
+    def on_tick(self, result, k: int) -> None:
+        """Older per-tick hook: flushes the recorder's current block when it has rows."""
+        self.on_block(result, result.recorder.view())
+
+    def _write(self, cols: dict, n: int, final: bool = False, summary: dict | None = None) -> None:
+        evs = self._events_src  # the mode switches of the whole path (in time order), then any stop
+        b = self.written + n
         t_end = b * self.Tc  # start time of the next block
         events = []
-        evs = rec.events  # the mode switches of the whole path (in time order), then any stop
         while self._ev < len(evs) and evs[self._ev]["t"] < t_end - 1e-12 * max(1.0, t_end):
             events.append(evs[self._ev])
             self._ev += 1
         if final:  # the rest up to the end; switches past the end of a stopped run are left out
             events += [ev for ev in evs[self._ev:] if ev["kind"] == "stop" or ev["t"] <= t_end + 1e-9]
             self._ev = len(evs)
+        if n:
+            self._last_t = float(cols["t"][n - 1])
         if self.mcap is not None:
             msgs = []
-            if a == 0 and b > 0:
+            if self.written == 0 and n > 0:
                 m0 = int(cols["mode"][0])
                 msgs += [self.mcap.mode_message(0.0, 0, m0), self.mcap.scene_message(0.0, m0),
                          self.mcap.log_message(0.0, self._start_text())]
@@ -162,11 +187,12 @@ class Telemetry:
             if final and summary is not None:
                 from foxglove_schemas_protobuf.Log_pb2 import Log
 
-                t_last = max([float(cols["t"][b - 1]) if b > 0 else 0.0] + [ev["t"] for ev in events])
+                t_last = max([self._last_t if self._last_t is not None else 0.0]
+                             + [ev["t"] for ev in events])
                 msgs.append(self.mcap.log_message(t_last, _end_text(summary), Log.INFO))
-            self.mcap.write(cols, a, b, msgs)
+            self.mcap.write(cols, 0, n, msgs)
         if self.rrd is not None:
-            self.rrd.write(cols, a, b, events)
+            self.rrd.write(cols, 0, n, events)
         self.written = b
 
     def _event_messages(self, ev: dict) -> list:
@@ -198,7 +224,10 @@ class Telemetry:
         if result.stop_reason:
             stop = {"reason": result.stop_reason, "t": result.stop_time_s, "detail": result.stop_detail}
         try:
-            self._write(result, result.recorder.rows, final=True, summary=summary)
+            held, self._held = self._held, None
+            if held is None:
+                held = {k: v[:0] for k, v in result.recorder.columns.items()}
+            self._write(held, len(held["t"]), final=True, summary=summary)
         finally:
             self._finish(summary, stop)
         self._done = True

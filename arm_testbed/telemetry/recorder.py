@@ -45,6 +45,8 @@ def column_shapes(n: int, r: int, n_basis: int, p: int) -> dict[str, tuple[int, 
 
 
 INT_COLUMNS = ("mode", "sigma")
+#: Columns the MCAP log does not carry yet (no topic): left out of its layout metadata.
+UNLOGGED_COLUMNS = ("y", "sigma", "u_applied_cmd")
 
 
 @dataclass
