@@ -78,30 +78,41 @@ def test_control_rate_is_independent_of_physics_step(example2):
 
 
 def test_command_is_held_between_ticks(example2):
-    """Stepping physics one step at a time: the applied torque changes only at t_k."""
+    """Physics at 0.25 ms, control at 1 ms: stepping MuJoCo one physics step at a time with the
+    kernel's recorded command and matched torque held over each period reproduces its
+    trajectory bit for bit, and the applied torque changes only at t_k."""
+    import mujoco
+
+    from arm_testbed.plant.matched import MatchedInputs
+    from arm_testbed.plant.matched_kernel import inputs_tick
     from arm_testbed.plant.mujoco_arm import ArmPhysics
-    from arm_testbed.sim.episode import draw_exogenous
 
     sc = dataclasses.replace(example2, physics_dt_s=0.00025,
                              system=dataclasses.replace(example2.system, torque_limit=100.0))
     params = load_controller(ROOT / "controllers/paper_eq53.toml", sc.system, sc.physics_dt_s)
-    ctrl = CompositeController(params, sc.system)
-    plant = ArmPhysics(sc)
+    c = run_episode(sc, params, seed=1, duration_s=1.0, keep_columns=True).columns
     spt = 4  # 1 ms control, 0.25 ms physics
-    plant.begin(draw_exogenous(sc, 1, 1.0).path, 4000, 1)
-    state = ctrl.initial_state(plant.x[None])
-    applied, ticks = [], []
-    for j in range(4000):
-        x, _, mode, _, _ = plant.observe()
-        if j % spt == 0:
-            state, out = ctrl.update(state, x[None], np.array([mode]))
-            u = float(out.u[0])
-            ticks.append(u)
-        applied.append(plant.advance(u))
+    plant = ArmPhysics(sc)
+    inp = MatchedInputs(sc, params.period_s)
+    d = plant.data
+    plant.reset(sc.system.x0, int(c["mode"][0]) - 1)
+    applied = []
+    tau, d0, f, wn = np.empty(1), np.empty(1), np.empty(1), np.empty((1, sc.system.r))
+    for k in range(len(c["t"])):
+        x = np.array([[d.qpos[0], d.qvel[0]]])
+        np.testing.assert_array_equal(x[0], c["x"][k])  # the same bits, tick after tick
+        mode = np.array([c["mode"][k] - 1])
+        inputs_tick(c["omega"][k][None].copy(), x, mode, c["F"][k], c["d2"][k], inp.V, inp.h,
+                    inp.phi, inp.gam, inp.fcode, tau, d0, f, wn)
+        d.ctrl[0] = c["u_applied_cmd"][k]
+        d.qfrc_applied[0] = tau[0]
+        for _ in range(spt):
+            mujoco.mj_step(plant.arm.models[mode[0]], d)
+            applied.append(float(d.actuator_force[0]))
     applied = np.array(applied).reshape(-1, spt)
     assert np.all(applied == applied[:, :1])  # constant within each period
-    np.testing.assert_array_equal(applied[:, 0], np.clip(ticks, -sc.system.torque_limit,
-                                                         sc.system.torque_limit))
+    np.testing.assert_array_equal(applied[:, 0], c["sat_u"])
+    np.testing.assert_array_equal(c["sat_u"], np.clip(c["u"], -100.0, 100.0))
     assert len(np.unique(applied[:, 0])) > 100  # and it does change from tick to tick
 
 
