@@ -172,7 +172,8 @@ def test_correct_adaptive_sign_beats_printed_sign(example2):
     sign, and the closed loop ends closer to 0 than with the paper's printed sign."""
     params = _synth(example2)
     good = run_episode(example2, params, duration_s=20.0, keep_columns=True)
-    bad = run_episode(example2, dataclasses.replace(params, paper_sign=True), duration_s=20.0, keep_columns=True)
+    bad = run_episode(example2, dataclasses.replace(params, paper_sign=True), duration_s=20.0,
+                      keep_columns=True)
     g, b = good.columns, bad.columns
     err = g["f"] - g["nn"]
     assert _quarter_rms(err, 1) < 0.5 * _quarter_rms(err, 0)

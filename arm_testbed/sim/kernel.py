@@ -32,11 +32,9 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from numba import njit
 
 from arm_testbed.control.kernel import composite_tick
-from arm_testbed.model.disturbance import nonlinearity  # noqa: F401  (inputs_tick's callee)
 from arm_testbed.plant.actuation import delayed_command
 from arm_testbed.plant.matched_kernel import inputs_tick
 from arm_testbed.plant.mj_ctypes import mj_step, mj_step1, mj_step2
@@ -199,10 +197,3 @@ def run_block(k0, k1, ip, fp, mptr, views, sched, sense, law, plant, st, blk, co
     return k1 - k0, OK
 
 
-def warmup() -> None:
-    """Nothing: the functions compile (or load from cache) on their first call, which
-    :func:`arm_testbed.sim.episode.run_episode` makes before its clock starts."""
-
-
-__all__ = ["run_block", "tick_sense", "tick_law", "tick_act", "OK", "NONFINITE", "DIVERGED",
-           "MUJOCO", "CONTROLLER_NONFINITE", "np"]
