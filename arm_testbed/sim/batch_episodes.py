@@ -35,6 +35,7 @@ from arm_testbed.sim.episode import BLOCK_S, Exogenous, KernelEpisode, control_t
 from arm_testbed.sim.metrics import FINAL_WINDOW_S
 
 TRACE = ("x", "u", "omega", "omega_hat", "mode")
+STATS = ("x", "u", "omega", "omega_hat", "mode", "d2")
 
 
 @dataclass
@@ -141,7 +142,7 @@ def _run_one(ep: KernelEpisode, n_ticks: int, B: int, n_grid: int, grid_ticks: i
     x2grid = np.full(n_grid, np.nan)
     acc = np.zeros(N_ACC)
     ep.warmup()
-    cols = ep.rec.columns
+    rec = ep.rec
     kept: dict[str, list] = {k: [] for k in TRACE} if trace else {}
     reason, t_stop, interrupted = None, math.nan, False
     k = 0
@@ -152,12 +153,14 @@ def _run_one(ep: KernelEpisode, n_ticks: int, B: int, n_grid: int, grid_ticks: i
         k1 = min(k + B, n_ticks)
         ep.prepare_block(k, k1)
         rows, code = ep.run_block(k, k1)
+        rec.block_rows = rows
+        cols = rec.view(STATS)
         episode_stats(k, rows, cols["x"], cols["u"], cols["omega"], cols["omega_hat"],
                       cols["mode"], cols["d2"], C1, C2, rho, Tc, final_from, grid_ticks,
                       x2grid, acc)
         if trace:
             for name in TRACE:
-                v = cols[name][:rows].copy()
+                v = cols[name]
                 kept[name].append(v - 1 if name == "mode" else v)
         if code != kernel.OK:
             t_row = (k + (rows - 1 if code == kernel.MUJOCO else rows)) * Tc

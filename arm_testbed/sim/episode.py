@@ -227,7 +227,7 @@ class KernelEpisode:
         self.noise = np.zeros((block_ticks, sensing.NOISE_PER_TICK))
         self.shapes = column_shapes(n, r, N, C1.shape[1])
         self.rec = Recorder(self.shapes, block_ticks)
-        self.cols = tuple(self.rec.columns.values())
+        self.cols = (self.rec.buffer, self.rec.offset_array())
         self.blk = None
 
     # -- per block -------------------------------------------------------------------------------
@@ -438,11 +438,9 @@ class _BlockSink:
         rec = self.result.recorder
         cols = rec.view()
         for n, v in self.extra.items():
-            cols[f"signals/{n}"] = v[: rec.block_rows]
+            cols[f"signals/{n}"] = v[: rec.block_rows].copy()
         if rec.block_rows:
-            self.metrics.update({k: cols[k].copy() for k in ("t", "x", "mode", "d0", "d0_hat",
-                                                            "f", "nn", "u", "sat_u",
-                                                            "theta_norm")})
+            self.metrics.update(cols)  # view() returns copies: the stream may keep them
             x = cols["x"]
             series = {"mode": cols["mode"].astype(np.float64), "x1": x[:, 0],
                       "f_err": cols["f"] - cols["nn"], "d0_err": cols["d0"] - cols["d0_hat"],
@@ -451,7 +449,7 @@ class _BlockSink:
                 series["x2"] = x[:, 1]
             self.envelope.update(k0, cols["t"], series)
             if self.keep is not None:
-                self.keep.append({k: v.copy() for k, v in cols.items()})
+                self.keep.append(cols)  # view() returns copies
         if self.on_block is not None:
             self.on_block(self.result, cols)
         if self.on_tick is not None and rec.block_rows:
@@ -465,10 +463,9 @@ class _BlockSink:
             rec = self.result.recorder
             names = list(rec.shapes) + [f"signals/{n}" for n in self.signal_names]
             parts = self.keep
+            empty = rec.view() if not parts else {}
             self.result.kept = {
-                n: (np.concatenate([p[n] for p in parts]) if parts else
-                    np.zeros((0, *rec.shapes.get(n, ())),
-                             dtype=rec.columns[n].dtype if n in rec.columns else np.float64))
+                n: (np.concatenate([p[n] for p in parts]) if parts else empty.get(n, np.zeros(0)))
                 for n in names}
 
 

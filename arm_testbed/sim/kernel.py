@@ -24,8 +24,10 @@ Argument bundles (tuples of arrays, built by :class:`arm_testbed.sim.episode_set
 ``ip`` int64 parameters (layout ``I_*``), ``fp`` float64 parameters (``F_*``), ``mptr`` the
 per-mode ``mjModel*`` addresses, ``views`` the MjData arrays, ``sched`` the two schedules and
 their cursors, ``sense`` the measurement and actuation stages' arrays, ``law`` and ``plant``
-the per-mode matrices, ``st`` the episode's state, ``blk`` this block's exogenous samples,
-``cols`` the block buffer in :func:`arm_testbed.telemetry.recorder.column_shapes` order.
+the per-mode matrices, ``st`` the episode's state, ``blk`` this block's exogenous samples, ``cols`` = (the block
+buffer, one row-major float64 array (block ticks, width), and ``co`` the offset of each column
+in :func:`arm_testbed.telemetry.recorder.column_shapes` order: a tick writes one contiguous
+row).
 """
 
 from __future__ import annotations
@@ -50,6 +52,11 @@ N_IP = 14
 # fp layout
 F_TC, F_BOUND, F_RHO, F_NEG_INV_2S2, F_PROJ = range(5)
 N_FP = 5
+# column order of the block buffer (telemetry/recorder.py column_shapes): offsets in ``co``
+(C_T, C_MODE, C_X, C_OMEGA, C_OMEGA_HAT, C_D0, C_D0_HAT, C_F, C_NN, C_U, C_SAT_U, C_D3,
+ C_THETA_NORM, C_THETA, C_V, C_Z, C_D1, C_D2, C_FF, C_POS, C_QUAT, C_Y, C_SIGMA,
+ C_UCMD) = range(24)
+N_COLS = 24
 # st[OUT] layout: this tick's scalars
 O_U, O_D0H, O_NN, O_TN, O_TAU, O_D0, O_F, O_UCMD = range(8)
 N_OUT = 8
@@ -84,20 +91,18 @@ def tick_sense(k, j, ip, fp, mptr, views, sched, sense, st, blk, cols):
         return DIVERGED
     mj_step1(mptr[mode], ip[I_DATA])  # 2: kinematics and sensors at x_k
     measure(sdata[ip[I_ADR_Q]], sdata[ip[I_ADR_QD]], noise[j], sense[0], sense[1], y[0])  # 3
-    (c_t, c_mode, c_x, c_omega, c_omega_hat, c_d0, c_d0_hat, c_f, c_nn, c_u, c_sat_u, c_d3,
-     c_theta_norm, c_theta, c_v, c_z, c_d1, c_d2, c_F, c_pos, c_quat, c_y, c_sigma,
-     c_ucmd) = cols
-    c_t[j] = k * fp[F_TC]
-    c_mode[j] = mode + 1
-    c_sigma[j] = imode[1] + 1
+    buf, co = cols
+    buf[j, co[C_T]] = k * fp[F_TC]
+    buf[j, co[C_MODE]] = mode + 1
+    buf[j, co[C_SIGMA]] = imode[1] + 1
     for c in range(n):
-        c_x[j, c] = x[0, c]
-        c_y[j, c] = y[0, c]
+        buf[j, co[C_X] + c] = x[0, c]
+        buf[j, co[C_Y] + c] = y[0, c]
     pid, lid = ip[I_PAYLOAD], ip[I_LINK]
     for c in range(3):
-        c_pos[j, c] = xpos[pid, c]
+        buf[j, co[C_POS] + c] = xpos[pid, c]
     for c in range(4):
-        c_quat[j, c] = xquat[lid, c]
+        buf[j, co[C_QUAT] + c] = xquat[lid, c]
     return OK
 
 
@@ -138,25 +143,23 @@ def tick_act(k, j, ip, fp, mptr, views, sched, sense, plant, st, blk, cols):
     for _ in range(ip[I_SPT] - 1):
         mj_step(m, d)
     applied = act_force[0]
-    (c_t, c_mode, c_x, c_omega, c_omega_hat, c_d0, c_d0_hat, c_f, c_nn, c_u, c_sat_u, c_d3,
-     c_theta_norm, c_theta, c_v, c_z, c_d1, c_d2, c_F, c_pos, c_quat, c_y, c_sigma,
-     c_ucmd) = cols
+    buf, co = cols
     n, r = x.shape[1], omega.shape[1]
     for a in range(r):
-        c_omega[j, a] = omega[0, a]
-        c_omega_hat[j, a] = omega_hat[0, a]
-        c_v[j, a] = v[0, a]
+        buf[j, co[C_OMEGA] + a] = omega[0, a]
+        buf[j, co[C_OMEGA_HAT] + a] = omega_hat[0, a]
+        buf[j, co[C_V] + a] = v[0, a]
     for q in range(theta.shape[1]):
-        c_theta[j, q] = theta[0, q]
-    c_d0[j] = out[O_D0]
-    c_d0_hat[j] = out[O_D0H]
-    c_f[j] = out[O_F]
-    c_nn[j] = out[O_NN]
-    c_u[j] = u
-    c_sat_u[j] = applied
-    c_d3[j] = applied - ucmd
-    c_theta_norm[j] = out[O_TN]
-    c_ucmd[j] = ucmd
+        buf[j, co[C_THETA] + q] = theta[0, q]
+    buf[j, co[C_D0]] = out[O_D0]
+    buf[j, co[C_D0_HAT]] = out[O_D0H]
+    buf[j, co[C_F]] = out[O_F]
+    buf[j, co[C_NN]] = out[O_NN]
+    buf[j, co[C_U]] = u
+    buf[j, co[C_SAT_U]] = applied
+    buf[j, co[C_D3]] = applied - ucmd
+    buf[j, co[C_THETA_NORM]] = out[O_TN]
+    buf[j, co[C_UCMD]] = ucmd
     for q in range(C1.shape[1]):  # z = C1_i x + C2_i (ω − ω̂), the performance output
         a1 = 0.0
         for c in range(n):
@@ -164,10 +167,10 @@ def tick_act(k, j, ip, fp, mptr, views, sched, sense, plant, st, blk, cols):
         a2 = 0.0
         for a in range(r):
             a2 += C2[mode, q, a] * (omega[0, a] - omega_hat[0, a])
-        c_z[j, q] = a1 + a2
-    c_d1[j] = math.sin(x[0, 0])
-    c_d2[j] = d2_blk[j]
-    c_F[j] = F_blk[j]
+        buf[j, co[C_Z] + q] = a1 + a2
+    buf[j, co[C_D1]] = math.sin(x[0, 0])
+    buf[j, co[C_D2]] = d2_blk[j]
+    buf[j, co[C_FF]] = F_blk[j]
     for a in range(r):  # 8: the states move on to t_{k+1}
         omega[0, a] = omega_next[0, a]
         v[0, a] = v_next[0, a]

@@ -33,7 +33,7 @@ def run_reference_loop(sc: Scenario, params: ControllerParams, plant, exo, seed:
     bound = sc.divergence_bound
     state = ctrl.initial_state(plant.x[None, :])
     mode_arr = np.zeros(1, dtype=np.int64)
-    col = rec.columns
+    buf, offsets = rec.buffer, rec.offsets
     t0 = time.perf_counter()
     stopped = False
     for k0 in range(0, n_ticks, B):
@@ -77,7 +77,8 @@ def run_reference_loop(sc: Scenario, params: ControllerParams, plant, exo, seed:
                                 ("d1", d1), ("d2", d2), ("F", F), ("payload_pos", pos),
                                 ("link_quat", quat), ("y", x), ("sigma", mode + 1),
                                 ("u_applied_cmd", u)):
-                col[name][j] = value
+                o, w = offsets[name]
+                buf[j, o:o + w] = np.ravel(value)
             j += 1
         rec.block_rows = j
         rec.rows = k0 + j

@@ -226,7 +226,7 @@ class Telemetry:
         try:
             held, self._held = self._held, None
             if held is None:
-                held = {k: v[:0] for k, v in result.recorder.columns.items()}
+                held = {k: result.recorder.column(k, 0) for k in result.recorder.shapes}
             self._write(held, len(held["t"]), final=True, summary=summary)
         finally:
             self._finish(summary, stop)

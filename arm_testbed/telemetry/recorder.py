@@ -1,8 +1,8 @@
 """The per-tick record of an episode, held one block of ticks at a time (never per physics
 step, never the whole horizon).
 
-:class:`Recorder` is the block buffer the episode kernel writes: preallocated numpy columns of
-``capacity`` rows (one block, e.g. 1 s of simulated time), reused for every block; between
+:class:`Recorder` is the block buffer the episode kernel writes: one preallocated row-major
+array of ``capacity`` rows (one block, e.g. 1 s of simulated time), reused for every block; between
 blocks the episode hands the filled rows to telemetry, the metrics stream and the figure's
 :class:`Envelope`, so a run's memory does not grow with its horizon.
 """
@@ -51,27 +51,49 @@ UNLOGGED_COLUMNS = ("y", "sigma", "u_applied_cmd")
 
 @dataclass
 class Recorder:
-    """Preallocated columns for one block of ``capacity`` ticks.
+    """One block of ``capacity`` ticks: a row-major float64 ``buffer`` (capacity, width), one
+    contiguous row per tick (what the compiled kernel writes), column ``name`` at
+    ``offsets[name] = (first, width)``.
 
     ``block_rows`` rows of the current block are filled; ``rows`` counts every tick recorded
     since the episode began; ``block_start`` is the tick index of the block's first row."""
 
     shapes: dict[str, tuple[int, ...]]
     capacity: int
-    columns: dict[str, np.ndarray] = field(default_factory=dict)
     rows: int = 0
     block_rows: int = 0
     block_start: int = 0
     events: list[dict] = field(default_factory=list)  # mode switches, stop reasons
 
     def __post_init__(self) -> None:
+        self.offsets: dict[str, tuple[int, int]] = {}
+        off = 0
         for name, shape in self.shapes.items():
-            dtype = np.int64 if name in INT_COLUMNS else np.float64
-            self.columns[name] = np.zeros((self.capacity, *shape), dtype=dtype)
+            w = int(np.prod(shape)) if shape else 1
+            self.offsets[name] = (off, w)
+            off += w
+        self.width = off
+        self.buffer = np.zeros((self.capacity, off))
 
-    def view(self) -> dict[str, np.ndarray]:
-        """The filled rows of the current block (views into the buffer: copy to keep)."""
-        return {k: v[: self.block_rows] for k, v in self.columns.items()}
+    def offset_array(self) -> np.ndarray:
+        """First index of each column, in ``shapes`` order (the kernel's ``co``)."""
+        return np.array([o for o, _ in self.offsets.values()], dtype=np.int64)
+
+    def column(self, name: str, rows: int | None = None) -> np.ndarray:
+        """A contiguous copy of rows [0, rows) of one column, shape (rows, *shape)."""
+        rows = self.block_rows if rows is None else rows
+        o, w = self.offsets[name]
+        a = np.ascontiguousarray(self.buffer[:rows, o:o + w]).reshape(rows, *self.shapes[name])
+        return a.astype(np.int64) if name in INT_COLUMNS else a
+
+    def view(self, names=None) -> dict[str, np.ndarray]:
+        """The filled rows of the current block, column by column (copies)."""
+        return {k: self.column(k) for k in (self.shapes if names is None else names)}
+
+    @property
+    def columns(self) -> dict[str, np.ndarray]:
+        """Every row of the buffer, column by column (copies; the block's capacity)."""
+        return {k: self.column(k, self.capacity) for k in self.shapes}
 
 
 #: Buckets an :class:`Envelope` keeps at most before it halves its resolution.
