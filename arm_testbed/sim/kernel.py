@@ -20,14 +20,14 @@ With MuJoCo's Euler integrator ``mj_step1`` + ``mj_step2`` gives the bits of ``m
 the kernel reproduces the Python tick loop it replaced (tests/test_kernel.py). The functions are
 ``nogil``: sweeps run one episode (one MjData) per thread.
 
-Argument bundles (tuples of arrays, built by :class:`arm_testbed.sim.episode_setup`):
+Argument bundles (tuples of arrays, built by :class:`arm_testbed.sim.episode.KernelEpisode`):
 ``ip`` int64 parameters (layout ``I_*``), ``fp`` float64 parameters (``F_*``), ``mptr`` the
 per-mode ``mjModel*`` addresses, ``views`` the MjData arrays, ``sched`` the two schedules and
 their cursors, ``sense`` the measurement and actuation stages' arrays, ``law`` and ``plant``
-the per-mode matrices, ``st`` the episode's state, ``blk`` this block's exogenous samples, ``cols`` = (the block
-buffer, one row-major float64 array (block ticks, width), and ``co`` the offset of each column
-in :func:`arm_testbed.telemetry.recorder.column_shapes` order: a tick writes one contiguous
-row).
+the per-mode matrices, ``st`` the episode's state, ``blk`` this block's exogenous samples,
+``cols`` = (the block buffer, one row-major float64 array (block ticks, width), and ``co`` the
+offset of each column in :func:`arm_testbed.telemetry.recorder.column_shapes` order): a tick
+writes one contiguous row.
 """
 
 from __future__ import annotations
