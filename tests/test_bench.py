@@ -53,7 +53,10 @@ def test_episode_rows_consistent(report):
     assert p["physics_steps"] == round(p["episode_s"] / report["machine"]["physics_dt_s"])
     assert p["ratio"] == pytest.approx(p["episode_wall_s"] / p["bare_physics_s"])
     assert p["realtime_factor"] == pytest.approx(p["episode_s"] / p["episode_wall_s"])
-    assert p["met"] == (p["ratio"] <= p["target"] and p["realtime_factor"] >= 100)
+    assert p["ratio_no_telemetry"] == pytest.approx(p["episode_no_telemetry_wall_s"]
+                                                    / p["bare_physics_s"])
+    assert p["met"] == (p["ratio"] <= p["target"] == 3.0
+                        and p["ratio_no_telemetry"] <= p["target_no_telemetry"] == 1.5)
 
     o = report["episode_vs_ode"]
     for k in ("ode_wall_s", "mujoco_wall_s", "mujoco_telemetry_wall_s"):
@@ -81,7 +84,7 @@ def test_montecarlo_rows_consistent(report):
         assert _finite_positive(r[k]), k
     assert r["ratio"] == pytest.approx(r["sweep_wall_s"] / r["rollout_s"])
     assert r["rollout_s"] == pytest.approx(r["rollout_us_per_arm_step"] * 1e-6 * r["arm_steps"])
-    assert r["met"] == (r["ratio"] <= 1.5)
+    assert r["met"] == (r["ratio"] <= 1.0)
 
     s = report["montecarlo_vs_serial"]
     for k in ("serial_equivalent_s", "serial_timed_s", "serial_per_episode_s", "speedup"):
@@ -90,6 +93,20 @@ def test_montecarlo_rows_consistent(report):
     assert s["sweep_wall_s"] == r["sweep_wall_s"]  # one sweep serves both rows
     assert s["ratio"] == pytest.approx(s["serial_equivalent_s"] / s["sweep_wall_s"])
     assert s["met"] == (s["speedup"] >= 10.0)
+
+
+def test_thread_scaling_row_consistent(report):
+    r = report["sweep_thread_scaling"]
+    assert r["identical_results"] is True  # the threads change the time, never the numbers
+    assert r["ratio"] == pytest.approx(r["one_thread_s"] / r["two_threads_s"])
+    assert r["met"] == (r["ratio"] >= 1.7)
+
+
+def test_long_run_memory_row_consistent(report):
+    r = report["memory_long_run"]
+    assert r["long"]["mcap_valid"] and r["short"]["mcap_valid"]
+    assert r["long"]["duration_s"] == report["sizes"]["long_run_s"]
+    assert r["met"] == (r["peak_rss_mb"] <= 500.0)
 
 
 def test_memory_row_consistent(report):

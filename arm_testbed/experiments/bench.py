@@ -5,8 +5,8 @@ mean little; the ratios are what is compared with the targets).
 Rows (keys of the JSON object):
 
 - ``episode_vs_physics``: one Example-2 episode as ``arm-testbed run`` runs it (2 kHz physics,
-  1 kHz control, full-rate MCAP + RRD) against the bare physics of the same number of steps,
-  ``mujoco.mj_step(model, data, nstep)`` in C on the same model;
+  1 kHz control; without telemetry and with full-rate MCAP + RRD) against the bare physics of
+  the same number of steps, ``mujoco.mj_step(model, data, nstep)`` in C on the same model;
 - ``episode_vs_ode``: the same episode against the scipy ODE reference plant
   (:class:`arm_testbed.plant.ode.OdePlant`) of the same closed loop and controller;
 - ``telemetry_overhead``: the same episode with and without recording;
@@ -16,7 +16,10 @@ Rows (keys of the JSON object):
   arm-step from a few timed episodes;
 - ``synth_scaling``: Theorem 4 end to end (build + solve + numpy check), Clarabel against SCS,
   on the arm and on random stabilisable systems (s modes × n states);
-- ``memory``: peak RSS of the large sweep against that of a 10-episode sweep.
+- ``sweep_thread_scaling``: the same episodes through the sweep's engine on 1 and 2 threads;
+- ``memory``: peak RSS of the large sweep against that of a 10-episode sweep;
+- ``memory_long_run``: peak RSS of ``run --duration 86400 --no-rrd`` (24 h simulated, MCAP
+  read back) beside a 10 s run.
 
 Timings of repeated measurements are the best of the repeats (the least disturbed by other
 load); every sample is kept in the JSON. Nothing here asserts a time: the targets are reported
@@ -47,7 +50,8 @@ from typing import Any
 import numpy as np
 
 KEYS = ("episode_vs_physics", "episode_vs_ode", "telemetry_overhead", "montecarlo_vs_rollout",
-        "montecarlo_vs_serial", "synth_scaling", "memory")
+        "montecarlo_vs_serial", "sweep_thread_scaling", "synth_scaling", "memory",
+        "memory_long_run")
 SCENARIO = "example2"
 #: Seed of the sweeps and of the serial episodes (the sweep's episode seeds are spawned from it).
 SEED = 1
@@ -69,14 +73,19 @@ class Sizes:
     rollout_budget_s: float  # beyond it the rollout baseline is extrapolated per arm-step
     synth_modes: tuple[int, ...]
     synth_states: tuple[int, ...]
+    scaling_episodes: int = 16  # sweep_thread_scaling: episodes of the 1- and 2-thread sweeps
+    scaling_s: float = 10.0
+    long_run_s: float = 86400.0  # memory_long_run: `run --no-rrd` horizon (24 h simulated)
 
 
 FULL = Sizes(episode_s=70.0, ode_s=70.0, repeats=3, sweep_episodes=1000, sweep_s=70.0,
              memory_small=10, serial_episodes=20, serial_budget_s=110.0, rollout_budget_s=150.0,
-             synth_modes=tuple(range(2, 11)), synth_states=tuple(range(2, 7)))
+             synth_modes=tuple(range(2, 11)), synth_states=tuple(range(2, 7)),
+             scaling_episodes=16, scaling_s=10.0, long_run_s=86400.0)
 QUICK = Sizes(episode_s=2.0, ode_s=2.0, repeats=1, sweep_episodes=8, sweep_s=2.0,
               memory_small=2, serial_episodes=2, serial_budget_s=10.0, rollout_budget_s=10.0,
-              synth_modes=(2, 3), synth_states=(2,))
+              synth_modes=(2, 3), synth_states=(2,), scaling_episodes=4, scaling_s=2.0,
+              long_run_s=30.0)
 
 
 def _log(msg: str) -> None:
@@ -217,6 +226,9 @@ class Bench:
         bare = min(e["bare"])
         rtf = self.z.episode_s / wall
         ratio = _ratio(wall, bare)
+        plain = min(s["wall_s"] for s in e["plain"])
+        ratio_plain = _ratio(plain, bare)
+        rtf_plain = self.z.episode_s / plain
         return {
             "episode_s": self.z.episode_s, "physics_steps": e["nstep"],
             "episode_wall_s": wall, "episode_total_s": total,
@@ -224,17 +236,23 @@ class Bench:
             "episode_us_per_step": 1e6 * wall / e["nstep"],
             "realtime_factor": rtf, "realtime_factor_target": 100.0,
             "realtime_factor_met": rtf >= 100.0,
-            "ratio": ratio, "ratio_total": _ratio(total, bare), "target": 4.0,
-            "met": ratio <= 4.0 and rtf >= 100.0,
+            "ratio": ratio, "ratio_total": _ratio(total, bare), "target": 3.0,
+            "ratio_no_telemetry": ratio_plain, "target_no_telemetry": 1.5,
+            "episode_no_telemetry_wall_s": plain,
+            "realtime_factor_no_telemetry": rtf_plain,
+            "met": ratio <= 3.0 and ratio_plain <= 1.5,
             "samples": {"episode_wall_s": [s["wall_s"] for s in e["telemetry"]],
                         "episode_total_s": [s["total_s"] for s in e["telemetry"]],
+                        "episode_no_telemetry_wall_s": [s["wall_s"] for s in e["plain"]],
                         "bare_physics_s": e["bare"]},
-            "measured": f"episode {wall:.3g} s ({rtf:.0f}x real time)",
+            "measured": f"episode {plain:.3g} s without telemetry ({rtf_plain:.0f}x real time, "
+                        f"ratio {ratio_plain:.3g}), {wall:.3g} s with MCAP + RRD ({rtf:.0f}x)",
             "baseline": f"mj_step x {e['nstep']} {bare:.3g} s ({1e6 * bare / e['nstep']:.2f} us/step)",
-            "target_text": "<= 4 (and realtime factor >= 100)",
+            "target_text": "<= 1.5 without telemetry, <= 3 with MCAP + RRD (ratio)",
             "note": "episode_wall_s is run_episode with telemetry streaming (the `run` JSON's "
                     "wall_s); episode_total_s is all of `arm-testbed run --no-figure` in process "
-                    "(setup, gain verdict, closing the logs)",
+                    "(setup, gain verdict, closing the logs); the no-telemetry episode is `run "
+                    "--no-mcap --no-rrd` (metrics and the figure's envelope still streamed)",
         }
 
     def telemetry_overhead(self) -> dict:
@@ -349,12 +367,12 @@ class Bench:
             "rollout_s": rb["seconds"], "rollout_us_per_arm_step": rb["us_per_step"],
             "rollout_threads": rb["threads"], "rollout_extrapolated": rb["extrapolated"],
             "rollout_steps_run": rb["steps_run"],
-            "ratio": ratio, "target": 1.5, "met": ratio <= 1.5,
+            "ratio": ratio, "target": 1.0, "met": ratio <= 1.0,
             "measured": f"sweep {w['episodes']} x {self.z.sweep_s:g} s: {w['wall_s']:.3g} s",
             "baseline": f"mujoco.rollout {w['arm_steps']:.3g} arm-steps on {rb['threads']} "
                         f"threads: {rb['seconds']:.3g} s"
                         + (" (extrapolated)" if rb["extrapolated"] else ""),
-            "target_text": "<= 1.5",
+            "target_text": "<= 1.0",
             "note": "sweep_wall_s is the sweep command's wall_s (the sweep alone, without "
                     "interpreter start and figure)",
         }
@@ -410,6 +428,87 @@ class Bench:
                     "of it and its workers sampled every 20 ms (sampled_peak_mb); rss_at_start_mb: "
                     "the child interpreter before the sweep command is imported; ru_maxrss "
                     "values are per process (children: the largest)",
+        }
+
+    def sweep_thread_scaling(self) -> dict:
+        """The same episodes through run_batch (the episode kernel on a thread pool) on 1 and
+        on 2 threads, in process, interleaved; results must be identical."""
+        from arm_testbed.commands import runner
+        from arm_testbed.sim.batch_episodes import run_batch
+        from arm_testbed.sim.episode import draw_exogenous
+        from arm_testbed.sim.montecarlo import GRID_TICKS, episode_seeds
+
+        z = self.z
+        sc, params = runner.load_setup(SCENARIO, None)
+        exos = [draw_exogenous(sc, s, z.scaling_s)
+                for s in episode_seeds(SEED, z.scaling_episodes)]
+        n_ticks = int(math.floor(z.scaling_s / params.period_s + 1e-9))
+        n_grid = (n_ticks + GRID_TICKS - 1) // GRID_TICKS
+        run_batch(sc, params, exos[:1], 0.1, 10, GRID_TICKS, nthread=2)  # compile / load
+        times: dict[int, list[float]] = {1: [], 2: []}
+        sums = {}
+        for _ in range(z.repeats):
+            for nthread in (1, 2):
+                _log(f"sweep_thread_scaling: {z.scaling_episodes} episodes x {z.scaling_s:g} s "
+                     f"on {nthread} thread(s)")
+                t0 = time.perf_counter()
+                b = run_batch(sc, params, exos, z.scaling_s, n_grid, GRID_TICKS, nthread=nthread)
+                times[nthread].append(time.perf_counter() - t0)
+                sums[nthread] = b.sum_x2.tobytes() + b.l2_num.tobytes()
+        t1, t2 = min(times[1]), min(times[2])
+        ratio = _ratio(t1, t2)
+        return {
+            "episodes": z.scaling_episodes, "episode_s": z.scaling_s,
+            "one_thread_s": t1, "two_threads_s": t2, "cores_usable": len(os.sched_getaffinity(0)),
+            "identical_results": sums[1] == sums[2],
+            "samples": {"one_thread_s": times[1], "two_threads_s": times[2]},
+            "ratio": ratio, "target": 1.7, "met": ratio >= 1.7,
+            "measured": f"2 threads {t2:.3g} s", "baseline": f"1 thread {t1:.3g} s",
+            "target_text": ">= 1.7 (ratio = 1 thread / 2 threads)",
+            "note": "the sweep's engine (arm_testbed.sim.batch_episodes.run_batch): one MjData "
+                    "and one nogil kernel call per running episode; on a shared machine the "
+                    "second core may be busy with other work",
+        }
+
+    def memory_long_run(self) -> dict:
+        """Peak RSS of `run --duration long_run_s --no-rrd` (MCAP on) in a child process,
+        beside a 10 s run: memory must not grow with the horizon."""
+        z = self.z
+        rows = {}
+        for tag, dur in (("short", 10.0), ("long", z.long_run_s)):
+            out = self.tmp / f"long_{tag}"
+            out.mkdir(parents=True, exist_ok=True)
+            res = out / "child.json"
+            argv = ["run", "--scenario", SCENARIO, "--duration", f"{dur:g}", "--no-rrd",
+                    "--json", "--force", "--out", str(out), "--name", tag]
+            _log(f"memory_long_run: `run --duration {dur:g} --no-rrd` in a child process")
+            proc = subprocess.run([sys.executable, "-m", "arm_testbed.experiments.bench",
+                                   "--child", str(res), "--", *argv],
+                                  stdout=subprocess.DEVNULL, check=False)
+            child = json.loads(res.read_text()) if res.exists() else {"rc": proc.returncode}
+            if child.get("rc") not in (0,):
+                raise RuntimeError(f"run --duration {dur:g} exited with {child.get('rc')}")
+            mcap = (child.get("summary") or {}).get("mcap")
+            valid = False
+            if mcap:
+                from arm_testbed.telemetry.mcap_read import read_log
+
+                log = read_log(Path(mcap))
+                valid = bool(log.complete)
+                Path(mcap).unlink(missing_ok=True)
+            rows[tag] = {"duration_s": dur, "peak_mb": child["tree_peak_kb"] / 1024,
+                         "wall_s": child["wall_total_s"], "mcap_valid": valid}
+        peak = rows["long"]["peak_mb"]
+        return {
+            "short": rows["short"], "long": rows["long"], "peak_rss_mb": peak,
+            "ratio": _ratio(peak, rows["short"]["peak_mb"]), "target_mb": 500.0,
+            "met": peak <= 500.0 and rows["long"]["mcap_valid"],
+            "measured": f"{z.long_run_s:g} s run: {peak:.0f} MB peak RSS"
+                        f"{'' if rows['long']['mcap_valid'] else ' (MCAP not valid)'}",
+            "baseline": f"10 s run: {rows['short']['peak_mb']:.0f} MB",
+            "target_text": "<= 500 MB peak RSS and a valid MCAP (ratio: long / short)",
+            "note": "the episode holds one block of rows; metrics and the figure's envelope are "
+                    "streamed; the MCAP is read back and deleted",
         }
 
     # synthesis ----------------------------------------------------------------------------------
@@ -809,7 +908,7 @@ class _RssSampler(threading.Thread):
 
 def _child(out: str, argv: list[str]) -> int:
     """``python -m arm_testbed.experiments.bench --child OUT -- ARGV``: run ``arm-testbed ARGV`` (a sweep
-    with --json) and write its JSON, wall and peak RSS to OUT."""
+    or a run, with --json) and write its JSON, wall and peak RSS to OUT."""
     from arm_testbed import cli
 
     start = _tree_rss_kb(os.getpid()) if Path("/proc").is_dir() else 0
@@ -824,7 +923,7 @@ def _child(out: str, argv: list[str]) -> int:
     ru_self = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     ru_children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     text = buf.getvalue().strip()
-    summary = json.loads(text.splitlines()[-1]) if rc == 0 and text else None
+    summary = json.loads(text.splitlines()[-1]) if rc in (0, 3) and text else None
     peak = max(sampler.peak, ru_self)  # the sampler may miss a short peak of the parent
     Path(out).write_text(json.dumps({
         "rc": rc, "summary": summary, "wall_total_s": wall, "ru_self_kb": ru_self,
