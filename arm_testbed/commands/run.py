@@ -71,7 +71,8 @@ def main(args) -> int:
     try:
         with stop_on_signals() as stop:
             result = run_episode(sc, params, seed=seed, duration_s=duration,
-                                 on_block=telemetry.on_block, should_stop=stop)
+                                 on_block=telemetry.on_block, on_start=telemetry.start,
+                                 should_stop=stop)
         metrics = result.metrics  # streamed over the blocks (sim/metrics.py)
         simulated = result.recorder.rows * params.period_s
         summary = {

@@ -299,6 +299,7 @@ def run_episode(
     exogenous: Exogenous | None = None,
     on_tick=None,
     on_block=None,
+    on_start=None,
     should_stop=None,
     controller=None,
     keep_columns: bool = False,
@@ -309,7 +310,9 @@ def run_episode(
     ``on_block(result, cols)`` gets each block's rows (a dict of column views into the reused
     block buffer: copy to keep) with ``result.recorder.block_start`` its first tick;
     ``on_tick(result, k)`` (older callers) is called after each block with k its last tick.
-    ``should_stop()`` returning True stops the episode at the next block (signals).
+    ``on_start(result)`` is called once before the clock starts (opening log files is setup,
+    not the episode's time). ``should_stop()`` returning True stops the episode at the next
+    block (signals).
     ``controller``: a Python controller object (``period_s``, ``reset``, ``step``, optional
     ``signals``) instead of the built-in law ``params`` describes (``params`` still gives the
     period and the episode's settings). ``keep_columns=True`` keeps every row in
@@ -339,6 +342,8 @@ def run_episode(
     result = EpisodeResult(sc.name, seed, duration, sc.physics_dt_s, Tc, exo, rec, 0.0)
     _switch_events(rec, exo.path)
     sink = _BlockSink(result, sc.system.torque_limit, keep_columns, on_block, on_tick)
+    if on_start is not None:
+        on_start(result)
     if n_ticks and controller is None:
         ep.warmup()
     elif n_ticks:

@@ -76,7 +76,8 @@ def _logged_episode(sc, params, overrides, seed, duration, exo, should_stop, log
                                                    "kind": params.kind, "sweep_log": name})
     try:
         res = run_episode(sc, params, seed=seed, duration_s=duration, exogenous=exo,
-                          on_block=tel.on_block, should_stop=should_stop, keep_columns=keep)
+                          on_block=tel.on_block, on_start=tel.start, should_stop=should_stop,
+                          keep_columns=keep)
         metrics = res.metrics
         tel.close(res, {**metrics, "status": res.stop_reason or "ok",
                         "stop_time_s": res.stop_time_s})

@@ -141,6 +141,11 @@ class Telemetry:
                                 n_states=n, recording_name=out.name, live=self._live)
 
     # -- streaming -------------------------------------------------------------------------------
+    def start(self, result) -> None:
+        """Open the files (``run_episode(on_start=...)``: before the episode's clock starts)."""
+        if not self._opened:
+            self._open(result)
+
     def on_block(self, result, cols: dict) -> None:
         """The episode's next block of rows (``run_episode(on_block=...)``). Whole blocks of
         ``flush_every_s`` are written at once (one MCAP chunk each); a shorter block (the last
