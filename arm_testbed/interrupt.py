@@ -1,14 +1,57 @@
-"""SIGINT / SIGTERM handling for long runs: stop at the next control tick, close files cleanly,
-exit 128 + signal number (130 for SIGINT, 143 for SIGTERM)."""
+"""SIGINT / SIGTERM handling in every phase of a command; exit 128 + signal number (130 for
+SIGINT, 143 for SIGTERM).
+
+Two ways a command reacts to a signal, chosen by where the main thread is:
+
+* inside :func:`stop_on_signals` (the tick loop of an episode, a sweep's batches): the signal
+  only sets a :class:`StopFlag`; the loop polls it, stops at the next tick and closes its files
+  cleanly (valid, complete logs up to the stop time);
+* anywhere else (imports, reading the scenario, the gain check, LMI synthesis, writing the
+  gain file, drawing figures): the handler raises :class:`Interrupted` right away, so
+  ``finally`` blocks run (a ``.part`` log is finished as a valid prefix) and the CLI prints one
+  line and exits with the code. Code that must not be torn in half (closing a log) runs inside
+  :func:`deferred`, which holds the signal until it is done.
+
+Long stretches that run in compiled code do their part: the mode path is sampled in chunks
+with :func:`check` between them (arm_testbed.model.markov), and a cvxpy/Clarabel solve runs in a
+worker thread while the main thread waits interruptibly (:func:`call_interruptibly`).
+
+``ARM_TESTBED_PHASES=1`` prints a line on stderr when a phase begins (``arm-testbed: phase:
+...``), for seeing where a slow command spends its time; the signal tests synchronise on it.
+"""
 
 from __future__ import annotations
 
+import os
 import signal
+import sys
+import threading
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class Interrupted(BaseException):
+    """Raised by the handler outside the polled regions (a BaseException, like
+    KeyboardInterrupt, so that ``except Exception`` does not swallow it)."""
+
+    def __init__(self, signum: int, phase: str) -> None:
+        self.signum = int(signum)
+        self.phase = phase
+        super().__init__(f"interrupted by signal {self.signum} during {phase}")
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + self.signum
 
 
 class StopFlag:
-    """Set by the first SIGINT/SIGTERM; episodes poll it once per tick."""
+    """Set by the first SIGINT/SIGTERM inside :func:`stop_on_signals`; episodes poll it once
+    per tick."""
 
     def __init__(self) -> None:
         self.signum: int | None = None
@@ -20,6 +63,12 @@ class StopFlag:
         if self.signum is not None:
             event.set()
 
+    def set(self, signum: int) -> None:
+        if self.signum is None:
+            self.signum = signum
+        for e in self.events:
+            e.set()
+
     def __call__(self) -> bool:
         return self.signum is not None
 
@@ -28,28 +77,145 @@ class StopFlag:
         return 128 + (self.signum or 0)
 
 
+class _State:
+    """Process-wide: the signal received (if any), the regions that poll or defer, the phase."""
+
+    def __init__(self) -> None:
+        self.pending: int | None = None
+        self.flags: list[StopFlag] = []  # innermost last
+        self.phase = "setup"
+        self.installed = 0  # nesting depth of installs
+
+
+_STATE = _State()
+
+
+def _handler(signum: int, _frame: Any) -> None:
+    if _STATE.pending is None:
+        _STATE.pending = signum
+    if _STATE.flags:
+        for f in _STATE.flags:
+            f.set(signum)
+        return
+    raise Interrupted(signum, _STATE.phase)
+
+
 @contextmanager
-def stop_on_signals(event=None):
-    """Install handlers for SIGINT and SIGTERM for the duration; yields the StopFlag.
-
-    ``event`` (a multiprocessing Event) is also set, so worker processes can stop too.
-    """
-    flag = StopFlag()
-
-    if event is not None:
-        flag.attach(event)
-
-    def handler(signum, _frame) -> None:
-        flag.signum = signum
-        for e in flag.events:
-            e.set()
-
-    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+def _installed() -> Iterator[None]:
+    """Our handler on SIGINT/SIGTERM for the duration (only the main thread can install)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {s: signal.signal(s, _handler) for s in SIGNALS}
+    _STATE.installed += 1
     try:
-        yield flag
+        yield
     finally:
+        _STATE.installed -= 1
         for s, h in old.items():
             signal.signal(s, h)
+
+
+@contextmanager
+def session() -> Iterator[None]:
+    """One command's lifetime (cli.main): handlers installed, no signal pending, phase "setup"."""
+    saved = (_STATE.pending, list(_STATE.flags), _STATE.phase)
+    _STATE.pending, _STATE.flags, _STATE.phase = None, [], "setup"
+    _announce("setup")
+    try:
+        with _installed():
+            yield
+    finally:
+        _STATE.pending, _STATE.flags, _STATE.phase = saved
+
+
+def pending() -> int | None:
+    """The signal received in this session, or None."""
+    return _STATE.pending
+
+
+def check() -> None:
+    """Raise :class:`Interrupted` if a signal has arrived (for compiled loops run in chunks)."""
+    if _STATE.pending is not None:
+        raise Interrupted(_STATE.pending, _STATE.phase)
+
+
+def _announce(name: str) -> None:
+    if os.environ.get("ARM_TESTBED_PHASES"):
+        print(f"arm-testbed: phase: {name}", file=sys.stderr, flush=True)
+
+
+@contextmanager
+def phase(name: str) -> Iterator[None]:
+    """Name the phase the command is in (for the interrupted message and ARM_TESTBED_PHASES)."""
+    before = _STATE.phase
+    _STATE.phase = name
+    _announce(name)
+    try:
+        yield
+    finally:
+        _STATE.phase = before
+
+
+@contextmanager
+def stop_on_signals(event=None) -> Iterator[StopFlag]:
+    """A polled region: a signal sets the yielded StopFlag instead of raising.
+
+    ``event`` (a multiprocessing Event) is also set, so worker processes can stop too.
+    Installs the handlers when no :func:`session` has (library use).
+    """
+    flag = StopFlag()
+    if event is not None:
+        flag.attach(event)
+    if _STATE.pending is not None:  # arrived just before the region: honour it
+        flag.set(_STATE.pending)
+    _STATE.flags.append(flag)
+    try:
+        if _STATE.installed:
+            yield flag
+        else:
+            with _installed():
+                yield flag
+    finally:
+        _STATE.flags.remove(flag)
+
+
+@contextmanager
+def deferred() -> Iterator[StopFlag]:
+    """Hold signals while the body runs (closing a log must not be torn in half); a signal that
+    arrived meanwhile raises :class:`Interrupted` at the end, unless an enclosing polled region
+    takes care of it."""
+    outer = bool(_STATE.flags)
+    with stop_on_signals() as flag:
+        yield flag
+    if flag() and not outer:
+        raise Interrupted(flag.signum or 0, _STATE.phase)
+
+
+def call_interruptibly(fn: Callable[..., T], *args: Any, poll_s: float = 0.05, **kw: Any) -> T:
+    """``fn(*args, **kw)`` in a daemon worker thread while the main thread waits, so that a
+    signal is handled within ``poll_s`` even while ``fn`` runs in native code that releases the
+    GIL (Clarabel's solve does). On :class:`Interrupted` the worker is abandoned (it dies with
+    the process). Called off the main thread, or with no session installed, it just calls
+    ``fn``."""
+    if threading.current_thread() is not threading.main_thread() or not _STATE.installed:
+        return fn(*args, **kw)
+    out: dict[str, Any] = {}
+
+    def work() -> None:
+        try:
+            out["value"] = fn(*args, **kw)
+        except BaseException as exc:  # handed to the main thread
+            out["error"] = exc
+
+    th = threading.Thread(target=work, name="arm-testbed-solve", daemon=True)
+    th.start()
+    while th.is_alive():
+        th.join(poll_s)
+        check()
+    if "error" in out:
+        raise out["error"]
+    return out["value"]
 
 
 def ignore_signals_in_worker(event=None) -> None:

@@ -3,9 +3,13 @@
       J_i x1'' = -D x1' - m_i g L sin(x1) + sat(u) + d0 + f(x)
   Hinge `shoulder` about the horizontal y axis; x1 = 0 hangs straight down, positive x1 and
   positive motor torque both turn about +y, gravity restores (-m g L sin x1).
-  The numbers below are placeholders for mode 1: the plant (arm_testbed/plant/mujoco_arm.py)
-  sets the payload mass, the link inertia, the damping, the torque limit and the timestep from
-  models/single_link_arm.toml and the scenario at load time. See models/README.md.
+  As shipped, this file IS mode 1 of eq. (52) (models/single_link_arm.toml): J_1 = 15 kg m^2
+  about the axis (link/rotor 14.9795 + payload sphere 0.4 m r^2 = 0.0005 + m L^2 = 0.02),
+  m_1 = 0.5 kg at L = 0.2 m, D = 1 N m s/rad, rho = 2 N m, g = 9.8 m/s^2, dt = 0.0005 s, so
+  `python -m mujoco.viewer --mjcf models/single_link_arm.xml` simulates the paper's plant
+  (tests/test_plant.py checks qM and qfrc_bias / sin q on this raw file). The plant
+  (arm_testbed/plant/mujoco_arm.py) sets the same quantities per mode from the mode table and
+  the scenario at load time. See models/README.md.
 -->
 <mujoco model="single_link_arm">
   <compiler angle="radian" autolimits="true"/>
@@ -35,7 +39,7 @@
       <joint name="shoulder" type="hinge" axis="0 1 0" damping="1"/>
       <!-- Rotor + link: centre of mass on the axis, so it adds inertia but no gravity torque.
            Its inertia is set per mode so that the total about the axis equals J_i. -->
-      <inertial pos="0 0 0" mass="0.001" diaginertia="14.97 14.97 14.97"/>
+      <inertial pos="0 0 0" mass="0.001" diaginertia="14.9795 14.9795 14.9795"/>
       <geom name="link" type="capsule" fromto="0 0 0 0 0 -0.2" size="0.012" mass="0" material="link"/>
       <body name="payload" pos="0 0 -0.2">
         <!-- point-like payload of mass m_i at L = 0.2 m from the axis -->

@@ -12,7 +12,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
+from arm_testbed import interrupt
 from arm_testbed.errors import InputError
 
 #: Tolerance for "a row sums to zero" (1/s).
@@ -145,24 +147,77 @@ class ModePath:
         return len(self.times) - 1
 
 
-def sample_path(
-    generator: np.ndarray, initial_mode: int, horizon_s: float, rng: np.random.Generator
-) -> ModePath:
-    """Sample r(t) on [0, horizon_s] exactly (exponential holding times and the jump chain)."""
-    times = [0.0]
-    modes = [int(initial_mode)]
-    t = 0.0
-    i = int(initial_mode)
-    while True:
-        rate = -generator[i, i]
-        if rate <= 0:
-            break  # absorbing mode
-        t += rng.exponential(1.0 / rate)
-        if t >= horizon_s:
-            break
+#: Switches sampled per compiled call; a signal is checked between chunks (≈ 50 ms each).
+PATH_CHUNK = 1 << 20
+#: Bytes of memory per sampled switch (switch time float64 + mode int64).
+BYTES_PER_SWITCH = 16
+
+
+def jump_cdfs(generator: np.ndarray) -> np.ndarray:
+    """Row i: the cumulative jump-chain distribution P(i→j) = λij / −λii, normalised exactly as
+    ``numpy.random.Generator.choice`` does (so the compiled sampler draws the same modes)."""
+    s = generator.shape[0]
+    out = np.ones((s, s))
+    for i in range(s):
         p = np.clip(generator[i], 0.0, None)
         p[i] = 0.0
-        i = int(rng.choice(len(p), p=p / p.sum()))
-        times.append(t)
-        modes.append(i)
-    return ModePath(times=np.array(times), modes=np.array(modes, dtype=int))
+        if p.sum() > 0:
+            c = (p / p.sum()).cumsum()
+            out[i] = c / c[-1]
+    return out
+
+
+@njit(cache=True)
+def _sample_chunk(generator, cdfs, i, t, horizon_s, rng, times, modes):  # pragma: no cover
+    """Up to len(times) switches from mode i at time t: (count, mode, time, finished).
+
+    The draws are those of the reference loop: ``rng.exponential(1/−λii)`` for the holding
+    time, then one ``rng.random()`` against the row's CDF (what ``rng.choice(s, p=...)`` does);
+    numba's Generator shares the bit generator's state with numpy's, so the path is the same
+    bit for bit."""
+    s = generator.shape[0]
+    n = 0
+    while n < times.shape[0]:
+        rate = -generator[i, i]
+        if rate <= 0:
+            return n, i, t, True  # absorbing mode
+        t += rng.exponential(1.0 / rate)
+        if t >= horizon_s:
+            return n, i, t, True
+        u = rng.random()
+        j = 0
+        while j < s - 1 and cdfs[i, j] <= u:
+            j += 1
+        i = j
+        times[n] = t
+        modes[n] = i
+        n += 1
+    return n, i, t, False
+
+
+def sample_path(
+    generator: np.ndarray, initial_mode: int, horizon_s: float, rng: np.random.Generator,
+    *, chunk: int = PATH_CHUNK,
+) -> ModePath:
+    """Sample r(t) on [0, horizon_s] exactly (exponential holding times and the jump chain).
+
+    Compiled, in chunks of ``chunk`` switches: between chunks a SIGINT/SIGTERM stops it
+    (:func:`arm_testbed.interrupt.check`), so a huge horizon can always be interrupted; memory
+    is :data:`BYTES_PER_SWITCH` per switch (arm_testbed.sim.budget refuses paths that would not
+    fit). The chunk size does not change the path.
+    """
+    gen = np.ascontiguousarray(generator, dtype=float)
+    cdfs = jump_cdfs(gen)
+    times = [np.zeros(1)]
+    modes = [np.array([int(initial_mode)], dtype=np.int64)]
+    i, t = int(initial_mode), 0.0
+    while True:
+        tb = np.empty(chunk)
+        mb = np.empty(chunk, dtype=np.int64)
+        n, i, t, finished = _sample_chunk(gen, cdfs, i, t, float(horizon_s), rng, tb, mb)
+        times.append(tb[:n].copy() if n < chunk else tb)
+        modes.append(mb[:n].copy() if n < chunk else mb)
+        if finished:
+            break
+        interrupt.check()
+    return ModePath(times=np.concatenate(times), modes=np.concatenate(modes))
