@@ -11,8 +11,8 @@ import argparse
 import importlib
 import sys
 
-from arm_testbed import __version__
-from arm_testbed.errors import InputError, SynthesisError
+from arm_testbed import __version__, interrupt
+from arm_testbed.errors import InputError, OutputError, SynthesisError
 
 #: Modules that register commands, in the order `--help` lists them.
 COMMAND_MODULES = (
@@ -54,6 +54,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    with interrupt.session():  # SIGINT/SIGTERM act in every phase, imports included
+        try:
+            return _main(argv)
+        except interrupt.Interrupted as exc:
+            print(f"arm-testbed: {exc}; stopped (files being written are kept as .part)",
+                  file=sys.stderr)
+            return exc.exit_code
+
+
+def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -67,12 +77,15 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         print(f"arm-testbed: {exc.one_line()}", file=sys.stderr)
         return exc.exit_code
-    except SynthesisError as exc:
+    except (SynthesisError, OutputError) as exc:
         print(f"arm-testbed: {exc}", file=sys.stderr)
         return exc.exit_code
+    except MemoryError:
+        print("arm-testbed: out of memory (the run's estimate was overridden with --force, or "
+              "memory is short)", file=sys.stderr)
+        return 1
     except BrokenPipeError:
         return 0
-
 
 if __name__ == "__main__":
     sys.exit(main())

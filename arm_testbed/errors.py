@@ -23,3 +23,16 @@ class SynthesisError(Exception):
     """LMI synthesis did not produce a certified gain set (status and failing block named)."""
 
     exit_code = 1
+
+
+class OutputError(Exception):
+    """An output file could not be written (full disk, file-size limit, no permission): the
+    message names the file; the CLI exits with code 1. What was written before is kept
+    (``.part`` logs stay readable by ``replay``)."""
+
+    exit_code = 1
+
+    def __init__(self, path: str, problem: str) -> None:
+        self.path = str(path)
+        self.problem = problem
+        super().__init__(f"{self.path}: {problem}")

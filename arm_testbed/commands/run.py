@@ -6,9 +6,11 @@ import json
 import sys
 from pathlib import Path
 
+from arm_testbed import interrupt
 from arm_testbed.commands import runner
 from arm_testbed.errors import InputError
 from arm_testbed.interrupt import stop_on_signals
+from arm_testbed.sim import budget
 from arm_testbed.sim.episode import run_episode
 from arm_testbed.sim.metrics import episode_metrics
 from arm_testbed.synthesis import gainguard
@@ -32,7 +34,9 @@ def register(sub) -> None:
     p.add_argument("--no-rrd", action="store_true", help="do not write <name>.rrd")
     p.add_argument("--spawn", action="store_true",
                    help="stream live to a spawned Rerun viewer (besides the .rrd unless --no-rrd)")
-    p.add_argument("--force", action="store_true", help="overwrite existing log files of that name")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite existing log files of that name, and run even when the "
+                   "estimate says the logs or the record will not fit (disk, memory)")
     p.add_argument("--no-figure", action="store_true", help="do not draw <name>.png (Fig. 8)")
     p.add_argument("--allow-unverified", action="store_true",
                    help="run even when the gain checker rejects the controller's gains "
@@ -47,10 +51,14 @@ def main(args) -> int:
     outputs = RunOutputs(out_dir, name, mcap=not args.no_mcap, rrd=not args.no_rrd,
                          force=args.force)
     outputs.check()  # an existing target: one-line InputError, nothing written
+    estimate = budget.for_run(sc, params, seed, duration, mcap=not args.no_mcap,
+                              rrd=not args.no_rrd, out_dir=out_dir, force=args.force,
+                              from_cli=args.duration is not None)  # exit 2 if it cannot fit
     png = None if args.no_figure else out_dir / f"{name}.png"
     if png is not None and png.exists() and not args.force:
         raise InputError(str(png), None, "exists; pass --force to overwrite or --name to rename")
-    verdict = gainguard.require_verified(sc, params, args.allow_unverified)
+    with interrupt.phase("gain check"):
+        verdict = gainguard.require_verified(sc, params, args.allow_unverified)
     info = {
         "scenario": sc.name,
         "controller": str(params.path),
@@ -70,7 +78,7 @@ def main(args) -> int:
     telemetry = Telemetry(outputs, sc=sc, params=params, seed=seed, duration_s=duration,
                           overrides=overrides, run_info=info, spawn=args.spawn)
     try:
-        with stop_on_signals() as stop:
+        with stop_on_signals() as stop, interrupt.phase("episode"):
             result = run_episode(sc, params, seed=seed, duration_s=duration,
                                  on_tick=telemetry.on_tick, should_stop=stop)
         metrics = episode_metrics(result.columns, sc.system.torque_limit)
@@ -82,6 +90,7 @@ def main(args) -> int:
             "stop_time_s": result.stop_time_s,
             "wall_s": result.wall_s,
             "realtime_factor": simulated / result.wall_s if result.wall_s > 0 else None,
+            "estimate": estimate.as_dict(),
         }
         summary.update(telemetry.close(result, summary))
     finally:

@@ -9,6 +9,7 @@ P(i→j) = λij / −λii.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -211,13 +212,16 @@ def sample_path(
     times = [np.zeros(1)]
     modes = [np.array([int(initial_mode)], dtype=np.int64)]
     i, t = int(initial_mode), 0.0
-    while True:
-        tb = np.empty(chunk)
-        mb = np.empty(chunk, dtype=np.int64)
-        n, i, t, finished = _sample_chunk(gen, cdfs, i, t, float(horizon_s), rng, tb, mb)
-        times.append(tb[:n].copy() if n < chunk else tb)
-        modes.append(mb[:n].copy() if n < chunk else mb)
-        if finished:
-            break
-        interrupt.check()
+    with contextlib.ExitStack() as long_path:
+        while True:
+            tb = np.empty(chunk)
+            mb = np.empty(chunk, dtype=np.int64)
+            n, i, t, finished = _sample_chunk(gen, cdfs, i, t, float(horizon_s), rng, tb, mb)
+            times.append(tb[:n].copy() if n < chunk else tb)
+            modes.append(mb[:n].copy() if n < chunk else mb)
+            if finished:
+                break
+            if len(times) == 2:  # more than one chunk: a phase of its own
+                long_path.enter_context(interrupt.phase("sampling the mode path"))
+            interrupt.check()
     return ModePath(times=np.concatenate(times), modes=np.concatenate(modes))

@@ -39,6 +39,7 @@ from typing import Any
 import cvxpy as cp
 import numpy as np
 
+from arm_testbed import interrupt
 from arm_testbed.model.markov import RateMatrix
 from arm_testbed.model.system import MJSystem, Mode
 
@@ -353,7 +354,8 @@ def _solve_once(problem: cp.Problem, solver: str, kw: dict[str, Any]) -> str | N
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # cvxpy's "solution may be inaccurate": status says it
         try:
-            problem.solve(solver=SOLVERS[solver], **kw)
+            with interrupt.phase("LMI solve"):  # native solve off the main thread: signals act
+                interrupt.call_interruptibly(problem.solve, solver=SOLVERS[solver], **kw)
         except cp.error.SolverError:
             return None
     return str(problem.status)

@@ -33,6 +33,7 @@ to ``Writer.add_message`` per message (same bytes, slower).
 from __future__ import annotations
 
 import json
+import os
 import struct
 import time
 from dataclasses import dataclass
@@ -515,6 +516,29 @@ class McapLog:
             self._w.finish()
         finally:
             self._file.close()
+
+    def flushed_size(self) -> int:
+        """Bytes of the file that are a valid MCAP prefix now (header, attachments, every
+        chunk written so far), pushed to the OS."""
+        self._file.flush()
+        return self._file.tell()
+
+    def abandon(self, size: int) -> None:
+        """After a failed write (full disk, file-size limit): stop writing and cut the file back
+        to ``size`` bytes (a ``flushed_size()``), so what stays is a valid prefix for ``replay``
+        with no torn chunk at its end. Never raises."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._file.close()  # its flush fails again; the descriptor is closed anyway
+        except OSError:
+            pass
+        try:
+            if os.path.getsize(self.path) > size:
+                os.truncate(self.path, size)
+        except OSError:
+            pass
 
 
 def _writer_internals(w: Writer):

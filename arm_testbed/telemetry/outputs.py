@@ -5,21 +5,66 @@ to ``<name>.mcap`` / ``<name>.rrd`` only when the run ends normally, so a comple
 is never a half-written file. The ``.part`` MCAP is a valid MCAP prefix at every flush (every
 second of simulated time), which ``replay`` reads after a crash. An existing target is never
 overwritten without ``force``.
+
+A write that fails (full disk, file-size limit, I/O error) stops the run with
+:class:`~arm_testbed.errors.OutputError` (one line naming the file, exit 1): the MCAP is cut
+back to its last complete chunk, so the ``.part`` left behind is a valid prefix for ``replay``.
+Rerun writes the ``.rrd`` from its own (Rust) thread and reports a failed write only when the
+recording is flushed: ``close`` flushes and turns that into the same one-line error (the
+``.rrd.part`` is kept as far as it got). An ``--out`` folder that cannot be written is found
+before the run starts (:meth:`RunOutputs.check`).
 """
 
 from __future__ import annotations
 
+import errno
 import math
 import os
+import tempfile
 from pathlib import Path
 
-from arm_testbed.errors import InputError
+from arm_testbed import interrupt
+from arm_testbed.errors import InputError, OutputError
 
 PART_SUFFIX = ".part"
+#: Rerun (Rust) log filter: its file-sink errors are reported by us, as one line.
+RERUN_LOG_FILTER = "warn,re_log_encoding::rrd=off,re_sdk::recording_stream=off"
 
 
 def part_path(path: Path) -> Path:
     return path.with_name(path.name + PART_SUFFIX)
+
+
+def describe(exc: BaseException) -> str:
+    """An OSError in words: 'no space left on device (ENOSPC)'."""
+    if isinstance(exc, OSError) and exc.errno is not None:
+        name = errno.errorcode.get(exc.errno, str(exc.errno))
+        return f"{(exc.strerror or str(exc)).lower()} ({name})"
+    return str(exc)
+
+
+def existing_ancestor(folder: Path) -> Path:
+    """``folder`` itself if it exists, else its nearest existing parent."""
+    p = Path(os.path.abspath(folder))
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def check_writable(folder: Path) -> None:
+    """OutputError (exit 1) unless a file can be created in ``folder`` (or, when it does not
+    exist yet, in its nearest existing parent, where it would be made). Leaves nothing behind.
+    Creating a file is the test: permission bits say nothing for root or a read-only mount."""
+    base = existing_ancestor(folder)
+    if not base.is_dir():
+        raise OutputError(str(folder), f"cannot be created: {base} is not a folder")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".arm-testbed-probe-", dir=base)
+    except OSError as exc:
+        where = "" if base == Path(os.path.abspath(folder)) else f" (in {base})"
+        raise OutputError(str(folder), f"cannot write there{where}: {describe(exc)}") from None
+    os.close(fd)
+    os.unlink(probe)
 
 
 class RunOutputs:
@@ -42,14 +87,19 @@ class RunOutputs:
         """InputError (exit 2, nothing written) when a target exists and ``force`` is off."""
         if self.dir.exists() and not self.dir.is_dir():
             raise InputError(str(self.dir), None, "output path exists and is not a folder")
-        if self.force:
-            return
-        for p in self.targets():
-            if p.exists():
-                raise InputError(str(p), None, "exists; pass --force to overwrite it")
+        if not self.force:
+            for p in self.targets():
+                if p.exists():
+                    raise InputError(str(p), None, "exists; pass --force to overwrite it")
+        if self.targets():
+            check_writable(self.dir)
 
     def prepare(self) -> None:
-        self.dir.mkdir(parents=True, exist_ok=True)
+        try:
+            self.dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise OutputError(str(self.dir), f"cannot create the output folder: {describe(exc)}"
+                              ) from None
 
     @staticmethod
     def commit(path: Path) -> None:
@@ -93,10 +143,14 @@ class Telemetry:
         self._done = False
         self.written = 0  # rows handed to the writers
         self._ev = 0  # events handed to the writers
+        self.failed: dict[str, str] = {}  # "mcap"/"rrd" -> what went wrong
         # import the writers now, so that the episode's wall time does not include it
         if outputs.mcap is not None:
             import arm_testbed.telemetry.mcap_log  # noqa: F401
         if outputs.rrd is not None or spawn:
+            # Rerun's file sink logs its own write errors (several lines); close() reports them
+            # as one line instead. A RUST_LOG the user sets wins.
+            os.environ.setdefault("RUST_LOG", RERUN_LOG_FILTER)
             import rerun  # noqa: F401
             import rerun.blueprint  # noqa: F401
 
@@ -121,8 +175,11 @@ class Telemetry:
         if out.mcap is not None:
             from arm_testbed.telemetry.mcap_log import McapLog
 
-            self.mcap = McapLog(part_path(out.mcap), record=self.record, run_info=self.run_info,
-                                shapes=shapes, geometry=self.geometry)
+            try:
+                self.mcap = McapLog(part_path(out.mcap), record=self.record,
+                                    run_info=self.run_info, shapes=shapes, geometry=self.geometry)
+            except OSError as exc:
+                self._fail("mcap", exc, 0.0)
         if out.rrd is not None or self.spawn:
             from arm_testbed.telemetry.rerun_log import RerunLog
 
@@ -164,10 +221,27 @@ class Telemetry:
 
                 t_last = max([float(cols["t"][b - 1]) if b > 0 else 0.0] + [ev["t"] for ev in events])
                 msgs.append(self.mcap.log_message(t_last, _end_text(summary), Log.INFO))
-            self.mcap.write(cols, a, b, msgs)
+            good = self.mcap.flushed_size()  # flushed after every block: cannot fail here
+            try:
+                self.mcap.write(cols, a, b, msgs)
+                self.mcap.flushed_size()  # the block reaches the OS now, errors included
+            except OSError as exc:
+                self.mcap.abandon(good)
+                self._fail("mcap", exc, a * self.Tc)
         if self.rrd is not None:
             self.rrd.write(cols, a, b, events)
         self.written = b
+
+    def _fail(self, which: str, exc: BaseException, t_kept: float) -> None:
+        """A writer failed: record it, finish the other files, raise the one-line error."""
+        path = part_path(self.outputs.mcap if which == "mcap" else self.outputs.rrd)
+        kept = (f"the log up to t = {t_kept:g} s is kept in this file (arm-testbed replay "
+                "reads it)" if which == "mcap" else "the recording is kept as far as it got")
+        self.failed[which] = f"write failed: {describe(exc)}; {kept}"
+        if which == "mcap":
+            self.mcap = None  # abandoned: nothing more goes into it
+        self.abort()
+        raise OutputError(str(path), self.failed[which])
 
     def _event_messages(self, ev: dict) -> list:
         from foxglove_schemas_protobuf.Log_pb2 import Log
@@ -189,39 +263,67 @@ class Telemetry:
 
     # -- ending ----------------------------------------------------------------------------------
     def close(self, result, summary: dict | None = None) -> dict[str, str | None]:
-        """Write the rest, finish both files and rename them; returns the final paths."""
+        """Write the rest, finish both files and rename them; returns the final paths.
+
+        A failed write raises OutputError naming the file (kept as ``.part``); the files that
+        were written completely are still finished and renamed."""
         if self._done:
             return self.paths()
-        if not self._opened:
-            self._open(result)
-        stop = {}
-        if result.stop_reason:
-            stop = {"reason": result.stop_reason, "t": result.stop_time_s, "detail": result.stop_detail}
-        try:
-            self._write(result, result.recorder.rows, final=True, summary=summary)
-        finally:
-            self._finish(summary, stop)
-        self._done = True
-        for p in self.outputs.targets():
-            self.outputs.commit(p)
+        with interrupt.deferred():  # a signal now waits until the files are whole
+            if not self._opened:
+                self._open(result)
+            stop = {}
+            if result.stop_reason:
+                stop = {"reason": result.stop_reason, "t": result.stop_time_s,
+                        "detail": result.stop_detail}
+            try:
+                self._write(result, result.recorder.rows, final=True, summary=summary)
+            finally:
+                if not self._done:
+                    self._finish(summary, stop)
+            self._done = True
+            for which, p in (("mcap", self.outputs.mcap), ("rrd", self.outputs.rrd)):
+                if p is not None and which not in self.failed:
+                    self.outputs.commit(p)
+        self._raise_failure()
         return self.paths()
 
     def abort(self) -> None:
-        """Finish what was written (a readable MCAP without a summary); keep the .part names."""
+        """Finish what was written (a readable MCAP without a summary); keep the .part names.
+        Never raises for a failed write (the error that stopped the run is the one reported)."""
         if self._done:
             return
         self._done = True
-        self._finish(None)
+        with interrupt.deferred():
+            self._finish(None)
 
     def _finish(self, summary: dict | None, stop: dict | None = None) -> None:
         try:
             if self.mcap is not None:
-                self.mcap.close(summary, stop)
+                try:
+                    self.mcap.close(summary, stop)
+                except OSError as exc:
+                    self.failed["mcap"] = (f"write failed while closing: {describe(exc)}; the "
+                                           "chunks before it are readable by arm-testbed replay")
         finally:
             if self.rrd is not None:
-                self.rrd.close()
+                try:
+                    self.rrd.close()
+                except (OSError, RuntimeError) as exc:  # Rerun's sink reports at flush
+                    self.failed["rrd"] = (f"write failed: Rerun could not write the recording "
+                                          f"({describe(exc)}); kept as far as it got")
             elif self._live is not None:  # spawned, but the episode never ticked
                 self._live.disconnect()
+
+    def _raise_failure(self) -> None:
+        for which in ("mcap", "rrd"):
+            if which in self.failed:
+                target = self.outputs.mcap if which == "mcap" else self.outputs.rrd
+                others = [str(p) for w, p in (("mcap", self.outputs.mcap),
+                                              ("rrd", self.outputs.rrd))
+                          if p is not None and w not in self.failed]
+                extra = f" ({', '.join(others)} complete)" if others else ""
+                raise OutputError(str(part_path(target)), self.failed[which] + extra)
 
     def paths(self) -> dict[str, str | None]:
         o = self.outputs
