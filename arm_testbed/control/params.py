@@ -7,6 +7,7 @@ weights θ̂, last command); see :mod:`arm_testbed.control.law`. Format: control
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -15,10 +16,14 @@ import numpy as np
 import scipy.linalg
 
 from arm_testbed.errors import InputError
-from arm_testbed.model.config import Table, load_toml
+from arm_testbed.model.config import Table, as_array, load_toml
 from arm_testbed.model.system import MJSystem
 
 KINDS = ("composite", "dobc", "nn", "state_feedback")
+#: Most RBF centres a controller may have (the adaptation gain Q is N x N).
+MAX_CENTRES = 4096
+#: X1, P1 and Q must be this well conditioned (smallest / largest eigenvalue).
+MIN_RELATIVE_EIGENVALUE = 1e-12
 LAWS = ("theorem4", "theorem2")
 OBSERVER_INPUTS = ("command", "applied")
 P1_SOURCES = ("file", "lyapunov")
@@ -73,8 +78,8 @@ def _rbf(t: Table, n: int) -> RBFLayout:
         raise t.error("grid", "give either centres or grid, not both")
     if t.has("centres"):
         centres = t.array("centres", (None, n))
-        if centres.shape[0] == 0:
-            raise t.error("centres", "at least one centre is needed")
+        if not 1 <= centres.shape[0] <= MAX_CENTRES:
+            raise t.error("centres", f"needs 1..{MAX_CENTRES} centres, got {centres.shape[0]}")
     else:
         grid = t.data.get("grid")
         t._used.add("grid")
@@ -89,11 +94,16 @@ def _rbf(t: Table, n: int) -> RBFLayout:
             ):
                 raise t.error(f"grid[{k}]", "must be [min, max, count]")
             lo, hi, count = spec
-            if not isinstance(count, int) or count < 1:
-                raise t.error(f"grid[{k}]", f"count must be a positive integer, got {count}")
-            if not np.isfinite([lo, hi]).all() or hi < lo:
-                raise t.error(f"grid[{k}]", f"need finite min <= max, got [{lo}, {hi}]")
+            if not isinstance(count, int) or not 1 <= count <= MAX_CENTRES:
+                raise t.error(f"grid[{k}]", f"count must be an integer in 1..{MAX_CENTRES}, "
+                              f"got {count}")
+            lo, hi = as_array([lo, hi], (2,), t.error, f"grid[{k}]")
+            if hi < lo:
+                raise t.error(f"grid[{k}]", f"need min <= max, got [{lo}, {hi}]")
             axes.append(np.linspace(lo, hi, count))
+        if math.prod(len(a) for a in axes) > MAX_CENTRES:
+            raise t.error("grid", f"{math.prod(len(a) for a in axes)} centres: at most "
+                          f"{MAX_CENTRES} (Q is N x N)")
         centres = np.array(list(itertools.product(*axes)), dtype=float)
     t.done()
     return RBFLayout(centres=centres, width=width, normalize=normalize)
@@ -105,6 +115,21 @@ def _positive_definite(mat: np.ndarray, t: Table, key: str) -> None:
     eig = np.linalg.eigvalsh(0.5 * (mat + mat.T))
     if eig.min() <= 0:
         raise t.error(key, f"must be positive definite (smallest eigenvalue {eig.min():.3g})")
+    if eig.min() < MIN_RELATIVE_EIGENVALUE * eig.max():
+        raise t.error(key, f"numerically singular (eigenvalues {eig.min():.3g} .. "
+                      f"{eig.max():.3g}); its inverse would not be meaningful")
+
+
+def _plain(value: Any) -> Any:
+    """A TOML value as JSON can hold it (dates and times become ISO strings): provenance is
+    copied into every run's record."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_plain(v) for v in value]
+    if isinstance(value, str | int | bool) or (isinstance(value, float) and math.isfinite(value)):
+        return value
+    return value.isoformat() if hasattr(value, "isoformat") else str(value)
 
 
 def lyapunov_P1(system: MJSystem, K: np.ndarray) -> np.ndarray:
@@ -112,7 +137,12 @@ def lyapunov_P1(system: MJSystem, K: np.ndarray) -> np.ndarray:
     out = []
     for i, m in enumerate(system.modes):
         acl = m.A + m.B @ K[i : i + 1]
-        out.append(scipy.linalg.solve_continuous_lyapunov(acl.T, -np.eye(system.n)))
+        with np.errstate(all="ignore"):
+            try:
+                p = scipy.linalg.solve_continuous_lyapunov(acl.T, -np.eye(system.n))
+            except (np.linalg.LinAlgError, ValueError):
+                p = np.full((system.n, system.n), np.nan)
+        out.append(p)
     return np.stack(out)
 
 
@@ -120,8 +150,9 @@ def load_controller(path: Path, system: MJSystem, physics_dt_s: float | None = N
                     ) -> ControllerParams:
     """Read and validate a controller file against the system it will control."""
     src = str(path)
-    if not Path(path).exists():
-        raise InputError(src, None, "controller file not found")
+    if not Path(path).is_file():
+        raise InputError(src, None, "controller file not found" if not Path(path).exists()
+                         else "not a file")
     text = Path(path).read_text(encoding="utf-8", errors="replace")
     root = Table(load_toml(Path(path)), src)
     s, n, r = system.s, system.n, system.r
@@ -152,8 +183,9 @@ def load_controller(path: Path, system: MJSystem, physics_dt_s: float | None = N
         if g.has("X1") or g.has("P1"):
             raise g.error("P1_source", "P1_source = \"lyapunov\" conflicts with X1/P1 in the file")
         P1 = lyapunov_P1(system, K)
-        for i in range(s):
-            if np.linalg.eigvalsh(P1[i]).min() <= 0:
+        for i, m in enumerate(system.modes):
+            hurwitz = np.linalg.eigvals(m.A + m.B @ K[i : i + 1]).real.max() < 0
+            if not (hurwitz and np.isfinite(P1[i]).all() and np.linalg.eigvalsh(P1[i]).min() > 0):
                 raise g.error("P1_source",
                               f"mode {i + 1}: A+BK is not Hurwitz, no Lyapunov P1 exists")
     elif g.has("X1"):
@@ -185,7 +217,7 @@ def load_controller(path: Path, system: MJSystem, physics_dt_s: float | None = N
     if law == "theorem4" and mu != 0:
         raise InputError(src, "adaptation.mu", "the theorem4 law has no leakage: set mu = 0 "
                          "or adaptive_law = \"theorem2\"")
-    provenance = root.table("provenance").data
+    provenance = _plain(root.table("provenance").data)
     root.done()
     return ControllerParams(
         kind=kind, period_s=period, observer_input=observer_input, adaptive_law=law,

@@ -1,8 +1,10 @@
 """Validated reading of TOML data files.
 
-Every key that is read is checked for type, shape and finiteness, and every key that is *not*
+Every key that is read is checked for type, shape, finiteness, sign (when asked) and magnitude
+(|value| <= :data:`MAX_ABS` unless a getter is told otherwise), and every key that is *not*
 read is reported: a typo in a data file must never be ignored silently. All failures raise
-:class:`~arm_testbed.errors.InputError` naming the file and the dotted key.
+:class:`~arm_testbed.errors.InputError` naming the file and the dotted key, before any value
+reaches numpy, scipy or cvxpy.
 """
 
 from __future__ import annotations
@@ -15,6 +17,11 @@ from typing import Any
 import numpy as np
 
 from arm_testbed.errors import InputError
+
+#: Default bound on |number| read from a data file. Far beyond any physical value of the
+#: testbed (torques, gains, rates, times), and small enough that products of a few of them
+#: stay finite in float64 (no overflow to inf inside the solvers); a getter may raise it.
+MAX_ABS = 1e15
 
 
 def load_toml(path: Path) -> dict[str, Any]:
@@ -85,31 +92,40 @@ class Table:
         *,
         positive: bool = False,
         nonnegative: bool = False,
+        max_abs: float = MAX_ABS,
     ) -> float:
+        """A finite number (an integer is accepted); ``positive``: > 0, ``nonnegative``: >= 0;
+        |value| <= ``max_abs``."""
         raw = self._raw(name, _REQUIRED if default is None else default)
         if isinstance(raw, bool) or not isinstance(raw, int | float):
             raise self.error(name, f"must be a number, got {_describe(raw)}")
-        value = float(raw)
+        value = _to_float(raw)
         if not math.isfinite(value):
-            raise self.error(name, f"must be finite, got {value}")
+            raise self.error(name, f"must be finite, got {_short(raw)}")
         if positive and value <= 0:
             raise self.error(name, f"must be > 0, got {value}")
         if nonnegative and value < 0:
             raise self.error(name, f"must be >= 0, got {value}")
+        if abs(value) > max_abs:
+            raise self.error(name, f"|value| must be <= {max_abs:g}, got {value:g}")
         return value
 
-    def optional_float(self, name: str, *, positive: bool = False) -> float | None:
+    def optional_float(self, name: str, *, positive: bool = False, nonnegative: bool = False,
+                       max_abs: float = MAX_ABS) -> float | None:
         if name not in self.data:
             self._used.add(name)
             return None
-        return self.float(name, positive=positive)
+        return self.float(name, positive=positive, nonnegative=nonnegative, max_abs=max_abs)
 
-    def int(self, name: str, default: Any = None, *, minimum: int | None = None) -> int:
+    def int(self, name: str, default: Any = None, *, minimum: int | None = None,
+            maximum: int | None = 2**63 - 1) -> int:
         raw = self._raw(name, _REQUIRED if default is None else default)
         if isinstance(raw, bool) or not isinstance(raw, int):
             raise self.error(name, f"must be an integer, got {_describe(raw)}")
         if minimum is not None and raw < minimum:
-            raise self.error(name, f"must be >= {minimum}, got {raw}")
+            raise self.error(name, f"must be >= {minimum}, got {_short(raw)}")
+        if maximum is not None and raw > maximum:
+            raise self.error(name, f"must be <= {maximum}, got {_short(raw)}")
         return int(raw)
 
     def bool(self, name: str, default: Any = None) -> bool:
@@ -133,14 +149,21 @@ class Table:
         default: Any = None,
         *,
         allow_unknown: bool = False,
+        nonnegative: bool = False,
+        max_abs: float = MAX_ABS,
     ) -> np.ndarray:
-        """A numeric array of the given shape (None = any length along that axis).
+        """A numeric array of the given shape (None = any length along that axis); finite
+        entries with |entry| <= ``max_abs`` (and >= 0 with ``nonnegative``).
 
         A 1-D shape also accepts a scalar when its length is 1. With ``allow_unknown`` the
         string ``"?"`` is read as NaN (an unknown transition rate).
         """
         raw = self._raw(name, _REQUIRED if default is None else default)
-        return as_array(raw, shape, self.error, name, allow_unknown=allow_unknown)
+        arr = as_array(raw, shape, self.error, name, allow_unknown=allow_unknown,
+                       max_abs=max_abs)
+        if nonnegative and np.any(arr < 0):
+            raise self.error(name, f"entries must be >= 0, got {float(np.nanmin(arr)):g}")
+        return arr
 
     def done(self) -> None:
         """Reject keys that were present but never read (typos must not pass silently)."""
@@ -152,10 +175,23 @@ class Table:
 _REQUIRED = object()
 
 
+def _short(value: Any, limit: int = 60) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def _describe(value: Any) -> str:
     if isinstance(value, str):
-        return f"string {value!r}"
-    return f"{type(value).__name__} {value!r}"
+        return f"string {_short(value)}"
+    return f"{type(value).__name__} {_short(value)}"
+
+
+def _to_float(raw: int | float) -> float:
+    """float(raw); an integer too large for a float becomes inf (then rejected as non-finite)."""
+    try:
+        return float(raw)
+    except OverflowError:
+        return math.inf if raw > 0 else -math.inf
 
 
 def as_array(
@@ -165,17 +201,21 @@ def as_array(
     name: str,
     *,
     allow_unknown: bool = False,
+    max_abs: float = MAX_ABS,
 ) -> np.ndarray:
-    """Convert nested lists to a float array of ``shape``; ``error(name, msg)`` builds the error."""
+    """Convert nested lists to a float array of ``shape``; ``error(name, msg)`` builds the error.
+    Entries must be finite with |entry| <= ``max_abs`` (``"?"`` is NaN with ``allow_unknown``)."""
 
-    def convert(item: Any) -> Any:
+    def convert(item: Any, depth: int = 0) -> Any:
         if isinstance(item, list):
-            return [convert(v) for v in item]
-        if allow_unknown and item == "?":
+            if depth > len(shape):
+                raise error(name, f"nested too deeply: expected {len(shape)} levels of lists")
+            return [convert(v, depth + 1) for v in item]
+        if allow_unknown and isinstance(item, str) and item == "?":
             return math.nan
         if isinstance(item, bool) or not isinstance(item, int | float):
             raise error(name, f"entries must be numbers, got {_describe(item)}")
-        return float(item)
+        return _to_float(item)
 
     if not isinstance(raw, list) and len(shape) == 1 and shape[0] in (1, None):
         raw = [raw]
@@ -192,4 +232,6 @@ def as_array(
     finite = np.isfinite(arr) | (np.isnan(arr) if allow_unknown else False)
     if not np.all(finite):
         raise error(name, "entries must be finite (no NaN or inf)")
+    if np.any(np.abs(arr) > max_abs):
+        raise error(name, f"|entries| must be <= {max_abs:g}, got {float(np.nanmax(np.abs(arr))):g}")
     return arr

@@ -6,6 +6,7 @@ state and the default controller. Shipped scenarios live in scenarios/ and are f
 from __future__ import annotations
 
 import hashlib
+import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -17,11 +18,14 @@ from arm_testbed.errors import InputError
 from arm_testbed.model.config import Table, load_toml
 from arm_testbed.model.disturbance import Disturbances, read_disturbances
 from arm_testbed.model.mode_observation import EXACT, ModeObservationConfig
+from arm_testbed.model.synthesis_settings import read_synthesis
 from arm_testbed.model.system import MJSystem, load_arm_table, read_explicit_system, read_rates
 from arm_testbed.plant import actuation, sensing
 from arm_testbed.plant.mjcf import check_mjcf
 
 BACKENDS = ("mujoco", "ode")
+#: Finest physics step accepted (s): finer steps make even a tiny horizon take minutes.
+MIN_PHYSICS_DT_S = 1e-6
 
 
 @dataclass(frozen=True)
@@ -77,24 +81,30 @@ def load(name_or_path: str | Path = "example2") -> Scenario:
     root = Table(load_toml(path), src)
     sc = root.table("scenario", required=True)
     name = sc.str("name", path.stem)
+    if not name or any(c in name for c in '/\\\x00') or name in (".", "..") or len(name) > 100:
+        raise sc.error("name", f"must be a file-name-safe label (1-100 characters, no / \\ or "
+                       f"NUL; it names the run's files), got {name[:60]!r}")
     description = sc.str("description", "")
     backend = sc.str("backend", "mujoco", choices=BACKENDS)
     duration = sc.float("duration_s", 70.0, positive=True)
     dt = sc.float("physics_dt_s", 0.0005, positive=True)
     if dt > 0.01:
         raise sc.error("physics_dt_s", f"physics step {dt} s is too coarse (max 0.01 s)")
+    if dt < MIN_PHYSICS_DT_S:
+        raise sc.error("physics_dt_s", f"physics step {dt:g} s is too fine (min "
+                       f"{MIN_PHYSICS_DT_S:g} s)")
     seed = sc.int("seed", 1, minimum=0)
-    bound = sc.float("divergence_bound", 100.0, positive=True)
+    bound = sc.float("divergence_bound", 100.0, positive=True, max_abs=math.inf)
     ctrl = sc.str("controller", "")
-    controller_path = paths.resolve(ctrl, path.parent) if ctrl else None
+    controller_path = _path(sc, "controller", path.parent) if ctrl else None
     model_path = mode_table_path = None
     mode_table_text = ""
     if backend == "mujoco":
-        model_path = paths.resolve(sc.str("model"), path.parent)
-        if not model_path.exists():
+        model_path = _path(sc, "model", path.parent)
+        if not model_path.is_file():
             raise sc.error("model", f"MJCF file not found: {model_path}")
-        mode_table_path = paths.resolve(sc.str("mode_table"), path.parent)
-        if not mode_table_path.exists():
+        mode_table_path = _path(sc, "mode_table", path.parent)
+        if not mode_table_path.is_file():
             raise sc.error("mode_table", f"mode table not found: {mode_table_path}")
         system = load_arm_table(mode_table_path)
         check_mjcf(model_path)  # compiles and names shoulder / payload / shoulder_motor
@@ -113,7 +123,7 @@ def load(name_or_path: str | Path = "example2") -> Scenario:
     if root.has("initial"):
         system = _override_initial(system, root.table("initial"))
     disturbances = read_disturbances(root.table("disturbance"), d1_is_gravity=backend == "mujoco")
-    synthesis = root.table("synthesis").data
+    synthesis = read_synthesis(root.table("synthesis"), system.s)
     root.done()
     return Scenario(
         name=name,
@@ -133,6 +143,19 @@ def load(name_or_path: str | Path = "example2") -> Scenario:
         synthesis=synthesis,
         description=description,
     )
+
+
+def _path(t: Table, key: str, base: Path) -> Path:
+    """A file named by string ``key``, resolved like every data-file path (paths.resolve)."""
+    text = t.str(key)
+    if "\x00" in text:
+        raise t.error(key, "a path cannot contain a NUL character")
+    try:
+        p = paths.resolve(text, base)
+        p.exists()
+    except (OSError, ValueError) as exc:
+        raise t.error(key, f"not a usable path ({exc})") from None
+    return p
 
 
 def _override_initial(system: MJSystem, t: Table) -> MJSystem:

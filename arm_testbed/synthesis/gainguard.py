@@ -38,9 +38,9 @@ def verdict(sc: Scenario, params: ControllerParams) -> dict:
         pass
     from arm_testbed.synthesis import checker  # imports cvxpy: only when not cached
 
-    mu_i = sc.synthesis.get("mu", [1.0] * sc.system.s)
-    if not isinstance(mu_i, list) or len(mu_i) != sc.system.s:
-        mu_i = [1.0] * sc.system.s
+    mu_i = sc.synthesis.get("mu", 1.0)  # validated by the scenario reader (finite, > 0)
+    mu_i = mu_i if isinstance(mu_i, list) and len(mu_i) == sc.system.s else (
+        [float(mu_i[0] if isinstance(mu_i, list) else mu_i)] * sc.system.s)
     gf = checker.read_gain_file(params.path, sc.system)
     result = checker.check(sc.system, gf, mu_i=[float(m) for m in mu_i], probes=False)
     out = {"verdict": result.verdict, "reasons": list(result.reasons),

@@ -72,7 +72,8 @@ class RunOutputs:
 
     def __init__(self, out_dir: Path, name: str, *, mcap: bool = True, rrd: bool = True,
                  force: bool = False) -> None:
-        if not name or "/" in name or "\\" in name or name in (".", ".."):
+        if (not name or "/" in name or "\\" in name or "\x00" in name or name in (".", "..")
+                or len(name.encode("utf-8", "replace")) > 200):
             raise InputError("--name", None, f"not a valid file base name: {name!r}")
         self.dir = Path(out_dir)
         self.name = name
