@@ -8,6 +8,7 @@ on stderr and exit code 2, never a traceback.
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import sys
 
@@ -63,8 +64,15 @@ def main(argv: list[str] | None = None) -> int:
             return exc.exit_code
 
 
+@functools.lru_cache(maxsize=1)
+def _parser() -> argparse.ArgumentParser:
+    """Built once per process (parsing does not change it): in-process callers such as the
+    fuzz tests run thousands of commands."""
+    return build_parser()
+
+
 def _main(argv: list[str] | None) -> int:
-    parser = build_parser()
+    parser = _parser()
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help, --version, usage errors (exit 2)

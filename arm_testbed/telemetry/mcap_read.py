@@ -112,7 +112,13 @@ def read_log(path: str | Path) -> LogData:
         raw, err = _read_stream(path)
         if err:
             problems.append(err)
-    return _assemble(path, raw, problems, reader)
+    try:
+        return _assemble(path, raw, problems, reader)
+    except InputError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - damage the prefix reader could not step over
+        raise InputError(str(path), None, f"damaged beyond reading: {_describe(exc)}"
+                         + (f" (after: {'; '.join(problems)})" if problems else "")) from None
 
 
 def _check_file_crcs(fh) -> None:
@@ -256,7 +262,11 @@ def _decoders(raw: _Raw) -> dict[int, object]:
     out = {}
     for cid, ch in raw.channels.items():
         schema = raw.schemas.get(ch.schema_id)
-        out[cid] = factory.decoder_for(ch.message_encoding, schema) if schema is not None else None
+        try:
+            out[cid] = (factory.decoder_for(ch.message_encoding, schema) if schema is not None
+                        else None)
+        except Exception:  # noqa: BLE001 - a damaged schema: that channel cannot be decoded
+            out[cid] = None
     return out
 
 
