@@ -8,8 +8,10 @@ on stderr and exit code 2, never a traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import importlib
+import os
 import sys
 
 from arm_testbed import __version__, interrupt
@@ -55,13 +57,29 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    with interrupt.session():  # SIGINT/SIGTERM act in every phase, imports included
-        try:
-            return _main(argv)
-        except interrupt.Interrupted as exc:
-            print(f"arm-testbed: {exc}; stopped (files being written are kept as .part)",
-                  file=sys.stderr)
-            return exc.exit_code
+    try:
+        with interrupt.session():  # SIGINT/SIGTERM act in every phase, imports included
+            code = _main(argv)
+            signalled = interrupt.pending() is not None
+        if signalled and argv is None:  # stopped cleanly at a tick: files closed, summary out
+            _exit_now(code)
+        return code
+    except interrupt.Interrupted as exc:
+        print(f"arm-testbed: {exc}; stopped (a log being written is kept as <name>.part, "
+              "readable by replay)", file=sys.stderr)
+        if argv is None:  # the real command line: be gone within a second of the signal
+            _exit_now(exc.exit_code)
+        return exc.exit_code
+
+
+def _exit_now(code: int) -> None:
+    """Exit without the interpreter's teardown. Our files are closed by then (``finally``
+    blocks); what is skipped is the libraries' module teardown (cvxpy and Rerun alone take
+    ~0.5 s), which would push the exit past a second after the signal."""
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(code)
 
 
 @functools.lru_cache(maxsize=1)

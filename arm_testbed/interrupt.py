@@ -5,7 +5,8 @@ Two ways a command reacts to a signal, chosen by where the main thread is:
 
 * inside :func:`stop_on_signals` (the tick loop of an episode, a sweep's batches): the signal
   only sets a :class:`StopFlag`; the loop polls it, stops at the next tick and closes its files
-  cleanly (valid, complete logs up to the stop time);
+  cleanly (valid, complete logs up to the stop time). A region that does not poll within
+  :data:`GRACE_S` (still starting up: building plants, loading kernels) is stopped by raising;
 * anywhere else (imports, reading the scenario, the gain check, LMI synthesis, writing the
   gain file, drawing figures): the handler raises :class:`Interrupted` right away, so
   ``finally`` blocks run (a ``.part`` log is finished as a valid prefix) and the CLI prints one
@@ -22,6 +23,7 @@ worker thread while the main thread waits interruptibly (:func:`call_interruptib
 
 from __future__ import annotations
 
+import _thread
 import os
 import signal
 import sys
@@ -53,9 +55,11 @@ class StopFlag:
     """Set by the first SIGINT/SIGTERM inside :func:`stop_on_signals`; episodes poll it once
     per tick."""
 
-    def __init__(self) -> None:
+    def __init__(self, *, deferred: bool = False) -> None:
         self.signum: int | None = None
         self.events: list = []
+        self.deferred = deferred  # a deferred() region: raises at its end, never polled
+        self.acknowledged = False  # polled after the signal: the loop is stopping
 
     def attach(self, event) -> None:
         """Also set ``event`` (a multiprocessing Event) when a signal arrives."""
@@ -70,7 +74,10 @@ class StopFlag:
             e.set()
 
     def __call__(self) -> bool:
-        return self.signum is not None
+        if self.signum is not None:
+            self.acknowledged = True
+            return True
+        return False
 
     @property
     def exit_code(self) -> int:
@@ -85,19 +92,47 @@ class _State:
         self.flags: list[StopFlag] = []  # innermost last
         self.phase = "setup"
         self.installed = 0  # nesting depth of installs
+        self.count = 0  # signals received in this session
 
 
 _STATE = _State()
 
 
+#: A polled region that has not polled its flag this long after a signal (it is still starting
+#: up, or stuck) is stopped by raising, as outside the polled regions.
+GRACE_S = 0.25
+
+
 def _handler(signum: int, _frame: Any) -> None:
     if _STATE.pending is None:
         _STATE.pending = signum
-    if _STATE.flags:
-        for f in _STATE.flags:
-            f.set(signum)
-        return
-    raise Interrupted(signum, _STATE.phase)
+    _STATE.count += 1
+    if not _STATE.flags:
+        raise Interrupted(signum, _STATE.phase)
+    inner = _STATE.flags[-1]
+    if inner.signum is not None and not inner.deferred and not inner.acknowledged:
+        raise Interrupted(signum, _STATE.phase)  # the grace period passed without a poll
+    for f in _STATE.flags:
+        f.set(signum)
+    if not inner.deferred:
+        _watch(inner, signum)
+
+
+def _watch(flag: StopFlag, signum: int) -> None:
+    """After GRACE_S, deliver the signal again unless ``flag`` was polled meanwhile (the handler
+    then raises). A deferred region on top postpones the check."""
+
+    def check_later() -> None:
+        if flag.acknowledged or flag not in _STATE.flags:
+            return
+        if _STATE.flags[-1].deferred:
+            _watch(flag, signum)
+            return
+        _thread.interrupt_main(signum)
+
+    t = threading.Timer(GRACE_S, check_later)
+    t.daemon = True
+    t.start()
 
 
 @contextmanager
@@ -119,14 +154,14 @@ def _installed() -> Iterator[None]:
 @contextmanager
 def session() -> Iterator[None]:
     """One command's lifetime (cli.main): handlers installed, no signal pending, phase "setup"."""
-    saved = (_STATE.pending, list(_STATE.flags), _STATE.phase)
-    _STATE.pending, _STATE.flags, _STATE.phase = None, [], "setup"
-    _announce("setup")
+    saved = (_STATE.pending, list(_STATE.flags), _STATE.phase, _STATE.count)
+    _STATE.pending, _STATE.flags, _STATE.phase, _STATE.count = None, [], "setup", 0
     try:
         with _installed():
+            _announce("setup")
             yield
     finally:
-        _STATE.pending, _STATE.flags, _STATE.phase = saved
+        _STATE.pending, _STATE.flags, _STATE.phase, _STATE.count = saved
 
 
 def pending() -> int | None:
@@ -186,10 +221,18 @@ def deferred() -> Iterator[StopFlag]:
     arrived meanwhile raises :class:`Interrupted` at the end, unless an enclosing polled region
     takes care of it."""
     outer = bool(_STATE.flags)
-    with stop_on_signals() as flag:
-        yield flag
-    if flag() and not outer:
-        raise Interrupted(flag.signum or 0, _STATE.phase)
+    flag = StopFlag(deferred=True)  # only signals that arrive while the body runs
+    _STATE.flags.append(flag)
+    try:
+        if _STATE.installed:
+            yield flag
+        else:
+            with _installed():
+                yield flag
+    finally:
+        _STATE.flags.remove(flag)
+    if flag.signum is not None and not outer:
+        raise Interrupted(flag.signum, _STATE.phase)
 
 
 def call_interruptibly(fn: Callable[..., T], *args: Any, poll_s: float = 0.05, **kw: Any) -> T:

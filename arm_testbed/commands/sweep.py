@@ -9,6 +9,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from arm_testbed import interrupt
 from arm_testbed.commands import runner
 from arm_testbed.interrupt import stop_on_signals
 from arm_testbed.sim.montecarlo import sweep
@@ -42,7 +43,8 @@ def register(sub) -> None:
 def main(args) -> int:
     sc, params, seed, duration, overrides = runner.setup_from_args(args)
     out = runner.out_dir(args.out)
-    verdict = gainguard.require_verified(sc, params, args.allow_unverified)
+    with interrupt.phase("gain check"):
+        verdict = gainguard.require_verified(sc, params, args.allow_unverified)
     name = args.name or f"sweep_{sc.name}_{params.path.stem}_seed{seed}_n{args.episodes}"
     log = None
     if args.log_episodes:
@@ -53,8 +55,8 @@ def main(args) -> int:
             RunOutputs(out, episode_log_name(name, e), mcap=True, rrd=False).check()
         log = (out, name, args.log_episodes)
     t0 = time.perf_counter()
-    with stop_on_signals() as stop, tqdm(total=args.episodes, unit="ep", file=sys.stderr,
-                                         disable=None, desc="sweep") as bar:
+    with stop_on_signals() as stop, interrupt.phase("sweep"), tqdm(
+            total=args.episodes, unit="ep", file=sys.stderr, disable=None, desc="sweep") as bar:
         res = sweep(args.scenario, args.controller, overrides, episodes=args.episodes,
                     seed=seed, duration_s=duration, sample_rates=args.sample_rates,
                     workers=args.workers, progress=bar.update, stop=stop, log=log)
