@@ -6,9 +6,12 @@ from __future__ import annotations
 
 import json
 import os
+import queue
+import resource
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -234,3 +237,295 @@ def test_signal_stops_a_sweep_with_partial_statistics(tmp_path, sig, code):
     assert 0 < summary["ms_covers_until_s"] < 600 and summary["ms_bound"] > 0
     assert "interrupted by signal" in err
     assert "Traceback" not in err
+
+
+# -- issue 16: reliability gaps found from outside ------------------------------------------------
+def _phases_env() -> dict:
+    return dict(os.environ, ARM_TESTBED_PHASES="1")
+
+
+def signal_at_phase(argv: list[str], phase: str, sig: int, timeout: float = 180
+                    ) -> tuple[int, float, str, str]:
+    """Start the real CLI, send ``sig`` as soon as it announces ``phase`` on stderr; returns
+    (exit code, seconds from the signal to the process's end, stdout, stderr)."""
+    proc = subprocess.Popen([sys.executable, "-m", "arm_testbed.cli", *argv], cwd=paths.ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=_phases_env())
+    lines: queue.Queue = queue.Queue()
+
+    def pump() -> None:
+        for line in proc.stderr:
+            lines.put(line)
+        lines.put(None)
+
+    reader = threading.Thread(target=pump, daemon=True)
+    reader.start()
+    seen: list[str] = []
+    try:
+        while True:
+            line = lines.get(timeout=timeout)
+            assert line is not None, f"ended before phase {phase!r}: {''.join(seen)}"
+            seen.append(line)
+            if line.strip() == f"arm-testbed: phase: {phase}":
+                break
+        sent = time.monotonic()
+        proc.send_signal(sig)
+        proc.wait(timeout=60)
+        elapsed = time.monotonic() - sent
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    reader.join(10)
+    while not lines.empty():
+        line = lines.get()
+        if line:
+            seen.append(line)
+    return proc.returncode, elapsed, proc.stdout.read(), "".join(seen)
+
+
+def _assert_stopped(rc: int, elapsed: float, err: str, sig: int, phase: str) -> None:
+    assert rc == 128 + sig, err
+    assert elapsed < 1.0, f"{elapsed:.2f} s from the signal to the exit during {phase}"
+    assert "Traceback" not in err, err
+    assert f"interrupted by signal {sig}" in err, err
+
+
+def test_signal_during_setup(tmp_path):
+    rc, elapsed, _, err = signal_at_phase(["run", "--duration", "5", "--out", str(tmp_path)],
+                                          "setup", signal.SIGTERM)
+    _assert_stopped(rc, elapsed, err, signal.SIGTERM, "setup")
+    assert not list(tmp_path.iterdir())
+
+
+def test_signal_while_sampling_a_huge_mode_path(tmp_path):
+    """The issue's `run --duration 1e9` (forced past the estimate): the path is sampled in
+    compiled chunks with a check between them, so a signal stops it at once."""
+    rc, elapsed, _, err = signal_at_phase(
+        ["run", "--duration", "1e9", "--force", "--no-mcap", "--no-rrd", "--no-figure",
+         "--out", str(tmp_path)], "sampling the mode path", signal.SIGINT)
+    _assert_stopped(rc, elapsed, err, signal.SIGINT, "sampling the mode path")
+    assert "during sampling the mode path" in err
+
+
+def _random_scenario(path: Path, s: int, n: int) -> Path:
+    """An explicit-matrix (ODE) scenario of a random MJS, as the synthesis benchmark draws it."""
+    from arm_testbed.experiments.bench import random_system
+
+    sysm = random_system(s, n, np.random.default_rng([7, s, n]))
+
+    def mat(a) -> str:
+        return json.dumps(np.asarray(a).tolist())
+
+    def rates(a) -> str:
+        return "[" + ", ".join("[" + ", ".join('"?"' if np.isnan(v) else repr(float(v))
+                                               for v in row) + "]" for row in a) + "]"
+
+    lines = ["[scenario]", 'name = "random"', 'backend = "ode"', "duration_s = 1.0",
+             "[system]", f"torque_limit = {sysm.torque_limit!r}"]
+    for m in sysm.modes:
+        lines.append("[[system.modes]]")
+        lines += [f"{k} = {mat(getattr(m, k))}" for k in ("A", "B", "E", "M", "N", "W", "G", "V",
+                                                          "C1", "C2")]
+    lines += ["[system.rates]", f"generator = {rates(sysm.rates.known)}",
+              f"true = {rates(sysm.true_rates)}", "[system.initial]", f"x = {mat(sysm.x0)}",
+              f"omega = {mat(sysm.omega0)}"]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_signal_during_synthesis_solve(tmp_path):
+    """A Clarabel solve of seconds (4 modes, 8 states) runs off the main thread; the signal
+    is handled while it runs; nothing is written."""
+    scn = _random_scenario(tmp_path / "random.toml", 4, 8)
+    out = tmp_path / "gains.toml"
+    rc, elapsed, _, err = signal_at_phase(["synth", "--scenario", str(scn), "--gamma", "1",
+                                           "--out", str(out)], "LMI solve", signal.SIGINT)
+    _assert_stopped(rc, elapsed, err, signal.SIGINT, "LMI solve")
+    assert not out.exists() and not list(tmp_path.glob(".gains.toml.*"))
+
+
+def test_signal_during_sweep_start_up(tmp_path):
+    rc, elapsed, _, err = signal_at_phase(
+        ["sweep", "--episodes", "2000", "--duration", "600", "--out", str(tmp_path), "--json"],
+        "sweep", signal.SIGTERM)
+    _assert_stopped(rc, elapsed, err, signal.SIGTERM, "sweep start-up")
+
+
+def test_signal_while_writing_logs_within_a_second(tmp_path):
+    """Writing phase: the tick loop stops at the next tick, both files are finished and
+    renamed, and the process is gone within a second."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "arm_testbed.cli", "run", "--duration", "60", "--out",
+         str(tmp_path), "--name", "w", "--json", "--no-figure"],
+        cwd=paths.ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_for_chunks(proc, tmp_path / "w.mcap.part")
+        sent = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=60)
+        elapsed = time.monotonic() - sent
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143, err
+    assert elapsed < 1.0, f"{elapsed:.2f} s"
+    assert json.loads(out)["status"] == "interrupted"
+    assert read_log(tmp_path / "w.mcap").complete
+    assert (tmp_path / "w.rrd").exists() and not list(tmp_path.glob("*.part"))
+
+
+def test_horizon_shorter_than_one_control_period_is_exit_2(tmp_path, capsys):
+    rc = main(["run", "--duration", "1e-9", "--out", str(tmp_path / "logs")])
+    err = capsys.readouterr().err
+    assert rc == 2 and len(err.strip().splitlines()) == 1, err
+    assert "--duration" in err and "shorter than one control period" in err
+    assert not (tmp_path / "logs").exists()
+
+
+@pytest.mark.parametrize("flags, why", [([], "free on"), (["--no-mcap", "--no-rrd"], "memory")])
+def test_huge_horizon_is_refused_with_the_estimate(flags, why, tmp_path, capsys):
+    rc = main(["run", "--duration", "1e9", "--no-figure", *flags, "--out",
+               str(tmp_path / "logs")])
+    err = capsys.readouterr().err
+    assert rc == 2 and len(err.strip().splitlines()) == 1, err
+    line = err.strip()
+    assert "command line: --duration" in line and why in line and "--force" in line
+    assert "1000000000000 ticks" in line and "mode switches" in line
+    assert ("MCAP" in line) == (not flags)
+    assert not (tmp_path / "logs").exists()
+
+
+def test_expected_switches_match_sampled_paths(example2):
+    from arm_testbed.model import markov
+    from arm_testbed.sim import budget
+
+    gen = example2.system.true_rates
+    T = 50.0
+    counts = [markov.sample_path(gen, 0, T, np.random.default_rng(s)).n_switches
+              for s in range(3000)]
+    mean, se = np.mean(counts), np.std(counts) / np.sqrt(len(counts))
+    assert abs(budget.expected_switches(gen, 0, T) - mean) < 4 * se
+
+
+def _reference_sample_path(generator, initial_mode, horizon_s, rng):
+    """The mode-path sampler as it was (a Python loop): the compiled one must draw the same."""
+    times, modes, t, i = [0.0], [int(initial_mode)], 0.0, int(initial_mode)
+    while True:
+        rate = -generator[i, i]
+        if rate <= 0:
+            break
+        t += rng.exponential(1.0 / rate)
+        if t >= horizon_s:
+            break
+        p = np.clip(generator[i], 0.0, None)
+        p[i] = 0.0
+        i = int(rng.choice(len(p), p=p / p.sum()))
+        times.append(t)
+        modes.append(i)
+    return np.array(times), np.array(modes)
+
+
+def test_compiled_path_sampler_draws_the_same_paths(example2):
+    from arm_testbed.model import markov
+
+    gen = example2.system.true_rates
+    for seed in range(40):
+        t_ref, m_ref = _reference_sample_path(gen, seed % 3, 400.0, np.random.default_rng(seed))
+        for chunk in (1, 5, markov.PATH_CHUNK):
+            p = markov.sample_path(gen, seed % 3, 400.0, np.random.default_rng(seed), chunk=chunk)
+            assert np.array_equal(p.times, t_ref) and np.array_equal(p.modes, m_ref)
+
+
+def test_log_size_constants_match_a_real_run(tmp_path, capsys):
+    """The estimate's bytes per tick (models/log_sizes.toml) against two real runs: not below
+    what is written, and not more than 1.5x above it."""
+    from arm_testbed.sim import budget
+
+    sizes = {}
+    for d in ("1", "3"):
+        assert main(["run", "--duration", d, "--out", str(tmp_path), "--name", f"r{d}",
+                     "--no-figure", "--json"]) == 0
+        summary = json.loads(capsys.readouterr().out)
+        sizes[d] = {k: (tmp_path / f"r{d}.{k}").stat().st_size for k in ("mcap", "rrd")}
+    est = summary["estimate"]
+    assert est["ticks"] == 3000 and est["numbers_per_tick"] > 0
+    assert est["mcap_bytes"] >= sizes["3"]["mcap"] and est["rrd_bytes"] >= sizes["3"]["rrd"]
+    c = budget.load_sizes()
+    for k, per in (("mcap", c.mcap_per_number), ("rrd", c.rrd_per_number)):
+        measured = (sizes["3"][k] - sizes["1"][k]) / 2000 / est["numbers_per_tick"]
+        assert measured <= per * c.margin <= 1.5 * measured, (k, measured, per)
+
+
+def test_shipped_mjcf_is_mode_1(example2):
+    """The raw models/single_link_arm.xml, compiled by MuJoCo alone (no loader): the total
+    inertia about the axis is J_1, the gravity torque m_1 g L sin q, the damping D and the
+    motor limit ρ of the mode table, so MuJoCo's own viewer simulates the paper's mode 1."""
+    import mujoco
+
+    arm, rho = example2.system.arm, example2.system.torque_limit
+    model = mujoco.MjModel.from_xml_path(str(ROOT / "models/single_link_arm.xml"))
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    assert data.qM[0] == pytest.approx(arm.inertia_kgm2[0], rel=1e-12)
+    mgl = arm.payload_mass_kg[0] * arm.gravity_m_s2 * arm.payload_distance_m
+    for q in (0.3, -1.2, 2.5):
+        data.qpos[0], data.qvel[0] = q, 0.0
+        mujoco.mj_forward(model, data)
+        assert data.qfrc_bias[0] / np.sin(q) == pytest.approx(mgl, rel=1e-12)
+    assert model.dof_damping[0] == arm.damping_Nms_per_rad
+    assert tuple(model.actuator_ctrlrange[0]) == (-rho, rho)
+    assert tuple(model.actuator_forcerange[0]) == (-rho, rho)
+    assert model.opt.timestep == example2.physics_dt_s
+    assert tuple(model.opt.gravity) == (0.0, 0.0, -arm.gravity_m_s2)
+
+
+def _file_size_limit(limit: int):
+    def preexec() -> None:  # writes past the limit fail with EFBIG instead of killing us
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    return preexec
+
+
+def _run_limited(tmp_path: Path, *flags: str, limit: int = 1_000_000):
+    return subprocess.run(
+        [sys.executable, "-m", "arm_testbed.cli", "run", "--duration", "4", "--no-figure",
+         "--out", str(tmp_path), "--name", "f", *flags],
+        cwd=paths.ROOT, capture_output=True, text=True, timeout=300,
+        preexec_fn=_file_size_limit(limit))
+
+
+def test_full_disk_while_writing_the_mcap(tmp_path, capsys):
+    r = _run_limited(tmp_path)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 1 and len(lines) == 1, r.stderr
+    assert "f.mcap.part" in lines[0] and "EFBIG" in lines[0] and "Traceback" not in r.stderr
+    assert not (tmp_path / "f.mcap").exists()
+    part = tmp_path / "f.mcap.part"
+    assert part.stat().st_size < 1_000_000  # cut back to the last complete chunk
+    rc = main(["replay", str(part), "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 1 and not out["complete"] and out["ticks"] == 1000  # the first second
+
+
+def test_full_disk_while_writing_the_rrd(tmp_path):
+    """Rerun's Rust sink reports the failed write only at flush: the run says so in one
+    line naming the .rrd.part, exit 1."""
+    r = _run_limited(tmp_path, "--no-mcap")
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 1 and len(lines) == 1, r.stderr
+    assert "f.rrd.part" in lines[0] and "Traceback" not in r.stderr
+    assert not (tmp_path / "f.rrd").exists()
+
+
+@pytest.mark.parametrize("where", ["proc", "under_a_file"])
+def test_out_folder_that_cannot_be_written(where, tmp_path, capsys):
+    if where == "proc":
+        out = Path("/proc/arm-testbed-nowhere")
+    else:
+        (tmp_path / "file").write_text("x")
+        out = tmp_path / "file" / "logs"
+    rc = main(["run", "--duration", "0.01", "--out", str(out), "--no-figure"])
+    err = capsys.readouterr().err
+    assert rc == 1 and len(err.strip().splitlines()) == 1, err
+    assert str(out) in err and "Traceback" not in err
