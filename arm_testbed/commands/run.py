@@ -8,7 +8,7 @@ from pathlib import Path
 
 from arm_testbed import interrupt
 from arm_testbed.commands import runner
-from arm_testbed.errors import InputError
+from arm_testbed.errors import InputError, OutputError
 from arm_testbed.interrupt import stop_on_signals
 from arm_testbed.sim import budget
 from arm_testbed.sim.episode import run_episode
@@ -99,7 +99,10 @@ def main(args) -> int:
     if png is not None and result.recorder.rows > 0:
         from arm_testbed.commands.figures import draw_run  # matplotlib: only when drawing
 
-        summary["png"] = str(draw_run(result.columns, None, info, png))
+        try:
+            summary["png"] = str(draw_run(result.columns, None, info, png))
+        except OSError as exc:
+            raise OutputError(str(png), f"cannot write the figure: {exc}") from None
     if args.json:
         print(json.dumps(summary))
     else:

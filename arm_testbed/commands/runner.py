@@ -4,6 +4,7 @@ applying command-line overrides, and naming output files."""
 from __future__ import annotations
 
 import dataclasses
+import math
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -87,7 +88,13 @@ def setup_from_args(args) -> tuple[Scenario, ControllerParams, int, float, dict]
     overrides = overrides_from_args(args)
     sc, params = load_setup(args.scenario, args.controller, overrides)
     seed = sc.seed if args.seed is None else args.seed
-    duration = sc.duration_s if getattr(args, "duration", None) is None else args.duration
+    from_cli = getattr(args, "duration", None) is not None
+    duration = args.duration if from_cli else sc.duration_s
+    if math.floor(duration / params.period_s + 1e-9) < 1:  # the episode's tick count
+        raise InputError(*(("command line", "--duration") if from_cli
+                           else (str(sc.path), "scenario.duration_s")),
+                         f"horizon {duration:g} s is shorter than one control period "
+                         f"({params.period_s:g} s): the run would have no tick")
     return sc, params, seed, duration, overrides
 
 

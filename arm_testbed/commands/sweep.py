@@ -14,6 +14,7 @@ from arm_testbed.commands import runner
 from arm_testbed.interrupt import stop_on_signals
 from arm_testbed.sim.montecarlo import sweep
 from arm_testbed.synthesis import gainguard
+from arm_testbed.telemetry.outputs import check_writable
 
 
 def register(sub) -> None:
@@ -43,6 +44,7 @@ def register(sub) -> None:
 def main(args) -> int:
     sc, params, seed, duration, overrides = runner.setup_from_args(args)
     out = runner.out_dir(args.out)
+    check_writable(out)  # its figure (and any episode logs) go there: know before the sweep
     with interrupt.phase("gain check"):
         verdict = gainguard.require_verified(sc, params, args.allow_unverified)
     name = args.name or f"sweep_{sc.name}_{params.path.stem}_seed{seed}_n{args.episodes}"
