@@ -257,7 +257,7 @@ def small_log(tmp_path_factory) -> bytes:
     sc, params = runner.load_setup("example2", None)
     out = RunOutputs(d, "f", mcap=True, rrd=False)
     tel = Telemetry(out, sc=sc, params=params, seed=1, duration_s=0.1, flush_every_s=0.01)
-    res = run_episode(sc, params, duration_s=0.1, on_tick=tel.on_tick)
+    res = run_episode(sc, params, duration_s=0.1, on_block=tel.on_block, block_s=0.01)
     tel.close(res, {"status": "ok"})
     return (d / "f.mcap").read_bytes()
 

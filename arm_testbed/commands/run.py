@@ -12,7 +12,6 @@ from arm_testbed.errors import InputError, OutputError
 from arm_testbed.interrupt import stop_on_signals
 from arm_testbed.sim import budget
 from arm_testbed.sim.episode import run_episode
-from arm_testbed.sim.metrics import episode_metrics
 from arm_testbed.synthesis import gainguard
 from arm_testbed.telemetry.outputs import RunOutputs, Telemetry
 
@@ -80,8 +79,8 @@ def main(args) -> int:
     try:
         with stop_on_signals() as stop, interrupt.phase("episode"):
             result = run_episode(sc, params, seed=seed, duration_s=duration,
-                                 on_tick=telemetry.on_tick, should_stop=stop)
-        metrics = episode_metrics(result.columns, sc.system.torque_limit)
+                                 on_block=telemetry.on_block, should_stop=stop)
+        metrics = result.metrics  # streamed over the blocks (sim/metrics.py)
         simulated = result.recorder.rows * params.period_s
         summary = {
             **info,
@@ -99,8 +98,8 @@ def main(args) -> int:
     if png is not None and result.recorder.rows > 0:
         from arm_testbed.commands.figures import draw_run  # matplotlib: only when drawing
 
-        try:
-            summary["png"] = str(draw_run(result.columns, None, info, png))
+        try:  # from the bounded min/max envelope the episode kept (any horizon)
+            summary["png"] = str(draw_run(result.figure_columns(), None, info, png))
         except OSError as exc:
             raise OutputError(str(png), f"cannot write the figure: {exc}") from None
     if args.json:

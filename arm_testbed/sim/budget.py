@@ -22,7 +22,8 @@ from arm_testbed import paths
 from arm_testbed.errors import InputError
 from arm_testbed.model import markov
 from arm_testbed.model.config import Table, load_toml
-from arm_testbed.telemetry.recorder import column_shapes
+from arm_testbed.sim.episode import BLOCK_S
+from arm_testbed.telemetry.recorder import UNLOGGED_COLUMNS, column_shapes
 
 SIZES_FILE = paths.MODELS / "log_sizes.toml"
 
@@ -122,18 +123,25 @@ def disk_free(folder: Path) -> int | None:
 
 
 def estimate(sc, params, duration_s: float, generator: np.ndarray, *, mcap: bool, rrd: bool,
-             out_dir: Path | None, sizes: Sizes | None = None) -> Estimate:
-    """The needs of one episode of ``duration_s`` with the full ``generator`` it will use."""
+             out_dir: Path | None, keep_columns: bool = False, sizes: Sizes | None = None
+             ) -> Estimate:
+    """The needs of one episode of ``duration_s`` with the full ``generator`` it will use.
+
+    Memory: the mode path and its switch events (they grow with the horizon) and the block of
+    rows the episode holds (bounded; every row with ``keep_columns``)."""
     sizes = sizes or load_sizes()
     system = sc.system
     ticks = ticks_of(duration_s, params.period_s)
     shapes = column_shapes(system.n, system.r, params.rbf.size, system.modes[0].C1.shape[0])
-    numbers = int(sum(math.prod(s) for s in shapes.values()))
+    numbers = int(sum(math.prod(s) for k, s in shapes.items() if k not in UNLOGGED_COLUMNS))
     switches = expected_switches(generator, system.initial_mode, duration_s)
     k = sizes.margin
     mcap_b = int(k * (sizes.mcap_fixed + ticks * numbers * sizes.mcap_per_number)) if mcap else None
     rrd_b = int(k * (sizes.rrd_fixed + ticks * numbers * sizes.rrd_per_number)) if rrd else None
-    mem = int(k * (ticks * numbers * sizes.record_per_number
+    # the episode holds one block of rows (sim/episode.py BLOCK_S), every row with keep_columns
+    held = ticks if keep_columns else min(ticks, ticks_of(BLOCK_S, params.period_s))
+    all_numbers = int(sum(math.prod(s) for s in shapes.values()))
+    mem = int(k * (held * all_numbers * sizes.record_per_number
                    + (switches + 1) * (sizes.path_per_switch + sizes.event_per_switch)))
     free = disk_free(out_dir) if (mcap or rrd) and out_dir is not None else None
     avail = memory_available()
