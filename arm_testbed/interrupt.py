@@ -60,6 +60,7 @@ class StopFlag:
         self.events: list = []
         self.deferred = deferred  # a deferred() region: raises at its end, never polled
         self.acknowledged = False  # polled after the signal: the loop is stopping
+        self.polls = 0  # a loop that has polled is running: it gets longer to reach its next poll
 
     def attach(self, event) -> None:
         """Also set ``event`` (a multiprocessing Event) when a signal arrives."""
@@ -74,6 +75,7 @@ class StopFlag:
             e.set()
 
     def __call__(self) -> bool:
+        self.polls += 1
         if self.signum is not None:
             self.acknowledged = True
             return True
@@ -98,9 +100,12 @@ class _State:
 _STATE = _State()
 
 
-#: A polled region that has not polled its flag this long after a signal (it is still starting
-#: up, or stuck) is stopped by raising, as outside the polled regions.
+#: A polled region whose loop has not started polling yet (start-up: building plants, loading
+#: kernels, drawing paths) and does not poll within GRACE_S of a signal is stopped by raising,
+#: as outside the polled regions; a loop that is already polling gets RUNNING_GRACE_S to reach
+#: its next poll (a slow block), then the same.
 GRACE_S = 0.25
+RUNNING_GRACE_S = 2.0
 
 
 def _handler(signum: int, _frame: Any) -> None:
@@ -130,7 +135,7 @@ def _watch(flag: StopFlag, signum: int) -> None:
             return
         _thread.interrupt_main(signum)
 
-    t = threading.Timer(GRACE_S, check_later)
+    t = threading.Timer(RUNNING_GRACE_S if flag.polls else GRACE_S, check_later)
     t.daemon = True
     t.start()
 
