@@ -16,7 +16,12 @@ from arm_testbed import paths
 from arm_testbed.errors import InputError
 from arm_testbed.model.config import Table, load_toml
 from arm_testbed.model.disturbance import Disturbances, read_disturbances
-from arm_testbed.model.mode_observation import EXACT, ModeObservationConfig
+from arm_testbed.model.mode_observation import (
+    DELAY_DISTRIBUTIONS,
+    EXACT,
+    KINDS,
+    ModeObservationConfig,
+)
 from arm_testbed.model.system import MJSystem, load_arm_table, read_explicit_system, read_rates
 from arm_testbed.plant import actuation, sensing
 from arm_testbed.plant.mjcf import check_mjcf
@@ -114,6 +119,9 @@ def load(name_or_path: str | Path = "example2") -> Scenario:
         system = _override_initial(system, root.table("initial"))
     disturbances = read_disturbances(root.table("disturbance"), d1_is_gravity=backend == "mujoco")
     synthesis = root.table("synthesis").data
+    sensing_cfg = read_sensing(root.table("sensing"))
+    actuation_cfg = read_actuation(root.table("actuation"), dt)
+    mode_obs = read_mode_observation(root.table("mode_observation"), system.s)
     root.done()
     return Scenario(
         name=name,
@@ -132,6 +140,9 @@ def load(name_or_path: str | Path = "example2") -> Scenario:
         mode_table_text=mode_table_text,
         synthesis=synthesis,
         description=description,
+        sensing=sensing_cfg,
+        actuation=actuation_cfg,
+        mode_observation=mode_obs,
     )
 
 
@@ -143,3 +154,76 @@ def _override_initial(system: MJSystem, t: Table) -> MJSystem:
         raise t.error("mode", f"initial mode {mode} but only {system.s} modes")
     t.done()
     return replace(system, x0=np.asarray(x0), omega0=np.asarray(omega0), initial_mode=mode - 1)
+
+
+#: Longest delay line accepted (control ticks): 10 s at 1 kHz.
+MAX_DELAY_TICKS = 10_000
+
+
+def _delay_ticks(t: Table, name: str) -> int:
+    n = t.int(name, 0, minimum=0)
+    if n > MAX_DELAY_TICKS:
+        raise t.error(name, f"must be <= {MAX_DELAY_TICKS} control ticks, got {n}")
+    return n
+
+
+def read_sensing(t: Table) -> sensing.SensingConfig:
+    """``[sensing]``: encoder, noise, velocity estimate, measurement delay (all default ideal)."""
+    counts = t.int("counts_per_rev", 0, minimum=0)
+    pos_std = t.float("pos_noise_std_rad", 0.0, nonnegative=True)
+    vel_std = t.float("vel_noise_std_rad_s", 0.0, nonnegative=True)
+    from_encoder = t.bool("velocity_from_encoder", False)
+    tau = t.float("vel_filter_tau_s", 0.0, nonnegative=True)
+    delay = _delay_ticks(t, "delay_ticks")
+    t.done()
+    if from_encoder and vel_std > 0:
+        raise t.error("vel_noise_std_rad_s", "a tachometer's noise; with velocity_from_encoder "
+                      "the velocity's noise is the differentiated angle's (set it to 0)")
+    if not from_encoder and tau > 0:
+        raise t.error("vel_filter_tau_s", "filters the encoder's finite difference: needs "
+                      "velocity_from_encoder = true")
+    return sensing.SensingConfig(counts_per_rev=counts, pos_noise_std_rad=pos_std,
+                                 vel_noise_std_rad_s=vel_std,
+                                 velocity_from_encoder=from_encoder, vel_filter_tau_s=tau,
+                                 delay_ticks=delay)
+
+
+def read_actuation(t: Table, physics_dt_s: float) -> actuation.ActuationConfig:
+    """``[actuation]``: computation delay (ticks), motor time constant (s), Coulomb friction (N·m)."""
+    delay = _delay_ticks(t, "computation_delay_ticks")
+    tau = t.float("time_constant_s", 0.0, nonnegative=True)
+    friction = t.float("coulomb_friction_Nm", 0.0, nonnegative=True)
+    t.done()
+    if 0 < tau < physics_dt_s:
+        raise t.error("time_constant_s", f"{tau} s is shorter than the physics step "
+                      f"{physics_dt_s} s (use 0 for an ideal motor)")
+    return actuation.ActuationConfig(computation_delay_ticks=delay, time_constant_s=tau,
+                                     coulomb_friction_Nm=friction)
+
+
+def read_mode_observation(t: Table, s: int) -> ModeObservationConfig:
+    """``[mode_observation]``: ``exact``, ``delayed`` (delay_s, delay_distribution) or
+    ``hidden`` (confusion P(σ = j | r = i), s×s; observation_period_s)."""
+    kind = t.str("kind", "exact", choices=KINDS)
+    used = {"delayed": ("delay_s", "delay_distribution"),
+            "hidden": ("confusion", "observation_period_s")}.get(kind, ())
+    for key in ("delay_s", "delay_distribution", "confusion", "observation_period_s"):
+        if t.has(key) and key not in used:
+            raise t.error(key, f"not used with kind = {kind!r}")
+    delay = t.float("delay_s", 0.0, nonnegative=True)
+    dist = t.str("delay_distribution", "fixed", choices=DELAY_DISTRIBUTIONS)
+    period = t.float("observation_period_s", 0.1, positive=True)
+    confusion: tuple[tuple[float, ...], ...] = ()
+    if kind == "hidden":
+        P = t.array("confusion", (s, s))
+        if np.any(P < 0) or np.any(P > 1):
+            raise t.error("confusion", "probabilities must lie in [0, 1]")
+        sums = P.sum(axis=1)
+        bad = np.flatnonzero(np.abs(sums - 1.0) > 1e-6)
+        if bad.size:
+            raise t.error("confusion", f"row {int(bad[0]) + 1} sums to {sums[bad[0]]:g}, "
+                          "not 1 (rows are P(sigma = j | r = i))")
+        confusion = tuple(tuple(float(v) for v in row) for row in P)
+    t.done()
+    return ModeObservationConfig(kind=kind, delay_s=delay, delay_distribution=dist,
+                                 confusion=confusion, observation_period_s=period)

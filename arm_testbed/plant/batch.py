@@ -24,7 +24,7 @@ class BatchArm:
                  x0: np.ndarray | None = None) -> None:
         """``x0`` (E, 2): per-episode initial states (default: the scenario's for all)."""
         assert sc.model_path is not None
-        self.arm = MujocoArm(sc.model_path, sc.system, sc.physics_dt_s)
+        self.arm = MujocoArm(sc.model_path, sc.system, sc.physics_dt_s, sc.actuation)
         m0 = self.arm.models[0]
         self.nstate = mujoco.mj_stateSize(m0, STATE_SPEC)
         self.ncontrol = mujoco.mj_stateSize(m0, CONTROL_SPEC)

@@ -22,6 +22,7 @@ import numpy as np
 from arm_testbed.errors import InputError
 from arm_testbed.model import markov
 from arm_testbed.model.system import MJSystem
+from arm_testbed.plant import actuation as actuation_stage
 from arm_testbed.plant.matched import MatchedInputs
 from arm_testbed.plant.mjcf import JOINT, LINK, MOTOR, PAYLOAD, _compile, check_mjcf
 
@@ -31,11 +32,15 @@ if TYPE_CHECKING:
 class MujocoArm:
     """MuJoCo plant for the arm. ``models[i]`` is the model of mode i (0-based)."""
 
-    def __init__(self, model_path: Path, system: MJSystem, physics_dt_s: float) -> None:
+    def __init__(self, model_path: Path, system: MJSystem, physics_dt_s: float,
+                 actuation: actuation_stage.ActuationConfig = actuation_stage.IDEAL) -> None:
+        """``actuation``: the scenario's ``[actuation]`` (motor lag and Coulomb friction are set
+        on the per-mode models; its computation delay is the episode's)."""
         if system.arm is None:
             raise InputError(system.source, None, "the MuJoCo backend needs an arm mode table")
         check_mjcf(model_path)
-        base = _compile(model_path)
+        self.actuation = actuation
+        base = _compile_with_motor_lag(model_path, actuation.time_constant_s)
         self.joint_id = base.joint(JOINT).id
         self.payload_id = base.body(PAYLOAD).id
         self.link_id = base.body(LINK).id
@@ -80,6 +85,8 @@ class MujocoArm:
         m.actuator_gear[self.motor_id, 0] = 1.0
         if self.payload_geom >= 0:
             m.geom_size[self.payload_geom, 0] = radius
+        # [actuation]: Coulomb friction as the joint's frictionloss (MuJoCo's friction constraint)
+        m.dof_frictionloss[m.jnt_dofadr[self.joint_id]] = self.actuation.coulomb_friction_Nm
         scratch = mujoco.MjData(m)
         mujoco.mj_setConst(m, scratch)  # derived quantities (subtree mass, invweight, ...)
         return m
@@ -100,6 +107,25 @@ class MujocoArm:
         """World position (3,) and quaternion wxyz (4,) of the link frame and payload centre."""
         mujoco.mj_kinematics(self.models[self.mode], self.data)
         return self.data.xpos[self.payload_id].copy(), self.data.xquat[self.link_id].copy()
+
+
+def _compile_with_motor_lag(model_path: Path, time_constant_s: float) -> mujoco.MjModel:
+    """The MJCF compiled as is (no lag), or with the motor's activation dynamics set to MuJoCo's
+    first-order filter act' = (ctrl − act)/τ, force = act (``dyntype="filterexact"``: the same
+    filter as ``filter``, integrated exactly over each step, so accurate for τ near the step).
+    Changing dyntype adds an activation state (na = 1), hence done on the spec before compiling."""
+    if time_constant_s <= 0:
+        return _compile(model_path)
+    spec = mujoco.MjSpec.from_file(str(model_path))
+    motor = spec.actuator(MOTOR)
+    motor.dyntype = mujoco.mjtDyn.mjDYN_FILTEREXACT
+    motor.dynprm[0] = time_constant_s
+    motor.actlimited = 0  # act follows the clamped ctrl, so it stays within ±ρ
+    try:
+        return spec.compile()
+    except ValueError as exc:
+        raise InputError(str(model_path), MOTOR, f"MJCF does not compile with a motor lag: "
+                         f"{' '.join(str(exc).split())}") from None
 
 
 def _first_geom(model: mujoco.MjModel, body: int) -> int:
@@ -130,7 +156,7 @@ class ArmPhysics:
     def __init__(self, sc: Scenario) -> None:
         assert sc.model_path is not None
         self.sc = sc
-        self.arm = MujocoArm(sc.model_path, sc.system, sc.physics_dt_s)
+        self.arm = MujocoArm(sc.model_path, sc.system, sc.physics_dt_s, sc.actuation)
         self.dt = sc.physics_dt_s
         self.steps_per_tick = 1
 

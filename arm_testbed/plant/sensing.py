@@ -59,11 +59,65 @@ class SensingConfig:
 IDEAL = SensingConfig()
 
 
+#: Layout of the chain's state array (then the delay line, ``delay_ticks + 1`` rows of 2).
+_STARTED, _PREV_ANGLE, _VEL_FILTERED, _TICK, _LINE = 0, 1, 2, 3, 4
+
+
 @njit(cache=True)
 def measure(q: float, qd: float, noise: np.ndarray, p: np.ndarray, state: np.ndarray,
             out: np.ndarray) -> None:
     """Measured [x1 rad, x2 rad/s] into ``out`` (2,) from the sensors' ``q``, ``qd``, this tick's
     standard-normal draws ``noise`` (NOISE_PER_TICK,), parameters ``p`` (FIELDS) and the
-    chain's ``state`` (updated in place). Ideal parameters: out = (q, qd) exactly."""
-    out[0] = q
-    out[1] = qd
+    chain's ``state`` (``state_size()``, zeros at the start of an episode; updated in place).
+    Ideal parameters: out = (q, qd) exactly.
+
+    The chain, in order:
+    1. encoder: the angle rounded to the nearest count, step 2π/counts_per_rev (rad);
+    2. angle noise: + pos_noise_std_rad · noise[0];
+    3. velocity: the tachometer qd + vel_noise_std_rad_s · noise[1], or (velocity_from_encoder)
+       the finite difference (y1_k − y1_{k−1})/T_c of the measured angle through the first-order
+       low-pass 1/(τ s + 1) discretised exactly (zero-order hold: a = exp(−T_c/τ)); its first
+       tick has no previous sample and reads 0;
+    4. delay: the pair measured ``delay_ticks`` ticks ago (the first pair until then).
+    """
+    counts, pos_std, vel_std = p[0], p[1], p[2]
+    from_encoder, tau, delay, period = p[3] != 0.0, p[4], int(p[5]), p[6]
+    y1 = q
+    if counts > 0.0:
+        step = 2.0 * np.pi / counts
+        y1 = np.floor(q / step + 0.5) * step
+    if pos_std > 0.0:
+        y1 = y1 + pos_std * noise[0]
+    if from_encoder:
+        if state[_STARTED] == 0.0:
+            raw = 0.0
+        else:
+            raw = (y1 - state[_PREV_ANGLE]) / period
+        if tau > 0.0 and state[_STARTED] != 0.0:
+            a = np.exp(-period / tau)
+            y2 = a * state[_VEL_FILTERED] + (1.0 - a) * raw
+        else:
+            y2 = raw
+        state[_PREV_ANGLE] = y1
+        state[_VEL_FILTERED] = y2
+    else:
+        y2 = qd
+        if vel_std > 0.0:
+            y2 = y2 + vel_std * noise[1]
+    if delay > 0:
+        n = delay + 1
+        k = int(state[_TICK])
+        if state[_STARTED] == 0.0:  # the line starts full of the first measurement
+            for j in range(n):
+                state[_LINE + 2 * j] = y1
+                state[_LINE + 2 * j + 1] = y2
+        slot = _LINE + 2 * (k % n)
+        state[slot] = y1
+        state[slot + 1] = y2
+        old = _LINE + 2 * ((k + 1) % n)  # written delay ticks ago (k − delay ≡ k + 1 mod n)
+        y1 = state[old]
+        y2 = state[old + 1]
+        state[_TICK] = k + 1
+    state[_STARTED] = 1.0
+    out[0] = y1
+    out[1] = y2
