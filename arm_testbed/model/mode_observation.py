@@ -107,8 +107,7 @@ def _hidden(cfg: ModeObservationConfig, seg_start: np.ndarray, seg_mode: np.ndar
     u = rng.random(len(report))
     cdf = np.cumsum(P, axis=1)
     cdf[:, -1] = 1.0  # rows sum to 1 up to rounding
-    sigma = np.array([int(np.searchsorted(cdf[i], x, side="right")) for i, x in zip(r, u)],
-                     dtype=np.int64)
+    sigma = np.sum(cdf[r] <= u[:, None], axis=1)  # inverse CDF of row r: P(σ = j | r)
     return _merge(report, np.minimum(sigma, P.shape[0] - 1))
 
 
