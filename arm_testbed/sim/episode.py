@@ -3,7 +3,8 @@ and the per-tick recorder.
 
 Every random draw comes from one ``numpy.random.Generator`` seeded with the episode's seed, in a
 fixed order: (1) the completion of the unknown rates, when the scenario gives none, (2) the
-mode path. The same seed therefore gives bit-identical logs.
+mode path, then (sim/stages.py) (3) σ's schedule and (4) the sensor noise, each only when the
+scenario's stages need them. The same seed therefore gives bit-identical logs.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from arm_testbed.control.params import ControllerParams
 from arm_testbed.errors import InputError
 from arm_testbed.model import markov
 from arm_testbed.model.scenario import Scenario
+from arm_testbed.sim.stages import EpisodeStages
 from arm_testbed.telemetry.recorder import Recorder, column_shapes
 
 
@@ -30,6 +32,8 @@ class Exogenous:
     generator: np.ndarray  # full transition-rate matrix used (1/s)
     rates_drawn: bool  # True when the unknown rates were drawn from the seed
     path: markov.ModePath
+    #: the Generator's state after the path: the physical stages continue from it
+    rng_state: dict | None = field(default=None, compare=False, repr=False)
 
 
 def draw_exogenous(sc: Scenario, seed: int, duration_s: float, sample_rates: bool = False
@@ -39,7 +43,8 @@ def draw_exogenous(sc: Scenario, seed: int, duration_s: float, sample_rates: boo
     drawn = sample_rates or system.true_rates is None
     generator = markov.complete(system.rates, rng) if drawn else system.true_rates
     path = markov.sample_path(generator, system.initial_mode, duration_s, rng)
-    return Exogenous(seed=seed, generator=generator, rates_drawn=drawn, path=path)
+    return Exogenous(seed=seed, generator=generator, rates_drawn=drawn, path=path,
+                     rng_state=rng.bit_generator.state)
 
 
 @dataclass
@@ -104,6 +109,7 @@ def run_episode(
     plant = plant or make_plant(sc)
     plant.begin(exo.path, n_ticks * spt, spt)
     ctrl = CompositeController(params, system)
+    stages = EpisodeStages(sc, Tc, n_ticks, exo.path, _stage_rng(sc, exo, duration))
     shapes = column_shapes(system.n, system.r, params.rbf.size, system.modes[0].C1.shape[0])
     rec = Recorder(shapes, n_ticks)
     result = EpisodeResult(sc.name, seed, duration, dt, Tc, exo, rec, 0.0)
@@ -135,16 +141,17 @@ def run_episode(
         if should_stop is not None and should_stop():
             _stop(result, "interrupted", t, "stopped by signal")
             break
-        mode_arr[0] = mode
+        y = stages.measure(k, x)  # the controller reads the sensors, not the state
+        mode_arr[0] = stages.believed_mode(k, mode)  # σ(t_k): the gains of the believed mode
         prev_v, prev_theta = state.v[0], state.theta[0]
-        state, out = ctrl.update(state, x[None, :], mode_arr)
+        state, out = ctrl.update(state, y[None, :], mode_arr)
         u = float(out.u[0])
         if not (math.isfinite(u) and math.isfinite(float(out.nn[0]))):
             _stop(result, "nonfinite", t, "controller state is NaN or inf")
             break
         d1, d2, F = plant.exogenous_at(t, x)
         pos, quat = plant.pose_at_tick()
-        applied = plant.advance(u)
+        applied = plant.advance(stages.command(k, u))
         warning = plant.warning()
         omega_hat = out.omega_hat[0]
         col["t"][k] = t
@@ -177,6 +184,19 @@ def run_episode(
     result.wall_s = time.perf_counter() - t0
     result.controller_state = state.as_dict()
     return result
+
+
+def _stage_rng(sc: Scenario, exo: Exogenous, duration_s: float) -> np.random.Generator | None:
+    """A Generator continuing the episode's after its mode path (a fresh copy each episode), or
+    None when no stage draws."""
+    if not (sc.sensing.needs_noise or sc.mode_observation.needs_draws):
+        return None
+    state = exo.rng_state
+    if state is None:  # an Exogenous built by hand: redraw the seed's to reach the same state
+        state = draw_exogenous(sc, exo.seed, duration_s, sample_rates=exo.rates_drawn).rng_state
+    rng = np.random.default_rng()
+    rng.bit_generator.state = state
+    return rng
 
 
 def _stop(result: EpisodeResult, reason: str, t: float, detail: str) -> None:
