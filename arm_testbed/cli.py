@@ -24,6 +24,7 @@ COMMAND_MODULES = (
     "arm_testbed.commands.figures",
     "arm_testbed.commands.sweep",
     "arm_testbed.commands.ablate",
+    "arm_testbed.commands.robustness",
     "arm_testbed.commands.report",
     "arm_testbed.commands.bench",
 )

@@ -126,3 +126,34 @@ def example1_figures(runs: dict[str, dict[str, np.ndarray]], out: Path, prefix: 
     fig.tight_layout()
     paths.append(_save(fig, out / f"{prefix}_nn_error_and_z.png"))
     return paths
+
+
+def degradation_curves(curves: list, path: Path, title: str = "") -> Path:
+    """Robustness panels, four per row: each ``(label, unit, levels, metric, lines)`` with
+    ``lines`` = {controller: [cell stats (mean/min/max) or None per level]}; the mean with the
+    min–max band over seeds against the level index (tick labels: the levels), log y."""
+    ncol = 4
+    nrow = -(-len(curves) // ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.0 * nrow), squeeze=False)
+    for ax, (label, unit, levels, metric, lines) in zip(axes.flat, curves, strict=False):
+        idx = np.arange(len(levels))
+        for name, stats in lines.items():
+            mean = np.array([np.nan if s is None or s["mean"] is None else s["mean"]
+                             for s in stats])
+            lo = np.array([np.nan if s is None or s["min"] is None else s["min"] for s in stats])
+            hi = np.array([np.nan if s is None or s["max"] is None else s["max"] for s in stats])
+            line, = ax.plot(idx, mean, marker="o", lw=1.2, label=name)
+            ax.fill_between(idx, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
+        ax.set_xticks(idx, ["ideal", *(f"{v:g}" for v in levels[1:])], fontsize=8)
+        ax.set_xlabel(unit, fontsize=8)
+        ax.set_title(f"{label}: {metric}", fontsize=9)
+        if np.all(np.isfinite(ax.get_ylim())) and ax.get_ylim()[0] > 0:
+            ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(curves):]:
+        ax.set_visible(False)
+    axes.flat[0].legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return _save(fig, path)

@@ -1,0 +1,84 @@
+"""`arm-testbed robustness`: every physical imperfection alone at three levels from ideal to
+harsh, the composite law against DOBC on the same seeds; a table, a JSON object and a PNG of the
+degradation curves."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+from tqdm import tqdm
+
+from arm_testbed.commands import runner
+from arm_testbed.experiments.robustness import cells, figure, markdown, study
+from arm_testbed.interrupt import stop_on_signals
+
+#: Default horizon (s): x_final averages the last 5 s; the whole default study (50 cells × 4
+#: seeds) takes a few minutes on 2 cores.
+DEFAULT_DURATION_S = 20.0
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "robustness", help="degradation under sensors, delays, motor lag, friction, mode errors",
+        description="Run the composite law and DOBC under each physical imperfection alone "
+        "(encoder resolution, sensor noise, measurement delay, computation delay, actuator lag, "
+        "Coulomb friction, mode-detection delay, mode-observation error) at three levels from "
+        "ideal to harsh, on the same seeds per cell; print a table (or --json) and write a PNG "
+        "of the degradation curves.",
+    )
+    p.add_argument("--scenario", default="example2", help="scenario name or path (the ideal "
+                   "level of every imperfection is this scenario as it is)")
+    p.add_argument("--controller", type=Path, default=None,
+                   help="the composite design (default: the scenario's); DOBC is its dobc kind")
+    p.add_argument("--episodes", type=runner.positive_int, default=4, metavar="N",
+                   help="seeds per cell (default 4)")
+    p.add_argument("--duration", type=runner._positive_float, default=None, metavar="S",
+                   help=f"horizon per episode (default {DEFAULT_DURATION_S:g} s)")
+    p.add_argument("--seed", type=runner._seed, default=None, metavar="N")
+    p.add_argument("--workers", type=runner.positive_int, default=None)
+    p.add_argument("--out", type=Path, default=None, help="folder for the PNG (default logs/)")
+    p.add_argument("--name", default=None, help="base name of the PNG")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.set_defaults(func=main)
+
+
+def main(args) -> int:
+    sc, params = runner.load_setup(args.scenario, args.controller)  # validate before running
+    out = runner.out_dir(args.out)
+    seed = sc.seed if args.seed is None else args.seed
+    duration = DEFAULT_DURATION_S if args.duration is None else args.duration
+    name = args.name or f"robustness_{sc.name}_seed{seed}_n{args.episodes}"
+    n_jobs = len(cells()) * args.episodes
+    t0 = time.perf_counter()
+    with stop_on_signals() as stop, tqdm(total=n_jobs, unit="ep", file=sys.stderr,
+                                         disable=None, desc="robustness") as bar:
+        res = study(args.scenario, args.controller, episodes=args.episodes, seed=seed,
+                    duration_s=duration, workers=args.workers, progress=bar.update, stop=stop)
+    wall = time.perf_counter() - t0
+    png = None
+    if res["cells"]:
+        png = figure(res, out / f"{name}.png",
+                     title=f"{sc.name}: degradation over {args.episodes} seeds, {duration:g} s")
+    summary = {"scenario": sc.name, "controller": str(params.path), "seed": seed,
+               "duration_s": duration, "episodes": args.episodes,
+               "episode_seeds_from": "numpy SeedSequence(seed).spawn(episodes)", **res,
+               "png": str(png) if png else None, "wall_s": wall, "interrupted": stop()}
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"robustness: {sc.name}, {args.episodes} seeds per cell from seed {seed}, "
+              f"{duration:g} s each ({wall:.1f} s wall)\n")
+        print(markdown(res))
+        print("\nfirst degraded level (x_final > 2x ideal, or a failure):")
+        for ctrl, per in res["breaks_first"].items():
+            print(f"  {ctrl}: " + ", ".join(f"{k} {'—' if v is None else f'{v:g}'}"
+                                             for k, v in per.items()))
+        print(f"figure: {png}")
+    if stop():
+        print(f"robustness: interrupted by signal {stop.signum}: {len(res['cells'])} of "
+              f"{len(cells())} cells complete", file=sys.stderr)
+        return stop.exit_code
+    return 0

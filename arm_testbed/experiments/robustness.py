@@ -1,0 +1,296 @@
+"""Robustness study: how the composite law and its baselines degrade under each physical
+imperfection alone, from ideal to harsh, on the same seeds in every cell.
+
+Each imperfection is applied on its own to the scenario's stages (everything else as the
+scenario gives it — the ideal paper setting for ``example2``); level 0 is that unchanged
+scenario, run once per controller and shared by every imperfection's curve. Per cell: the
+episodes' metrics (sim/metrics.py) reduced to mean, standard deviation, min and max over the
+seeds that ran to the end, and the failure rate (episodes that diverged, went non-finite or
+tripped a MuJoCo warning). Results are reduced in job order, so they do not depend on the
+number of worker processes.
+
+Levels (ideal → harsh) and why:
+- encoder: counts per revolution; the velocity then comes from the encoder by a finite
+  difference through a 20 ms low-pass (an encoder-only arm has no tachometer);
+- sensor noise: Gaussian noise on angle (rad) and tachometer velocity (10× the angle's, rad/s);
+- measurement delay, computation delay: control ticks (1 ms each at T_c = 1 ms), up to 0.5 s:
+  the arm is slow (J_i = 5–15 kg·m², ‖K_i‖ ≤ 10, closed-loop bandwidth ≈ 1 rad/s), so its delay
+  margin is of the order of a second and a few ticks change nothing;
+- actuator lag: the motor's first-order time constant (s), MuJoCo's actuator filter;
+- Coulomb friction: the joint's frictionloss (N·m; ρ = 2 N·m);
+- mode-detection delay: a fixed delay (s) before σ follows each switch of r;
+- mode-observation error: the probability e that the detector (reporting every 0.1 s) names a
+  wrong mode, spread evenly: P(σ = j | r = i) = 1 − e if j = i, else e / (s − 1).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, replace
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+from arm_testbed.commands.runner import load_setup
+from arm_testbed.interrupt import ignore_signals_in_worker, worker_should_stop
+from arm_testbed.model.mode_observation import ModeObservationConfig
+from arm_testbed.model.scenario import Scenario
+from arm_testbed.sim import metrics
+from arm_testbed.sim.episode import run_episode
+from arm_testbed.sim.montecarlo import episode_seeds
+
+
+def _enc(sc: Scenario, v: float) -> Scenario:
+    return replace(sc, sensing=replace(sc.sensing, counts_per_rev=int(v),
+                                       velocity_from_encoder=True, vel_filter_tau_s=0.02,
+                                       vel_noise_std_rad_s=0.0))
+
+
+def _noise(sc: Scenario, v: float) -> Scenario:
+    return replace(sc, sensing=replace(sc.sensing, pos_noise_std_rad=v,
+                                       vel_noise_std_rad_s=10.0 * v))
+
+
+def _meas_delay(sc: Scenario, v: float) -> Scenario:
+    return replace(sc, sensing=replace(sc.sensing, delay_ticks=int(v)))
+
+
+def _comp_delay(sc: Scenario, v: float) -> Scenario:
+    return replace(sc, actuation=replace(sc.actuation, computation_delay_ticks=int(v)))
+
+
+def _lag(sc: Scenario, v: float) -> Scenario:
+    return replace(sc, actuation=replace(sc.actuation, time_constant_s=v))
+
+
+def _friction(sc: Scenario, v: float) -> Scenario:
+    return replace(sc, actuation=replace(sc.actuation, coulomb_friction_Nm=v))
+
+
+def _mode_delay(sc: Scenario, v: float) -> Scenario:
+    return replace(sc, mode_observation=ModeObservationConfig(kind="delayed", delay_s=v))
+
+
+def _mode_error(sc: Scenario, v: float) -> Scenario:
+    s = sc.system.s
+    P = tuple(tuple(1.0 - v if j == i else v / (s - 1) for j in range(s)) for i in range(s))
+    return replace(sc, mode_observation=ModeObservationConfig(kind="hidden", confusion=P,
+                                                              observation_period_s=0.1))
+
+
+@dataclass(frozen=True)
+class Imperfection:
+    name: str  # JSON key
+    label: str  # figure and table
+    unit: str
+    levels: tuple[float, ...]  # harsh levels (level 0, the scenario itself, is not listed)
+    apply: Callable[[Scenario, float], Scenario]
+
+
+IMPERFECTIONS: tuple[Imperfection, ...] = (
+    Imperfection("encoder_counts_per_rev", "encoder resolution", "counts/rev",
+                 (4096, 1024, 256), _enc),
+    Imperfection("sensor_noise_std_rad", "sensor noise (angle std; velocity 10x)", "rad",
+                 (1e-3, 5e-3, 2e-2), _noise),
+    Imperfection("measurement_delay_ticks", "measurement delay", "ticks", (10, 100, 500),
+                 _meas_delay),
+    Imperfection("computation_delay_ticks", "computation delay", "ticks", (10, 100, 500),
+                 _comp_delay),
+    Imperfection("actuator_time_constant_s", "actuator lag", "s", (0.01, 0.1, 0.5), _lag),
+    Imperfection("coulomb_friction_Nm", "Coulomb friction", "N·m", (0.05, 0.2, 0.5), _friction),
+    Imperfection("mode_detection_delay_s", "mode-detection delay", "s", (0.2, 1.0, 5.0),
+                 _mode_delay),
+    Imperfection("mode_observation_error", "mode-observation error P(σ≠r)", "", (0.1, 0.3, 0.5),
+                 _mode_error),
+)
+BY_NAME = {imp.name: imp for imp in IMPERFECTIONS}
+
+#: (label, controller-file overrides) of the controllers compared (the scenario's design).
+CONTROLLERS: tuple[tuple[str, dict], ...] = (
+    ("composite", {"kind": "composite"}),
+    ("DOBC", {"kind": "dobc"}),
+)
+#: Metrics reduced per cell (each: mean, std, min, max over the seeds that finished).
+CELL_METRICS = ("x_final", "dob_err_rms", "nn_err_rms", "saturation_fraction", "x_rms")
+#: A cell is "degraded" when its mean x_final exceeds this factor times the ideal cell's, or
+#: any episode failed.
+DEGRADED_FACTOR = 2.0
+FAILURE_REASONS = ("diverged", "nonfinite", "mujoco_warning")
+
+
+def _settled_keys() -> tuple[str, ...]:
+    """Settled error metrics when sim/metrics.py provides them, else the whole-run ones."""
+    keys = set(metrics.METRIC_KEYS)
+    out = []
+    for k in CELL_METRICS:
+        settled = k.replace("_rms", "_rms_settled")
+        out.append(settled if k in ("dob_err_rms", "nn_err_rms") and settled in keys else k)
+    return tuple(out)
+
+
+def _job(args: tuple) -> dict:
+    scenario_arg, controller, overrides, imp_name, level, seed, duration = args
+    sc, params = load_setup(scenario_arg, controller, overrides)
+    if imp_name is not None:
+        sc = BY_NAME[imp_name].apply(sc, level)
+    res = run_episode(sc, params, seed=seed, duration_s=duration, should_stop=worker_should_stop)
+    m = metrics.episode_metrics(res.columns, sc.system.torque_limit)
+    m["stop_reason"] = res.stop_reason
+    return m
+
+
+@dataclass(frozen=True)
+class Cell:
+    controller: str
+    imperfection: str | None  # None: the ideal (unchanged) scenario
+    level: float
+
+
+def cells() -> list[Cell]:
+    out = []
+    for label, _ in CONTROLLERS:
+        out.append(Cell(label, None, 0.0))
+        for imp in IMPERFECTIONS:
+            out.extend(Cell(label, imp.name, v) for v in imp.levels)
+    return out
+
+
+def _stats(vals: list[float]) -> dict:
+    a = np.asarray(vals, dtype=float)
+    a = a[np.isfinite(a)]
+    if a.size == 0:
+        return {"mean": None, "std": None, "min": None, "max": None}
+    return {"mean": float(np.mean(a)), "std": float(np.std(a, ddof=1)) if a.size > 1 else 0.0,
+            "min": float(np.min(a)), "max": float(np.max(a))}
+
+
+def study(scenario_arg: str, controller: Path | None, *, episodes: int, seed: int,
+          duration_s: float, workers: int | None = None, progress=None, stop=None) -> dict:
+    """Run every cell on the same ``episodes`` seeds; the study's JSON-ready result."""
+    seeds = episode_seeds(seed, episodes)
+    spec = cells()
+    ctrl_over = dict(CONTROLLERS)
+    jobs = [(scenario_arg, controller, ctrl_over[c.controller], c.imperfection, c.level, s,
+             duration_s) for c in spec for s in seeds]
+    stop = stop or (lambda: False)
+    workers = workers or os.cpu_count() or 1
+    results: list[dict] = []
+    if workers == 1:
+        for j in jobs:
+            if stop():
+                break
+            results.append(_job(j))
+            if progress:
+                progress(1)
+    else:
+        event = get_context().Event()
+        if hasattr(stop, "attach"):
+            stop.attach(event)
+        with ProcessPoolExecutor(max_workers=workers, initializer=ignore_signals_in_worker,
+                                 initargs=(event,)) as pool:
+            futures = [pool.submit(_job, j) for j in jobs]
+            for f in futures:  # in order: a deterministic reduction
+                if stop():
+                    event.set()
+                    break
+                results.append(f.result())
+                if progress:
+                    progress(1)
+            pool.shutdown(cancel_futures=True)
+    keys = _settled_keys()
+    table = []
+    for i, c in enumerate(spec):
+        chunk = results[i * episodes:(i + 1) * episodes]
+        if len(chunk) < episodes or any(m["stop_reason"] == "interrupted" for m in chunk):
+            break  # the study was stopped inside this cell: report only the complete ones
+        ok = [m for m in chunk if m["stop_reason"] is None]
+        failed = [m["stop_reason"] for m in chunk if m["stop_reason"] in FAILURE_REASONS]
+        row = {"controller": c.controller, "imperfection": c.imperfection or "ideal",
+               "level": c.level, "episodes": episodes, "failures": len(failed),
+               "failure_rate": len(failed) / episodes, "stop_reasons": sorted(set(failed))}
+        for k in keys:
+            row[k] = _stats([m[k] for m in ok])
+        table.append(row)
+    return {"seeds": seeds, "metrics": list(keys), "cells": table,
+            "complete": len(table) == len(spec),
+            "imperfections": [{"name": imp.name, "label": imp.label, "unit": imp.unit,
+                               "levels": [0.0, *imp.levels]} for imp in IMPERFECTIONS],
+            "controllers": [label for label, _ in CONTROLLERS],
+            "breaks_first": breaks_first(table)}
+
+
+def curve(table: list[dict], controller: str, imp: Imperfection, key: str) -> list[dict | None]:
+    """The cells of one degradation curve, level 0 (the ideal cell) first; None where missing."""
+    by = {(r["controller"], r["imperfection"], r["level"]): r for r in table}
+    levels = [("ideal", 0.0)] + [(imp.name, v) for v in imp.levels]
+    got = [by.get((controller, n, v)) for n, v in levels]
+    return [None if r is None else r[key] for r in got]
+
+
+def breaks_first(table: list[dict]) -> dict:
+    """Per controller and imperfection, the mildest level whose mean x_final exceeds
+    DEGRADED_FACTOR × the ideal cell's, or at which an episode failed (None: none does)."""
+    out: dict[str, dict[str, float | None]] = {}
+    ideal = {r["controller"]: r for r in table if r["imperfection"] == "ideal"}
+    for r in table:
+        if r["imperfection"] == "ideal" or r["controller"] not in ideal:
+            continue
+        ref = ideal[r["controller"]]["x_final"]["mean"]
+        per = out.setdefault(r["controller"], {})
+        per.setdefault(r["imperfection"], None)
+        if per[r["imperfection"]] is not None:
+            continue
+        xf = r["x_final"]["mean"]
+        if r["failures"] or xf is None or (ref is not None and xf > DEGRADED_FACTOR * ref):
+            per[r["imperfection"]] = r["level"]
+    return out
+
+
+def _fmt(s: dict | None, pct: bool = False) -> str:
+    if not s or s.get("mean") is None:
+        return "—"
+    if pct:
+        return f"{100 * s['mean']:.1f} %"
+    return f"{s['mean']:.3g} ± {s['std']:.2g}"
+
+
+def markdown(res: dict) -> str:
+    """The study as a markdown table: one row per imperfection level, both controllers."""
+    ctrls = res["controllers"]
+    dob, nn = res["metrics"][1], res["metrics"][2]
+    head = ["imperfection", "level"]
+    for k in ("x_final", dob, nn):
+        head += [f"{k} {c}" for c in ctrls]
+    head += [f"saturation {c}" for c in ctrls] + [f"failures {c}" for c in ctrls]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    by = {(r["controller"], r["imperfection"], r["level"]): r for r in res["cells"]}
+    rows = [("ideal", "ideal", 0.0, "")]
+    for imp in res["imperfections"]:
+        rows += [(imp["name"], imp["label"], v, imp["unit"]) for v in imp["levels"][1:]]
+    for name, label, v, unit in rows:
+        got = [by.get((c, name, v)) for c in ctrls]
+        if not any(got):
+            continue
+        cells_ = [label, "—" if name == "ideal" else f"{v:g} {unit}".strip()]
+        for k in ("x_final", dob, nn):
+            cells_ += [_fmt(g[k]) if g else "—" for g in got]
+        cells_ += [_fmt(g["saturation_fraction"], pct=True) if g else "—" for g in got]
+        cells_ += [f"{g['failures']}/{g['episodes']}" if g else "—" for g in got]
+        lines.append("| " + " | ".join(cells_) + " |")
+    return "\n".join(lines)
+
+
+def figure(res: dict, path: Path, title: str = "") -> Path:
+    """Degradation curves: per imperfection, x_final and the observer error against the level
+    (mean, with the min–max band over seeds), one line per controller."""
+    from arm_testbed.experiments import figures
+
+    curves = []
+    for imp in IMPERFECTIONS:
+        for key in ("x_final", res["metrics"][1]):
+            lines = {c: curve(res["cells"], c, imp, key) for c in res["controllers"]}
+            curves.append((imp.label, imp.unit, [0.0, *imp.levels], key, lines))
+    return figures.degradation_curves(curves, path, title=title)
