@@ -281,3 +281,113 @@ def test_bad_stage_values_name_file_and_key(tmp_path, extra, key):
     with pytest.raises(InputError) as exc:
         _load_with(tmp_path, extra)
     assert exc.value.key == key and "scn.toml" in exc.value.one_line()
+
+
+# -- the stages in the closed loop (run_episode on the real MuJoCo arm) ----------------------
+@pytest.fixture(scope="module")
+def setup():
+    from arm_testbed.commands.runner import load_setup
+
+    return load_setup("example2", None, {"kind": "state_feedback"})
+
+
+def _episode(sc, params, duration=0.2, seed=3):
+    from arm_testbed.sim.episode import run_episode
+
+    return run_episode(sc, params, seed=seed, duration_s=duration).columns
+
+
+def test_episode_applies_the_command_k_ticks_late(setup):
+    sc, params = setup
+    d = 4
+    cols = _episode(replace(sc, actuation=actuation.ActuationConfig(computation_delay_ticks=d)),
+                    params)
+    rho = sc.system.torque_limit
+    assert np.all(cols["sat_u"][:d] == 0.0)
+    assert np.allclose(cols["sat_u"][d:], np.clip(cols["u"][:-d], -rho, rho), atol=1e-12)
+
+
+def test_episode_controller_reads_the_delayed_measurement(setup):
+    sc, params = setup
+    d = 50
+    cols = _episode(replace(sc, sensing=sensing.SensingConfig(delay_ticks=d)), params)
+    K = params.K[0]
+    x0 = cols["x"][0]
+    assert np.ptp(cols["x"][:d, 1]) > 0  # the arm moves ...
+    assert np.allclose(cols["u"][:d], K @ x0, atol=1e-12)  # ... the law sees x(0) until tick d
+    assert np.allclose(cols["u"][d + 5], K @ cols["x"][5], atol=1e-12)
+
+
+def test_episode_uses_the_believed_modes_gains(setup):
+    sc, params = setup
+    always_2 = ((0.0, 1.0, 0.0),) * 3
+    hidden = ModeObservationConfig(kind="hidden", confusion=always_2, observation_period_s=0.01)
+    cols = _episode(replace(sc, mode_observation=hidden), params)
+    assert cols["mode"][0] == 1 and np.any(cols["mode"] != 2)  # the plant is (also) elsewhere ...
+    assert np.allclose(cols["u"], cols["x"] @ params.K[1], atol=1e-12)  # ... σ = 2's gains
+
+
+def test_episode_ideal_stages_draw_nothing_and_realistic_is_bit_identical():
+    from arm_testbed.commands.runner import load_setup
+
+    sc, params = load_setup("example2_realistic", None)
+    ideal = replace(sc, sensing=sensing.IDEAL, actuation=actuation.IDEAL,
+                    mode_observation=EXACT)
+    base, _ = load_setup("example2", None)
+    a = _episode(ideal, params, duration=0.3)
+    b = _episode(base, params, duration=0.3)
+    assert all(np.array_equal(a[k], b[k]) for k in a)  # ideal stages: the paper's run, bit for bit
+    r1 = _episode(sc, params, duration=0.3)
+    r2 = _episode(sc, params, duration=0.3)
+    assert all(np.array_equal(r1[k], r2[k]) for k in r1)
+    assert not np.array_equal(r1["u"], a["u"])
+    step = 2 * math.pi / sc.sensing.counts_per_rev
+    assert sc.sensing.counts_per_rev == 4096 and step < 2e-3
+
+
+# -- the commands ----------------------------------------------------------------------------
+def test_run_realistic_json_is_bit_identical_for_a_seed(tmp_path):
+    import json
+
+    from tests.conftest import cli
+
+    outs = []
+    for i in range(2):
+        p = cli("run", "--scenario", "example2_realistic", "--duration", "0.5", "--json",
+                "--out", str(tmp_path), "--name", f"r{i}", "--no-rrd", "--no-figure")
+        assert p.returncode == 0, p.stderr
+        outs.append(json.loads(p.stdout))
+    from arm_testbed.telemetry.mcap_read import read_log
+
+    a, b = (read_log(o["mcap"]).columns for o in outs)
+    assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+    assert outs[0]["x_final"] == outs[1]["x_final"]
+
+
+def test_robustness_json_covers_every_imperfection_at_three_levels(tmp_path):
+    import json
+
+    from arm_testbed.experiments.robustness import IMPERFECTIONS
+    from tests.conftest import cli
+
+    p = cli("robustness", "--episodes", "2", "--duration", "0.3", "--workers", "2", "--json",
+            "--out", str(tmp_path))
+    assert p.returncode == 0, p.stderr
+    res = json.loads(p.stdout)
+    assert res["complete"] and Path(res["png"]).stat().st_size > 10_000
+    assert len(res["seeds"]) == 2
+    names = {imp["name"] for imp in res["imperfections"]}
+    assert names == {imp.name for imp in IMPERFECTIONS} and len(names) == 8
+    for ctrl in ("composite", "DOBC"):
+        for imp in res["imperfections"]:
+            assert len(imp["levels"]) >= 4 and imp["levels"][0] == 0.0  # ideal + ≥ 3 harsher
+            cells = [c for c in res["cells"] if c["controller"] == ctrl
+                     and c["imperfection"] == imp["name"]]
+            assert [c["level"] for c in cells] == imp["levels"][1:]
+            for c in cells:
+                assert c["episodes"] == 2 and 0.0 <= c["failure_rate"] <= 1.0
+                xf = c["x_final"]
+                assert xf["min"] <= xf["mean"] <= xf["max"] and xf["std"] >= 0
+    ideal = [c for c in res["cells"] if c["imperfection"] == "ideal"]
+    assert len(ideal) == 2
+    assert set(res["breaks_first"]) == {"composite", "DOBC"}

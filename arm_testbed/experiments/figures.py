@@ -147,7 +147,8 @@ def degradation_curves(curves: list, path: Path, title: str = "") -> Path:
         ax.set_xticks(idx, ["ideal", *(f"{v:g}" for v in levels[1:])], fontsize=8)
         ax.set_xlabel(unit, fontsize=8)
         ax.set_title(f"{label}: {metric}", fontsize=9)
-        if np.all(np.isfinite(ax.get_ylim())) and ax.get_ylim()[0] > 0:
+        lo_y, hi_y = ax.get_ylim()
+        if lo_y > 0 and hi_y / lo_y > 20:  # log only where the curve spans decades
             ax.set_yscale("log")
         ax.grid(alpha=0.3)
     for ax in list(axes.flat)[len(curves):]:

@@ -29,6 +29,7 @@ import os
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
+from functools import lru_cache
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -131,9 +132,15 @@ def _settled_keys() -> tuple[str, ...]:
     return tuple(out)
 
 
+@lru_cache(maxsize=4)
+def _setup(scenario_arg: str, controller: Path | None, overrides: tuple) -> tuple:
+    """The scenario and controller, read once per worker process (both are immutable)."""
+    return load_setup(scenario_arg, controller, dict(overrides))
+
+
 def _job(args: tuple) -> dict:
     scenario_arg, controller, overrides, imp_name, level, seed, duration = args
-    sc, params = load_setup(scenario_arg, controller, overrides)
+    sc, params = _setup(scenario_arg, controller, tuple(sorted(overrides.items())))
     if imp_name is not None:
         sc = BY_NAME[imp_name].apply(sc, level)
     res = run_episode(sc, params, seed=seed, duration_s=duration, should_stop=worker_should_stop)
