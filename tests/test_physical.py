@@ -362,6 +362,11 @@ def test_run_realistic_json_is_bit_identical_for_a_seed(tmp_path):
     a, b = (read_log(o["mcap"]).columns for o in outs)
     assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
     assert outs[0]["x_final"] == outs[1]["x_final"]
+    # the law's inputs are logged on their own topic: σ and the measured (quantised) state
+    step = 2 * math.pi / 4096
+    assert a["mode_believed"].shape == a["mode"].shape
+    assert np.allclose(a["x_measured"][1:, 0] / step, np.round(a["x_measured"][1:, 0] / step))
+    assert not np.array_equal(a["x_measured"], a["x"])
 
 
 def test_robustness_json_covers_every_imperfection_at_three_levels(tmp_path):

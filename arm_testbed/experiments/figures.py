@@ -28,7 +28,12 @@ def fig8(cols: dict[str, np.ndarray], rho: float, path: Path, title: str = "",
     t = cols["t"]
     fig, axes = plt.subplots(5, 1, figsize=(10, 12), sharex=True)
     ax = axes[0]
-    ax.step(t, cols["mode"], where="post", color="k", lw=1)
+    ax.step(t, cols["mode"], where="post", color="k", lw=1, label="plant r(t)")
+    believed = cols.get("mode_believed")
+    if believed is not None and len(believed) == len(t) and np.any(believed != cols["mode"]):
+        ax.step(t, believed, where="post", color="tab:red", lw=1, ls="--",
+                label="believed σ(t)")
+        ax.legend(loc="upper right", fontsize=8)
     ax.set_ylabel("mode r(t)")
     ax.set_yticks(sorted(set(int(m) for m in np.unique(cols["mode"]))))
     ax.set_title("(a) mode")

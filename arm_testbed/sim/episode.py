@@ -157,6 +157,8 @@ def run_episode(
         col["t"][k] = t
         col["mode"][k] = mode + 1
         col["x"][k] = x
+        col["mode_believed"][k] = mode_arr[0] + 1
+        col["x_measured"][k] = y
         col["omega"][k] = omega
         col["omega_hat"][k] = omega_hat
         col["d0"][k] = d0

@@ -8,6 +8,8 @@ topic                    schema (protobuf)            content, per control tick 
 ``/arm/state``           ``arm_testbed.ArmState``     t (s), mode (1-based), x, z
 ``/arm/pose``            ``foxglove.FrameTransform``  world → payload: MuJoCo's payload position
                                                       and the link's orientation
+``/controller/inputs``   ``arm_testbed.ControllerInputs`` what the law saw: the believed mode σ
+                                                      (1-based) and the measured state
 ``/controller/observer`` ``arm_testbed.Observer``     ω̂, d̂0, observer state v
 ``/controller/network``  ``arm_testbed.Network``      θ̂ᵀξ(x), ‖θ̂‖, θ̂
 ``/controller/command``  ``arm_testbed.Command``      u, sat(u), d3 = sat(u) − u
@@ -65,6 +67,8 @@ SIGNAL_TOPICS: tuple[tuple[str, str, tuple[tuple[str, str, str], ...]], ...] = (
     ("/arm/state", "ArmState", (
         ("t", "t", "double"), ("mode", "mode", "fixed32"), ("x", "x", "doubles"),
         ("z", "z", "doubles"))),
+    ("/controller/inputs", "ControllerInputs", (
+        ("mode_believed", "mode_believed", "fixed32"), ("x_measured", "x_measured", "doubles"))),
     ("/controller/observer", "Observer", (
         ("omega_hat", "omega_hat", "doubles"), ("d0_hat", "d0_hat", "double"),
         ("v", "v", "doubles"))),

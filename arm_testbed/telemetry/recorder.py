@@ -17,6 +17,8 @@ def column_shapes(n: int, r: int, n_basis: int, p: int) -> dict[str, tuple[int, 
         "t": (),  # s, t_k = k T_c
         "mode": (),  # 1-based mode r(t_k)
         "x": (n,),  # sampled plant state (x1 rad, x2 rad/s on the arm)
+        "mode_believed": (),  # 1-based mode σ(t_k) the controller used (= mode when exact)
+        "x_measured": (n,),  # the state as the controller measured it (plant/sensing.py)
         "omega": (r,),  # exosystem state ω
         "omega_hat": (r,),  # observer estimate ω̂
         "d0": (),  # matched disturbance d0 = V ω (N·m)
@@ -38,7 +40,7 @@ def column_shapes(n: int, r: int, n_basis: int, p: int) -> dict[str, tuple[int, 
     }
 
 
-INT_COLUMNS = ("mode",)
+INT_COLUMNS = ("mode", "mode_believed")
 
 
 @dataclass

@@ -148,7 +148,7 @@ class RerunLog:
                 lengths=[L], radii=[float(g.get("link_radius_m", 0.012))],
                 translations=[[0.0, 0.0, -L]], colors=[(191, 191, 204)])))
         lines = {
-            "signals/mode": (["mode"], [(90, 90, 90)]),
+            "signals/mode": (["mode r", "believed σ"], [(90, 90, 90), (214, 39, 40)]),
             "signals/d0": (["d0", "d̂0"], [(31, 119, 180), (255, 127, 14)]),
             "signals/f": (["f(x)", "θ̂ᵀξ(x)"], [(31, 119, 180), (255, 127, 14)]),
             "signals/u/u": (["u", "sat(u)"], [(31, 119, 180), (214, 39, 40)]),
@@ -188,7 +188,8 @@ class RerunLog:
         for i in range(x.shape[1]):
             scalars(f"signals/x/x{i + 1}", x[:, i])
         mode = cols["mode"][a:b]
-        scalars("signals/mode", mode.astype(np.float64))
+        believed = cols.get("mode_believed", cols["mode"])[a:b]
+        scalars("signals/mode", np.stack((mode, believed), axis=1).astype(np.float64))
         scalars("signals/d0", np.stack((cols["d0"][a:b], cols["d0_hat"][a:b]), axis=1))
         scalars("signals/f", np.stack((cols["f"][a:b], cols["nn"][a:b]), axis=1))
         scalars("signals/u/u", np.stack((cols["u"][a:b], cols["sat_u"][a:b]), axis=1))
