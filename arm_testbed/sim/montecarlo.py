@@ -32,6 +32,7 @@ import numpy as np
 
 from arm_testbed.commands.runner import load_setup
 from arm_testbed.interrupt import ignore_signals_in_worker, worker_should_stop
+from arm_testbed.plant import sensing
 from arm_testbed.sim.episode import draw_exogenous, run_episode
 from arm_testbed.sim.metrics import FINAL_WINDOW_S, episode_metrics
 
@@ -245,10 +246,17 @@ def sweep(scenario_arg: str, controller, overrides: dict, *, episodes: int, seed
     stop = stop or (lambda: False)
     results: list[ChunkStats] = []
     arm_steps = 0
+    # the batched engine has no measurement chain, command delay line or σ (sim/stages.py):
+    # a scenario that uses them runs episode by episode
+    staged = (sc.sensing != sensing.IDEAL or sc.actuation.computation_delay_ticks > 0
+              or sc.mode_observation.kind != "exact")
     if engine == "auto":
-        engine = "batched" if sc.backend == "mujoco" else "episodes"
+        engine = "batched" if sc.backend == "mujoco" and not staged else "episodes"
     if engine == "batched" and sc.backend != "mujoco":
         raise ValueError("the batched engine needs the MuJoCo backend")
+    if engine == "batched" and staged:
+        raise ValueError("the batched engine does not run the scenario's sensing, computation "
+                         "delay or mode observation; use engine='episodes'")
     if engine == "batched":
         results, arm_steps = _batched(sc, params, seeds, duration_s, sample_rates, n_grid,
                                       workers, stop, progress, l2_episodes)
