@@ -396,3 +396,33 @@ def test_robustness_json_covers_every_imperfection_at_three_levels(tmp_path):
     ideal = [c for c in res["cells"] if c["imperfection"] == "ideal"]
     assert len(ideal) == 2
     assert set(res["breaks_first"]) == {"composite", "DOBC"}
+
+
+@pytest.mark.parametrize("workers", ["1", "2"])
+def test_signal_stops_the_robustness_study_with_the_complete_cells(tmp_path, workers):
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "arm_testbed.cli", "robustness", "--episodes", "1", "--duration",
+         "600", "--workers", workers, "--out", str(tmp_path), "--json"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(6.0)  # imports, then the first episodes are running
+        assert proc.poll() is None, proc.communicate()
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+        stopped_s = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    res = json.loads(out)
+    assert res["interrupted"] is True and res["complete"] is False
+    assert res["cells"] == []  # the 600-s episodes of the first cell never finished
+    assert "interrupted by signal" in err and "Traceback" not in err
+    assert stopped_s < 3.0, stopped_s

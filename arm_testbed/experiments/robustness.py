@@ -138,12 +138,14 @@ def _setup(scenario_arg: str, controller: Path | None, overrides: tuple) -> tupl
     return load_setup(scenario_arg, controller, dict(overrides))
 
 
-def _job(args: tuple) -> dict:
+def _job(args: tuple, should_stop=worker_should_stop) -> dict:
     scenario_arg, controller, overrides, imp_name, level, seed, duration = args
+    if should_stop():  # queued before the signal: skip it
+        return {"stop_reason": "interrupted"}
     sc, params = _setup(scenario_arg, controller, tuple(sorted(overrides.items())))
     if imp_name is not None:
         sc = BY_NAME[imp_name].apply(sc, level)
-    res = run_episode(sc, params, seed=seed, duration_s=duration, should_stop=worker_should_stop)
+    res = run_episode(sc, params, seed=seed, duration_s=duration, should_stop=should_stop)
     m = metrics.episode_metrics(res.columns, sc.system.torque_limit)
     m["stop_reason"] = res.stop_reason
     return m
@@ -189,7 +191,7 @@ def study(scenario_arg: str, controller: Path | None, *, episodes: int, seed: in
         for j in jobs:
             if stop():
                 break
-            results.append(_job(j))
+            results.append(_job(j, should_stop=stop))
             if progress:
                 progress(1)
     else:
