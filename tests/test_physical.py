@@ -367,6 +367,10 @@ def test_run_realistic_json_is_bit_identical_for_a_seed(tmp_path):
     assert a["mode_believed"].shape == a["mode"].shape
     assert np.allclose(a["x_measured"][1:, 0] / step, np.round(a["x_measured"][1:, 0] / step))
     assert not np.array_equal(a["x_measured"], a["x"])
+    assert outs[0]["stages"]["actuation"]["computation_delay_ticks"] == 1
+    v = cli("replay", outs[0]["mcap"], "--verify", "--json")  # re-simulated from the log alone
+    assert v.returncode == 0, v.stderr
+    assert json.loads(v.stdout)["verify"]["identical"] is True
 
 
 def test_robustness_json_covers_every_imperfection_at_three_levels(tmp_path):

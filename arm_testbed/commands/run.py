@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -82,6 +83,10 @@ def main(args) -> int:
             "stop_time_s": result.stop_time_s,
             "wall_s": result.wall_s,
             "realtime_factor": simulated / result.wall_s if result.wall_s > 0 else None,
+            # the scenario's physical stages ([sensing], [actuation], [mode_observation])
+            "stages": {"sensing": dataclasses.asdict(sc.sensing),
+                       "actuation": dataclasses.asdict(sc.actuation),
+                       "mode_observation": dataclasses.asdict(sc.mode_observation)},
         }
         summary.update(telemetry.close(result, summary))
     finally:
