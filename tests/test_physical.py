@@ -294,7 +294,7 @@ def setup():
 def _episode(sc, params, duration=0.2, seed=3):
     from arm_testbed.sim.episode import run_episode
 
-    return run_episode(sc, params, seed=seed, duration_s=duration).columns
+    return run_episode(sc, params, seed=seed, duration_s=duration, keep_columns=True).columns
 
 
 def test_episode_applies_the_command_k_ticks_late(setup):
@@ -364,9 +364,9 @@ def test_run_realistic_json_is_bit_identical_for_a_seed(tmp_path):
     assert outs[0]["x_final"] == outs[1]["x_final"]
     # the law's inputs are logged on their own topic: σ and the measured (quantised) state
     step = 2 * math.pi / 4096
-    assert a["mode_believed"].shape == a["mode"].shape
-    assert np.allclose(a["x_measured"][1:, 0] / step, np.round(a["x_measured"][1:, 0] / step))
-    assert not np.array_equal(a["x_measured"], a["x"])
+    assert a["sigma"].shape == a["mode"].shape
+    assert np.allclose(a["y"][1:, 0] / step, np.round(a["y"][1:, 0] / step))
+    assert not np.array_equal(a["y"], a["x"])
     assert outs[0]["stages"]["actuation"]["computation_delay_ticks"] == 1
     v = cli("replay", outs[0]["mcap"], "--verify", "--json")  # re-simulated from the log alone
     assert v.returncode == 0, v.stderr

@@ -29,7 +29,7 @@ def fig8(cols: dict[str, np.ndarray], rho: float, path: Path, title: str = "",
     fig, axes = plt.subplots(5, 1, figsize=(10, 12), sharex=True)
     ax = axes[0]
     ax.step(t, cols["mode"], where="post", color="k", lw=1, label="plant r(t)")
-    believed = cols.get("mode_believed")
+    believed = cols.get("sigma")
     if believed is not None and len(believed) == len(t) and np.any(believed != cols["mode"]):
         ax.step(t, believed, where="post", color="tab:red", lw=1, ls="--",
                 label="believed σ(t)")

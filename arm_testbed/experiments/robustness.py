@@ -146,7 +146,7 @@ def _job(args: tuple, should_stop=worker_should_stop) -> dict:
     if imp_name is not None:
         sc = BY_NAME[imp_name].apply(sc, level)
     res = run_episode(sc, params, seed=seed, duration_s=duration, should_stop=should_stop)
-    m = metrics.episode_metrics(res.columns, sc.system.torque_limit)
+    m = dict(res.metrics)  # streamed over the kernel's blocks
     m["stop_reason"] = res.stop_reason
     return m
 

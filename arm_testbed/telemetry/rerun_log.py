@@ -188,7 +188,7 @@ class RerunLog:
         for i in range(x.shape[1]):
             scalars(f"signals/x/x{i + 1}", x[:, i])
         mode = cols["mode"][a:b]
-        believed = cols.get("mode_believed", cols["mode"])[a:b]
+        believed = cols.get("sigma", cols["mode"])[a:b]
         scalars("signals/mode", np.stack((mode, believed), axis=1).astype(np.float64))
         scalars("signals/d0", np.stack((cols["d0"][a:b], cols["d0_hat"][a:b]), axis=1))
         scalars("signals/f", np.stack((cols["f"][a:b], cols["nn"][a:b]), axis=1))
