@@ -231,6 +231,15 @@ def _load_with(tmp_path: Path, extra: str):
     return scenario.load(p)
 
 
+def test_ode_backend_refuses_physical_stages(tmp_path):
+    text = (ROOT / "scenarios/example1.toml").read_text()
+    p = tmp_path / "ode.toml"
+    p.write_text(text + "\n[actuation]\ncomputation_delay_ticks = 1\n")
+    with pytest.raises(InputError) as exc:
+        scenario.load(p)
+    assert exc.value.key == "actuation" and "MuJoCo" in exc.value.problem
+
+
 def test_readers_fill_the_stages(tmp_path):
     sc = _load_with(tmp_path, """
 [sensing]

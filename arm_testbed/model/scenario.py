@@ -122,6 +122,13 @@ def load(name_or_path: str | Path = "example2") -> Scenario:
     sensing_cfg = read_sensing(root.table("sensing"))
     actuation_cfg = read_actuation(root.table("actuation"), dt)
     mode_obs = read_mode_observation(root.table("mode_observation"), system.s)
+    if backend != "mujoco":  # the ODE reference loop has ideal stages only
+        for key, cfg, ideal in (("sensing", sensing_cfg, sensing.IDEAL),
+                                ("actuation", actuation_cfg, actuation.IDEAL),
+                                ("mode_observation", mode_obs, EXACT)):
+            if cfg != ideal:
+                raise root.error(key, "the physical stages run on the MuJoCo arm only "
+                                 "(backend = \"mujoco\")")
     root.done()
     return Scenario(
         name=name,
