@@ -222,13 +222,17 @@ def test_coulomb_friction_holds_the_joint_below_its_level(example2):
 SCN = (ROOT / "scenarios/example2.toml").read_text()
 
 
-def _load_with(tmp_path: Path, extra: str):
+def _load_path(tmp_path: Path, extra: str) -> Path:
     text = SCN.replace('model = "models/', f'model = "{ROOT}/models/').replace(
         'mode_table = "models/', f'mode_table = "{ROOT}/models/').replace(
         'controller = "controllers/', f'controller = "{ROOT}/controllers/')
     p = tmp_path / "scn.toml"
     p.write_text(text + "\n" + extra)
-    return scenario.load(p)
+    return p
+
+
+def _load_with(tmp_path: Path, extra: str):
+    return scenario.load(_load_path(tmp_path, extra))
 
 
 def test_ode_backend_refuses_physical_stages(tmp_path):
@@ -439,3 +443,13 @@ def test_signal_stops_the_robustness_study_with_the_complete_cells(tmp_path, wor
     assert res["cells"] == []  # the 600-s episodes of the first cell never finished
     assert "interrupted by signal" in err and "Traceback" not in err
     assert stopped_s < 3.0, stopped_s
+
+
+def test_bad_stage_value_on_the_command_line_is_one_line_exit_2(tmp_path):
+    from tests.conftest import cli
+
+    p = cli("run", "--scenario", str(_load_path(tmp_path, "[sensing]\ndelay_ticks = -3")),
+            "--out", str(tmp_path / "logs"), "--json")
+    assert p.returncode == 2 and p.stdout == ""
+    assert p.stderr.count("\n") == 1 and "sensing.delay_ticks" in p.stderr
+    assert "Traceback" not in p.stderr and not (tmp_path / "logs").exists()
