@@ -8,9 +8,11 @@ topic                    schema (protobuf)            content, per control tick 
 ``/arm/state``           ``arm_testbed.ArmState``     t (s), mode (1-based), x, z
 ``/arm/pose``            ``foxglove.FrameTransform``  world → payload: MuJoCo's payload position
                                                       and the link's orientation
+``/controller/inputs``   ``arm_testbed.ControllerInputs`` what the law saw: the believed mode σ
+                                                      (1-based) and the measured state y
 ``/controller/observer`` ``arm_testbed.Observer``     ω̂, d̂0, observer state v
 ``/controller/network``  ``arm_testbed.Network``      θ̂ᵀξ(x), ‖θ̂‖, θ̂
-``/controller/command``  ``arm_testbed.Command``      u, sat(u), d3 = sat(u) − u
+``/controller/command``  ``arm_testbed.Command``      u, sat(u), d3 = sat(u) − u_sent, u_sent (u delayed)
 ``/disturbance``         ``arm_testbed.Disturbance``  ω, d0, d1, d2, F(t), f(x)
 ``/arm/mode``            ``arm_testbed.ModeSwitch``   the initial mode at t = 0, then each switch
 ``/arm/scene``           ``foxglove.SceneUpdate``     link and payload (its size shows the mode),
@@ -66,6 +68,8 @@ SIGNAL_TOPICS: tuple[tuple[str, str, tuple[tuple[str, str, str], ...]], ...] = (
     ("/arm/state", "ArmState", (
         ("t", "t", "double"), ("mode", "mode", "fixed32"), ("x", "x", "doubles"),
         ("z", "z", "doubles"))),
+    ("/controller/inputs", "ControllerInputs", (
+        ("sigma", "sigma", "fixed32"), ("y", "y", "doubles"))),
     ("/controller/observer", "Observer", (
         ("omega_hat", "omega_hat", "doubles"), ("d0_hat", "d0_hat", "double"),
         ("v", "v", "doubles"))),
@@ -73,7 +77,8 @@ SIGNAL_TOPICS: tuple[tuple[str, str, tuple[tuple[str, str, str], ...]], ...] = (
         ("nn", "nn", "double"), ("theta_norm", "theta_norm", "double"),
         ("theta", "theta", "doubles"))),
     ("/controller/command", "Command", (
-        ("u", "u", "double"), ("sat_u", "sat_u", "double"), ("d3", "d3", "double"))),
+        ("u", "u", "double"), ("sat_u", "sat_u", "double"), ("d3", "d3", "double"),
+        ("u_sent", "u_applied_cmd", "double"))),
     ("/disturbance", "Disturbance", (
         ("omega", "omega", "doubles"), ("d0", "d0", "double"), ("d1", "d1", "double"),
         ("d2", "d2", "double"), ("F_t", "F", "double"), ("f_x", "f", "double"))),
