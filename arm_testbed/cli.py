@@ -8,11 +8,14 @@ on stderr and exit code 2, never a traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import functools
 import importlib
+import os
 import sys
 
-from arm_testbed import __version__
-from arm_testbed.errors import InputError, SynthesisError
+from arm_testbed import __version__, interrupt
+from arm_testbed.errors import InputError, OutputError, SynthesisError
 
 #: Modules that register commands, in the order `--help` lists them.
 COMMAND_MODULES = (
@@ -24,6 +27,7 @@ COMMAND_MODULES = (
     "arm_testbed.commands.figures",
     "arm_testbed.commands.sweep",
     "arm_testbed.commands.ablate",
+    "arm_testbed.commands.robustness",
     "arm_testbed.commands.report",
     "arm_testbed.commands.bench",
 )
@@ -54,7 +58,40 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    try:
+        with interrupt.session():  # SIGINT/SIGTERM act in every phase, imports included
+            code = _main(argv)
+            signalled = interrupt.pending() is not None
+        if signalled and argv is None:  # stopped cleanly at a tick: files closed, summary out
+            _exit_now(code)
+        return code
+    except interrupt.Interrupted as exc:
+        print(f"arm-testbed: {exc}; stopped (a log being written is kept as <name>.part, "
+              "readable by replay)", file=sys.stderr)
+        if argv is None:  # the real command line: be gone within a second of the signal
+            _exit_now(exc.exit_code)
+        return exc.exit_code
+
+
+def _exit_now(code: int) -> None:
+    """Exit without the interpreter's teardown. Our files are closed by then (``finally``
+    blocks); what is skipped is the libraries' module teardown (cvxpy and Rerun alone take
+    ~0.5 s), which would push the exit past a second after the signal."""
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(code)
+
+
+@functools.lru_cache(maxsize=1)
+def _parser() -> argparse.ArgumentParser:
+    """Built once per process (parsing does not change it): in-process callers such as the
+    fuzz tests run thousands of commands."""
+    return build_parser()
+
+
+def _main(argv: list[str] | None) -> int:
+    parser = _parser()
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help, --version, usage errors (exit 2)
@@ -67,12 +104,15 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         print(f"arm-testbed: {exc.one_line()}", file=sys.stderr)
         return exc.exit_code
-    except SynthesisError as exc:
+    except (SynthesisError, OutputError) as exc:
         print(f"arm-testbed: {exc}", file=sys.stderr)
         return exc.exit_code
+    except MemoryError:
+        print("arm-testbed: out of memory (the run's estimate was overridden with --force, or "
+              "memory is short)", file=sys.stderr)
+        return 1
     except BrokenPipeError:
         return 0
-
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -174,7 +174,7 @@ class KernelEpisode:
         self.rng = exo.rng()
         seg_start, seg_mode = tick_schedule(exo.path, Tc)
         sig_start, sig_mode = believed_schedule(sc.mode_observation, seg_start, seg_mode, Tc,
-                                                self.rng)
+                                                self.rng, n_ticks=n_ticks)
         self.seg = _with_sentinel(seg_start, seg_mode)
         self.sig = _with_sentinel(sig_start, sig_mode)
         self.ptr = np.zeros(2, dtype=np.int64)
