@@ -172,3 +172,31 @@ def test_mode_switch_is_another_model_for_the_same_data(example):
     np.testing.assert_array_equal(c["mode"] - 1, exo.path.mode_at(c["t"]))
     np.testing.assert_array_equal(c["sigma"], c["mode"])  # exact mode observation
     np.testing.assert_array_equal(c["y"], c["x"])  # ideal sensors: y = x, bit for bit
+
+
+def test_mjcf_without_joint_sensors_is_an_input_error(tmp_path):
+    """The controller reads the sensors, never qpos/qvel: an MJCF without them is refused."""
+    from arm_testbed.errors import InputError
+    from arm_testbed.plant.mjcf import check_mjcf
+    from tests.conftest import ROOT
+
+    text = (ROOT / "models/single_link_arm.xml").read_text()
+    for sensor in ('<jointpos name="shoulder_angle" joint="shoulder"/>',
+                   '<jointvel name="shoulder_rate" joint="shoulder"/>'):
+        assert sensor in text
+        bad = tmp_path / "arm.xml"
+        bad.write_text(text.replace(sensor, ""))
+        with pytest.raises(InputError) as err:
+            check_mjcf(bad)
+        assert "sensor" in str(err.value) and str(bad) in str(err.value)
+
+
+def test_kernel_reads_the_sensors_not_qpos(example):
+    """y comes from d.sensordata: the sensors' addresses are what the kernel reads."""
+    from arm_testbed.plant.mujoco_arm import ArmPhysics
+
+    sc, _ = example
+    ph = ArmPhysics(sc)
+    adr_q, adr_qd = ph.sensor_adr
+    ph.reset(np.array([0.3, -0.2]), 0)
+    assert ph.data.sensordata[adr_q] == 0.3 and ph.data.sensordata[adr_qd] == -0.2
