@@ -90,6 +90,9 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _main(argv: list[str] | None) -> int:
+    from arm_testbed.telemetry.rerun_log import RERUN_LOG_FILTER
+
+    os.environ.setdefault("RUST_LOG", RERUN_LOG_FILTER)  # before any command imports rerun
     parser = _parser()
     try:
         args = parser.parse_args(argv)
@@ -112,6 +115,12 @@ def _main(argv: list[str] | None) -> int:
         return 1
     except BrokenPipeError:
         return 0
+    except OSError as exc:  # a file the command writes or reads (full disk, permissions, ...)
+        from arm_testbed.telemetry.outputs import describe
+
+        where = exc.filename if exc.filename is not None else "an output file"
+        print(f"arm-testbed: {where}: {describe(exc)}", file=sys.stderr)
+        return 1
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -518,6 +518,16 @@ def test_full_disk_while_writing_the_rrd(tmp_path):
     assert not (tmp_path / "f.rrd").exists()
 
 
+def test_full_disk_while_replay_writes_an_rrd(short_log, tmp_path):
+    r = subprocess.run([sys.executable, "-m", "arm_testbed.cli", "replay", str(short_log),
+                        "--rrd", str(tmp_path / "r.rrd")], cwd=paths.ROOT, capture_output=True,
+                       text=True, timeout=300, preexec_fn=_file_size_limit(100_000))
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 1 and len(lines) == 1, r.stderr
+    assert "r.rrd" in lines[0] and "Traceback" not in r.stderr
+    assert not (tmp_path / "r.rrd").exists()
+
+
 @pytest.mark.parametrize("where", ["proc", "under_a_file"])
 def test_out_folder_that_cannot_be_written(where, tmp_path, capsys):
     if where == "proc":

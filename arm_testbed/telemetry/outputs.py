@@ -29,8 +29,6 @@ from arm_testbed import interrupt
 from arm_testbed.errors import InputError, OutputError
 
 PART_SUFFIX = ".part"
-#: Rerun (Rust) log filter: its file-sink errors are reported by us, as one line.
-RERUN_LOG_FILTER = "warn,re_log_encoding::rrd=off,re_sdk::recording_stream=off"
 
 
 def part_path(path: Path) -> Path:
@@ -41,7 +39,7 @@ def describe(exc: BaseException) -> str:
     """An OSError in words: 'no space left on device (ENOSPC)'."""
     if isinstance(exc, OSError) and exc.errno is not None:
         name = errno.errorcode.get(exc.errno, str(exc.errno))
-        return f"{(exc.strerror or str(exc)).lower()} ({name})"
+        return f"{exc.strerror or exc} ({name})"
     return str(exc)
 
 
@@ -154,9 +152,7 @@ class Telemetry:
         if outputs.mcap is not None:
             import arm_testbed.telemetry.mcap_log  # noqa: F401
         if outputs.rrd is not None or spawn:
-            # Rerun's file sink logs its own write errors (several lines); close() reports them
-            # as one line instead. A RUST_LOG the user sets wins.
-            os.environ.setdefault("RUST_LOG", RERUN_LOG_FILTER)
+            # first: it sets Rerun's log filter (its sink's errors are reported by close())
             import rerun  # noqa: F401
             import rerun.blueprint  # noqa: F401
 
@@ -340,8 +336,8 @@ class Telemetry:
                 try:
                     self.rrd.close()
                 except (OSError, RuntimeError) as exc:  # Rerun's sink reports at flush
-                    self.failed["rrd"] = (f"write failed: Rerun could not write the recording "
-                                          f"({describe(exc)}); kept as far as it got")
+                    self.failed["rrd"] = (f"write failed: {describe(exc)}; the recording is "
+                                          "kept as far as it got")
             elif self._live is not None:  # spawned, but the episode never ticked
                 self._live.disconnect()
 

@@ -18,6 +18,7 @@ viewer) and ``replay --rrd`` (from an MCAP log alone).
 
 from __future__ import annotations
 
+import errno
 import os
 import shutil
 import sys
@@ -26,6 +27,11 @@ from pathlib import Path
 import numpy as np
 
 APP_ID = "arm_testbed"
+#: Rerun's (Rust) log filter: its file sink logs a failed write in several lines of its own;
+#: ``RerunLog.close`` reports it instead, as one OSError naming the file. A RUST_LOG the user
+#: sets wins. Set before rerun is first imported (its logger reads it then).
+RERUN_LOG_FILTER = "warn,re_log_encoding::rrd=off,re_sdk::recording_stream=off"
+os.environ.setdefault("RUST_LOG", RERUN_LOG_FILTER)
 TIMELINE = "sim_time"
 
 _MODE_COLOURS = ((217, 89, 51), (51, 153, 217), (77, 191, 89), (204, 179, 51), (153, 102, 204))
@@ -251,8 +257,9 @@ class RerunLog:
                     error = exc
             finally:
                 rec.disconnect()
-        if error is not None:
-            raise error
+        if error is not None:  # the file sink's thread failed (full disk, size limit, ...)
+            raise OSError(errno.EIO, f"Rerun could not write the recording ({error}); disk "
+                          "full or a file-size limit?", str(self.path))
 
 
 def write_rrd(path: Path, cols: dict[str, np.ndarray], events: list[dict], *, geometry: dict,
