@@ -149,11 +149,13 @@ class Table:
         default: Any = None,
         *,
         allow_unknown: bool = False,
+        positive: bool = False,
         nonnegative: bool = False,
         max_abs: float = MAX_ABS,
     ) -> np.ndarray:
         """A numeric array of the given shape (None = any length along that axis); finite
-        entries with |entry| <= ``max_abs`` (and >= 0 with ``nonnegative``).
+        entries with |entry| <= ``max_abs`` (and > 0 with ``positive``, >= 0 with
+        ``nonnegative``; unknown ``"?"`` entries are not checked).
 
         A 1-D shape also accepts a scalar when its length is 1. With ``allow_unknown`` the
         string ``"?"`` is read as NaN (an unknown transition rate).
@@ -161,6 +163,8 @@ class Table:
         raw = self._raw(name, _REQUIRED if default is None else default)
         arr = as_array(raw, shape, self.error, name, allow_unknown=allow_unknown,
                        max_abs=max_abs)
+        if positive and np.any(arr <= 0):
+            raise self.error(name, f"entries must be > 0, got {float(np.nanmin(arr)):g}")
         if nonnegative and np.any(arr < 0):
             raise self.error(name, f"entries must be >= 0, got {float(np.nanmin(arr)):g}")
         return arr
