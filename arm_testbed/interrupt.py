@@ -108,6 +108,20 @@ GRACE_S = 0.25
 RUNNING_GRACE_S = 2.0
 
 
+def _unraisable(hook: Any) -> Any:
+    """A ``sys.unraisablehook`` that catches an Interrupted the interpreter dropped (raised
+    while a ctypes callback, a ``__del__`` or a weakref callback ran: llvmlite's, MuJoCo's)
+    and delivers the signal again a moment later, silently; anything else goes to ``hook``."""
+
+    def hook_(unraisable: Any) -> None:
+        if isinstance(unraisable.exc_value, Interrupted):
+            _redeliver(unraisable.exc_value.signum, 0.02)
+            return
+        hook(unraisable)
+
+    return hook_
+
+
 def _handler(signum: int, _frame: Any) -> None:
     if _STATE.pending is None:
         _STATE.pending = signum
@@ -123,7 +137,13 @@ def _handler(signum: int, _frame: Any) -> None:
         _watch(inner, signum)
 
 
-def _watch(flag: StopFlag, signum: int) -> None:
+def _redeliver(signum: int, after_s: float) -> None:
+    t = threading.Timer(after_s, _thread.interrupt_main, args=(signum,))
+    t.daemon = True
+    t.start()
+
+
+def _watch(flag: StopFlag, signum: int, after_s: float | None = None) -> None:
     """After GRACE_S, deliver the signal again unless ``flag`` was polled meanwhile (the handler
     then raises). A deferred region on top postpones the check."""
 
@@ -135,7 +155,9 @@ def _watch(flag: StopFlag, signum: int) -> None:
             return
         _thread.interrupt_main(signum)
 
-    t = threading.Timer(RUNNING_GRACE_S if flag.polls else GRACE_S, check_later)
+    if after_s is None:
+        after_s = RUNNING_GRACE_S if flag.polls else GRACE_S
+    t = threading.Timer(after_s, check_later)
     t.daemon = True
     t.start()
 
@@ -147,11 +169,14 @@ def _installed() -> Iterator[None]:
         yield
         return
     old = {s: signal.signal(s, _handler) for s in SIGNALS}
+    old_hook = sys.unraisablehook
+    sys.unraisablehook = _unraisable(old_hook)
     _STATE.installed += 1
     try:
         yield
     finally:
         _STATE.installed -= 1
+        sys.unraisablehook = old_hook
         for s, h in old.items():
             signal.signal(s, h)
 
