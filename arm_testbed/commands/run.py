@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -90,6 +91,10 @@ def main(args) -> int:
             "wall_s": result.wall_s,
             "realtime_factor": simulated / result.wall_s if result.wall_s > 0 else None,
             "estimate": estimate.as_dict(),
+            # the scenario's physical stages ([sensing], [actuation], [mode_observation])
+            "stages": {"sensing": dataclasses.asdict(sc.sensing),
+                       "actuation": dataclasses.asdict(sc.actuation),
+                       "mode_observation": dataclasses.asdict(sc.mode_observation)},
         }
         summary.update(telemetry.close(result, summary))
     finally:
