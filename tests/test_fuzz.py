@@ -1,6 +1,7 @@
 """Fuzzing with a seeded numpy Generator (the same cases on every run).
 
-1. >= 500 random mutations of the shipped scenario, mode table and controller files (types,
+1. >= 500 random mutations of the shipped scenarios (example2 and example2_realistic, with its
+   [sensing], [actuation] and [mode_observation] tables), mode table and controller files (types,
    values, keys, shapes, NaN/inf, huge numbers, unicode, TOML dates, raw-text damage): each
    either loads or raises an InputError whose one-line message names a file and a key, never
    anything else. Validated in process with the readers `run` uses (scenario.load, the mode
@@ -38,6 +39,7 @@ from arm_testbed.sim.episode import run_episode
 from tests.conftest import ROOT
 
 SCN = ROOT / "scenarios/example2.toml"
+REALISTIC = ROOT / "scenarios/example2_realistic.toml"  # [sensing], [actuation], [mode_observation]
 TABLE = ROOT / "models/single_link_arm.toml"
 CTRL = ROOT / "controllers/example2_thm4.toml"
 
@@ -207,14 +209,15 @@ def base_scenario():
     return scenario.load("example2")
 
 
-@pytest.mark.parametrize("which", ["scenario", "table", "controller"])
+@pytest.mark.parametrize("which", ["scenario", "realistic", "table", "controller"])
 def test_mutated_data_files_load_or_name_file_and_key(which, base_scenario, tmp_path):
-    rng = np.random.default_rng({"scenario": 11, "table": 12, "controller": 13}[which])
+    rng = np.random.default_rng({"scenario": 11, "table": 12, "controller": 13,
+                                 "realistic": 14}[which])
     originals = {"scenario": SCN.read_text(), "table": TABLE.read_text(),
-                 "controller": CTRL.read_text()}
+                 "controller": CTRL.read_text(), "realistic": REALISTIC.read_text()}
     parsed = tomllib.loads(originals[which])
     outcomes: dict[str, int] = {}
-    cases = 180  # x 3 files = 540 mutations
+    cases = 150  # x 4 files = 600 mutations
     for case in range(cases):
         scn_p, table_p, ctrl_p = tmp_path / "scn.toml", tmp_path / "table.toml", tmp_path / "ctrl.toml"
         texts = {"scenario": tomllib.loads(originals["scenario"]), "table": originals["table"],
@@ -224,7 +227,7 @@ def test_mutated_data_files_load_or_name_file_and_key(which, base_scenario, tmp_
         else:
             mutated_text = None
             mutated = mutate(parsed, rng)
-        if which == "scenario":
+        if which in ("scenario", "realistic"):
             scn_text = (mutated_text if mutated_text is not None
                         else _scenario_text(mutated, table_p, ctrl_p))
             if mutated_text is not None:
@@ -241,7 +244,8 @@ def test_mutated_data_files_load_or_name_file_and_key(which, base_scenario, tmp_
         if which == "controller":
             ctrl_text = mutated_text if mutated_text is not None else dumps(mutated)
         _files(tmp_path, scn_text, table_text, ctrl_text)
-        result = _validate(which, scn_p, table_p, ctrl_p, base_scenario, episode=case % 45 == 0)
+        result = _validate("scenario" if which == "realistic" else which, scn_p, table_p, ctrl_p,
+                           base_scenario, episode=case % 45 == 0)
         outcomes[result] = outcomes.get(result, 0) + 1
     assert sum(outcomes.values()) == cases
     assert outcomes.get("input error", 0) > cases // 3, outcomes  # the mutations do bite
