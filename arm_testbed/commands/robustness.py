@@ -16,8 +16,8 @@ from arm_testbed.experiments.robustness import cells, figure, markdown, study
 from arm_testbed.interrupt import stop_on_signals
 
 #: Default horizon (s): x_final averages the last 5 s; the whole default study (50 cells × 4
-#: seeds) takes a few minutes on 2 cores.
-DEFAULT_DURATION_S = 20.0
+#: seeds of 30 s) takes ≈ 4 min on 2 busy cores.
+DEFAULT_DURATION_S = 30.0
 
 
 def register(sub) -> None:

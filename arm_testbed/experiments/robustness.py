@@ -13,11 +13,12 @@ Levels (ideal → harsh) and why:
 - encoder: counts per revolution; the velocity then comes from the encoder by a finite
   difference through a 20 ms low-pass (an encoder-only arm has no tachometer);
 - sensor noise: Gaussian noise on angle (rad) and tachometer velocity (10× the angle's, rad/s);
-- measurement delay, computation delay: control ticks (1 ms each at T_c = 1 ms), up to 0.5 s:
+- measurement delay, computation delay: control ticks (1 ms each at T_c = 1 ms), up to 1 s:
   the arm is slow (J_i = 5–15 kg·m², ‖K_i‖ ≤ 10, closed-loop bandwidth ≈ 1 rad/s), so its delay
   margin is of the order of a second and a few ticks change nothing;
 - actuator lag: the motor's first-order time constant (s), MuJoCo's actuator filter;
-- Coulomb friction: the joint's frictionloss (N·m; ρ = 2 N·m);
+- Coulomb friction: the joint's frictionloss (N·m; ρ = 2 N·m; the heaviest payload's gravity
+  torque at 0.8 rad is 0.70 N·m, so 1 N·m holds the arm wherever the motor leaves it);
 - mode-detection delay: a fixed delay (s) before σ follows each switch of r;
 - mode-observation error: the probability e that the detector (reporting every 0.1 s) names a
   wrong mode, spread evenly: P(σ = j | r = i) = 1 − e if j = i, else e / (s − 1).
@@ -91,20 +92,22 @@ class Imperfection:
     apply: Callable[[Scenario, float], Scenario]
 
 
+#: Harsh levels reach where each imperfection breaks the loop (probed at 30 s, seed 1): delays
+#: and lags of about a second put the saturated loop into a limit cycle.
 IMPERFECTIONS: tuple[Imperfection, ...] = (
     Imperfection("encoder_counts_per_rev", "encoder resolution", "counts/rev",
-                 (4096, 1024, 256), _enc),
+                 (4096, 512, 128), _enc),
     Imperfection("sensor_noise_std_rad", "sensor noise (angle std; velocity 10x)", "rad",
-                 (1e-3, 5e-3, 2e-2), _noise),
-    Imperfection("measurement_delay_ticks", "measurement delay", "ticks", (10, 100, 500),
+                 (0.002, 0.01, 0.05), _noise),
+    Imperfection("measurement_delay_ticks", "measurement delay", "ticks", (10, 200, 1000),
                  _meas_delay),
-    Imperfection("computation_delay_ticks", "computation delay", "ticks", (10, 100, 500),
+    Imperfection("computation_delay_ticks", "computation delay", "ticks", (10, 200, 1000),
                  _comp_delay),
-    Imperfection("actuator_time_constant_s", "actuator lag", "s", (0.01, 0.1, 0.5), _lag),
-    Imperfection("coulomb_friction_Nm", "Coulomb friction", "N·m", (0.05, 0.2, 0.5), _friction),
+    Imperfection("actuator_time_constant_s", "actuator lag", "s", (0.01, 0.2, 1.0), _lag),
+    Imperfection("coulomb_friction_Nm", "Coulomb friction", "N·m", (0.05, 0.3, 1.0), _friction),
     Imperfection("mode_detection_delay_s", "mode-detection delay", "s", (0.2, 1.0, 5.0),
                  _mode_delay),
-    Imperfection("mode_observation_error", "mode-observation error P(σ≠r)", "", (0.1, 0.3, 0.5),
+    Imperfection("mode_observation_error", "mode-observation error P(σ≠r)", "", (0.1, 0.3, 0.6),
                  _mode_error),
 )
 BY_NAME = {imp.name: imp for imp in IMPERFECTIONS}
