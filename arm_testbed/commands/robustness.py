@@ -5,6 +5,7 @@ degradation curves."""
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -12,6 +13,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from arm_testbed.commands import runner
+from arm_testbed.errors import InputError
 from arm_testbed.experiments.robustness import cells, figure, markdown, study
 from arm_testbed.interrupt import stop_on_signals
 
@@ -50,6 +52,9 @@ def main(args) -> int:
     out = runner.out_dir(args.out)
     seed = sc.seed if args.seed is None else args.seed
     duration = DEFAULT_DURATION_S if args.duration is None else args.duration
+    if math.floor(duration / params.period_s + 1e-9) < 1:  # the episodes' tick count
+        raise InputError("command line", "--duration", f"horizon {duration:g} s is shorter than "
+                         f"one control period ({params.period_s:g} s): no episode would tick")
     name = args.name or f"robustness_{sc.name}_seed{seed}_n{args.episodes}"
     n_jobs = len(cells()) * args.episodes
     t0 = time.perf_counter()
