@@ -54,30 +54,82 @@ def rerun_binary() -> list[str]:
     return [sys.executable, "-m", "rerun"]
 
 
-def blueprint(n_states: int = 2):
+def camera(geometry: dict | None = None) -> dict:
+    """The 3D view's eye: on the -y side of the hinge (the joint axis is y, the arm swings in the
+    x-z plane), looking at the axis, far enough that a disc of the arm's full reach (link length
+    plus the largest payload radius, metres) fits with a margin at any angle and in every mode."""
+    g = geometry or {}
+    radii = [float(r) for r in g.get("payload_radius_m", [])] or [0.05]
+    reach_m = float(g.get("link_length_m", 0.2)) + max(radii)
+    distance_m = CAMERA_DISTANCE_PER_REACH * reach_m
+    return {"position": [0.0, -distance_m, 0.0], "look_target": [0.0, 0.0, 0.0],
+            "eye_up": [0.0, 0.0, 1.0], "reach_m": reach_m}
+
+
+#: Eye distance over the arm's reach. Rerun's 3D eye has a vertical field of view of about 60 deg
+#: (measured on a screenshot: tan(fov/2) = 0.59), so at this ratio the reach disc spans about
+#: 3/4 of the view's height: the pivot, the link and the payload stay inside at any angle.
+CAMERA_DISTANCE_PER_REACH = 2.2
+
+
+def blueprint(n_states: int = 2, geometry: dict | None = None):
+    """The recording's layout. Every name is ASCII: the viewer's bundled font (Inter) lacks
+    modifier letters such as U+1D40 and draws combining hats badly, and ``rerun --headless``
+    panics on a glyph it cannot find."""
     import rerun.blueprint as rrb
 
     xs = [rrb.TimeSeriesView(origin=f"signals/x/x{i + 1}", name=f"x{i + 1}")
           for i in range(max(n_states, 1))]
+    eye = camera(geometry)
+    legend = rrb.PlotLegend(corner="LeftTop", visible=True)
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
-                rrb.Spatial3DView(origin="world", name="arm (MuJoCo pose; payload size = mode)"),
-                rrb.TimeSeriesView(origin="signals/mode", name="mode r(t)"),
-                rrb.TextLogView(origin="events", name="events"),
-                row_shares=[3, 1, 1],
+                rrb.Spatial3DView(
+                    origin="world", name=VIEW_NAMES["arm"],
+                    eye_controls=rrb.EyeControls3D(
+                        kind=rrb.Eye3DKind.Orbital, position=eye["position"],
+                        look_target=eye["look_target"], eye_up=eye["eye_up"]),
+                    line_grid=rrb.LineGrid3D(visible=False)),
+                rrb.TimeSeriesView(origin="signals/mode", name=VIEW_NAMES["mode"], plot_legend=legend),
+                rrb.TextLogView(origin="events", name=VIEW_NAMES["events"]),
+                row_shares=[4, 2, 2],
             ),
             rrb.Vertical(
-                *xs,
-                rrb.TimeSeriesView(origin="signals/d0", name="d0 vs d̂0"),
-                rrb.TimeSeriesView(origin="signals/f", name="f(x) vs θ̂ᵀξ(x)"),
-                rrb.TimeSeriesView(origin="signals/u", name="u vs sat(u), ±ρ"),
+                rrb.Horizontal(*xs) if len(xs) > 1 else xs[0],
+                rrb.TimeSeriesView(origin="signals/d0", name=VIEW_NAMES["d0"], plot_legend=legend),
+                rrb.TimeSeriesView(origin="signals/f", name=VIEW_NAMES["f"], plot_legend=legend),
+                rrb.TimeSeriesView(origin="signals/u", name=VIEW_NAMES["u"], plot_legend=legend),
             ),
             column_shares=[2, 3],
         ),
-        rrb.TimePanel(timeline=TIMELINE),
-        collapse_panels=False,
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
     )
+
+
+#: View titles (ASCII, see ``blueprint``).
+VIEW_NAMES = {
+    "arm": "arm (MuJoCo pose; payload size = mode)",
+    "mode": "mode r(t)",
+    "events": "events",
+    "d0": "d0 vs d0_hat",
+    "f": "f(x) vs theta_hat^T xi(x)",
+    "u": "u vs sat(u), +/-rho",
+}
+
+#: Series names per entity (ASCII, see ``blueprint``).
+SERIES_NAMES = {
+    "signals/mode": ["mode"],
+    "signals/d0": ["d0", "d0_hat"],
+    "signals/f": ["f(x)", "theta_hat^T xi(x)"],
+    "signals/u/u": ["u", "sat(u)"],
+    "signals/u/rho": ["+rho", "-rho"],
+    "signals/theta_norm": ["|theta_hat|"],
+    "signals/d3": ["d3 = sat(u) - u"],
+    "signals/disturbance": ["d1", "d2", "F(t)"],
+}
 
 
 def check_can_spawn() -> None:
@@ -91,14 +143,14 @@ def check_can_spawn() -> None:
                          "where there is one")
 
 
-def spawn_viewer(recording_name: str, n_states: int, port: int = 9876):
+def spawn_viewer(recording_name: str, n_states: int, port: int = 9876, geometry: dict | None = None):
     """Start the Rerun viewer and return a recording streaming to it (call before the episode:
     the viewer takes a moment to start)."""
     import rerun as rr
 
     check_can_spawn()
     live = rr.RecordingStream(APP_ID, recording_id=recording_name)
-    rr.spawn(port=port, connect=True, default_blueprint=blueprint(n_states), recording=live)
+    rr.spawn(port=port, connect=True, default_blueprint=blueprint(n_states, geometry), recording=live)
     return live
 
 
@@ -118,7 +170,7 @@ class RerunLog:
         self.rows = 0
         self._closed = False
         self._n_states = n_states
-        bp = blueprint(n_states)
+        bp = blueprint(n_states, geometry)
         self.recs = []  # (recording, live)
         if self.path is not None:
             rec = rr.RecordingStream(APP_ID, recording_id=recording_name)
@@ -140,23 +192,24 @@ class RerunLog:
         L = float(g.get("link_length_m", 0.0))
         items = [
             ("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP),
-            ("world/axis", rr.Points3D([[0.0, 0.0, 0.0]], radii=[0.02], colors=[(77, 77, 90)])),
+            ("world/axis", rr.Points3D([[0.0, 0.0, 0.0]], radii=[0.016], colors=[(235, 235, 240)])),  # pivot
             ("world/payload", rr.Ellipsoids3D.from_fields(fill_mode="solid")),
         ]
         if L > 0:
             items.append(("world/link", rr.Capsules3D(
                 lengths=[L], radii=[float(g.get("link_radius_m", 0.012))],
                 translations=[[0.0, 0.0, -L]], colors=[(191, 191, 204)])))
-        lines = {
-            "signals/mode": (["mode"], [(90, 90, 90)]),
-            "signals/d0": (["d0", "d̂0"], [(31, 119, 180), (255, 127, 14)]),
-            "signals/f": (["f(x)", "θ̂ᵀξ(x)"], [(31, 119, 180), (255, 127, 14)]),
-            "signals/u/u": (["u", "sat(u)"], [(31, 119, 180), (214, 39, 40)]),
-            "signals/u/rho": (["+ρ", "−ρ"], [(127, 127, 127), (127, 127, 127)]),
-            "signals/theta_norm": (["‖θ̂‖"], [(44, 160, 44)]),
-            "signals/d3": (["d3 = sat(u) − u"], [(148, 103, 189)]),
-            "signals/disturbance": (["d1", "d2", "F(t)"], [(31, 119, 180), (255, 127, 14), (44, 160, 44)]),
+        colours = {
+            "signals/mode": [(90, 90, 90)],
+            "signals/d0": [(31, 119, 180), (255, 127, 14)],
+            "signals/f": [(31, 119, 180), (255, 127, 14)],
+            "signals/u/u": [(31, 119, 180), (214, 39, 40)],
+            "signals/u/rho": [(127, 127, 127), (127, 127, 127)],
+            "signals/theta_norm": [(44, 160, 44)],
+            "signals/d3": [(148, 103, 189)],
+            "signals/disturbance": [(31, 119, 180), (255, 127, 14), (44, 160, 44)],
         }
+        lines = {path: (SERIES_NAMES[path], c) for path, c in colours.items()}
         for i in range(self._n_states):
             lines[f"signals/x/x{i + 1}"] = ([f"x{i + 1}"], [(31, 119, 180)])
         for path, (names, colours) in lines.items():
@@ -225,7 +278,7 @@ class RerunLog:
         rr = self.rr
         for ev in events:
             if ev.get("kind") == "mode_switch":
-                text, level = f"mode {ev['from']} → {ev['to']}", "INFO"
+                text, level = f"mode {ev['from']} -> {ev['to']}", "INFO"
             elif ev.get("kind") == "stop":
                 text, level = f"stopped: {ev.get('reason')} ({ev.get('detail', '')})", "WARN"
             else:
