@@ -1,10 +1,19 @@
-"""`arm-testbed view FILE.rrd`: open a recording in the Rerun viewer shipped with rerun-sdk
-(an MCAP log opens too: Rerun imports MCAP directly)."""
+"""`arm-testbed view FILE.rrd`: open a recording in the Rerun viewer shipped with rerun-sdk;
+`--screenshot OUT.png`: a picture of it on a machine without a screen (Xvfb + Mesa's software
+Vulkan, or `--headless`).
+
+An MCAP log opens too (Rerun imports MCAP), but Rerun draws neither the arm nor plots from it:
+`arm-testbed replay LOG.mcap --rrd OUT.rrd` makes the recording with the 3D arm and the panels."""
 
 from __future__ import annotations
 
+import json
+import re
 import shlex
+import signal
 import subprocess
+import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 from arm_testbed.errors import InputError
@@ -15,10 +24,32 @@ VIEWABLE = (".rrd", ".rbl", ".mcap")
 def register(sub) -> None:
     p = sub.add_parser("view", help="open a .rrd recording (or an .mcap log) in the Rerun viewer",
                        description="Open a run's Rerun recording in the Rerun viewer that ships "
-                       "with rerun-sdk. Needs a display; --dry-run prints the command instead.")
+                       "with rerun-sdk. Needs a display; --dry-run prints the command instead; "
+                       "--screenshot writes a PNG without one (Xvfb and Mesa's lavapipe, Debian "
+                       "packages xvfb mesa-vulkan-drivers libvulkan1).")
     p.add_argument("file", type=Path, metavar="FILE.rrd")
     p.add_argument("--dry-run", action="store_true", help="print the viewer command, do not run it")
+    p.add_argument("--screenshot", type=Path, metavar="OUT.png",
+                   help="do not open a window: load FILE in a viewer on a virtual display (Xvfb; "
+                   "$DISPLAY if set), wait until it has loaded, put the time cursor at the end and "
+                   "write a PNG of the whole viewer")
+    p.add_argument("--headless", action="store_true",
+                   help="with --screenshot: use `rerun --headless` (no X server needed) instead of Xvfb")
+    p.add_argument("--window-size", type=_window_size, default=None, metavar="WxH",
+                   help="with --screenshot: the viewer's size in logical points (default 1600x1000)")
+    p.add_argument("--json", action="store_true",
+                   help="with --screenshot: print one JSON object (png, route, views with their "
+                   "reports, viewer errors)")
     p.set_defaults(func=main)
+
+
+def _window_size(text: str) -> tuple[int, int]:
+    import argparse
+
+    m = re.fullmatch(r"(\d{2,5})x(\d{2,5})", text.strip())
+    if not m:
+        raise argparse.ArgumentTypeError(f"{text!r} is not WIDTHxHEIGHT (e.g. 1600x1000)")
+    return int(m.group(1)), int(m.group(2))
 
 
 def viewer_command(path: Path) -> list[str]:
@@ -36,6 +67,10 @@ def main(args) -> int:
     suffix = path.suffix if path.suffix != ".part" else Path(path.stem).suffix
     if suffix not in VIEWABLE:
         raise InputError(str(path), None, f"not a recording Rerun opens ({', '.join(VIEWABLE)})")
+    if args.screenshot is not None:
+        return _screenshot(args)
+    if args.headless or args.window_size or args.json:
+        raise InputError("--screenshot", None, "--headless, --window-size and --json need --screenshot")
     cmd = viewer_command(path)
     if args.dry_run:
         print(shlex.join(cmd))
@@ -44,3 +79,60 @@ def main(args) -> int:
         return subprocess.call(cmd)
     except OSError as exc:
         raise InputError(cmd[0], None, f"cannot start the Rerun viewer ({exc})") from None
+
+
+class _Interrupted(KeyboardInterrupt):
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+@contextmanager
+def _signals_raise():
+    """SIGINT/SIGTERM raise ``_Interrupted`` in the waiting loops (they sleep 0.2 s at most), so
+    the viewer and Xvfb processes are stopped by the ``finally`` blocks within a second."""
+    def handler(signum, _frame):
+        raise _Interrupted(signum)
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _screenshot(args) -> int:
+    from arm_testbed.telemetry import rerun_viewer as rv
+
+    out: Path = args.screenshot
+    if out.suffix.lower() != ".png":
+        raise InputError(str(out), None, "--screenshot must name a .png file")
+    if not out.parent.exists():
+        raise InputError(str(out), None, f"folder {out.parent} does not exist")
+    missing = rv.missing_packages(windowed=not args.headless)
+    if missing:
+        raise InputError("--screenshot", None, rv.install_hint(missing))
+    if args.dry_run:
+        print(f"would load {args.file} in a {'headless' if args.headless else 'Xvfb'} Rerun viewer "
+              f"and write {out}")
+        return 0
+    try:
+        with _signals_raise():
+            seen = rv.screenshot_recording(args.file, out, headless=args.headless,
+                                           window=args.window_size or rv.DEFAULT_WINDOW)
+    except rv.ViewerUnavailable as exc:
+        raise InputError(str(args.file), None, f"screenshot failed: {exc}") from None
+    except _Interrupted as exc:  # the viewer and Xvfb were stopped on the way out
+        print(f"arm-testbed view: interrupted (signal {exc.signum}); no screenshot written", file=sys.stderr)
+        return 128 + exc.signum
+    problems = [f"view {v['name']!r}: {sev}: {summary}" for v in seen["views"]
+                for sev, summary, _ in v["reports"] if sev == "error"]
+    problems += [f"viewer: {e}" for e in seen["errors"]]
+    if args.json:
+        print(json.dumps({"png": str(out), **seen, "ok": not problems}))
+    else:
+        print(f"arm-testbed view: {out} ({len(seen['views'])} views, {seen['route']})")
+    for p in problems:
+        print(f"arm-testbed view: {p}", file=sys.stderr)
+    return 1 if problems else 0

@@ -200,7 +200,7 @@ class RerunLog:
                 lengths=[L], radii=[float(g.get("link_radius_m", 0.012))],
                 translations=[[0.0, 0.0, -L]], colors=[(191, 191, 204)])))
         colours = {
-            "signals/mode": [(90, 90, 90)],
+            "signals/mode": [(148, 103, 189)],
             "signals/d0": [(31, 119, 180), (255, 127, 14)],
             "signals/f": [(31, 119, 180), (255, 127, 14)],
             "signals/u/u": [(31, 119, 180), (214, 39, 40)],
