@@ -76,12 +76,20 @@ def blueprint(n_states: int = 2, geometry: dict | None = None):
     """The recording's layout. Every name is ASCII: the viewer's bundled font (Inter) lacks
     modifier letters such as U+1D40 and draws combining hats badly, and ``rerun --headless``
     panics on a glyph it cannot find."""
+    import rerun as rr
     import rerun.blueprint as rrb
 
-    xs = [rrb.TimeSeriesView(origin=f"signals/x/x{i + 1}", name=f"x{i + 1}")
-          for i in range(max(n_states, 1))]
-    eye = camera(geometry)
     legend = rrb.PlotLegend(corner="LeftTop", visible=True)
+    # the whole run on the time axis (the default follows the time cursor with a window
+    # narrower than a 70 s run)
+    whole = rr.TimeRange(start=rr.TimeRangeBoundary.infinite(), end=rr.TimeRangeBoundary.infinite())
+
+    def plot(origin: str, name: str):
+        return rrb.TimeSeriesView(origin=origin, name=name, plot_legend=legend,
+                                  axis_x=rrb.archetypes.TimeAxis(view_range=whole))
+
+    xs = [plot(f"signals/x/x{i + 1}", f"x{i + 1}") for i in range(max(n_states, 1))]
+    eye = camera(geometry)
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
@@ -91,15 +99,15 @@ def blueprint(n_states: int = 2, geometry: dict | None = None):
                         kind=rrb.Eye3DKind.Orbital, position=eye["position"],
                         look_target=eye["look_target"], eye_up=eye["eye_up"]),
                     line_grid=rrb.LineGrid3D(visible=False)),
-                rrb.TimeSeriesView(origin="signals/mode", name=VIEW_NAMES["mode"], plot_legend=legend),
+                plot("signals/mode", VIEW_NAMES["mode"]),
                 rrb.TextLogView(origin="events", name=VIEW_NAMES["events"]),
                 row_shares=[4, 2, 2],
             ),
             rrb.Vertical(
                 rrb.Horizontal(*xs) if len(xs) > 1 else xs[0],
-                rrb.TimeSeriesView(origin="signals/d0", name=VIEW_NAMES["d0"], plot_legend=legend),
-                rrb.TimeSeriesView(origin="signals/f", name=VIEW_NAMES["f"], plot_legend=legend),
-                rrb.TimeSeriesView(origin="signals/u", name=VIEW_NAMES["u"], plot_legend=legend),
+                plot("signals/d0", VIEW_NAMES["d0"]),
+                plot("signals/f", VIEW_NAMES["f"]),
+                plot("signals/u", VIEW_NAMES["u"]),
             ),
             column_shares=[2, 3],
         ),
