@@ -121,8 +121,8 @@ def _print_summary(s: dict, result) -> None:
         print("  WARNING: the gain checker rejects these gains (run with --allow-unverified)",
               file=out)
     if s.get("mcap"):
-        print(f"  MCAP log:  {s['mcap']}   (arm-testbed replay FILE; opens in Foxglove and "
-              "`rerun FILE`)", file=out)
+        print(f"  MCAP log:  {s['mcap']}   (arm-testbed replay FILE; Foxglove/Lichtblick with "
+              "docs/foxglove_layout.json; for Rerun: arm-testbed replay FILE --rrd OUT.rrd)", file=out)
     if s.get("rrd"):
         print(f"  Rerun:     {s['rrd']}   (arm-testbed view FILE)", file=out)
     if s.get("png"):
