@@ -163,6 +163,8 @@ def mode_times_ns(mcap: Path) -> list[int]:
 
 
 def test_headless_viewer_loads_the_recording(recordings):
+    """`rerun --headless` (it panicked on a glyph its font lacks) loads the short run's recording:
+    its name, the sim_time timeline, no view error, every plot panel drawn."""
     require_packages(windowed=False)
     with rv.Viewer(headless=True) as v:
         rec = v.open(recordings["rrd"])
@@ -170,39 +172,41 @@ def test_headless_viewer_loads_the_recording(recordings):
         tl = next(t for t in rec.timelines if t.name == rl.TIMELINE)
         assert tl.time_type == "duration" and tl.end == pytest.approx(float(DURATION) * 1e9, abs=2e6)
         v.show_time(tl.end)
-        check_views(v)
-        rgb = rv.png_pixels(v.screenshot())  # the panels one by one: the windowed test below
-        assert rgb.std() > 5.0 and rv.coloured_pixels(rgb).sum() > rgb.shape[1]
+        views = check_views(v)
+        for name in PLOTS:
+            check_plot_not_blank(v, views[name])
         assert v.alive()
 
 
-def windowed_recordings(recordings) -> list[tuple[Path, Path | None]]:
-    out = [(recordings["rrd"], recordings["mcap"])]
+def windowed_recording(recordings) -> tuple[Path, Path | None]:
+    """The main job's newest recording (and its log) when the main job ran here (CI: the README
+    quick start runs it before the suite), else the short run's: one viewer session keeps the
+    test within about a minute on two cores."""
     for rrd in main_job_files(".rrd"):
         mcap = rrd.with_suffix(".mcap")
-        out.append((rrd, mcap if mcap.exists() else None))
-    return out
+        return rrd, (mcap if mcap.exists() else None)
+    return recordings["rrd"], recordings["mcap"]
 
 
 def test_windowed_viewer_under_xvfb_shows_every_panel(recordings):
-    """The screenshot test: the windowed viewer (Xvfb + lavapipe) loads the run's recording and
-    the main job's, with no view error; every plot has its series drawn; the arm is framed whole
-    in every mode."""
+    """The screenshot test: the windowed viewer (Xvfb + lavapipe) loads the main job's recording
+    (or the short run's) with no view error; every plot has its series drawn; the arm is framed
+    whole in every mode the run visited."""
     require_packages(windowed=True)
     env_display = os.environ.pop("DISPLAY", None)  # always on our own Xvfb
     try:
-        for rrd, mcap in windowed_recordings(recordings):
-            with rv.Viewer(headless=False) as v:
-                rec = v.open(rrd, timeout_s=90)
-                tl = next(t for t in rec.timelines if t.name == rl.TIMELINE)
-                v.show_time(tl.end)
-                views = check_views(v)
-                for name in PLOTS:
-                    check_plot_not_blank(v, views[name])
-                for t_ns in (mode_times_ns(mcap) if mcap is not None else [tl.end]):
-                    v.show_time(t_ns)
-                    check_arm_inside(v, views[rl.VIEW_NAMES["arm"]])
-                assert v.errors() == []
+        rrd, mcap = windowed_recording(recordings)
+        with rv.Viewer(headless=False) as v:
+            rec = v.open(rrd, timeout_s=90)
+            tl = next(t for t in rec.timelines if t.name == rl.TIMELINE)
+            v.show_time(tl.end)
+            views = check_views(v)
+            for name in PLOTS:
+                check_plot_not_blank(v, views[name])
+            for t_ns in (mode_times_ns(mcap) if mcap is not None else [tl.end]):
+                v.show_time(t_ns)
+                check_arm_inside(v, views[rl.VIEW_NAMES["arm"]])
+            assert v.errors() == []
     finally:
         if env_display is not None:
             os.environ["DISPLAY"] = env_display
@@ -315,3 +319,33 @@ def test_foxglove_layout_matches_the_log(recordings):
     tf = three["scene"]["transforms"]
     assert tf["labelSize"] <= 0.1 * reach and tf["axisScale"] * 0.2 <= 0.5 * reach  # readable labels
     assert tf["enablePreloading"] is True and tf["maxPreloadMessages"] >= 70_000  # the 70 s run's poses
+
+
+def test_view_screenshot_stops_on_sigint(recordings, tmp_path):
+    """Ctrl-C while the viewer loads: exit 130 within a second or two, the viewer and Xvfb gone,
+    no PNG."""
+    import signal
+    import time
+
+    import psutil
+
+    require_packages(windowed=True)
+    png = tmp_path / "shot.png"
+    env = {k: v for k, v in os.environ.items() if k != "DISPLAY"}
+    proc = subprocess.Popen([*cli_cmd(), "view", str(recordings["rrd"]), "--screenshot", str(png)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, env=env)
+    children: list = []
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and len(children) < 2:  # Xvfb and the viewer
+        time.sleep(0.2)
+        children = psutil.Process(proc.pid).children(recursive=True)
+    assert len(children) >= 2, [c.name() for c in children]
+    proc.send_signal(signal.SIGINT)
+    t0 = time.monotonic()
+    out, err = proc.communicate(timeout=30)
+    assert time.monotonic() - t0 < 8.0  # stopping the viewer (SIGTERM, then SIGKILL after 5 s)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err
+    gone, alive = psutil.wait_procs(children, timeout=5)
+    assert not alive, [c.name() for c in alive]
+    assert not png.exists() and not list(tmp_path.glob("*.part"))

@@ -71,6 +71,10 @@ def main(args) -> int:
         return _screenshot(args)
     if args.headless or args.window_size or args.json:
         raise InputError("--screenshot", None, "--headless, --window-size and --json need --screenshot")
+    if suffix == ".mcap":
+        print("arm-testbed view: note: Rerun draws neither the arm nor plots from an MCAP (raw fields "
+              f"and a log table); `arm-testbed replay {path} --rrd OUT.rrd` makes the recording",
+              file=sys.stderr)
     cmd = viewer_command(path)
     if args.dry_run:
         print(shlex.join(cmd))

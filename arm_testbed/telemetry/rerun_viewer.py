@@ -85,8 +85,9 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _start_xvfb(size: tuple[int, int]) -> tuple[subprocess.Popen, str]:
-    """Xvfb on a display number it picks itself (written to a pipe by ``-displayfd``)."""
+def _start_xvfb(size: tuple[int, int], started: list) -> str:
+    """Xvfb on a display number it picks itself (written to a pipe by ``-displayfd``); the process
+    goes into ``started`` at once, so that an interrupt while waiting still stops it."""
     r, w = os.pipe()
     try:
         proc = subprocess.Popen(
@@ -94,6 +95,7 @@ def _start_xvfb(size: tuple[int, int]) -> tuple[subprocess.Popen, str]:
             pass_fds=(w,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     finally:
         os.close(w)
+    started.append(proc)
     deadline = time.monotonic() + 20.0
     buf = b""
     with os.fdopen(r, "rb", buffering=0) as f:
@@ -110,7 +112,7 @@ def _start_xvfb(size: tuple[int, int]) -> tuple[subprocess.Popen, str]:
                 buf += chunk
             else:
                 time.sleep(0.05)
-    return proc, f":{int(buf.strip())}"
+    return f":{int(buf.strip())}"
 
 
 def _stop(proc: subprocess.Popen | None, timeout_s: float = 5.0) -> None:
@@ -179,7 +181,11 @@ class Viewer:
         else:
             cmd += ["--renderer", "vulkan"]
             if not env.get("DISPLAY"):
-                self._xvfb, env["DISPLAY"] = _start_xvfb(self.window)
+                started: list = []
+                try:
+                    env["DISPLAY"] = _start_xvfb(self.window, started)
+                finally:
+                    self._xvfb = started[0] if started else None
         import tempfile
 
         log = tempfile.NamedTemporaryFile(prefix="arm_testbed_rerun_", suffix=".log", delete=False)  # noqa: SIM115
@@ -254,9 +260,16 @@ class Viewer:
         """Error lines of the viewer's own log (``ViewerClient.get_logs``)."""
         return [f"{e.target}: {e.message}" for e in self.client.get_logs() if e.level.upper() == "ERROR"]
 
-    def screenshot(self, view_id: str | None = None) -> bytes:
-        """A PNG of the whole viewer, or of one view."""
-        return self.client.take_screenshot(view_id)
+    def screenshot(self, view_id: str | None = None, attempts: int = 3) -> bytes:
+        """A PNG of the whole viewer, or of one view. ViewerClient gives up after 15 s; on a
+        loaded machine a software-rendered frame can take that long, so it is asked again."""
+        for i in range(attempts):
+            try:
+                return self.client.take_screenshot(view_id)
+            except Exception:
+                if i == attempts - 1 or not self.alive():
+                    raise
+        raise AssertionError("unreachable")
 
 
 def _runtime_dir() -> str:
