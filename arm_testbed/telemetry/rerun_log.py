@@ -119,7 +119,7 @@ def blueprint(n_states: int = 2, geometry: dict | None = None):
 
 #: View titles (ASCII, see ``blueprint``).
 VIEW_NAMES = {
-    "arm": "arm (MuJoCo pose; payload size = mode)",
+    "arm": "arm (MuJoCo pose; payload size and colour = mode)",
     "mode": "mode r(t)",
     "events": "events",
     "d0": "d0 vs d0_hat",
