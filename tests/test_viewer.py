@@ -163,8 +163,9 @@ def mode_times_ns(mcap: Path) -> list[int]:
 
 
 def test_headless_viewer_loads_the_recording(recordings):
-    """`rerun --headless` (it panicked on a glyph its font lacks) loads the short run's recording:
-    its name, the sim_time timeline, no view error, every plot panel drawn."""
+    """`rerun --headless` (it panicked on a glyph its font lacks) loads the short run's recording
+    (its name, the sim_time timeline, no view error, every plot panel drawn) and the main job's
+    (no view error)."""
     require_packages(windowed=False)
     with rv.Viewer(headless=True) as v:
         rec = v.open(recordings["rrd"])
@@ -175,6 +176,9 @@ def test_headless_viewer_loads_the_recording(recordings):
         views = check_views(v)
         for name in PLOTS:
             check_plot_not_blank(v, views[name])
+        for rrd in main_job_files(".rrd"):  # and the main job's, when it ran here
+            v.open(rrd, timeout_s=90)
+            check_views(v)
         assert v.alive()
 
 
