@@ -115,10 +115,16 @@ def test_pymcap_doctor_finds_no_errors(recordings):
 PLOTS = {"x1", "x2", rl.VIEW_NAMES["mode"], rl.VIEW_NAMES["d0"], rl.VIEW_NAMES["f"], rl.VIEW_NAMES["u"]}
 
 
-def check_views(v: rv.Viewer) -> dict[str, rv.ViewState]:
+def check_views(v: rv.Viewer, *, ours: bool = True) -> dict[str, rv.ViewState]:
+    """No view reports an error, the viewer logged none. ``ours``: the recording was written by
+    this code (the names are those of ``rerun_log``); the main job's file in logs/ may be older,
+    so for it only the eight views are required."""
     views = {s.name: s for s in v.views()}
-    assert set(views) == PLOTS | {rl.VIEW_NAMES["arm"], rl.VIEW_NAMES["events"]}
-    assert all(name.isascii() for name in views)
+    if ours:
+        assert set(views) == PLOTS | {rl.VIEW_NAMES["arm"], rl.VIEW_NAMES["events"]}
+        assert all(name.isascii() for name in views)
+    else:
+        assert len(views) == len(PLOTS) + 2, sorted(views)
     for s in views.values():
         assert s.visible, s.name
         assert not [r for r in s.reports if r[0] == "error"], (s.name, s.reports)
@@ -178,18 +184,18 @@ def test_headless_viewer_loads_the_recording(recordings):
             check_plot_not_blank(v, views[name])
         for rrd in main_job_files(".rrd"):  # and the main job's, when it ran here
             v.open(rrd, timeout_s=90)
-            check_views(v)
+            check_views(v, ours=False)
         assert v.alive()
 
 
-def windowed_recording(recordings) -> tuple[Path, Path | None]:
+def windowed_recording(recordings) -> tuple[Path, Path | None, bool]:
     """The main job's newest recording (and its log) when the main job ran here (CI: the README
     quick start runs it before the suite), else the short run's: one viewer session keeps the
     test within about a minute on two cores."""
     for rrd in main_job_files(".rrd"):
         mcap = rrd.with_suffix(".mcap")
-        return rrd, (mcap if mcap.exists() else None)
-    return recordings["rrd"], recordings["mcap"]
+        return rrd, (mcap if mcap.exists() else None), False
+    return recordings["rrd"], recordings["mcap"], True
 
 
 def test_windowed_viewer_under_xvfb_shows_every_panel(recordings):
@@ -199,17 +205,21 @@ def test_windowed_viewer_under_xvfb_shows_every_panel(recordings):
     require_packages(windowed=True)
     env_display = os.environ.pop("DISPLAY", None)  # always on our own Xvfb
     try:
-        rrd, mcap = windowed_recording(recordings)
+        rrd, mcap, ours = windowed_recording(recordings)
         with rv.Viewer(headless=False) as v:
             rec = v.open(rrd, timeout_s=90)
             tl = next(t for t in rec.timelines if t.name == rl.TIMELINE)
             v.show_time(tl.end)
-            views = check_views(v)
-            for name in PLOTS:
-                check_plot_not_blank(v, views[name])
+            views = check_views(v, ours=ours)
+            by_class = {"3D": [], "TimeSeries": []}
+            for s in views.values():
+                by_class.setdefault(s.view_class, []).append(s)
+            assert len(by_class["TimeSeries"]) == len(PLOTS) and len(by_class["3D"]) == 1
+            for view in by_class["TimeSeries"]:
+                check_plot_not_blank(v, view)
             for t_ns in (mode_times_ns(mcap) if mcap is not None else [tl.end]):
                 v.show_time(t_ns)
-                check_arm_inside(v, views[rl.VIEW_NAMES["arm"]])
+                check_arm_inside(v, by_class["3D"][0])
             assert v.errors() == []
     finally:
         if env_display is not None:

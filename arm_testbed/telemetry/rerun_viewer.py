@@ -216,10 +216,14 @@ class Viewer:
             f"the Rerun viewer did not answer within {self.start_timeout_s:.0f} s ({last})")
 
     def stop(self) -> None:
+        """Stop the viewer and the Xvfb this started; remove the viewer's log. Idempotent."""
         self.client = None
         _stop(self._proc)
         _stop(self._xvfb)
         self._proc = self._xvfb = None
+        if self.log_path is not None:
+            self.log_path.unlink(missing_ok=True)
+            self.log_path = None
 
     def log_tail(self, n: int = 2000) -> str:
         if self.log_path is None or not self.log_path.exists():
