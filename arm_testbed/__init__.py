@@ -6,3 +6,7 @@ J. Franklin Inst. 356 (2019) 6926-6945, on a physical single-link arm stepped in
 """
 
 __version__ = "0.1.0"
+
+from arm_testbed import compile_cache as _compile_cache
+
+_compile_cache.configure()  # before any module imports numba

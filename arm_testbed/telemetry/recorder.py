@@ -45,8 +45,9 @@ def column_shapes(n: int, r: int, n_basis: int, p: int) -> dict[str, tuple[int, 
 
 
 INT_COLUMNS = ("mode", "sigma")
-#: Columns the MCAP log does not carry yet (no topic): left out of its layout metadata.
-UNLOGGED_COLUMNS = ("y", "sigma", "u_applied_cmd")
+#: Columns the MCAP log does not carry (no topic): left out of its layout metadata. None now:
+#: y and sigma are on /controller/inputs, u_applied_cmd is /controller/command.u_sent.
+UNLOGGED_COLUMNS: tuple[str, ...] = ()
 
 
 @dataclass

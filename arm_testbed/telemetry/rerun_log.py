@@ -129,7 +129,7 @@ VIEW_NAMES = {
 
 #: Series names per entity (ASCII, see ``blueprint``).
 SERIES_NAMES = {
-    "signals/mode": ["mode"],
+    "signals/mode": ["mode r", "believed sigma"],
     "signals/d0": ["d0", "d0_hat"],
     "signals/f": ["f(x)", "theta_hat^T xi(x)"],
     "signals/u/u": ["u", "sat(u)"],
@@ -208,7 +208,7 @@ class RerunLog:
                 lengths=[L], radii=[float(g.get("link_radius_m", 0.012))],
                 translations=[[0.0, 0.0, -L]], colors=[(191, 191, 204)])))
         colours = {
-            "signals/mode": [(148, 103, 189)],
+            "signals/mode": [(148, 103, 189), (214, 39, 40)],
             "signals/d0": [(31, 119, 180), (255, 127, 14)],
             "signals/f": [(31, 119, 180), (255, 127, 14)],
             "signals/u/u": [(31, 119, 180), (214, 39, 40)],
@@ -249,7 +249,8 @@ class RerunLog:
         for i in range(x.shape[1]):
             scalars(f"signals/x/x{i + 1}", x[:, i])
         mode = cols["mode"][a:b]
-        scalars("signals/mode", mode.astype(np.float64))
+        believed = cols.get("sigma", cols["mode"])[a:b]
+        scalars("signals/mode", np.stack((mode, believed), axis=1).astype(np.float64))
         scalars("signals/d0", np.stack((cols["d0"][a:b], cols["d0_hat"][a:b]), axis=1))
         scalars("signals/f", np.stack((cols["f"][a:b], cols["nn"][a:b]), axis=1))
         scalars("signals/u/u", np.stack((cols["u"][a:b], cols["sat_u"][a:b]), axis=1))
