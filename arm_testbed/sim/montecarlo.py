@@ -1,15 +1,21 @@
 """Monte Carlo over mode paths (and, optionally, over completions of the unknown rates).
 
+The work unit is explicit: a sweep is a :class:`SweepSpec` (everything it depends on, as
+content: the scenario, mode table, MJCF and controller files' bytes, the overrides, the horizon,
+the seed, the options) cut into fixed batches of episodes. :func:`run_unit` runs one batch and
+returns its mergeable :class:`UnitStats`; :func:`merge` reduces them in batch order into a
+:class:`SweepResult`. The partition and the reduction order are fixed by the spec alone, so the
+numbers do not depend on where the units ran: in this process (the default), on a process pool
+(the ODE backend) or on a Dask cluster (:mod:`arm_testbed.sim.cluster`, ``--cluster``).
+
 Two engines, one set of statistics:
-- **batched** (the MuJoCo arm): batches of up to 1000 episodes in lockstep — the compiled
-  controller and plant inputs over arrays (E, ·), the arms stepped by mujoco.rollout on
-  ``workers`` threads (arm_testbed.sim.batch_episodes);
-- **episodes** (the ODE backend): one episode at a time in ``workers`` processes, in fixed
-  chunks of 4.
+- **batched** (the MuJoCo arm): a unit of ``UNIT_EPISODES`` episodes in lockstep through
+  :func:`arm_testbed.sim.batch_episodes.run_batch` (``workers`` threads);
+- **episodes** (the ODE backend): one episode at a time, units of ``CHUNK`` episodes on
+  ``workers`` processes.
 
 Statistics are streamed: running sums on a decimated time grid and a few scalars per episode,
-never per-episode traces. Batches and chunks are fixed-size and reduced in order, so the same
-seed gives the same numbers whatever the number of threads or processes.
+never per-episode traces.
 
 Estimates:
 - E‖x(t)‖² with a 95 % normal confidence band (mean-square boundedness of the paper);
@@ -23,22 +29,40 @@ Estimates:
 from __future__ import annotations
 
 import dataclasses
+import functools
+import hashlib
+import json
 import multiprocessing
 import os
+import tempfile
+import tomllib
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from arm_testbed.commands.runner import load_setup
+from arm_testbed.errors import InputError
 from arm_testbed.interrupt import ignore_signals_in_worker, worker_should_stop
 from arm_testbed.sim.episode import draw_exogenous, run_episode
 from arm_testbed.sim.metrics import FINAL_WINDOW_S, episode_metrics
 
-#: Episodes per work unit; fixed so that results do not depend on the number of workers.
+#: Episodes per work unit of the episodes engine (ODE backend).
 CHUNK = 4
+#: Episodes per work unit of the batched engine (MuJoCo backend), stepped in lockstep: small
+#: enough that 1000 episodes make 20 tasks for a cluster, large enough that the per-tick cost
+#: of the lockstep loop is shared. Local and cluster sweeps use the same partition.
+UNIT_EPISODES = 50
 #: E‖x‖² is kept every GRID_TICKS control ticks (10 ms at T_c = 1 ms).
 GRID_TICKS = 10
+#: Zero-initial-state episodes run for the empirical L2 gain (the first ones of the sweep).
+L2_EPISODES = 100
+
+
+def episode_seed(seed: int, e: int) -> int:
+    """Episode e's seed: SeedSequence(seed).spawn(n)[e], computed without spawning the others."""
+    return int(np.random.SeedSequence(seed, spawn_key=(e,)).generate_state(1)[0])
 
 
 def episode_seeds(seed: int, n: int) -> list[int]:
@@ -46,8 +70,161 @@ def episode_seeds(seed: int, n: int) -> list[int]:
     return [int(c.generate_state(1)[0]) for c in np.random.SeedSequence(seed).spawn(n)]
 
 
+@functools.lru_cache(maxsize=1)
+def code_fingerprint() -> dict:
+    """What the numbers depend on besides the spec: this package's source and the numerical
+    libraries' versions. Workers of a cluster sweep must match the client's exactly."""
+    import platform
+
+    import mujoco
+    import numba
+
+    from arm_testbed import __version__
+
+    pkg = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for f in sorted(pkg.rglob("*.py")):
+        h.update(f.relative_to(pkg).as_posix().encode())
+        h.update(f.read_bytes())
+    return {"arm_testbed": __version__, "source_sha256": h.hexdigest()[:16],
+            "mujoco": mujoco.__version__, "numpy": np.__version__, "numba": numba.__version__,
+            "python": platform.python_version()}
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A sweep as content: a worker needs nothing else (no shared filesystem)."""
+
+    scenario_file: str  # the scenario's path on the client (messages only)
+    scenario_bytes: bytes
+    refs: tuple[tuple[str, str, bytes], ...]  # (key, path as the scenario writes it, bytes)
+    controller_name: str
+    controller_bytes: bytes
+    overrides: tuple[tuple[str, object], ...]
+    episodes: int
+    seed: int
+    duration_s: float
+    sample_rates: bool
+    l2_episodes: int
+    engine: str  # "batched" | "episodes"
+    unit_episodes: int
+    n_grid: int
+    period_s: float  # control period T_c (s)
+    design_gamma: float | None
+    code: tuple[tuple[str, str], ...]  # code_fingerprint() of the client
+
+    @functools.cached_property
+    def sha256(self) -> str:
+        """The sweep's identity: equal specs give equal statistics (names the cluster tasks)."""
+        h = hashlib.sha256()
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            h.update(f.name.encode())
+            if f.name == "refs":
+                for key, ref, data in v:
+                    h.update(f"{key}={ref}:{len(data)}".encode())
+                    h.update(data)
+            elif isinstance(v, bytes):
+                h.update(len(v).to_bytes(8, "little"))
+                h.update(v)
+            else:
+                h.update(json.dumps(v, sort_keys=True, default=repr).encode())
+        return h.hexdigest()
+
+    @property
+    def n_units(self) -> int:
+        return -(-self.episodes // self.unit_episodes)
+
+    def unit_range(self, b: int) -> range:
+        """Episode indices of work unit b."""
+        a = b * self.unit_episodes
+        return range(a, min(a + self.unit_episodes, self.episodes))
+
+
+def make_spec(sc, params, overrides: dict, *, episodes: int, seed: int, duration_s: float,
+              sample_rates: bool = False, l2_episodes: int = L2_EPISODES,
+              engine: str = "batched") -> SweepSpec:
+    """The content spec of a sweep of ``sc`` with ``params`` (as loaded by load_setup)."""
+    refs = []
+    if sc.backend == "mujoco":
+        written = tomllib.loads(sc.path.read_text(encoding="utf-8"))["scenario"]
+        for key, path in (("model", sc.model_path), ("mode_table", sc.mode_table_path)):
+            refs.append((key, str(written[key]), Path(path).read_bytes()))
+    n_ticks = int(np.floor(duration_s / params.period_s + 1e-9))
+    return SweepSpec(
+        scenario_file=str(sc.path), scenario_bytes=sc.path.read_bytes(), refs=tuple(refs),
+        controller_name=Path(params.path).name, controller_bytes=Path(params.path).read_bytes(),
+        overrides=tuple(sorted(overrides.items())), episodes=episodes, seed=seed,
+        duration_s=float(duration_s), sample_rates=bool(sample_rates), l2_episodes=l2_episodes,
+        engine=engine, unit_episodes=UNIT_EPISODES if engine == "batched" else CHUNK,
+        n_grid=(n_ticks + GRID_TICKS - 1) // GRID_TICKS, period_s=params.period_s,
+        design_gamma=params.gamma, code=tuple(sorted(code_fingerprint().items())))
+
+
+def _literal(text: str, ref: str, src: str, key: str) -> str:
+    """The TOML string literal that writes ``ref`` in the scenario text (it must be unique)."""
+    hits = [lit for lit in (json.dumps(ref), f"'{ref}'") if text.count(lit) == 1]
+    if len(hits) != 1 or sum(text.count(lit) for lit in (json.dumps(ref), f"'{ref}'")) != 1:
+        raise InputError(src, f"scenario.{key}", f"the absolute path {ref!r} must appear exactly "
+                         "once, as a plain string, for the file to be shipped to a worker")
+    return hits[0]
+
+
+def check_portable(spec: SweepSpec) -> None:
+    """Raise InputError unless the spec can be rebuilt from its content alone on a worker."""
+    text = spec.scenario_bytes.decode("utf-8", errors="replace")
+    for key, ref, data in spec.refs:
+        if Path(ref).is_absolute():
+            _literal(text, ref, spec.scenario_file, key)
+        if key == "model" and b"file=" in data:
+            raise InputError(ref, "file", "the MJCF references other files (include, mesh, "
+                             "texture): a cluster sweep ships only the MJCF itself")
+
+
+#: The setup rebuilt from a spec's content in this process: (spec sha256, temp dir, sc, params).
+_BUILT: list[tuple] = []
+
+
+def setup_from_spec(spec: SweepSpec):
+    """(scenario, params) rebuilt from the spec's bytes in a temporary folder that lives as long
+    as this process keeps the spec (one at a time): the plant reads the MJCF from it."""
+    if _BUILT and _BUILT[0][0] == spec.sha256:
+        return _BUILT[0][2], _BUILT[0][3]
+    while _BUILT:
+        _BUILT.pop()[1].cleanup()
+    tmp = tempfile.TemporaryDirectory(prefix="arm-testbed-unit-")
+    root = Path(tmp.name)
+    text = spec.scenario_bytes.decode("utf-8", errors="replace")
+    # relative paths keep their place next to the scenario (deep enough for any "../")
+    rel = [os.path.normpath(ref) for _, ref, _ in spec.refs if not Path(ref).is_absolute()]
+    scen_dir = root.joinpath("s", *(["s"] * max([0] + [Path(r).parts.count("..") for r in rel])))
+    for i, (key, ref, data) in enumerate(spec.refs):
+        if Path(ref).is_absolute():
+            target = root / "abs" / f"{i}_{Path(ref).name}"
+            text = text.replace(_literal(text, ref, spec.scenario_file, key), json.dumps(str(target)))
+        else:
+            target = Path(os.path.normpath(scen_dir / ref))
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_bytes(data)
+    scen = scen_dir / Path(spec.scenario_file).name
+    if not scen.suffix:
+        scen = scen.with_suffix(".toml")
+    scen.parent.mkdir(parents=True, exist_ok=True)
+    original = spec.scenario_bytes.decode("utf-8", errors="replace")
+    scen.write_bytes(spec.scenario_bytes if text == original else text.encode())
+    ctrl = root / "controller" / spec.controller_name
+    ctrl.parent.mkdir(parents=True, exist_ok=True)
+    ctrl.write_bytes(spec.controller_bytes)
+    sc, params = load_setup(str(scen), ctrl, dict(spec.overrides))
+    sc = dataclasses.replace(sc, text=original)
+    _BUILT.append((spec.sha256, tmp, sc, params))
+    return sc, params
+
+
 @dataclass
-class ChunkStats:
+class UnitStats:
+    """Mergeable statistics of one work unit (grid sums, per-episode scalars in order)."""
+
     sum_x2: np.ndarray  # Σ‖x(t_g)‖² over episodes alive at t_g
     sum_x4: np.ndarray
     count: np.ndarray  # episodes alive at t_g
@@ -57,6 +234,11 @@ class ChunkStats:
     failures: list[dict]
     done: int = 0
     interrupted: bool = False
+    arm_steps: int = 0
+    batch: int = 0
+
+
+ChunkStats = UnitStats  # the name before the work unit was explicit
 
 
 def episode_log_name(prefix: str, e: int) -> str:
@@ -84,24 +266,35 @@ def _logged_episode(sc, params, overrides, seed, duration, exo, should_stop, log
     return res
 
 
-def _chunk(job: tuple, should_stop=worker_should_stop) -> ChunkStats:
-    (scenario_arg, controller, overrides, seeds, indices, duration, sample_rates, n_grid,
-     log) = job
-    sc, params = load_setup(scenario_arg, controller, overrides)
+def run_unit(spec: SweepSpec, batch_index: int, should_stop=worker_should_stop) -> UnitStats:
+    """Work unit ``batch_index`` of the sweep, rebuilt from the spec's content: a pure function
+    of (spec, batch_index) unless ``should_stop`` ends it early (then ``interrupted``)."""
+    sc, params = setup_from_spec(spec)
+    return run_unit_on(sc, params, spec, batch_index, should_stop)
+
+
+def run_unit_on(sc, params, spec: SweepSpec, batch_index: int, should_stop=None) -> UnitStats:
+    """Work unit ``batch_index`` with the scenario and controller already loaded."""
+    stop = should_stop or (lambda: False)
+    if spec.engine == "batched":
+        return _batched_unit(sc, params, spec, batch_index, stop)
+    return _episodes_unit(sc, params, spec, batch_index, stop)
+
+
+def _episodes_unit(sc, params, spec: SweepSpec, b: int, should_stop) -> UnitStats:
+    """One episode at a time; the L2 run of each episode from the zero initial state."""
+    duration, n_grid = spec.duration_s, spec.n_grid
     zero = dataclasses.replace(
         sc, system=dataclasses.replace(sc.system, x0=np.zeros(sc.system.n),
                                        omega0=np.zeros(sc.system.r)))
     rho = sc.system.torque_limit
-    st = ChunkStats(np.zeros(n_grid), np.zeros(n_grid), np.zeros(n_grid, dtype=np.int64),
-                    [], [], [], [])
-    for e, seed in zip(indices, seeds, strict=True):
-        exo = draw_exogenous(sc, seed, duration, sample_rates=sample_rates)
-        if log is not None and e < log[2]:
-            res = _logged_episode(sc, params, overrides, seed, duration, exo, should_stop,
-                                  (log[0], episode_log_name(log[1], e)))
-        else:
-            res = run_episode(sc, params, seed=seed, duration_s=duration, exogenous=exo,
-                              should_stop=should_stop)
+    st = UnitStats(np.zeros(n_grid), np.zeros(n_grid), np.zeros(n_grid, dtype=np.int64),
+                   [], [], [], [], batch=b)
+    for e in spec.unit_range(b):
+        seed = episode_seed(spec.seed, e)
+        exo = draw_exogenous(sc, seed, duration, sample_rates=spec.sample_rates)
+        res = run_episode(sc, params, seed=seed, duration_s=duration, exogenous=exo,
+                          should_stop=should_stop)
         z = run_episode(zero, params, seed=seed, duration_s=duration, exogenous=exo,
                         should_stop=should_stop)
         if "interrupted" in (res.stop_reason, z.stop_reason):
@@ -131,49 +324,35 @@ def _chunk(job: tuple, should_stop=worker_should_stop) -> ChunkStats:
     return st
 
 
-#: Episodes stepped in lockstep per batch on the MuJoCo backend (fixed, so that results do
-#: not depend on the number of threads).
-BATCH = 1000
-#: Zero-initial-state episodes run for the empirical L2 gain (the first ones of the sweep).
-L2_EPISODES = 100
+#: Threads of mujoco.rollout inside a unit (set by the local sweep; a cluster worker uses 1).
+_UNIT_THREADS = [1]
 
 
-def _batched(sc, params, seeds, duration, sample_rates, n_grid, threads, stop, progress,
-             l2_episodes):
-    """The MuJoCo backend: batches of episodes through mujoco.rollout (arm_testbed.sim.batch_episodes).
+def _batched_unit(sc, params, spec: SweepSpec, b: int, stop) -> UnitStats:
+    """The MuJoCo backend: the unit's episodes in lockstep (arm_testbed.sim.batch_episodes).
 
-    The zero-initial-state runs of the L2-gain estimate (on the first ``l2_episodes`` paths)
-    ride in the same batches as extra rows, so they cost physics, not per-tick overhead."""
+    The zero-initial-state runs of the L2-gain estimate (on the first ``l2_episodes`` paths of
+    the sweep) ride in the same unit as extra rows, so they cost physics, not per-tick overhead."""
     from arm_testbed.sim.batch_episodes import run_batch
 
-    results: list[ChunkStats] = []
-    arm_steps = 0
-    for a in range(0, len(seeds), BATCH):
-        idx = list(range(a, min(a + BATCH, len(seeds))))
-        exos = [draw_exogenous(sc, seeds[i], duration, sample_rates=sample_rates) for i in idx]
-        n_l2 = max(0, min(len(idx), l2_episodes - a))
-        zero = np.r_[np.zeros(len(idx), dtype=bool), np.ones(n_l2, dtype=bool)]
-        b = run_batch(sc, params, exos + exos[:n_l2], duration, n_grid, GRID_TICKS,
-                      nthread=threads, should_stop=stop, zero_start=zero)
-        arm_steps += b.arm_steps
-        m = len(idx)
-        l2 = [float("nan")] * m
-        with np.errstate(invalid="ignore", divide="ignore"):
-            g = np.sqrt(b.l2_num[m:] / b.l2_den[m:])
-        l2[:n_l2] = [float("nan") if f else float(v) for v, f in zip(g, b.failed[m:], strict=True)]
-        fails = [{"episode": i, "seed": seeds[i], "reason": b.stop_reason[j],
-                  "t": float(b.stop_time[j])} for j, i in enumerate(idx) if b.failed[j]]
-        done = 0 if b.interrupted else m
-        results.append(ChunkStats(b.sum_x2, b.sum_x4, b.count,
-                                  [] if b.interrupted else b.x_final[:m].tolist(),
-                                  [] if b.interrupted else b.saturation[:m].tolist(),
-                                  [] if b.interrupted else l2, fails, done=done,
-                                  interrupted=b.interrupted))
-        if progress:
-            progress(done)
-        if b.interrupted:
-            break
-    return results, arm_steps
+    idx = spec.unit_range(b)
+    seeds = [episode_seed(spec.seed, i) for i in idx]
+    exos = [draw_exogenous(sc, s, spec.duration_s, sample_rates=spec.sample_rates) for s in seeds]
+    n_l2 = max(0, min(len(idx), spec.l2_episodes - idx.start))
+    zero = np.r_[np.zeros(len(idx), dtype=bool), np.ones(n_l2, dtype=bool)]
+    r = run_batch(sc, params, exos + exos[:n_l2], spec.duration_s, spec.n_grid, GRID_TICKS,
+                  nthread=_UNIT_THREADS[0], should_stop=stop, zero_start=zero)
+    m = len(idx)
+    l2 = [float("nan")] * m
+    with np.errstate(invalid="ignore", divide="ignore"):
+        g = np.sqrt(r.l2_num[m:] / r.l2_den[m:])
+    l2[:n_l2] = [float("nan") if f else float(v) for v, f in zip(g, r.failed[m:], strict=True)]
+    fails = [{"episode": i, "seed": seeds[j], "reason": r.stop_reason[j],
+              "t": float(r.stop_time[j])} for j, i in enumerate(idx) if r.failed[j]]
+    cut = r.interrupted
+    return UnitStats(r.sum_x2, r.sum_x4, r.count, [] if cut else r.x_final[:m].tolist(),
+                     [] if cut else r.saturation[:m].tolist(), [] if cut else l2, fails,
+                     done=0 if cut else m, interrupted=cut, arm_steps=r.arm_steps, batch=b)
 
 
 @dataclass
@@ -191,6 +370,8 @@ class SweepResult:
     interrupted: bool = False
     arm_steps: int = 0
     path: str = "episodes"
+    units: int = 0  # work units the sweep was cut into
+    unit_episodes: int = 0
 
     def summary(self) -> dict:
         def p95(a: np.ndarray) -> float | None:
@@ -217,72 +398,22 @@ class SweepResult:
             "interrupted": self.interrupted,
             "arm_steps": self.arm_steps,
             "engine": self.path,
+            "work_units": self.units,
+            "unit_episodes": self.unit_episodes,
             "failure_list": self.failures[:20],
         }
 
 
-def sweep(scenario_arg: str, controller, overrides: dict, *, episodes: int, seed: int,
-          duration_s: float, sample_rates: bool = False, workers: int | None = None,
-          progress=None, stop=None, log: tuple | None = None,
-          l2_episodes: int = L2_EPISODES, engine: str = "auto") -> SweepResult:
-    """Run the sweep; ``stop`` (a StopFlag) ends it early with the episodes finished so far.
 
-    ``log = (folder, prefix, k)`` writes the MCAP of the first k episodes (as `run` would).
-    ``engine``: "batched" (MuJoCo episodes in lockstep through mujoco.rollout; the default on
-    the MuJoCo backend), "episodes" (one episode at a time per worker process; the ODE
-    backend's), or "auto".
-    """
-    sc, params = load_setup(scenario_arg, controller, overrides)
-    n_ticks = int(np.floor(duration_s / params.period_s + 1e-9))
-    n_grid = (n_ticks + GRID_TICKS - 1) // GRID_TICKS
-    seeds = episode_seeds(seed, episodes)
-    jobs = []
-    for a in range(0, episodes, CHUNK):
-        idx = list(range(a, min(a + CHUNK, episodes)))
-        jobs.append((scenario_arg, controller, overrides, [seeds[i] for i in idx], idx,
-                     duration_s, sample_rates, n_grid, log))
-    workers = workers or os.cpu_count() or 1
-    stop = stop or (lambda: False)
-    results: list[ChunkStats] = []
-    arm_steps = 0
-    if engine == "auto":
-        engine = "batched" if sc.backend == "mujoco" else "episodes"
-    if engine == "batched" and sc.backend != "mujoco":
-        raise ValueError("the batched engine needs the MuJoCo backend")
-    if engine == "batched":
-        results, arm_steps = _batched(sc, params, seeds, duration_s, sample_rates, n_grid,
-                                      workers, stop, progress, l2_episodes)
-        if log is not None:  # logged episodes: the single-episode path, exactly as `run`
-            for e in range(min(log[2], episodes)):
-                exo = draw_exogenous(sc, seeds[e], duration_s, sample_rates=sample_rates)
-                _logged_episode(sc, params, overrides, seeds[e], duration_s, exo, stop,
-                                (log[0], episode_log_name(log[1], e)))
-    elif workers == 1 or len(jobs) == 1:
-        for j in jobs:
-            results.append(_chunk(j, should_stop=stop))
-            if progress:
-                progress(results[-1].done)
-            if stop():
-                break
-    else:
-        event = multiprocessing.get_context().Event()
-        if hasattr(stop, "attach"):
-            stop.attach(event)
-        with ProcessPoolExecutor(max_workers=min(workers, len(jobs)),
-                                 initializer=ignore_signals_in_worker, initargs=(event,)) as pool:
-            futures = [pool.submit(_chunk, j) for j in jobs]
-            for f in futures:  # in order: deterministic reduction
-                if stop():
-                    event.set()
-                results.append(f.result())
-                if progress:
-                    progress(results[-1].done)
-            pool.shutdown(cancel_futures=True)
+def merge(spec: SweepSpec, units: list[UnitStats], interrupted: bool = False) -> SweepResult:
+    """Reduce the units in batch order (the same order whatever ran them, so the same sums)."""
+    n_grid = spec.n_grid
     sum_x2 = np.zeros(n_grid)
     sum_x4 = np.zeros(n_grid)
     count = np.zeros(n_grid, dtype=np.int64)
     xf, sat, l2, fails = [], [], [], []
-    for r in results:
+    units = sorted(units, key=lambda u: u.batch)
+    for r in units:
         sum_x2 += r.sum_x2
         sum_x4 += r.sum_x4
         count += r.count
@@ -294,9 +425,79 @@ def sweep(scenario_arg: str, controller, overrides: dict, *, episodes: int, seed
         mean = sum_x2 / count
         var = np.maximum(sum_x4 / count - mean**2, 0.0) * count / np.maximum(count - 1, 1)
         half = 1.96 * np.sqrt(var / count)
-    t_grid = np.arange(n_grid) * GRID_TICKS * params.period_s
-    done = sum(r.done for r in results)
-    return SweepResult(done, t_grid, mean, mean - half, mean + half, np.array(xf),
-                       np.array(sat), np.array(l2), fails, params.gamma,
-                       interrupted=any(r.interrupted for r in results) or stop(),
-                       arm_steps=arm_steps, path=engine)
+    t_grid = np.arange(n_grid) * GRID_TICKS * spec.period_s
+    return SweepResult(sum(r.done for r in units), t_grid, mean, mean - half, mean + half,
+                       np.array(xf), np.array(sat), np.array(l2), fails, spec.design_gamma,
+                       interrupted=interrupted or any(r.interrupted for r in units),
+                       arm_steps=sum(r.arm_steps for r in units), path=spec.engine,
+                       units=spec.n_units, unit_episodes=spec.unit_episodes)
+
+
+def sweep(scenario_arg: str, controller, overrides: dict, *, episodes: int, seed: int,
+          duration_s: float, sample_rates: bool = False, workers: int | None = None,
+          progress=None, stop=None, log: tuple | None = None,
+          l2_episodes: int = L2_EPISODES, engine: str = "auto", cluster: str | None = None,
+          client=None, connect_timeout_s: float = 10.0, jobs: int | None = None) -> SweepResult:
+    """Run the sweep; ``stop`` (a StopFlag) ends it early with the episodes finished so far.
+
+    ``log = (folder, prefix, k)`` writes the MCAP of the first k episodes (as `run` would).
+    ``engine``: "batched" (MuJoCo episodes in lockstep through mujoco.rollout; the default on
+    the MuJoCo backend), "episodes" (one episode at a time per worker process; the ODE
+    backend's), or "auto".
+    ``cluster`` (``local:N``, ``tcp://HOST:PORT``, ``slurm``, ``pbs``) or ``client`` (a
+    ``distributed.Client``) runs the work units on Dask (arm_testbed.sim.cluster); without
+    either, Dask is not imported.
+    """
+    sc, params = load_setup(scenario_arg, controller, overrides)
+    if engine == "auto":
+        engine = "batched" if sc.backend == "mujoco" else "episodes"
+    if engine == "batched" and sc.backend != "mujoco":
+        raise ValueError("the batched engine needs the MuJoCo backend")
+    spec = make_spec(sc, params, overrides, episodes=episodes, seed=seed, duration_s=duration_s,
+                     sample_rates=sample_rates, l2_episodes=l2_episodes, engine=engine)
+    workers = workers or os.cpu_count() or 1
+    stop = stop or (lambda: False)
+    units: list[UnitStats] = []
+    if cluster is not None or client is not None:
+        from arm_testbed.sim import cluster as dask_cluster
+
+        units = dask_cluster.run_units(spec, address=cluster, client=client, progress=progress,
+                                       stop=stop, connect_timeout_s=connect_timeout_s, jobs=jobs)
+    elif engine == "batched" or workers == 1 or spec.n_units == 1:
+        _UNIT_THREADS[0] = workers
+        for b in range(spec.n_units):
+            units.append(run_unit_on(sc, params, spec, b, stop))
+            if progress:
+                progress(units[-1].done)
+            if units[-1].interrupted or stop():
+                break
+    else:
+        units = _process_pool(spec, workers, stop, progress)
+    if log is not None:  # logged episodes: the single-episode path, exactly as `run`
+        for e in range(min(log[2], episodes)):
+            if stop():
+                break
+            s = episode_seed(seed, e)
+            exo = draw_exogenous(sc, s, duration_s, sample_rates=sample_rates)
+            _logged_episode(sc, params, overrides, s, duration_s, exo, stop,
+                            (log[0], episode_log_name(log[1], e)))
+    return merge(spec, units, interrupted=stop())
+
+
+def _process_pool(spec: SweepSpec, workers: int, stop, progress) -> list[UnitStats]:
+    """The episodes engine's units on worker processes, collected in batch order."""
+    event = multiprocessing.get_context().Event()
+    if hasattr(stop, "attach"):
+        stop.attach(event)
+    units = []
+    with ProcessPoolExecutor(max_workers=min(workers, spec.n_units),
+                             initializer=ignore_signals_in_worker, initargs=(event,)) as pool:
+        futures = [pool.submit(run_unit, spec, b) for b in range(spec.n_units)]
+        for f in futures:  # in order: deterministic reduction
+            if stop():
+                event.set()
+            units.append(f.result())
+            if progress:
+                progress(units[-1].done)
+        pool.shutdown(cancel_futures=True)
+    return units
