@@ -23,3 +23,9 @@ class SynthesisError(Exception):
     """LMI synthesis did not produce a certified gain set (status and failing block named)."""
 
     exit_code = 1
+
+
+class ClusterError(Exception):
+    """A sweep's work unit failed on a Dask cluster (not bad input): the command exits 1."""
+
+    exit_code = 1

@@ -10,6 +10,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from arm_testbed.commands import runner
+from arm_testbed.errors import ClusterError
 from arm_testbed.interrupt import stop_on_signals
 from arm_testbed.sim.montecarlo import sweep
 from arm_testbed.synthesis import gainguard
@@ -36,6 +37,18 @@ def register(sub) -> None:
                    help="also write the MCAP log of the first K episodes into --out")
     p.add_argument("--allow-unverified", action="store_true",
                    help="sweep even when the gain checker rejects the controller's gains")
+    p.add_argument("--cluster", nargs="?", const="", default=None, metavar="ADDR",
+                   help="run the work units on Dask: local:N (N worker processes on "
+                   "127.0.0.1), tcp://HOST:PORT (a running scheduler; without ADDR: "
+                   "$DASK_SCHEDULER_ADDRESS), slurm or pbs (dask-jobqueue, the 'jobqueue' "
+                   "extra); the statistics equal the local sweep's bit for bit")
+    p.add_argument("--jobs", type=runner.positive_int, default=None, metavar="N",
+                   help="with --cluster slurm/pbs: batch jobs to request (default 1)")
+    p.add_argument("--unit-episodes", type=runner.positive_int, default=None, metavar="N",
+                   help="episodes per work unit (default 50 on MuJoCo, 4 on the ODE backend); "
+                   "the same N gives the same numbers locally and on any cluster")
+    p.add_argument("--connect-timeout", type=runner._positive_float, default=10.0, metavar="S",
+                   help="seconds to reach the scheduler before giving up (default 10)")
     p.set_defaults(func=main)
 
 
@@ -55,9 +68,16 @@ def main(args) -> int:
     t0 = time.perf_counter()
     with stop_on_signals() as stop, tqdm(total=args.episodes, unit="ep", file=sys.stderr,
                                          disable=None, desc="sweep") as bar:
-        res = sweep(args.scenario, args.controller, overrides, episodes=args.episodes,
-                    seed=seed, duration_s=duration, sample_rates=args.sample_rates,
-                    workers=args.workers, progress=bar.update, stop=stop, log=log)
+        try:
+            res = sweep(args.scenario, args.controller, overrides, episodes=args.episodes,
+                        seed=seed, duration_s=duration, sample_rates=args.sample_rates,
+                        workers=args.workers, progress=bar.update, stop=stop, log=log,
+                        cluster=args.cluster, connect_timeout_s=args.connect_timeout,
+                        jobs=args.jobs, unit_episodes=args.unit_episodes)
+        except ClusterError as exc:
+            bar.close()
+            print(f"sweep: {exc}", file=sys.stderr)
+            return exc.exit_code
     wall = time.perf_counter() - t0
     if res.episodes == 0 and res.summary()["ms_bound"] is None:
         print("sweep: interrupted before any statistics were gathered", file=sys.stderr)
@@ -70,6 +90,7 @@ def main(args) -> int:
                "episode_seeds_from": "numpy SeedSequence(seed).spawn(episodes)",
                "episodes_requested": args.episodes, "gain_verdict": verdict["verdict"],
                "duration_s": duration, "sample_rates": args.sample_rates, **res.summary(),
+               "cluster": args.cluster,
                "wall_s": wall, "png": str(png)}
     if args.json:
         print(json.dumps(summary))

@@ -143,8 +143,12 @@ class SweepSpec:
 
 def make_spec(sc, params, overrides: dict, *, episodes: int, seed: int, duration_s: float,
               sample_rates: bool = False, l2_episodes: int = L2_EPISODES,
-              engine: str = "batched") -> SweepSpec:
-    """The content spec of a sweep of ``sc`` with ``params`` (as loaded by load_setup)."""
+              engine: str = "batched", unit_episodes: int | None = None) -> SweepSpec:
+    """The content spec of a sweep of ``sc`` with ``params`` (as loaded by load_setup).
+    ``unit_episodes``: episodes per work unit (default: UNIT_EPISODES batched, CHUNK episodes);
+    part of the sweep's identity, since the grid sums are added unit by unit."""
+    if unit_episodes is None:
+        unit_episodes = UNIT_EPISODES if engine == "batched" else CHUNK
     refs = []
     if sc.backend == "mujoco":
         written = tomllib.loads(sc.path.read_text(encoding="utf-8"))["scenario"]
@@ -156,7 +160,7 @@ def make_spec(sc, params, overrides: dict, *, episodes: int, seed: int, duration
         controller_name=Path(params.path).name, controller_bytes=Path(params.path).read_bytes(),
         overrides=tuple(sorted(overrides.items())), episodes=episodes, seed=seed,
         duration_s=float(duration_s), sample_rates=bool(sample_rates), l2_episodes=l2_episodes,
-        engine=engine, unit_episodes=UNIT_EPISODES if engine == "batched" else CHUNK,
+        engine=engine, unit_episodes=int(unit_episodes),
         n_grid=(n_ticks + GRID_TICKS - 1) // GRID_TICKS, period_s=params.period_s,
         design_gamma=params.gamma, code=tuple(sorted(code_fingerprint().items())))
 
@@ -266,18 +270,21 @@ def _logged_episode(sc, params, overrides, seed, duration, exo, should_stop, log
     return res
 
 
-def run_unit(spec: SweepSpec, batch_index: int, should_stop=worker_should_stop) -> UnitStats:
+def run_unit(spec: SweepSpec, batch_index: int, should_stop=worker_should_stop, *,
+             nthread: int = 1) -> UnitStats:
     """Work unit ``batch_index`` of the sweep, rebuilt from the spec's content: a pure function
-    of (spec, batch_index) unless ``should_stop`` ends it early (then ``interrupted``)."""
+    of (spec, batch_index) unless ``should_stop`` ends it early (then ``interrupted``).
+    ``nthread``: mujoco.rollout threads (speed only; the numbers do not depend on it)."""
     sc, params = setup_from_spec(spec)
-    return run_unit_on(sc, params, spec, batch_index, should_stop)
+    return run_unit_on(sc, params, spec, batch_index, should_stop, nthread=nthread)
 
 
-def run_unit_on(sc, params, spec: SweepSpec, batch_index: int, should_stop=None) -> UnitStats:
+def run_unit_on(sc, params, spec: SweepSpec, batch_index: int, should_stop=None, *,
+                nthread: int = 1) -> UnitStats:
     """Work unit ``batch_index`` with the scenario and controller already loaded."""
     stop = should_stop or (lambda: False)
     if spec.engine == "batched":
-        return _batched_unit(sc, params, spec, batch_index, stop)
+        return _batched_unit(sc, params, spec, batch_index, stop, nthread)
     return _episodes_unit(sc, params, spec, batch_index, stop)
 
 
@@ -324,11 +331,7 @@ def _episodes_unit(sc, params, spec: SweepSpec, b: int, should_stop) -> UnitStat
     return st
 
 
-#: Threads of mujoco.rollout inside a unit (set by the local sweep; a cluster worker uses 1).
-_UNIT_THREADS = [1]
-
-
-def _batched_unit(sc, params, spec: SweepSpec, b: int, stop) -> UnitStats:
+def _batched_unit(sc, params, spec: SweepSpec, b: int, stop, nthread: int) -> UnitStats:
     """The MuJoCo backend: the unit's episodes in lockstep (arm_testbed.sim.batch_episodes).
 
     The zero-initial-state runs of the L2-gain estimate (on the first ``l2_episodes`` paths of
@@ -341,7 +344,7 @@ def _batched_unit(sc, params, spec: SweepSpec, b: int, stop) -> UnitStats:
     n_l2 = max(0, min(len(idx), spec.l2_episodes - idx.start))
     zero = np.r_[np.zeros(len(idx), dtype=bool), np.ones(n_l2, dtype=bool)]
     r = run_batch(sc, params, exos + exos[:n_l2], spec.duration_s, spec.n_grid, GRID_TICKS,
-                  nthread=_UNIT_THREADS[0], should_stop=stop, zero_start=zero)
+                  nthread=nthread, should_stop=stop, zero_start=zero)
     m = len(idx)
     l2 = [float("nan")] * m
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -405,39 +408,80 @@ class SweepResult:
 
 
 
+class Merger:
+    """Folds work units into the sweep's statistics in batch order, as they arrive in any
+    order: a unit waits only until the ones before it are in, so memory holds the in-flight
+    spread, not the whole sweep (the per-episode scalars are kept: a few floats each)."""
+
+    def __init__(self, spec: SweepSpec) -> None:
+        self.spec = spec
+        n = spec.n_grid
+        self.sum_x2, self.sum_x4 = np.zeros(n), np.zeros(n)
+        self.count = np.zeros(n, dtype=np.int64)
+        self.x_final: list[float] = []
+        self.saturation: list[float] = []
+        self.l2_gain: list[float] = []
+        self.failures: list[dict] = []
+        self.done = self.arm_steps = 0
+        self.interrupted = False
+        self.next = 0  # the batch to fold next
+        self.waiting: dict[int, UnitStats] = {}
+        self.batches: set[int] = set()
+
+    def add(self, u: UnitStats) -> None:
+        if u.batch in self.batches:
+            raise ValueError(f"work unit {u.batch} merged twice")
+        self.batches.add(u.batch)
+        self.waiting[u.batch] = u
+        while self.next in self.waiting:
+            self._fold(self.waiting.pop(self.next))
+            self.next += 1
+
+    def _fold(self, r: UnitStats) -> None:
+        self.sum_x2 += r.sum_x2
+        self.sum_x4 += r.sum_x4
+        self.count += r.count
+        self.x_final += r.x_final
+        self.saturation += r.saturation
+        self.l2_gain += r.l2_gain
+        self.failures += r.failures
+        self.done += r.done
+        self.arm_steps += r.arm_steps
+        self.interrupted |= r.interrupted
+
+    def result(self, interrupted: bool = False) -> SweepResult:
+        """The statistics; units still waiting (a stopped sweep's gaps) are folded in order."""
+        for b in sorted(self.waiting):
+            self._fold(self.waiting.pop(b))
+        spec, count = self.spec, self.count
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = self.sum_x2 / count
+            var = np.maximum(self.sum_x4 / count - mean**2, 0.0) * count / np.maximum(count - 1, 1)
+            half = 1.96 * np.sqrt(var / count)
+        t_grid = np.arange(spec.n_grid) * GRID_TICKS * spec.period_s
+        return SweepResult(self.done, t_grid, mean, mean - half, mean + half,
+                           np.array(self.x_final), np.array(self.saturation),
+                           np.array(self.l2_gain), list(self.failures), spec.design_gamma,
+                           interrupted=interrupted or self.interrupted or
+                           len(self.batches) < spec.n_units,
+                           arm_steps=self.arm_steps, path=spec.engine, units=spec.n_units,
+                           unit_episodes=spec.unit_episodes)
+
+
 def merge(spec: SweepSpec, units: list[UnitStats], interrupted: bool = False) -> SweepResult:
     """Reduce the units in batch order (the same order whatever ran them, so the same sums)."""
-    n_grid = spec.n_grid
-    sum_x2 = np.zeros(n_grid)
-    sum_x4 = np.zeros(n_grid)
-    count = np.zeros(n_grid, dtype=np.int64)
-    xf, sat, l2, fails = [], [], [], []
-    units = sorted(units, key=lambda u: u.batch)
-    for r in units:
-        sum_x2 += r.sum_x2
-        sum_x4 += r.sum_x4
-        count += r.count
-        xf += r.x_final
-        sat += r.saturation
-        l2 += r.l2_gain
-        fails += r.failures
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mean = sum_x2 / count
-        var = np.maximum(sum_x4 / count - mean**2, 0.0) * count / np.maximum(count - 1, 1)
-        half = 1.96 * np.sqrt(var / count)
-    t_grid = np.arange(n_grid) * GRID_TICKS * spec.period_s
-    return SweepResult(sum(r.done for r in units), t_grid, mean, mean - half, mean + half,
-                       np.array(xf), np.array(sat), np.array(l2), fails, spec.design_gamma,
-                       interrupted=interrupted or any(r.interrupted for r in units),
-                       arm_steps=sum(r.arm_steps for r in units), path=spec.engine,
-                       units=spec.n_units, unit_episodes=spec.unit_episodes)
+    m = Merger(spec)
+    for u in sorted(units, key=lambda u: u.batch):
+        m.add(u)
+    return m.result(interrupted)
 
 
 def sweep(scenario_arg: str, controller, overrides: dict, *, episodes: int, seed: int,
           duration_s: float, sample_rates: bool = False, workers: int | None = None,
           progress=None, stop=None, log: tuple | None = None,
           l2_episodes: int = L2_EPISODES, engine: str = "auto", cluster: str | None = None,
-          client=None, connect_timeout_s: float = 10.0, jobs: int | None = None) -> SweepResult:
+          client=None, connect_timeout_s: float = 10.0, jobs: int | None = None,
+          unit_episodes: int | None = None) -> SweepResult:
     """Run the sweep; ``stop`` (a StopFlag) ends it early with the episodes finished so far.
 
     ``log = (folder, prefix, k)`` writes the MCAP of the first k episodes (as `run` would).
@@ -446,7 +490,7 @@ def sweep(scenario_arg: str, controller, overrides: dict, *, episodes: int, seed
     backend's), or "auto".
     ``cluster`` (``local:N``, ``tcp://HOST:PORT``, ``slurm``, ``pbs``) or ``client`` (a
     ``distributed.Client``) runs the work units on Dask (arm_testbed.sim.cluster); without
-    either, Dask is not imported.
+    either, Dask is not imported. ``unit_episodes``: see make_spec.
     """
     sc, params = load_setup(scenario_arg, controller, overrides)
     if engine == "auto":
@@ -454,25 +498,26 @@ def sweep(scenario_arg: str, controller, overrides: dict, *, episodes: int, seed
     if engine == "batched" and sc.backend != "mujoco":
         raise ValueError("the batched engine needs the MuJoCo backend")
     spec = make_spec(sc, params, overrides, episodes=episodes, seed=seed, duration_s=duration_s,
-                     sample_rates=sample_rates, l2_episodes=l2_episodes, engine=engine)
+                     sample_rates=sample_rates, l2_episodes=l2_episodes, engine=engine,
+                     unit_episodes=unit_episodes)
     workers = workers or os.cpu_count() or 1
     stop = stop or (lambda: False)
-    units: list[UnitStats] = []
     if cluster is not None or client is not None:
         from arm_testbed.sim import cluster as dask_cluster
 
-        units = dask_cluster.run_units(spec, address=cluster, client=client, progress=progress,
-                                       stop=stop, connect_timeout_s=connect_timeout_s, jobs=jobs)
+        merger = dask_cluster.run_units(spec, address=cluster, client=client, progress=progress,
+                                        stop=stop, connect_timeout_s=connect_timeout_s, jobs=jobs)
     elif engine == "batched" or workers == 1 or spec.n_units == 1:
-        _UNIT_THREADS[0] = workers
+        merger = Merger(spec)
         for b in range(spec.n_units):
-            units.append(run_unit_on(sc, params, spec, b, stop))
+            u = run_unit_on(sc, params, spec, b, stop, nthread=workers)
+            merger.add(u)
             if progress:
-                progress(units[-1].done)
-            if units[-1].interrupted or stop():
+                progress(u.done)
+            if u.interrupted or stop():
                 break
     else:
-        units = _process_pool(spec, workers, stop, progress)
+        merger = _process_pool(spec, workers, stop, progress)
     if log is not None:  # logged episodes: the single-episode path, exactly as `run`
         for e in range(min(log[2], episodes)):
             if stop():
@@ -481,23 +526,24 @@ def sweep(scenario_arg: str, controller, overrides: dict, *, episodes: int, seed
             exo = draw_exogenous(sc, s, duration_s, sample_rates=sample_rates)
             _logged_episode(sc, params, overrides, s, duration_s, exo, stop,
                             (log[0], episode_log_name(log[1], e)))
-    return merge(spec, units, interrupted=stop())
+    return merger.result(interrupted=stop())
 
 
-def _process_pool(spec: SweepSpec, workers: int, stop, progress) -> list[UnitStats]:
+def _process_pool(spec: SweepSpec, workers: int, stop, progress) -> Merger:
     """The episodes engine's units on worker processes, collected in batch order."""
     event = multiprocessing.get_context().Event()
     if hasattr(stop, "attach"):
         stop.attach(event)
-    units = []
+    units = Merger(spec)
     with ProcessPoolExecutor(max_workers=min(workers, spec.n_units),
                              initializer=ignore_signals_in_worker, initargs=(event,)) as pool:
         futures = [pool.submit(run_unit, spec, b) for b in range(spec.n_units)]
         for f in futures:  # in order: deterministic reduction
             if stop():
                 event.set()
-            units.append(f.result())
+            u = f.result()
+            units.add(u)
             if progress:
-                progress(units[-1].done)
+                progress(u.done)
         pool.shutdown(cancel_futures=True)
     return units
