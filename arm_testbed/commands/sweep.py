@@ -95,12 +95,14 @@ def main(args) -> int:
     if args.json:
         print(json.dumps(summary))
     else:
+        where = f", on {args.cluster or 'DASK_SCHEDULER_ADDRESS'}" if args.cluster is not None else ""
         print(f"sweep: {res.episodes} episodes of {duration:g} s ({sc.name}, "
-              f"{params.path.name}), seed {seed}, {wall:.1f} s wall")
-        sat = 100 * summary["saturation_fraction_mean"]
+              f"{params.path.name}), seed {seed}, {wall:.1f} s wall{where}")
+        sat = summary["saturation_fraction_mean"]
+        sat = "n/a" if sat is None else f"{100 * sat:.1f} %"
         print(f"  sup_t E‖x‖² = {_fmt(summary['ms_bound'])} (t ≤ "
               f"{_fmt(summary['ms_covers_until_s'])} s)   x_final p95 = "
-              f"{_fmt(summary['x_final_p95'])}   saturation {sat:.1f} %")
+              f"{_fmt(summary['x_final_p95'])}   saturation {sat}")
         print(f"  empirical L2 gain p95 (estimate, zero initial state) = "
               f"{_fmt(summary['l2_gain_p95'])}   design γ = {_fmt(summary['design_gamma'])}")
         print(f"  failures: {summary['failures']}   figure: {png}")

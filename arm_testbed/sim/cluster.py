@@ -25,11 +25,13 @@ Dask is imported only here, and this module only when a cluster is asked for.
 
 from __future__ import annotations
 
+import logging
 import os
 import time
 from dataclasses import dataclass
 
 import distributed
+from distributed.utils import sync
 
 from arm_testbed.errors import ClusterError, InputError
 from arm_testbed.sim.montecarlo import Merger, SweepSpec, UnitStats, check_portable, run_unit
@@ -93,7 +95,7 @@ def connect(arg: str | None, *, connect_timeout_s: float = 10.0, jobs: int | Non
     if kind == "local":
         cluster = distributed.LocalCluster(
             n_workers=int(what), threads_per_worker=1, processes=True, host="127.0.0.1",
-            dashboard_address="127.0.0.1:0", scheduler_port=0)
+            dashboard_address="127.0.0.1:0", scheduler_port=0, silence_logs=logging.ERROR)
         try:
             client = distributed.Client(cluster, timeout=connect_timeout_s)
         except BaseException:
@@ -168,15 +170,16 @@ def _unit_task(spec: SweepSpec, b: int, stop_event: str) -> UnitStats:
     mine = code_fingerprint()
     if mine != dict(spec.code):
         raise WorkerMismatch(f"{describe(mine)}; the client has {describe(dict(spec.code))}")
-    event = distributed.Event(stop_event)
+    worker = distributed.get_worker()
     state = {"next": 0.0, "set": False}
 
     def should_stop() -> bool:  # asks the scheduler at most every STOP_POLL_S
         now = time.monotonic()
         if not state["set"] and now >= state["next"]:
             state["next"] = now + STOP_POLL_S
-            try:
-                state["set"] = event.is_set()
+            try:  # the Event's own call, through the worker's connection (no Client made)
+                state["set"] = bool(sync(worker.loop, worker.scheduler.event_is_set,
+                                         name=stop_event))
             except Exception:  # noqa: BLE001 - scheduler gone: stop, the client is gone too
                 state["set"] = True
         return state["set"]

@@ -393,7 +393,8 @@ class SweepResult:
             "x_final_median": float(np.median(xf)) if xf.size else None,
             "x_final_quantiles": ({f"p{q}": float(np.percentile(xf, q)) for q in (5, 25, 50, 75, 95)}
                                   if xf.size else None),
-            "saturation_fraction_mean": float(np.mean(self.saturation)),
+            "saturation_fraction_mean": (float(np.mean(self.saturation)) if self.saturation.size
+                                         else None),  # None: stopped before any episode ended
             "l2_gain_p95": p95(self.l2_gain),
             "l2_gain_is_estimate": True,
             "design_gamma": self.design_gamma,
