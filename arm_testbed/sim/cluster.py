@@ -232,7 +232,7 @@ def _submit_and_collect(client, spec: SweepSpec, merger: Merger, progress, stop)
     keys = {unit_key(spec, b): b for b in range(spec.n_units)}
     ac = distributed.as_completed(
         [client.submit(_unit_task, spec, b, event.name, key=k, pure=False)
-         for k, b in keys.items()])
+         for k, b in keys.items()], loop=client.loop)  # not default_client()'s loop
     deadline = None
     try:
         while not ac.is_empty():

@@ -46,7 +46,7 @@ from arm_testbed.commands.runner import load_setup
 from arm_testbed.errors import InputError
 from arm_testbed.interrupt import ignore_signals_in_worker, worker_should_stop
 from arm_testbed.sim.episode import draw_exogenous, run_episode
-from arm_testbed.sim.metrics import FINAL_WINDOW_S, episode_metrics
+from arm_testbed.sim.metrics import FINAL_WINDOW_S
 
 #: Episodes per work unit of the episodes engine (ODE backend).
 CHUNK = 4
@@ -249,7 +249,8 @@ def episode_log_name(prefix: str, e: int) -> str:
     return f"{prefix}_ep{e:04d}"
 
 
-def _logged_episode(sc, params, overrides, seed, duration, exo, should_stop, log):
+def _logged_episode(sc, params, overrides, seed, duration, exo, should_stop, log,
+                    keep: bool = False):
     """run_episode with its MCAP written exactly as `run` writes it (same telemetry path)."""
     from arm_testbed.telemetry.outputs import RunOutputs, Telemetry
 
@@ -261,8 +262,8 @@ def _logged_episode(sc, params, overrides, seed, duration, exo, should_stop, log
                                                    "kind": params.kind, "sweep_log": name})
     try:
         res = run_episode(sc, params, seed=seed, duration_s=duration, exogenous=exo,
-                          on_tick=tel.on_tick, should_stop=should_stop)
-        metrics = episode_metrics(res.columns, sc.system.torque_limit)
+                          on_block=tel.on_block, should_stop=should_stop, keep_columns=keep)
+        metrics = res.metrics
         tel.close(res, {**metrics, "status": res.stop_reason or "ok",
                         "stop_time_s": res.stop_time_s})
     finally:
@@ -301,9 +302,9 @@ def _episodes_unit(sc, params, spec: SweepSpec, b: int, should_stop) -> UnitStat
         seed = episode_seed(spec.seed, e)
         exo = draw_exogenous(sc, seed, duration, sample_rates=spec.sample_rates)
         res = run_episode(sc, params, seed=seed, duration_s=duration, exogenous=exo,
-                          should_stop=should_stop)
+                          should_stop=should_stop, keep_columns=True)
         z = run_episode(zero, params, seed=seed, duration_s=duration, exogenous=exo,
-                        should_stop=should_stop)
+                        should_stop=should_stop, keep_columns=True)
         if "interrupted" in (res.stop_reason, z.stop_reason):
             st.interrupted = True
             break  # an interrupted episode is not counted at all
