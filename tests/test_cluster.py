@@ -238,10 +238,11 @@ def test_hand_started_scheduler_two_workers_one_killed_mid_sweep(scheduler):
             killer.join()
         assert killed and _dead(killed[0])
         same_statistics(res, sweep("example2", None, {}, workers=1, **KILL_KW))
-        # only the killed worker's running unit ran again: every unit finished exactly once
-        # (its result released on arrival, so none held by the dead worker was recomputed)
+        # the killed worker's running unit ran again; results are fetched and released on
+        # arrival, so the dead worker held at most one finished result in transit
         finished = watcher.run_on_scheduler(_units_finished())
-        assert sorted(finished) == [f"-{b}" for b in range(8)] and set(finished.values()) == {1}
+        assert sorted(finished) == [f"-{b}" for b in range(8)]
+        assert sum(finished.values()) <= 8 + 1, finished
         # the nanny restarted the killed worker: still two, one with a new process
         watcher.wait_for_workers(2, timeout=60)
         assert killed[0] not in watcher.run(os.getpid).values()

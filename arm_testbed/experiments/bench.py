@@ -17,6 +17,9 @@ Rows (keys of the JSON object):
 - ``synth_scaling``: Theorem 4 end to end (build + solve + numpy check), Clarabel against SCS,
   on the arm and on random stabilisable systems (s modes × n states);
 - ``memory``: peak RSS of the large sweep against that of a 10-episode sweep.
+- ``cluster_vs_local``: the large sweep on ``--cluster local:2`` (a Dask LocalCluster of two
+  single-thread worker processes, started and closed by the command) against the same sweep on
+  local threads; their statistics must be equal bit for bit.
 
 Timings of repeated measurements are the best of the repeats (the least disturbed by other
 load); every sample is kept in the JSON. Nothing here asserts a time: the targets are reported
@@ -47,7 +50,7 @@ from typing import Any
 import numpy as np
 
 KEYS = ("episode_vs_physics", "episode_vs_ode", "telemetry_overhead", "montecarlo_vs_rollout",
-        "montecarlo_vs_serial", "synth_scaling", "memory")
+        "montecarlo_vs_serial", "synth_scaling", "memory", "cluster_vs_local")
 SCENARIO = "example2"
 #: Seed of the sweeps and of the serial episodes (the sweep's episode seeds are spawned from it).
 SEED = 1
@@ -410,6 +413,49 @@ class Bench:
                     "of it and its workers sampled every 20 ms (sampled_peak_mb); rss_at_start_mb: "
                     "the child interpreter before the sweep command is imported; ru_maxrss "
                     "values are per process (children: the largest)",
+        }
+
+    # sweeps on a cluster ---------------------------------------------------------------------------
+    def cluster_vs_local(self) -> dict:
+        """The large sweep on ``--cluster local:2`` against the local threaded one (the "big"
+        sweep of the rows above: same episodes, same seed, same work units)."""
+        local = self.sweeps()["big"]
+        out = self.tmp / "sweep_cluster"
+        out.mkdir(parents=True, exist_ok=True)
+        res = out / "child.json"
+        argv = ["sweep", "--scenario", SCENARIO, "--episodes", str(self.z.sweep_episodes),
+                "--duration", f"{self.z.sweep_s:g}", "--seed", str(SEED), "--json", "--out",
+                str(out), "--cluster", "local:2"]
+        _log(f"sweep of {self.z.sweep_episodes} episodes x {self.z.sweep_s:g} s on "
+             "--cluster local:2 in a child process")
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-m", "arm_testbed.experiments.bench", "--child",
+                               str(res), "--", *argv], stdout=subprocess.DEVNULL, check=False)
+        process_wall = time.perf_counter() - t0
+        child = json.loads(res.read_text()) if res.exists() else {"rc": proc.returncode}
+        if proc.returncode != 0 or child["rc"] != 0:
+            raise RuntimeError(f"sweep --cluster local:2 exited with {child['rc']}")
+        a, b = local["summary"], child["summary"]
+        skip = {"wall_s", "png", "cluster"}
+        differ = sorted(k for k in set(a) | set(b) if k not in skip and a.get(k) != b.get(k))
+        ratio = _ratio(b["wall_s"], a["wall_s"])
+        return {
+            "episodes": self.z.sweep_episodes, "episode_s": self.z.sweep_s,
+            "work_units": b.get("work_units"), "unit_episodes": b.get("unit_episodes"),
+            "cluster_wall_s": b["wall_s"], "local_wall_s": a["wall_s"],
+            "cluster_process_wall_s": process_wall,
+            "local_process_wall_s": local["process_wall_s"],
+            "cluster_peak_rss_mb": child["tree_peak_kb"] / 1024,
+            "statistics_equal": not differ, "statistics_differ": differ,
+            "overhead": ratio - 1.0, "ratio": ratio, "target": 1.10,
+            "met": ratio <= 1.10 and not differ,
+            "measured": f"local:2 {b['wall_s']:.3g} s"
+                        + ("" if not differ else f" (statistics differ: {', '.join(differ)})"),
+            "baseline": f"local threads {a['wall_s']:.3g} s",
+            "target_text": "overhead <= 10 % (ratio <= 1.10), statistics bit for bit",
+            "note": "wall_s of each sweep command: the cluster's includes starting the "
+                    "LocalCluster, checking the workers' code and closing it; both sweeps cut "
+                    "the episodes into the same work units",
         }
 
     # synthesis ----------------------------------------------------------------------------------

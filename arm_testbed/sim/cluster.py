@@ -230,9 +230,12 @@ def _submit_and_collect(client, spec: SweepSpec, merger: Merger, progress, stop)
     event = distributed.Event(f"arm-testbed-stop-{spec.sha256[:16]}-{os.getpid()}-"
                               f"{time.time_ns()}", client=client)
     keys = {unit_key(spec, b): b for b in range(spec.n_units)}
+    # with_results: the client's loop fetches each result the moment its unit finishes, so
+    # it stays on a worker (where a lost worker would cost it) for the transfer time only
     ac = distributed.as_completed(
         [client.submit(_unit_task, spec, b, event.name, key=k, pure=False)
-         for k, b in keys.items()], loop=client.loop)  # not default_client()'s loop
+         for k, b in keys.items()], loop=client.loop,  # not default_client()'s loop
+        with_results=True, raise_errors=False)
     deadline = None
     try:
         while not ac.is_empty():
@@ -245,19 +248,18 @@ def _submit_and_collect(client, spec: SweepSpec, merger: Merger, progress, stop)
             if not ready:
                 time.sleep(POLL_S)
                 continue
-            for f in ready:
-                b = keys[f.key]
-                if f.status == "cancelled" and deadline is not None:
-                    continue
-                exc = f.exception() if f.status == "error" else None
-                if exc is not None:
-                    raise _unit_error(spec, b, exc) from None
-                u = f.result()
+            for f, u in ready:
+                b, status = keys[f.key], f.status
                 f.release()  # the result is ours now: a worker lost later cannot cost it
+                if status == "cancelled" and deadline is not None:
+                    continue
+                if status != "finished":
+                    exc = u[1] if isinstance(u, tuple) and len(u) == 3 else u
+                    raise _unit_error(spec, b, exc) from None
                 merger.add(u)
                 if progress:
                     progress(u.done)
-            ready = f = None  # no reference to a finished future survives the loop
+            ready = f = u = None  # no reference to a finished future survives the loop
     finally:
         left = list(ac.futures)
         ac.clear()

@@ -35,8 +35,11 @@ import json
 import multiprocessing
 import os
 import tempfile
+import threading
 import tomllib
+from collections import OrderedDict
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -185,17 +188,35 @@ def check_portable(spec: SweepSpec) -> None:
                              "texture): a cluster sweep ships only the MJCF itself")
 
 
-#: The setup rebuilt from a spec's content in this process: (spec sha256, temp dir, sc, params).
-_BUILT: list[tuple] = []
+#: Setups rebuilt from specs' content in this process: sha256 -> [temp dir, sc, params, users].
+_BUILT: OrderedDict[str, list] = OrderedDict()
+_BUILT_LOCK = threading.Lock()
+#: Setups kept for later units (a worker may serve several sweeps); in-use ones are never removed.
+KEEP_SETUPS = 4
 
 
+@contextmanager
 def setup_from_spec(spec: SweepSpec):
-    """(scenario, params) rebuilt from the spec's bytes in a temporary folder that lives as long
-    as this process keeps the spec (one at a time): the plant reads the MJCF from it."""
-    if _BUILT and _BUILT[0][0] == spec.sha256:
-        return _BUILT[0][2], _BUILT[0][3]
-    while _BUILT:
-        _BUILT.pop()[1].cleanup()
+    """``with setup_from_spec(spec) as (sc, params)``: the scenario and controller rebuilt from
+    the spec's bytes in a temporary folder (the plant reads the MJCF from it), shared by the
+    units of the same sweep that run in this process, on any thread."""
+    key = spec.sha256
+    with _BUILT_LOCK:
+        entry = _BUILT.get(key)
+        if entry is None:
+            entry = _BUILT[key] = [*_build(spec), 0]
+        _BUILT.move_to_end(key)
+        entry[3] += 1
+        for old in [k for k, e in _BUILT.items() if e[3] == 0][:max(0, len(_BUILT) - KEEP_SETUPS)]:
+            _BUILT.pop(old)[0].cleanup()
+    try:
+        yield entry[1], entry[2]
+    finally:
+        with _BUILT_LOCK:
+            entry[3] -= 1
+
+
+def _build(spec: SweepSpec):
     tmp = tempfile.TemporaryDirectory(prefix="arm-testbed-unit-")
     root = Path(tmp.name)
     text = spec.scenario_bytes.decode("utf-8", errors="replace")
@@ -219,10 +240,12 @@ def setup_from_spec(spec: SweepSpec):
     ctrl = root / "controller" / spec.controller_name
     ctrl.parent.mkdir(parents=True, exist_ok=True)
     ctrl.write_bytes(spec.controller_bytes)
-    sc, params = load_setup(str(scen), ctrl, dict(spec.overrides))
-    sc = dataclasses.replace(sc, text=original)
-    _BUILT.append((spec.sha256, tmp, sc, params))
-    return sc, params
+    try:
+        sc, params = load_setup(str(scen), ctrl, dict(spec.overrides))
+    except BaseException:
+        tmp.cleanup()
+        raise
+    return tmp, dataclasses.replace(sc, text=original), params
 
 
 @dataclass
@@ -276,8 +299,8 @@ def run_unit(spec: SweepSpec, batch_index: int, should_stop=worker_should_stop, 
     """Work unit ``batch_index`` of the sweep, rebuilt from the spec's content: a pure function
     of (spec, batch_index) unless ``should_stop`` ends it early (then ``interrupted``).
     ``nthread``: mujoco.rollout threads (speed only; the numbers do not depend on it)."""
-    sc, params = setup_from_spec(spec)
-    return run_unit_on(sc, params, spec, batch_index, should_stop, nthread=nthread)
+    with setup_from_spec(spec) as (sc, params):
+        return run_unit_on(sc, params, spec, batch_index, should_stop, nthread=nthread)
 
 
 def run_unit_on(sc, params, spec: SweepSpec, batch_index: int, should_stop=None, *,
