@@ -145,3 +145,11 @@ def test_profile_prints_the_episode_loop(capsys):
     assert cli.main(["bench", "--profile", "--profile-duration", "0.3"]) == 0
     out = capsys.readouterr().out
     assert "run_episode" in out
+
+
+def test_cluster_row_consistent(report):
+    r = report["cluster_vs_local"]
+    assert r["statistics_equal"] is True and r["statistics_differ"] == []
+    assert r["episodes"] == report["sizes"]["sweep_episodes"]
+    assert r["ratio"] == pytest.approx(r["cluster_wall_s"] / r["local_wall_s"])
+    assert r["local_wall_s"] == report["montecarlo_vs_rollout"]["sweep_wall_s"]  # one local sweep
