@@ -306,3 +306,13 @@ def test_sigint_on_local_cluster_exits_130_and_closes_it(tmp_path):
         assert 0 < s["ms_covers_until_s"] < 600
     time.sleep(1.0)
     assert len(workers) >= 4 and all(_dead(w.pid) for w in workers)  # the cluster is gone
+
+
+def test_ode_backend_units_on_an_in_process_cluster_equal_the_process_pool():
+    kw = dict(episodes=4, seed=3, duration_s=0.5, unit_episodes=2)
+    a = sweep("example1", None, {}, workers=2, **kw)  # the local process pool
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                      dashboard_address=None) as lc, Client(lc) as client:
+        b = sweep("example1", None, {}, client=client, **kw)
+    assert a.summary()["engine"] == "episodes" and a.summary()["work_units"] == 2
+    same_statistics(a, b)
