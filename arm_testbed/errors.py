@@ -25,6 +25,19 @@ class SynthesisError(Exception):
     exit_code = 1
 
 
+class OutputError(Exception):
+    """An output file could not be written (full disk, file-size limit, no permission): the
+    message names the file; the CLI exits with code 1. What was written before is kept
+    (``.part`` logs stay readable by ``replay``)."""
+
+    exit_code = 1
+
+    def __init__(self, path: str, problem: str) -> None:
+        self.path = str(path)
+        self.problem = problem
+        super().__init__(f"{self.path}: {problem}")
+
+
 class ClusterError(Exception):
     """A sweep's work unit failed on a Dask cluster (not bad input): the command exits 1."""
 
