@@ -504,7 +504,7 @@ class Bench:
         peak = rows["long"]["peak_mb"]
         return {
             "short": rows["short"], "long": rows["long"], "peak_rss_mb": peak,
-            "ratio": _ratio(peak, rows["short"]["peak_mb"]), "target_mb": 500.0,
+            "ratio": _ratio(peak, rows["short"]["peak_mb"]), "target": 500.0, "target_mb": 500.0,
             "met": peak <= 500.0 and rows["long"]["mcap_valid"],
             "measured": f"{z.long_run_s:g} s run: {peak:.0f} MB peak RSS"
                         f"{'' if rows['long']['mcap_valid'] else ' (MCAP not valid)'}",
