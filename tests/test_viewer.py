@@ -29,6 +29,9 @@ from arm_testbed.telemetry.mcap_read import read_log
 
 DURATION = "3"  # three 1 s chunks; the mode switches at least once with seed 1
 LAYOUT = ROOT / "docs" / "foxglove_layout.json"
+#: The windowed test's viewer size (logical points): smaller than view --screenshot's 1600x1000,
+#: because lavapipe's time per frame grows with the pixels and each panel is a frame.
+TEST_WINDOW = (1280, 800)
 
 
 @pytest.fixture(scope="module")
@@ -206,7 +209,7 @@ def test_windowed_viewer_under_xvfb_shows_every_panel(recordings):
     env_display = os.environ.pop("DISPLAY", None)  # always on our own Xvfb
     try:
         rrd, mcap, ours = windowed_recording(recordings)
-        with rv.Viewer(headless=False) as v:
+        with rv.Viewer(headless=False, window=TEST_WINDOW) as v:
             rec = v.open(rrd, timeout_s=90)
             tl = next(t for t in rec.timelines if t.name == rl.TIMELINE)
             v.show_time(tl.end)
