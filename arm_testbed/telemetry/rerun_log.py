@@ -3,14 +3,19 @@ sent in columns (``rr.send_columns``) a block of ticks at a time, with a bluepri
 
 Entities:
 
-- ``world/link``: the link's orientation from MuJoCo (``Transform3D`` per tick) and its capsule;
-  ``world/payload``: a sphere at MuJoCo's payload position, its size and colour showing the mode.
+- ``world/axis``: the pivot; ``world/link``: the link's orientation from MuJoCo (``Transform3D``
+  per tick) and its capsule; ``world/payload``: a sphere at MuJoCo's payload position, its size
+  and colour showing the mode.
 - time series (one row per control tick; several series per entity where they share a panel):
-  ``signals/x/x1``, ``signals/x/x2``, ``signals/mode``, ``signals/d0`` (d0, d̂0), ``signals/f``
-  (f(x), θ̂ᵀξ(x)), ``signals/u/u`` (u, sat(u)) with ``signals/u/rho`` (+ρ, −ρ: two points per
-  second), ``signals/theta_norm``, ``signals/theta`` (θ̂, one series per weight), ``signals/d3``,
-  ``signals/disturbance`` (d1, d2, F(t)), ``signals/z``, ``signals/omega``, ``signals/omega_hat``.
+  ``signals/x/x1``, ``signals/x/x2``, ``signals/mode`` (mode r, believed sigma), ``signals/d0``
+  (d0, d0_hat), ``signals/f`` (f(x), theta_hat^T xi(x)), ``signals/u/u`` (u, sat(u)) with
+  ``signals/u/rho`` (+rho, -rho: two points per block), ``signals/theta_norm``, ``signals/theta``
+  (one series per weight), ``signals/d3``, ``signals/disturbance`` (d1, d2, F(t)), ``signals/z``,
+  ``signals/omega``, ``signals/omega_hat``.
 - ``events``: a text log of mode switches and the stop reason.
+
+Every name the viewer draws is ASCII (``VIEW_NAMES``, ``SERIES_NAMES``; see ``blueprint``). The
+3D eye is set in the blueprint (``camera``) from the run's geometry.
 
 The same writer serves ``run`` (streaming while the episode runs, to a file and/or a spawned
 viewer) and ``replay --rrd`` (from an MCAP log alone).
