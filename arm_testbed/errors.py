@@ -36,3 +36,9 @@ class OutputError(Exception):
         self.path = str(path)
         self.problem = problem
         super().__init__(f"{self.path}: {problem}")
+
+
+class ClusterError(Exception):
+    """A sweep's work unit failed on a Dask cluster (not bad input): the command exits 1."""
+
+    exit_code = 1
