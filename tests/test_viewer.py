@@ -85,8 +85,13 @@ def test_camera_frames_the_whole_reach():
 
 # -- ingest without a display, and the MCAP validator ---------------------------------------------
 def rerun_test_receive(path: Path) -> subprocess.CompletedProcess:
-    env = dict(os.environ, RERUN_PANIC_ON_WARN="1")
-    return subprocess.run([*rl.rerun_binary(), "--test-receive", "--bind", "127.0.0.1", "--port", "auto",
+    # RUST_LOG=info: the "Successfully ingested" line is an info line (arm_testbed sets a
+    # warn-level RUST_LOG for its own process, which subprocesses inherit)
+    env = dict(os.environ, RERUN_PANIC_ON_WARN="1", RUST_LOG="info")
+    # a port of our own: with the default port taken by someone's viewer, the CLI would hand the
+    # file to that viewer and exit 0 without ingesting anything itself
+    port = str(rv._free_port())
+    return subprocess.run([*rl.rerun_binary(), "--test-receive", "--bind", "127.0.0.1", "--port", port,
                            str(path)], capture_output=True, text=True, timeout=120, env=env)
 
 

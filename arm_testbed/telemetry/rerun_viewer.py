@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from arm_testbed.telemetry.rerun_log import TIMELINE, rerun_binary
+from arm_testbed.telemetry.rerun_log import RERUN_LOG_FILTER, TIMELINE, rerun_binary
 
 #: Where Debian's mesa-vulkan-drivers puts lavapipe's ICD manifest.
 LAVAPIPE_ICDS = (
@@ -173,6 +173,8 @@ class Viewer:
         if not env.get("VK_ICD_FILENAMES") and icd is not None:
             env["VK_ICD_FILENAMES"] = str(icd)
         env.setdefault("XDG_RUNTIME_DIR", _runtime_dir())
+        if env.get("RUST_LOG") == RERUN_LOG_FILTER:  # ours, for the SDK's file sink: not the viewer's
+            del env["RUST_LOG"]
         cmd = [*rerun_binary(), "--bind", "127.0.0.1", "--port", str(_free_port()), "--hide-welcome-screen",
                "--window-size", f"{self.window[0]}x{self.window[1]}"]
         self.port = int(cmd[cmd.index("--port") + 1])
