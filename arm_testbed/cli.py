@@ -91,9 +91,9 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _main(argv: list[str] | None) -> int:
-    from arm_testbed.telemetry.rerun_log import RERUN_LOG_FILTER
+    from arm_testbed.telemetry.rerun_log import import_rerun_quietly
 
-    os.environ.setdefault("RUST_LOG", RERUN_LOG_FILTER)  # before any command imports rerun
+    import_rerun_quietly()  # before any command imports it: its file sink's errors are ours
     parser = _parser()
     try:
         args = parser.parse_args(argv)

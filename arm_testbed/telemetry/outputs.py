@@ -152,11 +152,15 @@ class Telemetry:
         if outputs.mcap is not None:
             import arm_testbed.telemetry.mcap_log  # noqa: F401
         if outputs.rrd is not None or spawn:
-            # first: it sets Rerun's log filter (its sink's errors are reported by close())
+            from arm_testbed.telemetry.rerun_log import (
+                check_can_spawn,
+                import_rerun_quietly,
+                spawn_viewer,
+            )
+
+            import_rerun_quietly()  # its sink's errors are reported by close(), as one line
             import rerun  # noqa: F401
             import rerun.blueprint  # noqa: F401
-
-            from arm_testbed.telemetry.rerun_log import check_can_spawn, spawn_viewer
 
             if spawn:  # start the viewer now, so that its start-up is not in the episode's time
                 check_can_spawn()

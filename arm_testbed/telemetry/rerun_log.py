@@ -28,10 +28,24 @@ import numpy as np
 
 APP_ID = "arm_testbed"
 #: Rerun's (Rust) log filter: its file sink logs a failed write in several lines of its own;
-#: ``RerunLog.close`` reports it instead, as one OSError naming the file. A RUST_LOG the user
-#: sets wins. Set before rerun is first imported (its logger reads it then).
+#: ``RerunLog.close`` reports it instead, as one OSError naming the file.
 RERUN_LOG_FILTER = "warn,re_log_encoding::rrd=off,re_sdk::recording_stream=off"
-os.environ.setdefault("RUST_LOG", RERUN_LOG_FILTER)
+
+
+def import_rerun_quietly() -> None:
+    """Import rerun with :data:`RERUN_LOG_FILTER` as RUST_LOG (its Rust logger reads RUST_LOG
+    once, when the bindings load), then restore the environment, so that the processes we
+    start (viewers, the ``rerun`` CLI) see the user's. A RUST_LOG the user sets wins."""
+    if "rerun_bindings" in sys.modules:
+        return
+    mine = "RUST_LOG" not in os.environ
+    if mine:
+        os.environ["RUST_LOG"] = RERUN_LOG_FILTER
+    try:
+        import rerun  # noqa: F401
+    finally:
+        if mine:
+            os.environ.pop("RUST_LOG", None)
 TIMELINE = "sim_time"
 
 _MODE_COLOURS = ((217, 89, 51), (51, 153, 217), (77, 191, 89), (204, 179, 51), (153, 102, 204))
@@ -175,6 +189,7 @@ class RerunLog:
 
     def __init__(self, path: Path | None, *, geometry: dict, rho: float, n_states: int,
                  recording_name: str, live=None) -> None:
+        import_rerun_quietly()
         import rerun as rr
 
         self.rr = rr
