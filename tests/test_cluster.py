@@ -316,3 +316,28 @@ def test_ode_backend_units_on_an_in_process_cluster_equal_the_process_pool():
         b = sweep("example1", None, {}, client=client, **kw)
     assert a.summary()["engine"] == "episodes" and a.summary()["work_units"] == 2
     same_statistics(a, b)
+
+
+def test_spec_rebuilds_absolute_and_parent_relative_paths_from_content(tmp_path):
+    """The scenario's files travel as bytes: an absolute MJCF path and a "../../" mode-table
+    path are rebuilt in the worker's temporary folder, and the unit's numbers are the same."""
+    (tmp_path / "m").mkdir()
+    (tmp_path / "scen" / "sub").mkdir(parents=True)
+    mjcf = tmp_path / "m" / "arm.xml"
+    mjcf.write_bytes((paths.MODELS / "single_link_arm.xml").read_bytes())
+    (tmp_path / "m" / "table.toml").write_bytes((paths.MODELS / "single_link_arm.toml").read_bytes())
+    text = (paths.SCENARIOS / "example2.toml").read_text()
+    text = text.replace('"models/single_link_arm.xml"', f'"{mjcf}"')
+    text = text.replace('"models/single_link_arm.toml"', '"../../m/table.toml"')
+    text = text.replace('"controllers/example2_thm4.toml"',
+                        f'"{paths.CONTROLLERS / "example2_thm4.toml"}"')
+    scn = tmp_path / "scen" / "sub" / "mine.toml"
+    scn.write_text(text)
+    sc, params = load_setup(str(scn), None, {})
+    spec = make_spec(sc, params, {}, episodes=2, seed=1, duration_s=0.5, l2_episodes=1)
+    here = run_unit_on(sc, params, spec, 0)
+    mjcf.unlink()  # the worker needs none of the client's files
+    there = run_unit(spec, 0)
+    np.testing.assert_array_equal(here.sum_x2, there.sum_x2)
+    assert here.x_final == there.x_final
+    np.testing.assert_array_equal(here.l2_gain, there.l2_gain)  # NaN past the L2 episodes
