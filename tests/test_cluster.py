@@ -87,7 +87,7 @@ def test_task_names_identify_the_sweep_and_batch():
 
 def test_in_process_cluster_equals_local_and_resubmission_is_idempotent(local):
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
-                      dashboard_address=None) as lc, Client(lc) as client:
+                      dashboard_address="127.0.0.1:0") as lc, Client(lc) as client:
         seen = []
         a = sweep("example2", None, {}, client=client, progress=seen.append, **KW)
         same_statistics(a, local)
@@ -267,7 +267,7 @@ def test_workers_with_other_code_or_without_the_project_are_refused(scheduler):
 
 def test_stop_returns_the_running_units_partial_statistics_within_a_second(local):
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
-                      dashboard_address=None) as lc, Client(lc) as client:
+                      dashboard_address="127.0.0.1:0") as lc, Client(lc) as client:
         flag = {"at": None}
         threading.Timer(3.0, lambda: flag.update(at=time.monotonic())).start()
         res = sweep("example2", None, {}, client=client, stop=lambda: flag["at"] is not None,
@@ -312,7 +312,7 @@ def test_ode_backend_units_on_an_in_process_cluster_equal_the_process_pool():
     kw = dict(episodes=4, seed=3, duration_s=0.5, unit_episodes=2)
     a = sweep("example1", None, {}, workers=2, **kw)  # the local process pool
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
-                      dashboard_address=None) as lc, Client(lc) as client:
+                      dashboard_address="127.0.0.1:0") as lc, Client(lc) as client:
         b = sweep("example1", None, {}, client=client, **kw)
     assert a.summary()["engine"] == "episodes" and a.summary()["work_units"] == 2
     same_statistics(a, b)
