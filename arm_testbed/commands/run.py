@@ -80,7 +80,8 @@ def main(args) -> int:
     try:
         with stop_on_signals() as stop, interrupt.phase("episode"):
             result = run_episode(sc, params, seed=seed, duration_s=duration,
-                                 on_block=telemetry.on_block, should_stop=stop)
+                                 on_block=telemetry.on_block, on_start=telemetry.start,
+                                 should_stop=stop)
         metrics = result.metrics  # streamed over the blocks (sim/metrics.py)
         simulated = result.recorder.rows * params.period_s
         summary = {
@@ -137,8 +138,8 @@ def _print_summary(s: dict, result) -> None:
         print("  WARNING: the gain checker rejects these gains (run with --allow-unverified)",
               file=out)
     if s.get("mcap"):
-        print(f"  MCAP log:  {s['mcap']}   (arm-testbed replay FILE; opens in Foxglove and "
-              "`rerun FILE`)", file=out)
+        print(f"  MCAP log:  {s['mcap']}   (arm-testbed replay FILE; Foxglove/Lichtblick with "
+              "docs/foxglove_layout.json; for Rerun: arm-testbed replay FILE --rrd OUT.rrd)", file=out)
     if s.get("rrd"):
         print(f"  Rerun:     {s['rrd']}   (arm-testbed view FILE)", file=out)
     if s.get("png"):

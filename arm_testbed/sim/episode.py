@@ -227,7 +227,7 @@ class KernelEpisode:
         self.noise = np.zeros((block_ticks, sensing.NOISE_PER_TICK))
         self.shapes = column_shapes(n, r, N, C1.shape[1])
         self.rec = Recorder(self.shapes, block_ticks)
-        self.cols = tuple(self.rec.columns.values())
+        self.cols = (self.rec.buffer, self.rec.offset_array())
         self.blk = None
 
     # -- per block -------------------------------------------------------------------------------
@@ -299,6 +299,7 @@ def run_episode(
     exogenous: Exogenous | None = None,
     on_tick=None,
     on_block=None,
+    on_start=None,
     should_stop=None,
     controller=None,
     keep_columns: bool = False,
@@ -309,7 +310,9 @@ def run_episode(
     ``on_block(result, cols)`` gets each block's rows (a dict of column views into the reused
     block buffer: copy to keep) with ``result.recorder.block_start`` its first tick;
     ``on_tick(result, k)`` (older callers) is called after each block with k its last tick.
-    ``should_stop()`` returning True stops the episode at the next block (signals).
+    ``on_start(result)`` is called once before the clock starts (opening log files is setup,
+    not the episode's time). ``should_stop()`` returning True stops the episode at the next
+    block (signals).
     ``controller``: a Python controller object (``period_s``, ``reset``, ``step``, optional
     ``signals``) instead of the built-in law ``params`` describes (``params`` still gives the
     period and the episode's settings). ``keep_columns=True`` keeps every row in
@@ -339,6 +342,8 @@ def run_episode(
     result = EpisodeResult(sc.name, seed, duration, sc.physics_dt_s, Tc, exo, rec, 0.0)
     _switch_events(rec, exo.path)
     sink = _BlockSink(result, sc.system.torque_limit, keep_columns, on_block, on_tick)
+    if on_start is not None:
+        on_start(result)
     if n_ticks and controller is None:
         ep.warmup()
     elif n_ticks:
@@ -438,11 +443,9 @@ class _BlockSink:
         rec = self.result.recorder
         cols = rec.view()
         for n, v in self.extra.items():
-            cols[f"signals/{n}"] = v[: rec.block_rows]
+            cols[f"signals/{n}"] = v[: rec.block_rows].copy()
         if rec.block_rows:
-            self.metrics.update({k: cols[k].copy() for k in ("t", "x", "mode", "d0", "d0_hat",
-                                                            "f", "nn", "u", "sat_u",
-                                                            "theta_norm")})
+            self.metrics.update(cols)  # view() returns copies: the stream may keep them
             x = cols["x"]
             series = {"mode": cols["mode"].astype(np.float64), "x1": x[:, 0],
                       "f_err": cols["f"] - cols["nn"], "d0_err": cols["d0"] - cols["d0_hat"],
@@ -451,7 +454,7 @@ class _BlockSink:
                 series["x2"] = x[:, 1]
             self.envelope.update(k0, cols["t"], series)
             if self.keep is not None:
-                self.keep.append({k: v.copy() for k, v in cols.items()})
+                self.keep.append(cols)  # view() returns copies
         if self.on_block is not None:
             self.on_block(self.result, cols)
         if self.on_tick is not None and rec.block_rows:
@@ -465,10 +468,9 @@ class _BlockSink:
             rec = self.result.recorder
             names = list(rec.shapes) + [f"signals/{n}" for n in self.signal_names]
             parts = self.keep
+            empty = rec.view() if not parts else {}
             self.result.kept = {
-                n: (np.concatenate([p[n] for p in parts]) if parts else
-                    np.zeros((0, *rec.shapes.get(n, ())),
-                             dtype=rec.columns[n].dtype if n in rec.columns else np.float64))
+                n: (np.concatenate([p[n] for p in parts]) if parts else empty.get(n, np.zeros(0)))
                 for n in names}
 
 
