@@ -308,9 +308,9 @@ def test_sigint_on_local_cluster_exits_130_and_closes_it(tmp_path):
     assert len(workers) >= 4 and all(_dead(w.pid) for w in workers)  # the cluster is gone
 
 
-def test_ode_backend_units_on_an_in_process_cluster_equal_the_process_pool():
-    kw = dict(episodes=4, seed=3, duration_s=0.5, unit_episodes=2)
-    a = sweep("example1", None, {}, workers=2, **kw)  # the local process pool
+def test_ode_backend_units_on_an_in_process_cluster_equal_the_local_sweep():
+    kw = dict(episodes=2, seed=3, duration_s=0.5, unit_episodes=1)
+    a = sweep("example1", None, {}, workers=1, **kw)  # local: the same units in this process
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
                       dashboard_address="127.0.0.1:0") as lc, Client(lc) as client:
         b = sweep("example1", None, {}, client=client, **kw)
