@@ -7,6 +7,7 @@ without --cluster. Short horizons (2 s episodes, units of 3) keep the file near 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import random
@@ -100,6 +101,13 @@ def test_in_process_cluster_equals_local_and_resubmission_is_idempotent(local):
         assert f1.key == f2.key and f1.result() is f2.result()
         assert len(client.who_has([f1])[f1.key]) == 1
         del f1, f2
+        # a worker whose code differs from the client's (one that joined after the check)
+        # refuses the unit in the task itself
+        other = dataclasses.replace(spec, code=(("arm_testbed", "0.0.0-other"),))
+        f3 = client.submit(cluster._unit_task, other, 0, "no-stop", key="arm-testbed-unit-other")
+        with pytest.raises(cluster.WorkerMismatch, match="the client has arm_testbed 0.0.0-other"):
+            f3.result()
+        del f3
         # the client is left open for the caller
         assert client.status == "running"
 
