@@ -106,6 +106,7 @@ def test_long_run_memory_row_consistent(report):
     r = report["memory_long_run"]
     assert r["long"]["mcap_valid"] and r["short"]["mcap_valid"]
     assert r["long"]["duration_s"] == report["sizes"]["long_run_s"]
+    assert r["ratio"] == pytest.approx(r["peak_rss_mb"] / 500.0)
     assert r["met"] == (r["peak_rss_mb"] <= 500.0)
 
 

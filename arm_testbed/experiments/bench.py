@@ -501,12 +501,13 @@ class Bench:
         peak = rows["long"]["peak_mb"]
         return {
             "short": rows["short"], "long": rows["long"], "peak_rss_mb": peak,
-            "ratio": _ratio(peak, rows["short"]["peak_mb"]), "target_mb": 500.0,
+            "growth": _ratio(peak, rows["short"]["peak_mb"]), "target_mb": 500.0,
+            "ratio": _ratio(peak, 500.0), "target": 1.0,
             "met": peak <= 500.0 and rows["long"]["mcap_valid"],
             "measured": f"{z.long_run_s:g} s run: {peak:.0f} MB peak RSS"
                         f"{'' if rows['long']['mcap_valid'] else ' (MCAP not valid)'}",
             "baseline": f"10 s run: {rows['short']['peak_mb']:.0f} MB",
-            "target_text": "<= 500 MB peak RSS and a valid MCAP (ratio: long / short)",
+            "target_text": "<= 500 MB peak RSS and a valid MCAP (ratio: peak / 500 MB)",
             "note": "the episode holds one block of rows; metrics and the figure's envelope are "
                     "streamed; the MCAP is read back and deleted",
         }

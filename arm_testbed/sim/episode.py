@@ -220,10 +220,14 @@ class KernelEpisode:
         n, r, N = system.n, system.r, law.rbf.size
         init = law.initial_state(self.x0[None, :])  # v_0 = L x_0, θ̂_0 = 0
         v0 = init.v if builtin else np.zeros((1, r))
-        self.st = (np.zeros((1, n)), np.zeros((1, n)), w0[None, :].copy(), np.zeros((1, r)),
+        y = np.zeros((1, n))
+        one = [np.zeros(1) for _ in range(kernel.S_UCMD - kernel.S_U + 1)]
+        self.st = (np.zeros((1, n)), y, w0[None, :].copy(), np.zeros((1, r)),
                    np.ascontiguousarray(v0, dtype=np.float64), np.zeros((1, N)),
                    np.ascontiguousarray(v0, dtype=np.float64).copy(), np.zeros((1, N)),
-                   np.zeros(2, dtype=np.int64), np.zeros(kernel.N_OUT), np.zeros((1, r)))
+                   np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64), np.zeros((1, r)),
+                   y.reshape(n), *one)  # S_Y1 is a view of S_Y: measure writes, the law reads
+        assert len(self.st) == kernel.N_ST
         self.noise = np.zeros((block_ticks, sensing.NOISE_PER_TICK))
         self.shapes = column_shapes(n, r, N, C1.shape[1])
         self.rec = Recorder(self.shapes, block_ticks)
@@ -251,17 +255,17 @@ class KernelEpisode:
                                      self.sense, self.st, self.blk, self.cols))
 
     def act_tick(self, k: int, j: int, u: float) -> int:
-        self.st[9][kernel.O_U] = u
+        self.st[kernel.S_U][0] = u
         return int(kernel.tick_act(k, j, self.ip, self.fp, self.mptr, self.views, self.sched,
                                    self.sense, self.plant, self.st, self.blk, self.cols))
 
     @property
     def y(self) -> np.ndarray:
-        return self.st[1][0]
+        return self.st[kernel.S_Y1]
 
     @property
     def sigma(self) -> int:
-        return int(self.st[8][1])
+        return int(self.st[kernel.S_SIGMA][0])
 
     def warmup(self) -> None:
         """Compile (or load) the kernel before a clock starts: a call over zero ticks."""
@@ -286,7 +290,7 @@ class KernelEpisode:
     def controller_state(self) -> dict:
         st = self.st
         return {"k": 0, "v": st[4].copy(), "theta": st[5].copy(),
-                "u": np.array([st[9][kernel.O_U]])}
+                "u": st[kernel.S_U].copy()}
 
 
 def run_episode(

@@ -57,9 +57,11 @@ N_FP = 5
  C_THETA_NORM, C_THETA, C_V, C_Z, C_D1, C_D2, C_FF, C_POS, C_QUAT, C_Y, C_SIGMA,
  C_UCMD) = range(24)
 N_COLS = 24
-# st[OUT] layout: this tick's scalars
-O_U, O_D0H, O_NN, O_TN, O_TAU, O_D0, O_F, O_UCMD = range(8)
-N_OUT = 8
+# st layout (one array per quantity, so that no tick slices an array: a slice is a new
+# reference, and numba's reference counting of it costs more than the arithmetic)
+(S_X, S_Y, S_OMEGA, S_OMEGA_NEXT, S_V, S_THETA, S_V_NEXT, S_THETA_NEXT, S_MODE, S_SIGMA,
+ S_OMEGA_HAT, S_Y1, S_U, S_D0H, S_NN, S_TN, S_TAU, S_D0, S_F, S_UCMD) = range(20)
+N_ST = 20
 
 
 @njit(nogil=True, cache=True)
@@ -68,15 +70,16 @@ def tick_sense(k, j, ip, fp, mptr, views, sched, sense, st, blk, cols):
     (NONFINITE, DIVERGED: the row is not recorded)."""
     qpos, qvel, ctrl, qfrc, sdata, xpos, xquat, act_force, warn = views
     seg_start, seg_mode, sig_start, sig_mode, ptr = sched
-    x, y, omega, omega_next, v, theta, v_next, theta_next, imode, out, omega_hat = st
+    (x, y, omega, omega_next, v, theta, v_next, theta_next, mode1, sig1, omega_hat, y1, u1, d0h1,
+     nn1, tn1, tau1, d01, f1, ucmd1) = st
     noise = blk[2]
     while seg_start[ptr[0] + 1] <= k:  # 1: r_k and σ_k
         ptr[0] += 1
     while sig_start[ptr[1] + 1] <= k:
         ptr[1] += 1
     mode = seg_mode[ptr[0]]
-    imode[0] = mode
-    imode[1] = sig_mode[ptr[1]]
+    mode1[0] = mode
+    sig1[0] = sig_mode[ptr[1]]
     n = x.shape[1]
     sq = 0.0
     for c in range(n):  # the true state, before MuJoCo's own checks could reset it
@@ -90,11 +93,11 @@ def tick_sense(k, j, ip, fp, mptr, views, sched, sense, st, blk, cols):
     if sq > fp[F_BOUND] * fp[F_BOUND]:
         return DIVERGED
     mj_step1(mptr[mode], ip[I_DATA])  # 2: kinematics and sensors at x_k
-    measure(sdata[ip[I_ADR_Q]], sdata[ip[I_ADR_QD]], noise[j], sense[0], sense[1], y[0])  # 3
+    measure(sdata[ip[I_ADR_Q]], sdata[ip[I_ADR_QD]], noise[j], sense[0], sense[1], y1)  # 3
     buf, co = cols
     buf[j, co[C_T]] = k * fp[F_TC]
     buf[j, co[C_MODE]] = mode + 1
-    buf[j, co[C_SIGMA]] = imode[1] + 1
+    buf[j, co[C_SIGMA]] = sig1[0] + 1
     for c in range(n):
         buf[j, co[C_X] + c] = x[0, c]
         buf[j, co[C_Y] + c] = y[0, c]
@@ -111,33 +114,34 @@ def tick_law(ip, fp, law, st):
     """Stage 4, the built-in composite law (eqs. 10, 11, 24) at (y_k, σ_k); returns OK or
     CONTROLLER_NONFINITE."""
     K, L, V, phi_v, hx, hu, pb, centres, phi_th, gam_th = law
-    x, y, omega, omega_next, v, theta, v_next, theta_next, imode, out, omega_hat = st
-    composite_tick(y, imode[1:2], v, theta, K, L, V, phi_v, hx, hu, pb, centres,
+    (x, y, omega, omega_next, v, theta, v_next, theta_next, mode1, sig1, omega_hat, y1, u1, d0h1,
+     nn1, tn1, tau1, d01, f1, ucmd1) = st
+    composite_tick(y, sig1, v, theta, K, L, V, phi_v, hx, hu, pb, centres,
                    fp[F_NEG_INV_2S2], ip[I_NORMALIZE] != 0, phi_th, gam_th, ip[I_DIAG_Q] != 0,
                    ip[I_USE_OBS] != 0, ip[I_USE_NN] != 0, ip[I_APPLIED] != 0, fp[F_RHO],
-                   fp[F_PROJ], out[O_U:O_U + 1], omega_hat, out[O_D0H:O_D0H + 1],
-                   out[O_NN:O_NN + 1], out[O_TN:O_TN + 1], v_next, theta_next)
-    if not (math.isfinite(out[O_U]) and math.isfinite(out[O_NN])):
+                   fp[F_PROJ], u1, omega_hat, d0h1, nn1, tn1, v_next, theta_next)
+    if not (math.isfinite(u1[0]) and math.isfinite(nn1[0])):
         return CONTROLLER_NONFINITE
     return OK
 
 
 @njit(nogil=True, cache=True)
 def tick_act(k, j, ip, fp, mptr, views, sched, sense, plant, st, blk, cols):
-    """Stages 5–8 at tick ``k`` with the command ``st[OUT][O_U]``; records row ``j`` and
+    """Stages 5–8 at tick ``k`` with the command ``st[S_U][0]``; records row ``j`` and
     returns OK or MUJOCO (a warning was counted: the row is recorded, the episode stops)."""
     qpos, qvel, ctrl, qfrc, sdata, xpos, xquat, act_force, warn = views
     Vd, h, phi, gam, C1, C2 = plant
-    x, y, omega, omega_next, v, theta, v_next, theta_next, imode, out, omega_hat = st
+    (x, y, omega, omega_next, v, theta, v_next, theta_next, mode1, sig1, omega_hat, y1, u1, d0h1,
+     nn1, tn1, tau1, d01, f1, ucmd1) = st
     F_blk, d2_blk = blk[0], blk[1]
-    mode = imode[0]
-    u = out[O_U]
+    mode = mode1[0]
+    u = u1[0]
     ucmd = delayed_command(k, u, ip[I_DELAY], sense[2])  # 5
-    out[O_UCMD] = ucmd
-    inputs_tick(omega, x, imode[0:1], F_blk[j], d2_blk[j], Vd, h, phi, gam, ip[I_FCODE],
-                out[O_TAU:O_TAU + 1], out[O_D0:O_D0 + 1], out[O_F:O_F + 1], omega_next)  # 6
+    ucmd1[0] = ucmd
+    inputs_tick(omega, x, mode1, F_blk[j], d2_blk[j], Vd, h, phi, gam, ip[I_FCODE], tau1, d01,
+                f1, omega_next)  # 6
     ctrl[0] = ucmd  # 7
-    qfrc[0] = out[O_TAU]
+    qfrc[0] = tau1[0]
     m, d = mptr[mode], ip[I_DATA]
     mj_step2(m, d)
     for _ in range(ip[I_SPT] - 1):
@@ -151,14 +155,14 @@ def tick_act(k, j, ip, fp, mptr, views, sched, sense, plant, st, blk, cols):
         buf[j, co[C_V] + a] = v[0, a]
     for q in range(theta.shape[1]):
         buf[j, co[C_THETA] + q] = theta[0, q]
-    buf[j, co[C_D0]] = out[O_D0]
-    buf[j, co[C_D0_HAT]] = out[O_D0H]
-    buf[j, co[C_F]] = out[O_F]
-    buf[j, co[C_NN]] = out[O_NN]
+    buf[j, co[C_D0]] = d01[0]
+    buf[j, co[C_D0_HAT]] = d0h1[0]
+    buf[j, co[C_F]] = f1[0]
+    buf[j, co[C_NN]] = nn1[0]
     buf[j, co[C_U]] = u
     buf[j, co[C_SAT_U]] = applied
     buf[j, co[C_D3]] = applied - ucmd
-    buf[j, co[C_THETA_NORM]] = out[O_TN]
+    buf[j, co[C_THETA_NORM]] = tn1[0]
     buf[j, co[C_UCMD]] = ucmd
     for q in range(C1.shape[1]):  # z = C1_i x + C2_i (ω − ω̂), the performance output
         a1 = 0.0
