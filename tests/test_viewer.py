@@ -15,6 +15,7 @@ import json
 import os
 import re
 import subprocess
+import time
 from pathlib import Path
 
 import numpy as np
@@ -140,9 +141,16 @@ def check_views(v: rv.Viewer, *, ours: bool = True) -> dict[str, rv.ViewState]:
     return views
 
 
-def check_plot_not_blank(v: rv.Viewer, view: rv.ViewState) -> None:
-    rgb = rv.png_pixels(v.screenshot(view.view_id))
-    h, w, _ = rgb.shape
+def check_plot_not_blank(v: rv.Viewer, view: rv.ViewState, settle_s: float = 20.0) -> None:
+    # a software-rendered viewer on a loaded machine may not have drawn the whole series at the
+    # first frame after the time cursor moved: look again until it has, or settle_s has passed
+    deadline = time.monotonic() + settle_s
+    while True:
+        rgb = rv.png_pixels(v.screenshot(view.view_id))
+        h, w, _ = rgb.shape
+        if rv.coloured_pixels(rgb).sum() >= w or time.monotonic() > deadline:
+            break
+        time.sleep(1.0)
     assert rgb.std() > 5.0, view.name  # not a flat rectangle
     # the series are drawn in saturated colours (the grid, axes and text are grey): at least one
     # series crossing the whole width, far more than the legend's dots
