@@ -120,3 +120,26 @@ class CompositeController:
         )
         out = TickOutput(u=u, omega_hat=omega_hat, d0_hat=d0_hat, nn=nn, theta_norm=tn)
         return ControllerState(state.k + 1, v_next, theta_next, u), out
+
+    # -- the controller protocol (arm_testbed.control.protocol), one episode (E = 1) ------------
+    # The episode runs the built-in law on its compiled path; these let the same law run
+    # through the Python path of a plug-in (tests compare the two bit for bit).
+    def reset(self, x0: np.ndarray, mode: int) -> None:
+        self._state = self.initial_state(np.asarray(x0, dtype=np.float64)[None, :])
+        self._mode = np.zeros(1, dtype=np.int64)
+        self._out: TickOutput | None = None
+
+    def step(self, t: float, x: np.ndarray, mode: int) -> float:
+        """u_k (N·m) at t_k from the measured x_k and the believed 0-based mode (eqs. 10, 11)."""
+        self._mode[0] = mode
+        self._state, self._out = self.update(self._state, np.asarray(x, dtype=np.float64)[None, :],
+                                             self._mode)
+        return float(self._out.u[0])
+
+    def signals(self) -> dict[str, float]:
+        """d̂0 (N·m), θ̂ᵀξ(x_k) (N·m) and ‖θ̂‖ of the last tick."""
+        o = self._out
+        if o is None:
+            return {"d0_hat": 0.0, "nn": 0.0, "theta_norm": 0.0}
+        return {"d0_hat": float(o.d0_hat[0]), "nn": float(o.nn[0]),
+                "theta_norm": float(o.theta_norm[0])}

@@ -75,7 +75,7 @@ def make_plant(sc: Scenario):
 
 def run_episode(
     sc: Scenario,
-    params: ControllerParams,
+    params,
     *,
     seed: int | None = None,
     duration_s: float | None = None,
@@ -86,11 +86,21 @@ def run_episode(
 ) -> EpisodeResult:
     """Run one episode and return its per-tick record.
 
+    ``params``: the built-in law's :class:`ControllerParams` (compiled path), or a Python
+    controller — a :class:`~arm_testbed.control.plugin.PluginSpec` or any object satisfying
+    :class:`~arm_testbed.control.protocol.Controller` (arm_testbed.sim.plugin_episode).
+
     ``on_tick(result, k)`` is called after every tick (telemetry flushing); ``should_stop()``
     returning True stops the episode at the next tick (signals).
     """
     seed = sc.seed if seed is None else seed
     duration = sc.duration_s if duration_s is None else duration_s
+    if not isinstance(params, ControllerParams):  # a Python controller (plug-in): interim path
+        from arm_testbed.sim.plugin_episode import as_plugin, run_plugin_episode
+
+        return run_plugin_episode(sc, as_plugin(params, sc.physics_dt_s), seed=seed,
+                                  duration_s=duration, plant=plant, exogenous=exogenous,
+                                  on_tick=on_tick, should_stop=should_stop)
     dt = sc.physics_dt_s
     Tc = params.period_s
     spt = int(round(Tc / dt))
