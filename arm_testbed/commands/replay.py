@@ -45,6 +45,13 @@ def register(sub) -> None:
                    help="re-simulate from the recorded scenario, controller and seed and compare "
                    "every logged value bit for bit")
     p.add_argument("--force", action="store_true", help="overwrite an existing --rrd file")
+    p.add_argument("--controller", default=None, metavar="SPEC",
+                   help="with --verify of a plug-in run: the plug-in again (file.py:ClassName, "
+                   "package.module:ClassName or its plug-in TOML); a log never makes replay import "
+                   "code. Its file's SHA-256 must match the logged one")
+    p.add_argument("--controller-params", type=Path, default=None, metavar="FILE",
+                   help="with --verify of a plug-in run: constructor arguments ([params]) instead "
+                   "of the logged ones")
     p.set_defaults(func=main)
 
 
@@ -89,7 +96,7 @@ def main(args) -> int:
             out["verify"] = {"identical": False, "compared_ticks": 0,
                              "first_difference": {"problem": "the log has no reproduction record"}}
         else:
-            diff, compared = verify(data)
+            diff, compared = verify(data, args.controller, args.controller_params)
             out["verify"] = {"identical": diff is None, "compared_ticks": compared,
                              "first_difference": diff}
     if args.json:
@@ -172,9 +179,10 @@ def _write_rrd(path: Path, data, rho: float) -> Path:
 
 
 # -- --verify ------------------------------------------------------------------------------------
-def resimulate(record: dict):
+def resimulate(record: dict, plugin_arg: str | None = None, plugin_params: Path | None = None):
     """Run the recorded episode again from the record alone (scenario, mode table, MJCF and
-    controller texts, overrides, seed, horizon)."""
+    controller texts, overrides, seed, horizon); a plug-in run with the plug-in the user names
+    (``plugin_arg``), with the logged constructor arguments unless ``plugin_params`` is given."""
     from arm_testbed.control.params import load_controller
     from arm_testbed.model import scenario
     from arm_testbed.sim.episode import run_episode
@@ -201,14 +209,44 @@ def resimulate(record: dict):
             target.write_text(content, encoding="utf-8")
         scen = d / "scenario.toml"
         scen.write_text(text, encoding="utf-8")
+        sc = scenario.load(scen)
+        if record.get("controller_plugin"):
+            spec = plugin_for_verify(record["controller_plugin"], plugin_arg, plugin_params,
+                                     sc.physics_dt_s)
+            return run_episode(sc, spec, seed=int(record["seed"]),
+                               duration_s=float(record["duration_s"]))
         ctrl = d / "controller.toml"
         ctrl.write_text(record["controller_toml"], encoding="utf-8")
-        sc = scenario.load(scen)
         params = load_controller(ctrl, sc.system, sc.physics_dt_s)
         overrides = record.get("controller_overrides") or {}
         if overrides:
             params = dataclasses.replace(params, **overrides)
         return run_episode(sc, params, seed=int(record["seed"]), duration_s=float(record["duration_s"]))
+
+
+def plugin_for_verify(logged: dict, plugin_arg: str | None, plugin_params: Path | None,
+                      physics_dt_s: float):
+    """The plug-in the user named, checked against the log (same file: SHA-256)."""
+    from arm_testbed.control import plugin
+
+    if plugin_arg is None:
+        raise PluginNotGiven(f"a plug-in run ({logged.get('spec')}): re-simulating it imports its "
+                             "code, which replay does only when asked: give --controller "
+                             f"{logged.get('spec')} again")
+    spec_text = str(plugin_arg)
+    if not plugin.is_plugin_spec(spec_text) and Path(spec_text).is_file() \
+            and plugin.is_plugin_toml(Path(spec_text)):
+        spec_text = plugin.load_plugin_toml(Path(spec_text), physics_dt_s=physics_dt_s).spec
+    kwargs = None if plugin_params is not None else dict(logged.get("kwargs") or {})
+    spec = plugin.load_plugin(spec_text, plugin_params, physics_dt_s=physics_dt_s, kwargs=kwargs)
+    if logged.get("sha256") and spec.sha256 != logged["sha256"]:
+        raise PluginNotGiven(f"{spec.source_path}: SHA-256 {spec.sha256[:16]}… differs from the "
+                             f"logged {str(logged['sha256'])[:16]}… (not the file that ran)")
+    return spec
+
+
+class PluginNotGiven(Exception):
+    """--verify of a plug-in run cannot re-simulate (plug-in not named, or another file)."""
 
 
 def _replace_toml_string(text: str, key: str, old: str, new: str) -> str:
@@ -225,13 +263,24 @@ def _bits_differ(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return ne.any(axis=tuple(range(1, ne.ndim))) if ne.ndim > 1 else ne
 
 
-def verify(data) -> tuple[dict | None, int]:
+def verify(data, plugin_arg: str | None = None, plugin_params: Path | None = None
+           ) -> tuple[dict | None, int]:
     """Compare every logged value with a re-simulation: None when identical, else the first
     difference (earliest tick; topic, field, time, both values)."""
+    from arm_testbed.telemetry import plugin_signals
     from arm_testbed.telemetry.mcap_log import COLUMN_FIELDS, MODE_TOPIC
 
     record = data.record
-    result = resimulate(record)
+    if plugin_arg is not None and not record.get("controller_plugin"):
+        raise InputError("--controller", None, "the log is not a plug-in run; --verify "
+                         "re-simulates it from the log alone")
+    try:
+        result = resimulate(record, plugin_arg, plugin_params)
+    except PluginNotGiven as exc:
+        return {"problem": str(exc)}, 0
+    COLUMN_FIELDS = {**COLUMN_FIELDS, **{  # noqa: N806 - plus a plug-in's signals (issue 14)
+        c: (plugin_signals.SIGNALS_TOPIC, c[len(plugin_signals.PREFIX):])
+        for c in plugin_signals.signal_columns(result.columns)}}
     sim = result.columns
     logged = data.columns
     n_log = data.ticks

@@ -64,6 +64,10 @@ def main(args) -> int:
         "gain_verdict": verdict["verdict"],
         "gains_unverified": verdict["verdict"] == "rejected",
     }
+    if params.kind == "plugin":  # additive keys: which code ran (issue 14)
+        info["plugin"] = {"spec": params.spec, "sha256": params.sha256,
+                          "source_path": str(params.source_path) if params.source_path else None,
+                          "params_file": str(params.params_path) if params.params_path else None}
     if info["gains_unverified"]:
         print(f"arm-testbed: warning: running with gains the checker rejects "
               f"({params.path}); --allow-unverified given, recorded in the log", file=sys.stderr)

@@ -17,8 +17,7 @@ from arm_testbed.model.scenario import Scenario
 def add_scenario_args(p, *, duration: bool = True) -> None:
     p.add_argument("--scenario", default="example2",
                    help="shipped scenario name (example2, example1) or a scenario TOML path")
-    p.add_argument("--controller", type=Path, default=None,
-                   help="controller file (default: the scenario's)")
+    add_controller_args(p)
     if duration:
         p.add_argument("--duration", type=_positive_float, default=None, metavar="S",
                        help="horizon in seconds (default: the scenario's)")
@@ -30,6 +29,23 @@ def add_scenario_args(p, *, duration: bool = True) -> None:
                    help="feed the observer the command u (paper) or the applied sat(u)")
     p.add_argument("--paper-sign", action="store_true",
                    help="use the paper's printed (wrong) adaptive-law sign, for comparison")
+
+
+def add_controller_args(p, default_help: str = "the scenario's") -> None:
+    p.add_argument("--controller", type=_controller_arg, default=None, metavar="FILE|SPEC",
+                   help=f"controller: a gain/parameter TOML (default: {default_help}), or a "
+                   "plug-in: path/to/file.py:ClassName or package.module:ClassName (a class with "
+                   "period_s, reset(x0, mode), step(t, x, mode) -> torque N·m; README 'Writing a "
+                   "controller')")
+    p.add_argument("--controller-params", type=Path, default=None, metavar="FILE",
+                   help="TOML whose [params] table gives the plug-in's constructor keyword "
+                   "arguments")
+
+
+def _controller_arg(text: str) -> str | Path:
+    from arm_testbed.control.plugin import is_plugin_spec
+
+    return text if is_plugin_spec(text) else Path(text)
 
 
 def _positive_float(text: str) -> float:
@@ -69,9 +85,29 @@ def overrides_from_args(args) -> dict:
     return out
 
 
-def load_setup(scenario_arg: str, controller: Path | None, overrides: dict | None = None
-               ) -> tuple[Scenario, ControllerParams]:
+def load_setup(scenario_arg: str, controller, overrides: dict | None = None,
+               controller_params: Path | None = None) -> tuple[Scenario, ControllerParams]:
+    """The scenario and its controller: the built-in law's ControllerParams, or for a plug-in
+    (``file.py:Class``, ``module:Class``, a plug-in TOML or a PluginSpec) a PluginSpec."""
+    from arm_testbed.control import plugin
+
     sc = scenario.load(scenario_arg)
+    found = None
+    if isinstance(controller, plugin.PluginSpec):
+        found = controller
+    elif controller is not None and plugin.is_plugin_spec(str(controller)) \
+            and not Path(controller).exists():
+        found = plugin.load_plugin(str(controller), controller_params, physics_dt_s=sc.physics_dt_s)
+    elif controller is not None and Path(controller).is_file() \
+            and plugin.is_plugin_toml(Path(controller)):
+        found = plugin.load_plugin_toml(Path(controller), controller_params,
+                                        physics_dt_s=sc.physics_dt_s)
+    if found is not None:
+        _no_overrides(overrides)
+        return sc, found
+    if controller_params is not None:
+        raise InputError("--controller-params", None, "applies to a plug-in controller only "
+                         "(--controller path/to/file.py:ClassName)")
     path = controller or sc.controller_path
     if path is None:
         raise InputError(str(sc.path), "scenario.controller",
@@ -82,10 +118,18 @@ def load_setup(scenario_arg: str, controller: Path | None, overrides: dict | Non
     return sc, params
 
 
+def _no_overrides(overrides: dict | None) -> None:
+    flags = {"kind": "--kind", "observer_input": "--observer-input", "paper_sign": "--paper-sign"}
+    for key in overrides or {}:
+        raise InputError(flags.get(key, key), None, "applies to the built-in composite law only, "
+                         "not to a plug-in controller")
+
+
 def setup_from_args(args) -> tuple[Scenario, ControllerParams, int, float, dict]:
     """(scenario, controller, seed, duration, overrides) from the common flags."""
     overrides = overrides_from_args(args)
-    sc, params = load_setup(args.scenario, args.controller, overrides)
+    sc, params = load_setup(args.scenario, args.controller, overrides,
+                            getattr(args, "controller_params", None))
     seed = sc.seed if args.seed is None else args.seed
     duration = sc.duration_s if getattr(args, "duration", None) is None else args.duration
     return sc, params, seed, duration, overrides

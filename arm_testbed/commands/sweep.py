@@ -55,7 +55,8 @@ def main(args) -> int:
     t0 = time.perf_counter()
     with stop_on_signals() as stop, tqdm(total=args.episodes, unit="ep", file=sys.stderr,
                                          disable=None, desc="sweep") as bar:
-        res = sweep(args.scenario, args.controller, overrides, episodes=args.episodes,
+        controller = params if params.kind == "plugin" else args.controller
+        res = sweep(args.scenario, controller, overrides, episodes=args.episodes,
                     seed=seed, duration_s=duration, sample_rates=args.sample_rates,
                     workers=args.workers, progress=bar.update, stop=stop, log=log)
     wall = time.perf_counter() - t0
@@ -71,6 +72,8 @@ def main(args) -> int:
                "episodes_requested": args.episodes, "gain_verdict": verdict["verdict"],
                "duration_s": duration, "sample_rates": args.sample_rates, **res.summary(),
                "wall_s": wall, "png": str(png)}
+    if params.kind == "plugin":  # additive: which code ran (issue 14)
+        summary["plugin"] = {"spec": params.spec, "sha256": params.sha256}
     if args.json:
         print(json.dumps(summary))
     else:

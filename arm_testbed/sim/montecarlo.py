@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from arm_testbed.commands.runner import load_setup
+from arm_testbed.control.plugin import PLUGIN_KIND
 from arm_testbed.interrupt import ignore_signals_in_worker, worker_should_stop
 from arm_testbed.sim.episode import draw_exogenous, run_episode
 from arm_testbed.sim.metrics import FINAL_WINDOW_S, episode_metrics
@@ -233,6 +234,11 @@ def sweep(scenario_arg: str, controller, overrides: dict, *, episodes: int, seed
     backend's), or "auto".
     """
     sc, params = load_setup(scenario_arg, controller, overrides)
+    plugin = params.kind == PLUGIN_KIND  # a Python controller: episode by episode (issue 14)
+    if plugin:
+        controller = params  # a PluginSpec: each worker rebuilds the controller from it
+        if params.instance is not None:
+            workers = 1  # the API's ready object lives in this process only
     n_ticks = int(np.floor(duration_s / params.period_s + 1e-9))
     n_grid = (n_ticks + GRID_TICKS - 1) // GRID_TICKS
     seeds = episode_seeds(seed, episodes)
@@ -246,9 +252,11 @@ def sweep(scenario_arg: str, controller, overrides: dict, *, episodes: int, seed
     results: list[ChunkStats] = []
     arm_steps = 0
     if engine == "auto":
-        engine = "batched" if sc.backend == "mujoco" else "episodes"
+        engine = "batched" if sc.backend == "mujoco" and not plugin else "episodes"
     if engine == "batched" and sc.backend != "mujoco":
         raise ValueError("the batched engine needs the MuJoCo backend")
+    if engine == "batched" and plugin:
+        raise ValueError("the batched engine runs the built-in law; a plug-in runs per episode")
     if engine == "batched":
         results, arm_steps = _batched(sc, params, seeds, duration_s, sample_rates, n_grid,
                                       workers, stop, progress, l2_episodes)

@@ -56,7 +56,11 @@ def verdict(sc: Scenario, params: ControllerParams) -> dict:
 
 
 def require_verified(sc: Scenario, params: ControllerParams, allow_unverified: bool) -> dict:
-    """The verdict; InputError (exit 2) when it is 'rejected' and not explicitly allowed."""
+    """The verdict; InputError (exit 2) when it is 'rejected' and not explicitly allowed.
+    A plug-in controller has no LMI gain set: its verdict is 'not_applicable'."""
+    if not isinstance(params, ControllerParams):
+        return {"verdict": "not_applicable",
+                "reasons": ["a plug-in controller: no LMI gain set to check"]}
     v = verdict(sc, params)
     if v["verdict"] == "rejected" and not allow_unverified:
         reason = v["reasons"][0] if v["reasons"] else "conditions not met"

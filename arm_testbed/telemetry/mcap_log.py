@@ -16,6 +16,8 @@ topic                    schema (protobuf)            content, per control tick 
 ``/arm/scene``           ``foxglove.SceneUpdate``     link and payload (its size shows the mode),
                                                       at t = 0 and at each switch
 ``/run/log``             ``foxglove.Log``             start, mode switches, stop, end
+``/controller/signals``  ``arm_testbed.ControllerSig  a plug-in's ``signals()``, one double field
+                         nals``                       per key (only in plug-in runs that have them)
 ======================== ============================ ============================================
 
 Every value is a protobuf ``double`` (or ``fixed32`` for the mode), so the log is lossless: the
@@ -310,6 +312,13 @@ class McapLog:
         self._register(MODE_TOPIC, MESSAGE_CLASSES[_MODE_SWITCH[0]])
         self._register(SCENE_TOPIC, SceneUpdate)
         self._register(LOG_TOPIC, Log)
+        # a plug-in's signals() (issue 14): a topic of its own, with a schema for its keys
+        from arm_testbed.telemetry import plugin_signals as ps
+
+        self._signal_cols = ps.signal_columns(shapes)
+        if self._signal_cols:
+            self._register(ps.SIGNALS_TOPIC, ps.message_class(self._signal_cols))
+            self._signal_fields = ps.topic_fields(self._signal_cols)
         layout = {"columns": {k: list(v) for k, v in shapes.items()},
                   "fields": {k: list(v) for k, v in COLUMN_FIELDS.items()}}
         meta = {
@@ -399,6 +408,12 @@ class McapLog:
         if n:
             payloads = [_signal_payload(fields, cols, a, b) for _, _, fields in SIGNAL_TOPICS]
             payloads.append(_pose_payload(cols, a, b, ns))
+        if self._signal_cols:  # plug-in signals (issue 14), after the built-in tick topics
+            from arm_testbed.telemetry.plugin_signals import SIGNALS_TOPIC
+
+            chans.append(self._channels[SIGNALS_TOPIC])
+            if n:
+                payloads.append(_signal_payload(self._signal_fields, cols, a, b))
         segs = []
         rec_len = np.zeros((n, len(chans)), dtype=np.int64)
         for c, (cid, pay) in enumerate(zip(chans, payloads, strict=False)):

@@ -310,6 +310,10 @@ def _assemble(path: Path, raw: _Raw, problems: list[str], reader: str) -> LogDat
         problems.append("tick topics have different message counts: "
                         + ", ".join(f"{t} {c}" for t, c in zip(TICK_TOPICS, counts, strict=True)))
     columns = _columns(by_topic, n, shapes)
+    from arm_testbed.telemetry import plugin_signals  # a plug-in's signals() (issue 14)
+
+    columns.update(plugin_signals.read_columns(by_topic.get(plugin_signals.SIGNALS_TOPIC, []),
+                                               shapes, n))
     log_times = {t: np.asarray(times.get(t, [])[:n], dtype=np.uint64) for t in TICK_TOPICS}
     ref = log_times[TICK_TOPICS[0]]
     for t in TICK_TOPICS[1:]:

@@ -37,6 +37,9 @@ def run_record(sc: Scenario, params: ControllerParams, seed: int, duration_s: fl
         "controller_path": str(params.path) if params.path else "",
         "controller_toml": params.text,
         "controller_overrides": overrides or {},
+        # a plug-in: its spec, its file's SHA-256 and its arguments (replay --verify imports
+        # it only when the user names it again with --controller)
+        "controller_plugin": params.record() if params.kind == "plugin" else None,
         "seed": int(seed),
         "duration_s": float(duration_s),
         "physics_dt_s": sc.physics_dt_s,

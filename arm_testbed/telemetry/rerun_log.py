@@ -199,6 +199,12 @@ class RerunLog:
             v = cols[name][a:b]
             if v.ndim == 2 and v.shape[1]:
                 scalars(f"signals/{name}", v)
+        # -- a plug-in controller's signals() (issue 14): signals/controller/<key> ----------
+        from arm_testbed.telemetry import plugin_signals
+
+        for name in plugin_signals.signal_columns(cols):
+            scalars(f"{plugin_signals.RERUN_PATH}/{name[len(plugin_signals.PREFIX):]}",
+                    cols[name][a:b])
         # ±ρ: two points per block draw the limit lines
         ends = [0, n - 1] if n > 1 else [0]
         rho_times = [rr.TimeColumn(TIMELINE, duration=ns[ends].astype("timedelta64[ns]"))]

@@ -1,0 +1,46 @@
+"""A plug-in controller's ``signals()`` in the logs (issue 14): the MCAP topic
+``/controller/signals`` (one protobuf ``double`` field per key, message
+``arm_testbed.ControllerSignals`` built for the run's keys, one message per control tick) and the
+Rerun series ``signals/controller/<key>``. The recorder holds them as columns
+``signal.<key>`` (arm_testbed.sim.plugin_episode)."""
+
+from __future__ import annotations
+
+import numpy as np
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+SIGNALS_TOPIC = "/controller/signals"
+SIGNALS_MESSAGE = "ControllerSignals"
+PREFIX = "signal."  # = arm_testbed.sim.plugin_episode.SIGNAL_PREFIX
+RERUN_PATH = "signals/controller"
+
+
+def signal_columns(columns) -> list[str]:
+    """The ``signal.<key>`` column names, in the order the run recorded them."""
+    return [c for c in columns if c.startswith(PREFIX)]
+
+
+def message_class(columns: list[str]) -> type:
+    """A protobuf class with one double field per signal column (field names = the keys)."""
+    F = descriptor_pb2.FieldDescriptorProto
+    fdp = descriptor_pb2.FileDescriptorProto(name="arm_testbed/controller_signals.proto",
+                                             package="arm_testbed", syntax="proto3")
+    msg = fdp.message_type.add(name=SIGNALS_MESSAGE)
+    for number, col in enumerate(columns, start=1):
+        msg.field.add(name=col[len(PREFIX):], number=number, type=F.TYPE_DOUBLE,
+                      label=F.LABEL_OPTIONAL)
+    pool = descriptor_pool.DescriptorPool()
+    pool.Add(fdp)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(f"arm_testbed.{SIGNALS_MESSAGE}"))
+
+
+def topic_fields(columns: list[str]) -> tuple[tuple[str, str, str], ...]:
+    """(field, column, kind) triples in mcap_log's SIGNAL_TOPICS form."""
+    return tuple((c[len(PREFIX):], c, "double") for c in columns)
+
+
+def read_columns(messages: list, shapes: dict, n: int) -> dict[str, np.ndarray]:
+    """The signal columns back from decoded ``/controller/signals`` messages (first n)."""
+    msgs = messages[:n]
+    return {c: np.array([getattr(m, c[len(PREFIX):]) for m in msgs], dtype=np.float64)
+            for c in signal_columns(shapes)}
