@@ -51,23 +51,7 @@ def main(args) -> int:
     if png is not None and png.exists() and not args.force:
         raise InputError(str(png), None, "exists; pass --force to overwrite or --name to rename")
     verdict = gainguard.require_verified(sc, params, args.allow_unverified)
-    info = {
-        "scenario": sc.name,
-        "controller": str(params.path),
-        "kind": params.kind,
-        "seed": seed,
-        "duration_s": duration,
-        "physics_dt": sc.physics_dt_s,
-        "control_dt": params.period_s,
-        "backend": sc.backend,
-        "torque_limit": sc.system.torque_limit,
-        "gain_verdict": verdict["verdict"],
-        "gains_unverified": verdict["verdict"] == "rejected",
-    }
-    if params.kind == "plugin":  # additive keys: which code ran (issue 14)
-        info["plugin"] = {"spec": params.spec, "sha256": params.sha256,
-                          "source_path": str(params.source_path) if params.source_path else None,
-                          "params_file": str(params.params_path) if params.params_path else None}
+    info = run_info(sc, params, seed, duration, verdict)
     if info["gains_unverified"]:
         print(f"arm-testbed: warning: running with gains the checker rejects "
               f"({params.path}); --allow-unverified given, recorded in the log", file=sys.stderr)
@@ -77,16 +61,7 @@ def main(args) -> int:
         with stop_on_signals() as stop:
             result = run_episode(sc, params, seed=seed, duration_s=duration,
                                  on_tick=telemetry.on_tick, should_stop=stop)
-        metrics = episode_metrics(result.columns, sc.system.torque_limit)
-        simulated = result.recorder.rows * params.period_s
-        summary = {
-            **info,
-            **metrics,
-            "status": result.stop_reason or "ok",
-            "stop_time_s": result.stop_time_s,
-            "wall_s": result.wall_s,
-            "realtime_factor": simulated / result.wall_s if result.wall_s > 0 else None,
-        }
+        summary = episode_summary(info, result, sc.system.torque_limit)
         summary.update(telemetry.close(result, summary))
     finally:
         telemetry.abort()  # no-op after close; otherwise keeps readable .part files
@@ -105,6 +80,42 @@ def main(args) -> int:
               file=sys.stderr)
         return stop.exit_code
     return EXIT_NUMERICAL_FAULT if result.stop_reason is not None else 0
+
+
+def run_info(sc, params, seed: int, duration: float, verdict: dict) -> dict:
+    """The keys of `run --json` that describe the run (before it runs)."""
+    info = {
+        "scenario": sc.name,
+        "controller": str(params.path),
+        "kind": params.kind,
+        "seed": seed,
+        "duration_s": duration,
+        "physics_dt": sc.physics_dt_s,
+        "control_dt": params.period_s,
+        "backend": sc.backend,
+        "torque_limit": sc.system.torque_limit,
+        "gain_verdict": verdict["verdict"],
+        "gains_unverified": verdict["verdict"] == "rejected",
+    }
+    if params.kind == "plugin":  # additive keys: which code ran (issue 14)
+        info["plugin"] = {"spec": params.spec, "sha256": params.sha256,
+                          "source_path": str(params.source_path) if params.source_path else None,
+                          "params_file": str(params.params_path) if params.params_path else None}
+    return info
+
+
+def episode_summary(info: dict, result, rho: float) -> dict:
+    """`run --json` without the file paths: the run's keys, its metrics, status, timing."""
+    metrics = episode_metrics(result.columns, rho)
+    simulated = result.recorder.rows * result.control_dt_s
+    return {
+        **info,
+        **metrics,
+        "status": result.stop_reason or "ok",
+        "stop_time_s": result.stop_time_s,
+        "wall_s": result.wall_s,
+        "realtime_factor": simulated / result.wall_s if result.wall_s > 0 else None,
+    }
 
 
 def _print_summary(s: dict, result) -> None:

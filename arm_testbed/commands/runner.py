@@ -87,14 +87,26 @@ def overrides_from_args(args) -> dict:
 
 def load_setup(scenario_arg: str, controller, overrides: dict | None = None,
                controller_params: Path | None = None) -> tuple[Scenario, ControllerParams]:
-    """The scenario and its controller: the built-in law's ControllerParams, or for a plug-in
-    (``file.py:Class``, ``module:Class``, a plug-in TOML or a PluginSpec) a PluginSpec."""
+    """The scenario and its controller (see :func:`resolve_controller`)."""
+    sc = scenario.load(scenario_arg)
+    return sc, resolve_controller(sc, controller, overrides, controller_params)
+
+
+def resolve_controller(sc: Scenario, controller, overrides: dict | None = None,
+                       controller_params: Path | None = None):
+    """The built-in law's ControllerParams (a controller TOML, default the scenario's), or for a
+    plug-in (``file.py:Class``, ``module:Class``, a plug-in TOML, a PluginSpec or a ready
+    controller object) a :class:`~arm_testbed.control.plugin.PluginSpec`."""
     from arm_testbed.control import plugin
 
-    sc = scenario.load(scenario_arg)
     found = None
     if isinstance(controller, plugin.PluginSpec):
         found = controller
+    elif isinstance(controller, ControllerParams):
+        params = controller
+        return dataclasses.replace(params, **overrides) if overrides else params
+    elif controller is not None and not isinstance(controller, str | Path):
+        found = plugin.from_instance(controller, sc.physics_dt_s)  # the API's ready object
     elif controller is not None and plugin.is_plugin_spec(str(controller)) \
             and not Path(controller).exists():
         found = plugin.load_plugin(str(controller), controller_params, physics_dt_s=sc.physics_dt_s)
@@ -104,7 +116,7 @@ def load_setup(scenario_arg: str, controller, overrides: dict | None = None,
                                         physics_dt_s=sc.physics_dt_s)
     if found is not None:
         _no_overrides(overrides)
-        return sc, found
+        return found
     if controller_params is not None:
         raise InputError("--controller-params", None, "applies to a plug-in controller only "
                          "(--controller path/to/file.py:ClassName)")
@@ -115,7 +127,7 @@ def load_setup(scenario_arg: str, controller, overrides: dict | None = None,
     params = load_controller(Path(path), sc.system, sc.physics_dt_s)
     if overrides:
         params = dataclasses.replace(params, **overrides)
-    return sc, params
+    return params
 
 
 def _no_overrides(overrides: dict | None) -> None:

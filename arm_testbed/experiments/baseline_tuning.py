@@ -1,0 +1,95 @@
+"""Tuning the baseline plug-ins (ADRC, sliding mode) by measurement on a scenario.
+
+Each candidate is the shipped parameter file with the tuned keys replaced; every candidate runs
+on the same tuning seeds (spawned from ``--seed``, distinct from the ablation's seeds so that
+the ablation is not evaluated on the seeds it was tuned on) and is ranked by the mean x_rms
+(rad) over them; a candidate that fails (diverges, controller error) on any seed is out.
+
+    uv run python -m arm_testbed.experiments.baseline_tuning [--duration 20] [--seeds 3]
+
+prints one markdown table per file (controllers/README.md quotes them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from arm_testbed import paths
+from arm_testbed.control.plugin import load_plugin_toml
+from arm_testbed.model import scenario
+from arm_testbed.sim.episode import run_episode
+from arm_testbed.sim.metrics import episode_metrics
+from arm_testbed.sim.montecarlo import episode_seeds
+
+#: (file, {key: candidate values}) — our search grid (not the paper's numbers).
+GRIDS: tuple[tuple[str, dict[str, tuple[float, ...]]], ...] = (
+    ("adrc.toml", {"omega_o": (5.0, 10.0, 20.0, 40.0), "omega_c": (1.0, 2.0, 3.0)}),
+    ("adrc_nominal.toml", {"omega_o": (5.0, 10.0, 20.0, 40.0), "omega_c": (1.0, 2.0, 3.0)}),
+    ("smc.toml", {"lambda_per_s": (0.5, 1.0, 2.0), "gain_Nm": (0.5, 1.0, 2.0),
+                  "boundary_layer": (0.05, 0.2)}),
+)
+
+
+def measure(sc, spec, seeds: list[int], duration_s: float) -> dict:
+    rows = []
+    for s in seeds:
+        r = run_episode(sc, spec, seed=s, duration_s=duration_s)
+        m = episode_metrics(r.columns, sc.system.torque_limit)
+        rows.append((m["x_rms"], m["x_final"], m["saturation_fraction"], r.stop_reason))
+    a = np.array([r[:3] for r in rows], dtype=float)
+    return {"x_rms": float(a[:, 0].mean()), "x_rms_sd": float(a[:, 0].std(ddof=1)) if len(a) > 1
+            else 0.0, "x_final": float(a[:, 1].mean()), "saturation": float(a[:, 2].mean()),
+            "failures": sum(r[3] is not None for r in rows)}
+
+
+def tune(file: str, grid: dict, sc, seeds: list[int], duration_s: float, out=sys.stdout) -> dict:
+    base = load_plugin_toml(paths.CONTROLLERS / file, physics_dt_s=sc.physics_dt_s)
+    keys = list(grid)
+    results = []
+    for values in itertools.product(*(grid[k] for k in keys)):
+        from arm_testbed.control.plugin import load_plugin
+
+        kwargs = {**base.kwargs, **dict(zip(keys, values, strict=True))}
+        spec = load_plugin(base.spec, physics_dt_s=sc.physics_dt_s, kwargs=kwargs)
+        m = measure(sc, spec, seeds, duration_s)
+        results.append((values, m))
+        print(f"  {file} {dict(zip(keys, values, strict=True))}: x_rms {m['x_rms']:.4f}", file=sys.stderr)
+    ok = [r for r in results if r[1]["failures"] == 0]
+    best = min(ok, key=lambda r: r[1]["x_rms"]) if ok else None
+    print(f"\n{file} ({len(seeds)} seeds, {duration_s:g} s; ranked by mean x_rms):\n", file=out)
+    print("| " + " | ".join(keys) + " | x_rms (mean ± sd) | x_final | saturation | failures |",
+          file=out)
+    print("|" + "---|" * (len(keys) + 4), file=out)
+    for values, m in sorted(results, key=lambda r: (r[1]["failures"], r[1]["x_rms"])):
+        mark = " **best**" if best is not None and values == best[0] else ""
+        print("| " + " | ".join(f"{v:g}" for v in values) + f" | {m['x_rms']:.4f} ± "
+              f"{m['x_rms_sd']:.4f}{mark} | {m['x_final']:.4g} | {100 * m['saturation']:.1f} % | "
+              f"{m['failures']}/{len(seeds)} |", file=out)
+    return dict(zip(keys, best[0], strict=True)) if best else {}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scenario", default="example2")
+    p.add_argument("--duration", type=float, default=20.0)
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--seed", type=int, default=1000, help="tuning seeds spawned from this")
+    p.add_argument("--only", default=None, help="tune only this file (e.g. smc.toml)")
+    args = p.parse_args(argv)
+    sc = scenario.load(args.scenario)
+    seeds = episode_seeds(args.seed, args.seeds)
+    for file, grid in GRIDS:
+        if args.only and Path(args.only).name != file:
+            continue
+        best = tune(file, grid, sc, seeds, args.duration)
+        print(f"\nbest for {file}: {best}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
