@@ -61,7 +61,9 @@ def test_ablate_short(capsys):
     rc, out = run_json(capsys, "ablate", "--episodes", "2", "--duration", "2", "--json")
     assert rc == 0
     rows = {r["row"]: r for r in out["rows"]}
-    assert len(rows) == 6
+    assert len(rows) == 9  # 6 of the composite law and its parts, 3 baseline plug-ins (issue 14)
+    assert {"linear ADRC, b0 = 1/J_i (mode used)", "linear ADRC, b0 = 1/J_nominal (mode unused)",
+            "sliding mode, boundary layer"} <= set(rows)
     for r in rows.values():
         for key in ("x_rms", "x_final", "dob_err_rms", "nn_err_rms", "saturation_fraction",
                     "failures"):

@@ -15,12 +15,18 @@ from arm_testbed.experiments.ablation import ablate, markdown, rows
 
 def register(sub) -> None:
     p = sub.add_parser(
-        "ablate", help="ablation table: composite vs DOBC vs NN vs state feedback vs paper gains",
+        "ablate", help="ablation table: composite vs DOBC vs NN vs state feedback vs paper gains vs ADRC "
+        "and sliding mode (and a plug-in)",
         description="Run every ablation row on the same seeds and print a markdown table.",
     )
     p.add_argument("--scenario", default="example2", help="scenario name or path")
-    p.add_argument("--controller", type=Path, default=None,
-                   help="the composite design to ablate (default: the scenario's)")
+    p.add_argument("--controller", type=runner._controller_arg, default=None,
+                   metavar="FILE|SPEC",
+                   help="the composite design to ablate (default: the scenario's), or a plug-in "
+                   "(file.py:ClassName, package.module:ClassName, plug-in TOML): then a row of "
+                   "its own beside the scenario's composite law, its parts and the baselines")
+    p.add_argument("--controller-params", type=Path, default=None, metavar="FILE",
+                   help="TOML whose [params] table gives the plug-in's constructor arguments")
     p.add_argument("--episodes", type=runner.positive_int, default=4, metavar="N",
                    help="seeds per row (default 4)")
     p.add_argument("--duration", type=runner._positive_float, default=None, metavar="S")
@@ -31,14 +37,18 @@ def register(sub) -> None:
 
 
 def main(args) -> int:
-    sc, _ = runner.load_setup(args.scenario, args.controller)  # validate before running
+    sc, given = runner.load_setup(args.scenario, args.controller, None,
+                                  args.controller_params)  # validate before running
+    plugin = given if given.kind == "plugin" else None
+    composite = None if plugin is not None else args.controller
     seed = sc.seed if args.seed is None else args.seed
     duration = sc.duration_s if args.duration is None else args.duration
-    n_jobs = len(rows(args.controller)) * args.episodes
+    n_jobs = len(rows(composite, plugin)) * args.episodes
     t0 = time.perf_counter()
     with tqdm(total=n_jobs, unit="ep", file=sys.stderr, disable=None, desc="ablate") as bar:
-        table = ablate(args.scenario, args.controller, episodes=args.episodes, seed=seed,
-                       duration_s=duration, workers=args.workers, progress=bar.update)
+        table = ablate(args.scenario, composite, episodes=args.episodes, seed=seed,
+                       duration_s=duration, workers=args.workers, progress=bar.update,
+                       plugin=plugin)
     wall = time.perf_counter() - t0
     if args.json:
         print(json.dumps({"scenario": sc.name, "seed": seed, "duration_s": duration,

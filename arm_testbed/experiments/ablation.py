@@ -1,8 +1,10 @@
 """Ablation: the composite controller against its parts, on the same seeds.
 
 Rows: composite (observer fed u, the paper's), composite with the observer fed sat(u), DOBC
-without the network, the network without the observer, state feedback only, and the paper's
-printed gains (eq. 53) with the correct adaptive-law sign.
+without the network, the network without the observer, state feedback only, the paper's
+printed gains (eq. 53) with the correct adaptive-law sign; then the field's standard baselines
+as plug-ins (linear ADRC with and without the mode, boundary-layer sliding mode) and, when one
+is given, the user's plug-in.
 """
 
 from __future__ import annotations
@@ -22,8 +24,30 @@ from arm_testbed.sim.montecarlo import episode_seeds
 TABLE_KEYS = ("x_rms", "x_final", "dob_err_rms", "nn_err_rms", "saturation_fraction")
 
 
-def rows(controller: Path | None) -> list[tuple[str, Path | None, dict]]:
+# -- the field's standard baselines as plug-in rows (issue 14) -----------------------------------
+#: (label, plug-in TOML): run on the same seeds as the rows above (controllers/README.md).
+PLUGIN_ROWS: tuple[tuple[str, str], ...] = (
+    ("linear ADRC, b0 = 1/J_i (mode used)", "adrc.toml"),
+    ("linear ADRC, b0 = 1/J_nominal (mode unused)", "adrc_nominal.toml"),
+    ("sliding mode, boundary layer", "smc.toml"),
+)
+
+
+def plugin_rows(plugin=None) -> list[tuple[str, object, dict]]:
+    """The baseline rows, plus a row for the user's plug-in (a PluginSpec) when given."""
+    out = [(label, paths.CONTROLLERS / f, {}) for label, f in PLUGIN_ROWS]
+    if plugin is not None:
+        out.append((f"plug-in {plugin.spec}", plugin, {}))
+    return out
+# -------------------------------------------------------------------------------------------------
+
+
+def rows(controller: Path | None, plugin=None) -> list[tuple[str, Path | None, dict]]:
     """(label, controller file or None for the scenario's, overrides)."""
+    return _builtin_rows(controller) + plugin_rows(plugin)
+
+
+def _builtin_rows(controller: Path | None) -> list[tuple[str, Path | None, dict]]:
     return [
         ("composite (observer fed u, paper)", controller, {"kind": "composite",
                                                            "observer_input": "command"}),
@@ -48,9 +72,10 @@ def _job(args: tuple) -> dict:
 
 
 def ablate(scenario_arg: str, controller: Path | None, *, episodes: int, seed: int,
-           duration_s: float, workers: int | None = None, progress=None) -> list[dict]:
+           duration_s: float, workers: int | None = None, progress=None, plugin=None
+           ) -> list[dict]:
     seeds = episode_seeds(seed, episodes)
-    spec = rows(controller)
+    spec = rows(controller, plugin)
     jobs = [(scenario_arg, c, o, s, duration_s) for (_, c, o) in spec for s in seeds]
     workers = workers or os.cpu_count() or 1
     if workers == 1:
@@ -71,7 +96,8 @@ def ablate(scenario_arg: str, controller: Path | None, *, episodes: int, seed: i
     for r, (label, c, o) in enumerate(spec):
         chunk = results[r * episodes : (r + 1) * episodes]
         ok = [m for m in chunk if not m["failed"]]
-        row = {"row": label, "controller": str(c) if c else None, "overrides": o,
+        name = getattr(c, "spec", None) or (str(c) if c else None)
+        row = {"row": label, "controller": name, "overrides": o,
                "episodes": episodes, "failures": len(chunk) - len(ok)}
         for k in TABLE_KEYS:
             vals = np.array([m[k] for m in ok], dtype=float)
