@@ -7,7 +7,8 @@
     obs, info = env.reset(seed=1)            # the same mode path as `arm-testbed run --seed 1`
     obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
 
-- **Step** = one control period T_c (the scenario's controller period, 1 ms on Example 2): the
+- **Step** = one control period T_c (``control_period_s``; default the scenario's controller
+  period, 1 ms on Example 2): the
   torque is held and the plant advanced by the same code as an episode's
   (:class:`arm_testbed.plant.mujoco_arm.ArmPhysics`, or the ODE reference on ODE scenarios),
   disturbances, uncertainty and mode switches included.
@@ -56,6 +57,7 @@ class MarkovArmEnv(gymnasium.Env):
 
     def __init__(self, scenario: str | Path = "example2", *, observe_mode: bool = True,
                  u_weight: float = 0.01, duration_s: float | None = None,
+                 control_period_s: float | None = None,
                  record_dir: str | Path | None = None, record_name: str = "gym",
                  record_rrd: bool = False, record_force: bool = False,
                  render_mode: str | None = None, width: int = 480, height: int = 360) -> None:
@@ -67,8 +69,13 @@ class MarkovArmEnv(gymnasium.Env):
         self.observe_mode = bool(observe_mode)
         self.u_weight = float(u_weight)
         self.rho = float(sc.system.torque_limit)
-        self.period_s = float(runner.resolve_controller(sc, None).period_s)
+        if control_period_s is None:  # the scenario's controller period (1 ms on Example 2)
+            control_period_s = runner.resolve_controller(sc, None).period_s
+        self.period_s = float(control_period_s)
         self.spt = int(round(self.period_s / sc.physics_dt_s))
+        if self.spt < 1 or abs(self.spt * sc.physics_dt_s - self.period_s) > 1e-9 * self.period_s:
+            raise ValueError(f"control_period_s = {self.period_s} s is not an integer multiple of "
+                             f"the physics step {sc.physics_dt_s} s")
         self.duration_s = float(duration_s if duration_s is not None else sc.duration_s)
         self.n_ticks = int(math.floor(self.duration_s / self.period_s + 1e-9))
         s = sc.system.s
