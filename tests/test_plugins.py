@@ -277,3 +277,21 @@ def test_examples_compare_script_prints_both(tmp_path):
     assert p.returncode == 0, p.stderr
     assert "composite law" in p.stdout and "PD plug-in" in p.stdout
     assert p.stdout.count("| 0/2 |") == 2
+
+
+def test_the_readme_controller_runs_as_written(tmp_path, capsys):
+    """The class in the README's 'Writing a controller' section, copied verbatim, is a plug-in."""
+    text = (ROOT / "README.md").read_text()
+    section = text.split("## Writing a controller", 1)[1]
+    code = section.split("```python\n", 1)[1].split("```", 1)[0]
+    src = tmp_path / "readme_pd.py"
+    src.write_text(code)
+    params = write(tmp_path, "p.toml", "[params]\nkp = 8.0\nkd = 6.0\n"
+                   "payload_torque_Nm = [0.98, 0.392, 0.588]\n")
+    rc, s, _ = cli_json(capsys, "run", "--controller", f"{src}:PD", "--controller-params",
+                        str(params), "--duration", "0.3", "--out", str(tmp_path), "--name", "r",
+                        "--json", "--no-figure")
+    assert rc == 0 and s["status"] == "ok" and (tmp_path / "r.rrd").stat().st_size > 0
+    rc, v, _ = cli_json(capsys, "replay", str(tmp_path / "r.mcap"), "--verify", "--controller",
+                        f"{src}:PD", "--json")
+    assert rc == 0 and v["verify"]["identical"]
