@@ -3,9 +3,11 @@
 Each candidate is the shipped parameter file with the tuned keys replaced; every candidate runs
 on the same tuning seeds (spawned from ``--seed``, distinct from the ablation's seeds so that
 the ablation is not evaluated on the seeds it was tuned on) and is ranked by the mean x_rms
-(rad) over them; a candidate that fails (diverges, controller error) on any seed is out.
+(rad) over them, the transient; among candidates within 1 % of the best x_rms, by the mean
+x_final (rad), the steady state. A candidate that fails (diverges, controller error) on any
+seed is out.
 
-    uv run python -m arm_testbed.experiments.baseline_tuning [--duration 20] [--seeds 3]
+    uv run python -m arm_testbed.experiments.baseline_tuning [--round coarse|refine]
 
 prints one markdown table per file (controllers/README.md quotes them).
 """
@@ -26,13 +28,24 @@ from arm_testbed.sim.episode import run_episode
 from arm_testbed.sim.metrics import episode_metrics
 from arm_testbed.sim.montecarlo import episode_seeds
 
-#: (file, {key: candidate values}) — our search grid (not the paper's numbers).
-GRIDS: tuple[tuple[str, dict[str, tuple[float, ...]]], ...] = (
-    ("adrc.toml", {"omega_o": (5.0, 10.0, 20.0, 40.0), "omega_c": (1.0, 2.0, 3.0)}),
-    ("adrc_nominal.toml", {"omega_o": (5.0, 10.0, 20.0, 40.0), "omega_c": (1.0, 2.0, 3.0)}),
-    ("smc.toml", {"lambda_per_s": (0.5, 1.0, 2.0), "gain_Nm": (0.5, 1.0, 2.0),
-                  "boundary_layer": (0.05, 0.2)}),
-)
+#: Search grids, (file, {key: candidate values}) — our choice, not the paper's numbers. "coarse"
+#: first; "refine" extends it where the coarse optimum sat on the grid's edge.
+GRIDS: dict[str, tuple[tuple[str, dict[str, tuple[float, ...]]], ...]] = {
+    "coarse": (
+        ("adrc.toml", {"omega_o": (5.0, 10.0, 20.0, 40.0), "omega_c": (1.0, 2.0, 3.0)}),
+        ("adrc_nominal.toml", {"omega_o": (5.0, 10.0, 20.0, 40.0), "omega_c": (1.0, 2.0, 3.0)}),
+        ("smc.toml", {"lambda_per_s": (0.5, 1.0, 2.0), "gain_Nm": (0.5, 1.0, 2.0),
+                      "boundary_layer": (0.05, 0.2)}),
+    ),
+    "refine": (
+        ("adrc.toml", {"omega_o": (40.0, 80.0, 160.0), "omega_c": (2.0,)}),
+        ("adrc_nominal.toml", {"omega_o": (40.0, 80.0, 160.0), "omega_c": (2.0,)}),
+        ("smc.toml", {"lambda_per_s": (0.25, 0.5, 1.0), "gain_Nm": (2.0, 3.0, 4.0),
+                      "boundary_layer": (0.05,)}),
+    ),
+}
+#: Candidates whose mean x_rms is within this fraction of the best are ranked by x_final.
+TIE = 0.01
 
 
 def measure(sc, spec, seeds: list[int], duration_s: float) -> dict:
@@ -60,8 +73,13 @@ def tune(file: str, grid: dict, sc, seeds: list[int], duration_s: float, out=sys
         results.append((values, m))
         print(f"  {file} {dict(zip(keys, values, strict=True))}: x_rms {m['x_rms']:.4f}", file=sys.stderr)
     ok = [r for r in results if r[1]["failures"] == 0]
-    best = min(ok, key=lambda r: r[1]["x_rms"]) if ok else None
-    print(f"\n{file} ({len(seeds)} seeds, {duration_s:g} s; ranked by mean x_rms):\n", file=out)
+    best = None
+    if ok:  # the transient (x_rms) first; among near-ties, the steady state (x_final)
+        lead = min(r[1]["x_rms"] for r in ok)
+        best = min((r for r in ok if r[1]["x_rms"] <= lead * (1 + TIE)),
+                   key=lambda r: r[1]["x_final"])
+    print(f"\n{file} ({len(seeds)} seeds, {duration_s:g} s; ranked by mean x_rms; within "
+          f"{100 * TIE:g} % of the best, by x_final):\n", file=out)
     print("| " + " | ".join(keys) + " | x_rms (mean ± sd) | x_final | saturation | failures |",
           file=out)
     print("|" + "---|" * (len(keys) + 4), file=out)
@@ -80,10 +98,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--seed", type=int, default=1000, help="tuning seeds spawned from this")
     p.add_argument("--only", default=None, help="tune only this file (e.g. smc.toml)")
+    p.add_argument("--round", choices=tuple(GRIDS), default="coarse")
     args = p.parse_args(argv)
     sc = scenario.load(args.scenario)
     seeds = episode_seeds(args.seed, args.seeds)
-    for file, grid in GRIDS:
+    for file, grid in GRIDS[args.round]:
         if args.only and Path(args.only).name != file:
             continue
         best = tune(file, grid, sc, seeds, args.duration)
