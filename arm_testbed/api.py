@@ -41,8 +41,8 @@ class Result:
         columns: per-tick arrays, one row per control tick t_k = k·T_c: ``t`` (T,) s, ``mode``
             (T,) 1-based, ``x`` (T, n) rad and rad/s, ``u`` (T,) commanded N·m, ``sat_u`` (T,)
             applied N·m, ``d0`` (T,), ``f`` (T,), ``omega`` (T, r), ``z`` (T, p), ... (the
-            recorder's columns, arm_testbed/telemetry/recorder.py), plus ``signal.<key>`` (T,)
-            for a plug-in's ``signals()``.
+            recorder's columns, arm_testbed/telemetry/recorder.py), plus ``signals/<key>`` (T,)
+            for a plug-in's ``signals()``; empty with ``keep_columns=False``.
         status: ``"ok"`` or the stop reason (diverged, nonfinite, controller_error,
             mujoco_warning, interrupted); ``stop_detail`` says why.
         mcap, rrd: the files written (None where off or ``out`` is None).
@@ -79,11 +79,14 @@ def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,
              seed: int | None = None, duration_s: float | None = None,
              controller_params: str | Path | None = None, out: str | Path | None = None,
              name: str | None = None, mcap: bool = True, rrd: bool = True, force: bool = False,
-             allow_unverified: bool = False, should_stop=None) -> Result:
+             allow_unverified: bool = False, should_stop=None, keep_columns: bool = True
+             ) -> Result:
     """Run one episode, as ``arm-testbed run`` does (same seed → the same mode path and the same
     numbers). ``seed`` and ``duration_s`` (s) default to the scenario's. With ``out`` a folder,
     ``<name>.mcap`` / ``<name>.rrd`` are written there (``mcap``/``rrd`` switch each off);
-    ``should_stop()`` returning True stops at the next tick (status "interrupted")."""
+    ``should_stop()`` returning True stops at the next block (status "interrupted").
+    ``keep_columns=False`` keeps memory bounded for long horizons (``Result.columns`` is then
+    empty; the metrics and the files are complete)."""
     from arm_testbed.commands.run import episode_summary, run_info
     from arm_testbed.sim.episode import run_episode
     from arm_testbed.synthesis import gainguard
@@ -104,8 +107,8 @@ def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,
                               run_info=info)
     try:
         result = run_episode(sc, params, seed=seed, duration_s=duration,
-                             on_tick=telemetry.on_tick if telemetry else None,
-                             should_stop=should_stop)
+                             on_block=telemetry.on_block if telemetry else None,
+                             should_stop=should_stop, keep_columns=keep_columns)
         summary = episode_summary(info, result, sc.system.torque_limit)
         files = telemetry.close(result, summary) if telemetry else {"mcap": None, "rrd": None}
         summary.update(files)
@@ -115,7 +118,7 @@ def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,
     summary["png"] = None
     return Result(
         metrics={k: summary[k] for k in METRIC_KEYS}, summary=summary,
-        columns={k: v.copy() for k, v in result.columns.items()},
+        columns=dict(result.kept) if result.kept is not None else {},
         status=summary["status"], stop_time_s=result.stop_time_s, stop_detail=result.stop_detail,
         mcap=Path(files["mcap"]) if files.get("mcap") else None,
         rrd=Path(files["rrd"]) if files.get("rrd") else None,

@@ -8,12 +8,14 @@
     obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
 
 - **Step** = one control period T_c (``control_period_s``; default the scenario's controller
-  period, 1 ms on Example 2): the
-  torque is held and the plant advanced by the same code as an episode's
-  (:class:`arm_testbed.plant.mujoco_arm.ArmPhysics`, or the ODE reference on ODE scenarios),
-  disturbances, uncertainty and mode switches included.
-- **Observation** ``[x1 (rad), x2 (rad/s), mode]`` (float64; mode = the 0-based mode index),
-  or ``[x1, x2]`` with ``observe_mode=False``.
+  period, 1 ms on Example 2): the torque is held and the arm advanced by the episode kernel's
+  own stages (:class:`arm_testbed.sim.episode.KernelEpisode`: ``sense_tick`` / ``act_tick``,
+  as a Python controller's episode runs them), disturbances, uncertainty, sensing, actuation
+  and mode switches included. MuJoCo scenarios only.
+- **Observation** ``[x1 (rad), x2 (rad/s), mode]`` (float64): the state as the sensing stage
+  measures it and the 0-based mode as the mode-observation stage reports it (what a plug-in's
+  ``step`` gets); ``[x1, x2]`` with ``observe_mode=False``. After the last period (truncation)
+  the state is MuJoCo's.
 - **Action** ``Box(−ρ, ρ, (1,))``: the commanded torque in N·m (ρ = the scenario's torque
   limit); MuJoCo's actuator saturates it at ±ρ as in every episode.
 - **Reward** ``−(‖x_{k+1}‖² + c·u_k²)·T_c`` with ``c = u_weight`` (default 0.01 rad²/(N·m)²):
@@ -34,6 +36,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -44,8 +47,16 @@ from gymnasium import spaces
 from arm_testbed.commands import runner
 from arm_testbed.control.plugin import PluginSpec
 from arm_testbed.model import scenario as _scenario
-from arm_testbed.sim.episode import EpisodeResult, _stop, draw_exogenous, make_plant
-from arm_testbed.telemetry.recorder import Recorder, column_shapes
+from arm_testbed.sim import kernel
+from arm_testbed.sim.episode import (
+    EpisodeResult,
+    KernelEpisode,
+    _BlockSink,  # the episode's per-block bookkeeping (metrics, envelope, telemetry)
+    _stop,
+    _switch_events,
+    draw_exogenous,
+    make_plant,
+)
 
 ENV_ID = "arm_testbed/MarkovArm-v0"
 
@@ -69,8 +80,10 @@ class MarkovArmEnv(gymnasium.Env):
         self.observe_mode = bool(observe_mode)
         self.u_weight = float(u_weight)
         self.rho = float(sc.system.torque_limit)
+        params = runner.resolve_controller(sc, None)  # the episode's settings (kernel bundles)
         if control_period_s is None:  # the scenario's controller period (1 ms on Example 2)
-            control_period_s = runner.resolve_controller(sc, None).period_s
+            control_period_s = params.period_s
+        self.params = dataclasses.replace(params, period_s=float(control_period_s))
         self.period_s = float(control_period_s)
         self.spt = int(round(self.period_s / sc.physics_dt_s))
         if self.spt < 1 or abs(self.spt * sc.physics_dt_s - self.period_s) > 1e-9 * self.period_s:
@@ -83,7 +96,12 @@ class MarkovArmEnv(gymnasium.Env):
         lo = np.array([-np.inf, -np.inf] + ([0.0] if self.observe_mode else []))
         self.observation_space = spaces.Box(lo, hi, dtype=np.float64)
         self.action_space = spaces.Box(-self.rho, self.rho, shape=(1,), dtype=np.float64)
+        if sc.backend != "mujoco":
+            raise ValueError("the Gymnasium environment steps the MuJoCo arm (backend = "
+                             f"\"mujoco\"); {sc.name} runs the {sc.backend} backend")
         self.plant = make_plant(sc)
+        self.B = max(1, int(round(1.0 / self.period_s)))  # ticks per block: 1 s, as run's
+        self.sink = None
         self.record_dir = Path(record_dir) if record_dir is not None else None
         self.record_name, self.record_rrd, self.record_force = record_name, record_rrd, record_force
         self.width, self.height = int(width), int(height)
@@ -92,6 +110,8 @@ class MarkovArmEnv(gymnasium.Env):
         self._episodes = 0
         self._k = 0
         self._done = True
+        self._x = np.asarray(sc.system.x0, dtype=np.float64)
+        self._mode = int(sc.system.initial_mode)
         self.episode_seed: int | None = None
 
     # -- Gymnasium API -----------------------------------------------------------------------
@@ -100,12 +120,26 @@ class MarkovArmEnv(gymnasium.Env):
         self._finish_recording()
         ep_seed = int(seed) if seed is not None else int(self.np_random.integers(0, 2**32))
         self.episode_seed = ep_seed
-        self.exo = draw_exogenous(self.sc, ep_seed, self.duration_s)
-        self.plant.begin(self.exo.path, self.n_ticks * self.spt, self.spt)
-        self._k = 0
-        self._done = False
-        self._obs = self.plant.observe() if self.n_ticks else None
+        sc = self.sc
+        self.exo = draw_exogenous(sc, ep_seed, self.duration_s)
+        # the episode kernel's stages, as a Python controller's episode runs them
+        self.ep = KernelEpisode(sc, self.params, self.plant, self.exo, self.n_ticks, self.B,
+                                builtin=False)
+        self.ep.warmup()
+        self.result = EpisodeResult(sc.name, ep_seed, self.duration_s, sc.physics_dt_s,
+                                    self.period_s, self.exo, self.ep.rec, 0.0)
+        _switch_events(self.ep.rec, self.exo.path)
         self._start_recording(ep_seed)
+        self.sink = _BlockSink(self.result, sc.system.torque_limit, False,
+                               self._telemetry.on_block if self._telemetry else None, None)
+        self._k = 0
+        self._blk = 0
+        self._done = self.n_ticks == 0
+        self._x = self.ep.x0.copy()
+        self._mode = int(self.ep.sig[1][0])
+        if self.n_ticks:
+            self.ep.prepare_block(0, min(self.B, self.n_ticks))
+            self._sense(0)
         return self._observation(), self._info(0.0, None)
 
     def step(self, action):
@@ -114,39 +148,38 @@ class MarkovArmEnv(gymnasium.Env):
         u = float(np.asarray(action, dtype=np.float64).reshape(-1)[0])
         if not math.isfinite(u):
             raise ValueError(f"action must be a finite torque (N·m), got {u}")
-        k, Tc = self._k, self.period_s
-        t = k * Tc
-        x, omega, mode, d0, f = self._obs
-        d1, d2, F = self.plant.exogenous_at(t, x)
-        pos, quat = self.plant.pose_at_tick()
-        applied = self.plant.advance(u)
-        self._record_row(k, t, x, omega, mode, d0, f, u, applied, d1, d2, F, pos, quat)
-        self._k = k + 1
+        ep, k, Tc = self.ep, self._k, self.period_s
+        j = k - self._blk
+        code = ep.act_tick(k, j, u)
+        applied = float(ep.rec.columns["sat_u"][j])
+        self._k = k = k + 1
         stop = None
-        warning = self.plant.warning()
-        if warning is not None:
-            stop = ("mujoco_warning", warning)
-        if self._k < self.n_ticks:
-            self._obs = self.plant.observe()
-        else:
-            self._obs = (self.plant.x, omega, int(self.plant.modes[self._k])
-                         if hasattr(self.plant, "modes") else mode, d0, f)
-        x_next = self._obs[0]
-        sq = float(x_next @ x_next)
-        if stop is None and not math.isfinite(sq):
-            stop = ("nonfinite", "plant state is NaN or inf")
-        elif stop is None and sq > self.sc.divergence_bound ** 2:
-            stop = ("diverged", f"||x|| = {math.sqrt(sq):.3g} > divergence_bound = "
-                    f"{self.sc.divergence_bound:g}")
+        if code != kernel.OK:
+            stop = ep.stop_detail(code, (k - 1) * Tc)
+        block_end = min(self._blk + self.B, self.n_ticks)
+        if stop is None and k < self.n_ticks:
+            if k == block_end:
+                self._flush(k - self._blk)
+                self._blk = k
+                ep.prepare_block(k, min(k + self.B, self.n_ticks))
+            code = self._sense(k)
+            if code != kernel.OK:
+                stop = ep.stop_detail(code, k * Tc)
+        elif k >= self.n_ticks:  # the horizon: the state after the last period
+            d = ep.data
+            self._x = np.array([float(d.qpos[0]), float(d.qvel[0])])
+        x = self._x
+        sq = float(x @ x)
         terminated = stop is not None
-        truncated = not terminated and self._k >= self.n_ticks
+        truncated = not terminated and k >= self.n_ticks
         reward = -(sq + self.u_weight * u * u) * Tc if math.isfinite(sq) else -math.inf
         if terminated or truncated:
             self._done = True
-            if stop is not None and self._result is not None:
-                _stop(self._result, stop[0], self._k * Tc, stop[1])
+            self._flush(k - self._blk)
+            if stop is not None:
+                _stop(self.result, *stop)
             self._finish_recording()
-        info = self._info(applied, stop)
+        info = self._info(applied, None if stop is None else (stop[0], stop[2]))
         return self._observation(), float(reward), terminated, truncated, info
 
     def render(self):
@@ -156,53 +189,73 @@ class MarkovArmEnv(gymnasium.Env):
 
         arm = getattr(self.plant, "arm", None)
         if arm is None:
-            raise RuntimeError("rendering needs the MuJoCo backend (this scenario runs the ODE "
-                               "reference)")
+            raise RuntimeError("rendering needs the MuJoCo backend")
+        mode = self._true_mode()  # one renderer per mode's model: the payload's size shows it
         if self._renderer is None:
+            self._renderer = {}
+            self._camera = mujoco.MjvCamera()
+            self._camera.lookat[:] = (0.0, 0.0, -0.1)
+            self._camera.distance, self._camera.azimuth, self._camera.elevation = 0.9, 90.0, -10.0
+        if mode not in self._renderer:
             try:
-                self._renderer = mujoco.Renderer(arm.models[0], self.height, self.width)
+                self._renderer[mode] = mujoco.Renderer(arm.models[mode], self.height, self.width)
             except Exception as exc:  # noqa: BLE001 - no OpenGL context on this machine
                 raise RuntimeError("offscreen rendering needs an OpenGL backend: set "
                                    "MUJOCO_GL=osmesa (apt-get install libosmesa6) or egl before "
                                    f"importing mujoco ({exc})") from None
-            self._camera = mujoco.MjvCamera()
-            self._camera.lookat[:] = (0.0, 0.0, -0.1)
-            self._camera.distance, self._camera.azimuth, self._camera.elevation = 0.9, 90.0, -10.0
-        mujoco.mj_forward(arm.models[arm.mode], arm.data)
-        self._renderer.update_scene(arm.data, camera=self._camera)
-        return self._renderer.render().copy()
+        data = self.plant.data
+        mujoco.mj_forward(arm.models[mode], data)
+        renderer = self._renderer[mode]
+        renderer.update_scene(data, camera=self._camera)
+        return renderer.render().copy()
 
     def close(self) -> None:
         self._finish_recording()
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        for r in (self._renderer or {}).values():
+            r.close()
+        self._renderer = None
 
     # -- helpers -----------------------------------------------------------------------------
-    def _observation(self) -> np.ndarray:
-        if self._obs is None:
-            x, mode = np.asarray(self.sc.system.x0, dtype=np.float64), self.sc.system.initial_mode
+    def _sense(self, k: int) -> int:
+        code = self.ep.sense_tick(k, k - self._blk)
+        if code == kernel.OK:
+            self._x = self.ep.y.copy()  # as the sensing stage measured it
+            self._mode = self.ep.sigma  # as the mode observation stage reports it
         else:
-            x, mode = self._obs[0], self._obs[2]
-        head = [float(x[0]), float(x[1])]
-        return np.array(head + ([float(mode)] if self.observe_mode else []), dtype=np.float64)
+            d = self.ep.data
+            self._x = np.array([float(d.qpos[0]), float(d.qvel[0])])
+        return code
+
+    def _true_mode(self) -> int:
+        start, mode = self.ep.seg
+        return int(mode[np.searchsorted(start, self._k, side="right") - 1])
+
+    def _flush(self, rows: int) -> None:
+        """Hand the block's acted rows to the metrics, the envelope and the recording."""
+        rec = self.ep.rec
+        rec.block_rows = rows
+        rec.rows = self._blk + rows
+        self.sink.block(self._blk)
+
+    def _observation(self) -> np.ndarray:
+        head = [float(self._x[0]), float(self._x[1])]
+        return np.array(head + ([float(self._mode)] if self.observe_mode else []),
+                        dtype=np.float64)
 
     def _info(self, applied: float, stop) -> dict:
         info = {"t": self._k * self.period_s, "seed": self.episode_seed, "sat_u": applied,
-                "mode": int(self._obs[2]) if self._obs is not None else 0}
+                "mode": self._mode}
         if stop is not None:
             info["stop_reason"], info["stop_detail"] = stop
         return info
 
     # -- recording (the run's telemetry; arm_testbed/telemetry/outputs.py) -------------------
-    _result: EpisodeResult | None = None
-
     def _agent_spec(self) -> PluginSpec:
         return PluginSpec(f"gymnasium agent ({ENV_ID})", "gymnasium", "agent", None, "",
                           self.period_s)
 
     def _start_recording(self, ep_seed: int) -> None:
-        self._result = None
+        self._telemetry = None
         if self.record_dir is None:
             return
         from arm_testbed.telemetry.outputs import RunOutputs, Telemetry
@@ -214,50 +267,33 @@ class MarkovArmEnv(gymnasium.Env):
                              force=self.record_force)
         outputs.check()
         spec = self._agent_spec()
-        info = {"scenario": sc.name, "controller": spec.spec, "kind": "gymnasium",
-                "seed": ep_seed, "duration_s": self.duration_s, "physics_dt": sc.physics_dt_s,
-                "control_dt": self.period_s, "backend": sc.backend,
-                "torque_limit": sysm.torque_limit, "gain_verdict": "not_applicable",
-                "gains_unverified": False}
-        self._run_info = info
-        shapes = column_shapes(sysm.n, sysm.r, 0, sysm.modes[0].C1.shape[0])
-        self._result = EpisodeResult(sc.name, ep_seed, self.duration_s, sc.physics_dt_s,
-                                     self.period_s, self.exo, Recorder(shapes, self.n_ticks), 0.0)
-        rec = self._result.recorder
-        path = self.exo.path
-        for j, t_switch in enumerate(path.times[1:], start=1):
-            rec.events.append({"t": float(t_switch), "kind": "mode_switch",
-                               "from": int(path.modes[j - 1]) + 1, "to": int(path.modes[j]) + 1})
+        self._run_info = {
+            "scenario": sc.name, "controller": spec.spec, "kind": "gymnasium", "seed": ep_seed,
+            "duration_s": self.duration_s, "physics_dt": sc.physics_dt_s,
+            "control_dt": self.period_s, "backend": sc.backend, "torque_limit": sysm.torque_limit,
+            "gain_verdict": "not_applicable", "gains_unverified": False}
         self._telemetry = Telemetry(outputs, sc=sc, params=spec, seed=ep_seed,
-                                    duration_s=self.duration_s, run_info=info)
-
-    def _record_row(self, k, t, x, omega, mode, d0, f, u, applied, d1, d2, F, pos, quat) -> None:
-        if self._result is None:
-            return
-        sysm = self.sc.system
-        col = self._result.recorder.columns
-        col["t"][k], col["mode"][k], col["x"][k], col["omega"][k] = t, mode + 1, x, omega
-        col["d0"][k], col["f"][k], col["u"][k], col["sat_u"][k] = d0, f, u, applied
-        col["d3"][k] = applied - u
-        col["z"][k] = sysm.modes[mode].C1 @ x + sysm.modes[mode].C2 @ omega
-        col["d1"][k], col["d2"][k], col["F"][k] = d1, d2, F
-        col["payload_pos"][k], col["link_quat"][k] = pos, quat
-        self._result.recorder.rows = k + 1
-        self._telemetry.on_tick(self._result, k)
+                                    duration_s=self.duration_s, run_info=self._run_info)
 
     def _finish_recording(self) -> None:
-        tel, res = self._telemetry, self._result
+        tel = self._telemetry
         self._telemetry = None
-        if tel is None or res is None:
+        if getattr(self, "sink", None) is None:
+            return
+        if not self._done:  # reset/close before the end: what was stepped, as interrupted
+            self._done = True
+            self._flush(self._k - self._blk)
+            _stop(self.result, "interrupted", self._k * self.period_s,
+                  "episode not finished (reset or close)")
+        self.sink.finish()
+        self.sink = None
+        if tel is None:
             return
         from arm_testbed.commands.run import episode_summary
 
-        if not self._done and res.stop_reason is None:  # reset/close before the end
-            _stop(res, "interrupted", self._k * self.period_s, "episode not finished (reset or "
-                  "close)")
         try:
-            summary = episode_summary(self._run_info, res, self.sc.system.torque_limit)
-            summary.update(tel.close(res, summary))
+            summary = episode_summary(self._run_info, self.result, self.sc.system.torque_limit)
+            summary.update(tel.close(self.result, summary))
         finally:
             tel.abort()
         self.last_recording = summary

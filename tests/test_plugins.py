@@ -65,7 +65,7 @@ def test_run_writes_a_complete_log(pd_run, capsys):
     assert rec["kwargs"]["kp"] == 8.0
     # signals() on a topic of its own, equal to the recorded command (the PD's u_pd is u)
     assert log.topic_counts["/controller/signals"] == 1200
-    assert bits(log.columns["signal.u_pd"]).tolist() == bits(log.columns["u"]).tolist()
+    assert bits(log.columns["signals/u_pd"]).tolist() == bits(log.columns["u"]).tolist()
     assert (out / "pd.rrd").stat().st_size > 0 and (out / "pd.png").exists()
 
 
@@ -145,7 +145,7 @@ def test_ablate_has_baseline_rows_and_the_plugin_row(capsys):
 FAULTS = {
     "raises": ("raise RuntimeError('boom at ' + str(round(t, 3)))", "RuntimeError: boom at 0.25"),
     "nan": ("return float('nan')", "step() returned nan"),
-    "string": ("return 'left'", "not a number"),
+    "string": ("return 'left'", "not a finite number"),
 }
 
 
@@ -249,13 +249,13 @@ def test_builtin_law_through_the_plugin_path_is_bit_identical(example2):
     """The composite law as a protocol object (reset/step from Python) gives the very states and
     commands of its compiled fast path."""
     params = load_controller(example2.controller_path, example2.system, example2.physics_dt_s)
-    fast = run_episode(example2, params, seed=4, duration_s=1.0)
+    fast = run_episode(example2, params, seed=4, duration_s=1.0, keep_columns=True)
     slow = run_episode(example2, CompositeController(params, example2.system), seed=4,
-                       duration_s=1.0)
+                       duration_s=1.0, keep_columns=True)
     for col in ("x", "u", "sat_u", "mode"):
         assert np.array_equal(fast.columns[col], slow.columns[col]), col
-    assert np.array_equal(fast.columns["d0_hat"], slow.columns["signal.d0_hat"])
-    assert np.array_equal(fast.columns["nn"], slow.columns["signal.nn"])
+    assert np.array_equal(fast.columns["d0_hat"], slow.columns["signals/d0_hat"])
+    assert np.array_equal(fast.columns["nn"], slow.columns["signals/nn"])
 
 
 # -- the baselines -------------------------------------------------------------------------------
@@ -267,8 +267,8 @@ def test_shipped_baselines_run(toml, example2):
     assert np.linalg.norm(x[-1]) < np.linalg.norm(x[0])  # heading back to the origin
     if toml.startswith("adrc"):  # the ESO tracks the measured angle and the rate it infers
         tail = slice(1000, None)
-        assert np.max(np.abs(res.columns["signal.eso_x1"][tail] - x[tail, 0])) < 1e-3
-        assert np.max(np.abs(res.columns["signal.eso_x2"][tail] - x[tail, 1])) < 2e-2
+        assert np.max(np.abs(res.columns["signals/eso_x1"][tail] - x[tail, 0])) < 1e-3
+        assert np.max(np.abs(res.columns["signals/eso_x2"][tail] - x[tail, 1])) < 2e-2
 
 
 def test_examples_compare_script_prints_both(tmp_path):

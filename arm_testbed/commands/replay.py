@@ -214,14 +214,15 @@ def resimulate(record: dict, plugin_arg: str | None = None, plugin_params: Path 
             spec = plugin_for_verify(record["controller_plugin"], plugin_arg, plugin_params,
                                      sc.physics_dt_s)
             return run_episode(sc, spec, seed=int(record["seed"]),
-                               duration_s=float(record["duration_s"]))
+                               duration_s=float(record["duration_s"]), keep_columns=True)
         ctrl = d / "controller.toml"
         ctrl.write_text(record["controller_toml"], encoding="utf-8")
         params = load_controller(ctrl, sc.system, sc.physics_dt_s)
         overrides = record.get("controller_overrides") or {}
         if overrides:
             params = dataclasses.replace(params, **overrides)
-        return run_episode(sc, params, seed=int(record["seed"]), duration_s=float(record["duration_s"]))
+        return run_episode(sc, params, seed=int(record["seed"]), duration_s=float(record["duration_s"]),
+                           keep_columns=True)
 
 
 def plugin_for_verify(logged: dict, plugin_arg: str | None, plugin_params: Path | None,
@@ -279,7 +280,7 @@ def verify(data, plugin_arg: str | None = None, plugin_params: Path | None = Non
     except PluginNotGiven as exc:
         return {"problem": str(exc)}, 0
     COLUMN_FIELDS = {**COLUMN_FIELDS, **{  # noqa: N806 - plus a plug-in's signals (issue 14)
-        c: (plugin_signals.SIGNALS_TOPIC, c[len(plugin_signals.PREFIX):])
+        c: (plugin_signals.SIGNALS_TOPIC, plugin_signals.field_name(c))
         for c in plugin_signals.signal_columns(result.columns)}}
     sim = result.columns
     logged = data.columns

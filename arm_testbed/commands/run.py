@@ -10,7 +10,6 @@ from arm_testbed.commands import runner
 from arm_testbed.errors import InputError
 from arm_testbed.interrupt import stop_on_signals
 from arm_testbed.sim.episode import run_episode
-from arm_testbed.sim.metrics import episode_metrics
 from arm_testbed.synthesis import gainguard
 from arm_testbed.telemetry.outputs import RunOutputs, Telemetry
 
@@ -60,7 +59,7 @@ def main(args) -> int:
     try:
         with stop_on_signals() as stop:
             result = run_episode(sc, params, seed=seed, duration_s=duration,
-                                 on_tick=telemetry.on_tick, should_stop=stop)
+                                 on_block=telemetry.on_block, should_stop=stop)
         summary = episode_summary(info, result, sc.system.torque_limit)
         summary.update(telemetry.close(result, summary))
     finally:
@@ -69,7 +68,8 @@ def main(args) -> int:
     if png is not None and result.recorder.rows > 0:
         from arm_testbed.commands.figures import draw_run  # matplotlib: only when drawing
 
-        summary["png"] = str(draw_run(result.columns, None, info, png))
+        # from the bounded min/max envelope the episode kept (any horizon)
+        summary["png"] = str(draw_run(result.figure_columns(), None, info, png))
     if args.json:
         print(json.dumps(summary))
     else:
@@ -106,7 +106,7 @@ def run_info(sc, params, seed: int, duration: float, verdict: dict) -> dict:
 
 def episode_summary(info: dict, result, rho: float) -> dict:
     """`run --json` without the file paths: the run's keys, its metrics, status, timing."""
-    metrics = episode_metrics(result.columns, rho)
+    metrics = result.metrics  # streamed over the blocks (sim/metrics.py)
     simulated = result.recorder.rows * result.control_dt_s
     return {
         **info,

@@ -177,6 +177,22 @@ def from_instance(obj, physics_dt_s: float | None = None) -> PluginSpec:
                       source, sha, period, {}, None, "", instance=obj)
 
 
+def episode_arguments(sc, controller):
+    """(params, controller object) for :func:`arm_testbed.sim.episode.run_episode`: the
+    scenario's controller file gives the episode's settings (the kernel's argument bundles),
+    the plug-in the law — a fresh instance of a PluginSpec, or a ready object as it is."""
+    from arm_testbed.control.params import load_controller
+
+    if sc.controller_path is None:
+        raise InputError(str(sc.path), "scenario.controller", "a plug-in episode takes its "
+                         "settings from the scenario's controller file; the scenario has none")
+    params = load_controller(Path(sc.controller_path), sc.system, sc.physics_dt_s)
+    if isinstance(controller, PluginSpec):
+        return params, controller.make()
+    check_controller(controller, type(controller).__name__, sc.physics_dt_s)
+    return params, controller
+
+
 def read_params(path: Path) -> tuple[dict, str]:
     """The ``[params]`` table of a TOML file (constructor keyword arguments) and the file text."""
     path = Path(path)

@@ -25,7 +25,6 @@ from arm_testbed import paths
 from arm_testbed.control.plugin import load_plugin_toml
 from arm_testbed.model import scenario
 from arm_testbed.sim.episode import run_episode
-from arm_testbed.sim.metrics import episode_metrics
 from arm_testbed.sim.montecarlo import episode_seeds
 
 #: Search grids, (file, {key: candidate values}) — our choice, not the paper's numbers. "coarse"
@@ -52,7 +51,7 @@ def measure(sc, spec, seeds: list[int], duration_s: float) -> dict:
     rows = []
     for s in seeds:
         r = run_episode(sc, spec, seed=s, duration_s=duration_s)
-        m = episode_metrics(r.columns, sc.system.torque_limit)
+        m = r.metrics
         rows.append((m["x_rms"], m["x_final"], m["saturation_fraction"], r.stop_reason))
     a = np.array([r[:3] for r in rows], dtype=float)
     return {"x_rms": float(a[:, 0].mean()), "x_rms_sd": float(a[:, 0].std(ddof=1)) if len(a) > 1

@@ -2,22 +2,31 @@
 ``/controller/signals`` (one protobuf ``double`` field per key, message
 ``arm_testbed.ControllerSignals`` built for the run's keys, one message per control tick) and the
 Rerun series ``signals/controller/<key>``. The recorder holds them as columns
-``signal.<key>`` (arm_testbed.sim.plugin_episode)."""
+``signals/<key>`` (the episode's Python-controller path, arm_testbed/sim/episode.py). Keys
+that are not identifiers are written with their other characters replaced by ``_``."""
 
 from __future__ import annotations
+
+import re
 
 import numpy as np
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
 SIGNALS_TOPIC = "/controller/signals"
 SIGNALS_MESSAGE = "ControllerSignals"
-PREFIX = "signal."  # = arm_testbed.sim.plugin_episode.SIGNAL_PREFIX
+PREFIX = "signals/"  # the episode's column names of a Python controller's signals()
 RERUN_PATH = "signals/controller"
 
 
 def signal_columns(columns) -> list[str]:
-    """The ``signal.<key>`` column names, in the order the run recorded them."""
+    """The ``signals/<key>`` column names, in the order the run recorded them."""
     return [c for c in columns if c.startswith(PREFIX)]
+
+
+def field_name(column: str) -> str:
+    """The protobuf field (and Rerun path component) of a signal column."""
+    name = re.sub(r"[^A-Za-z0-9_]", "_", column[len(PREFIX):]) or "_"
+    return name if not name[0].isdigit() else "_" + name
 
 
 def message_class(columns: list[str]) -> type:
@@ -27,7 +36,7 @@ def message_class(columns: list[str]) -> type:
                                              package="arm_testbed", syntax="proto3")
     msg = fdp.message_type.add(name=SIGNALS_MESSAGE)
     for number, col in enumerate(columns, start=1):
-        msg.field.add(name=col[len(PREFIX):], number=number, type=F.TYPE_DOUBLE,
+        msg.field.add(name=field_name(col), number=number, type=F.TYPE_DOUBLE,
                       label=F.LABEL_OPTIONAL)
     pool = descriptor_pool.DescriptorPool()
     pool.Add(fdp)
@@ -36,11 +45,11 @@ def message_class(columns: list[str]) -> type:
 
 def topic_fields(columns: list[str]) -> tuple[tuple[str, str, str], ...]:
     """(field, column, kind) triples in mcap_log's SIGNAL_TOPICS form."""
-    return tuple((c[len(PREFIX):], c, "double") for c in columns)
+    return tuple((field_name(c), c, "double") for c in columns)
 
 
 def read_columns(messages: list, shapes: dict, n: int) -> dict[str, np.ndarray]:
     """The signal columns back from decoded ``/controller/signals`` messages (first n)."""
     msgs = messages[:n]
-    return {c: np.array([getattr(m, c[len(PREFIX):]) for m in msgs], dtype=np.float64)
+    return {c: np.array([getattr(m, field_name(c)) for m in msgs], dtype=np.float64)
             for c in signal_columns(shapes)}

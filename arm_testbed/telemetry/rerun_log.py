@@ -203,7 +203,7 @@ class RerunLog:
         from arm_testbed.telemetry import plugin_signals
 
         for name in plugin_signals.signal_columns(cols):
-            scalars(f"{plugin_signals.RERUN_PATH}/{name[len(plugin_signals.PREFIX):]}",
+            scalars(f"{plugin_signals.RERUN_PATH}/{plugin_signals.field_name(name)}",
                     cols[name][a:b])
         # ±ρ: two points per block draw the limit lines
         ends = [0, n - 1] if n > 1 else [0]
