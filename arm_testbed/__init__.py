@@ -14,6 +14,10 @@ import sys
 
 __version__ = "0.1.0"
 
+from arm_testbed import compile_cache as _compile_cache
+
+_compile_cache.configure()  # before any module imports numba
+
 _API = {"load_scenario": "arm_testbed.api", "load_controller": "arm_testbed.api",
         "simulate": "arm_testbed.api", "sweep": "arm_testbed.api", "Result": "arm_testbed.api",
         "Controller": "arm_testbed.control.protocol"}

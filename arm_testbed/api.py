@@ -99,7 +99,11 @@ def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,
     verdict = gainguard.require_verified(sc, params, allow_unverified)
     info = run_info(sc, params, seed, duration, verdict)
     telemetry = None
-    if out is not None and (mcap or rrd):
+    writes = out is not None and (mcap or rrd)
+    estimate = _estimate(sc, params, seed, duration, mcap=writes and mcap, rrd=writes and rrd,
+                         out_dir=Path(out) if out is not None else None, force=force,
+                         keep_columns=keep_columns)  # InputError when it cannot fit
+    if writes:
         outputs = RunOutputs(Path(out), runner.run_name(sc, params, seed, name), mcap=mcap,
                              rrd=rrd, force=force)
         outputs.check()
@@ -109,7 +113,8 @@ def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,
         result = run_episode(sc, params, seed=seed, duration_s=duration,
                              on_block=telemetry.on_block if telemetry else None,
                              should_stop=should_stop, keep_columns=keep_columns)
-        summary = episode_summary(info, result, sc.system.torque_limit)
+        summary = episode_summary(info, result, sc)
+        summary["estimate"] = estimate.as_dict()
         files = telemetry.close(result, summary) if telemetry else {"mcap": None, "rrd": None}
         summary.update(files)
     finally:
@@ -158,6 +163,27 @@ def sweep(scenario: Scenario | str | Path = "example2", controller=None, *, epis
     out.update({"t_grid": res.t_grid.tolist(), "ms_mean": res.ms_mean.tolist(),
                 "ms_lo": res.ms_lo.tolist(), "ms_hi": res.ms_hi.tolist()})
     return out
+
+
+def _estimate(sc, params, seed: int, duration: float, *, mcap: bool, rrd: bool, out_dir,
+              force: bool, keep_columns: bool):
+    """`run`'s size estimate (disk, memory; arm_testbed/sim/budget.py), refused as `run` does."""
+    from arm_testbed.model import markov
+    from arm_testbed.sim import budget
+
+    sized = params
+    if params.kind == "plugin":  # runs under the scenario's controller settings
+        from arm_testbed.control.plugin import settings_params
+
+        sized = settings_params(sc, params.period_s)
+    system = sc.system
+    generator = system.true_rates if system.true_rates is not None else markov.complete(
+        system.rates, np.random.default_rng(seed))
+    e = budget.estimate(sc, sized, duration, generator, mcap=mcap, rrd=rrd, out_dir=out_dir,
+                        keep_columns=keep_columns)
+    budget.require_feasible(e, sized.period_s, force=force, source="simulate()",
+                            key="duration_s")
+    return e
 
 
 def _as_scenario(sc) -> Scenario:

@@ -292,7 +292,7 @@ class MarkovArmEnv(gymnasium.Env):
         from arm_testbed.commands.run import episode_summary
 
         try:
-            summary = episode_summary(self._run_info, self.result, self.sc.system.torque_limit)
+            summary = episode_summary(self._run_info, self.result, self.sc)
             summary.update(tel.close(self.result, summary))
         finally:
             tel.abort()

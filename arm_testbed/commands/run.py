@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
 
+from arm_testbed import interrupt
 from arm_testbed.commands import runner
-from arm_testbed.errors import InputError
+from arm_testbed.errors import InputError, OutputError
 from arm_testbed.interrupt import stop_on_signals
+from arm_testbed.sim import budget
 from arm_testbed.sim.episode import run_episode
 from arm_testbed.synthesis import gainguard
 from arm_testbed.telemetry.outputs import RunOutputs, Telemetry
@@ -31,7 +34,9 @@ def register(sub) -> None:
     p.add_argument("--no-rrd", action="store_true", help="do not write <name>.rrd")
     p.add_argument("--spawn", action="store_true",
                    help="stream live to a spawned Rerun viewer (besides the .rrd unless --no-rrd)")
-    p.add_argument("--force", action="store_true", help="overwrite existing log files of that name")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite existing log files of that name, and run even when the "
+                   "estimate says the logs or the record will not fit (disk, memory)")
     p.add_argument("--no-figure", action="store_true", help="do not draw <name>.png (Fig. 8)")
     p.add_argument("--allow-unverified", action="store_true",
                    help="run even when the gain checker rejects the controller's gains "
@@ -46,10 +51,19 @@ def main(args) -> int:
     outputs = RunOutputs(out_dir, name, mcap=not args.no_mcap, rrd=not args.no_rrd,
                          force=args.force)
     outputs.check()  # an existing target: one-line InputError, nothing written
+    sized = params  # a plug-in runs under the scenario's controller settings (issue 14)
+    if params.kind == "plugin":
+        from arm_testbed.control.plugin import settings_params
+
+        sized = settings_params(sc, params.period_s)
+    estimate = budget.for_run(sc, sized, seed, duration, mcap=not args.no_mcap,
+                              rrd=not args.no_rrd, out_dir=out_dir, force=args.force,
+                              from_cli=args.duration is not None)  # exit 2 if it cannot fit
     png = None if args.no_figure else out_dir / f"{name}.png"
     if png is not None and png.exists() and not args.force:
         raise InputError(str(png), None, "exists; pass --force to overwrite or --name to rename")
-    verdict = gainguard.require_verified(sc, params, args.allow_unverified)
+    with interrupt.phase("gain check"):
+        verdict = gainguard.require_verified(sc, params, args.allow_unverified)
     info = run_info(sc, params, seed, duration, verdict)
     if info["gains_unverified"]:
         print(f"arm-testbed: warning: running with gains the checker rejects "
@@ -57,10 +71,11 @@ def main(args) -> int:
     telemetry = Telemetry(outputs, sc=sc, params=params, seed=seed, duration_s=duration,
                           overrides=overrides, run_info=info, spawn=args.spawn)
     try:
-        with stop_on_signals() as stop:
+        with stop_on_signals() as stop, interrupt.phase("episode"):
             result = run_episode(sc, params, seed=seed, duration_s=duration,
                                  on_block=telemetry.on_block, should_stop=stop)
-        summary = episode_summary(info, result, sc.system.torque_limit)
+        summary = episode_summary(info, result, sc)
+        summary["estimate"] = estimate.as_dict()
         summary.update(telemetry.close(result, summary))
     finally:
         telemetry.abort()  # no-op after close; otherwise keeps readable .part files
@@ -68,8 +83,10 @@ def main(args) -> int:
     if png is not None and result.recorder.rows > 0:
         from arm_testbed.commands.figures import draw_run  # matplotlib: only when drawing
 
-        # from the bounded min/max envelope the episode kept (any horizon)
-        summary["png"] = str(draw_run(result.figure_columns(), None, info, png))
+        try:  # from the bounded min/max envelope the episode kept (any horizon)
+            summary["png"] = str(draw_run(result.figure_columns(), None, info, png))
+        except OSError as exc:
+            raise OutputError(str(png), f"cannot write the figure: {exc}") from None
     if args.json:
         print(json.dumps(summary))
     else:
@@ -104,8 +121,9 @@ def run_info(sc, params, seed: int, duration: float, verdict: dict) -> dict:
     return info
 
 
-def episode_summary(info: dict, result, rho: float) -> dict:
-    """`run --json` without the file paths: the run's keys, its metrics, status, timing."""
+def episode_summary(info: dict, result, sc) -> dict:
+    """`run --json` without the file paths and the size estimate: the run's keys, its metrics,
+    status, timing and the scenario's physical stages."""
     metrics = result.metrics  # streamed over the blocks (sim/metrics.py)
     simulated = result.recorder.rows * result.control_dt_s
     return {
@@ -115,6 +133,10 @@ def episode_summary(info: dict, result, rho: float) -> dict:
         "stop_time_s": result.stop_time_s,
         "wall_s": result.wall_s,
         "realtime_factor": simulated / result.wall_s if result.wall_s > 0 else None,
+        # the scenario's physical stages ([sensing], [actuation], [mode_observation])
+        "stages": {"sensing": dataclasses.asdict(sc.sensing),
+                   "actuation": dataclasses.asdict(sc.actuation),
+                   "mode_observation": dataclasses.asdict(sc.mode_observation)},
     }
 
 

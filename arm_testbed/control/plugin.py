@@ -177,16 +177,25 @@ def from_instance(obj, physics_dt_s: float | None = None) -> PluginSpec:
                       source, sha, period, {}, None, "", instance=obj)
 
 
-def episode_arguments(sc, controller):
-    """(params, controller object) for :func:`arm_testbed.sim.episode.run_episode`: the
-    scenario's controller file gives the episode's settings (the kernel's argument bundles),
-    the plug-in the law — a fresh instance of a PluginSpec, or a ready object as it is."""
+def settings_params(sc, period_s: float | None = None):
+    """The ControllerParams a plug-in episode runs under: the scenario's controller file (the
+    kernel's argument bundles, the recorder's column shapes), with the plug-in's period."""
+    import dataclasses
+
     from arm_testbed.control.params import load_controller
 
     if sc.controller_path is None:
         raise InputError(str(sc.path), "scenario.controller", "a plug-in episode takes its "
                          "settings from the scenario's controller file; the scenario has none")
     params = load_controller(Path(sc.controller_path), sc.system, sc.physics_dt_s)
+    return params if period_s is None else dataclasses.replace(params, period_s=float(period_s))
+
+
+def episode_arguments(sc, controller):
+    """(params, controller object) for :func:`arm_testbed.sim.episode.run_episode`: the
+    scenario's controller file gives the episode's settings (the kernel's argument bundles),
+    the plug-in the law — a fresh instance of a PluginSpec, or a ready object as it is."""
+    params = settings_params(sc)
     if isinstance(controller, PluginSpec):
         return params, controller.make()
     check_controller(controller, type(controller).__name__, sc.physics_dt_s)
