@@ -192,19 +192,26 @@ BAD_FILES = {
 
 
 @pytest.mark.parametrize("case", sorted(BAD_FILES))
-def test_bad_plugin_is_one_line_exit_2(case, tmp_path):
+def test_bad_plugin_is_one_line_exit_2(case, tmp_path, capsys):
     spec, text, message = BAD_FILES[case]
     spec = spec.format(d=tmp_path)
     if text is not None:
         (tmp_path / spec.split(":")[0].split("/")[-1]).write_text(text)
-    p = subprocess.run([sys.executable, "-m", "arm_testbed.cli", "run", "--controller", spec,
-                        "--duration", "0.1", "--out", str(tmp_path)], capture_output=True,
-                       text=True, cwd=ROOT, timeout=120)
-    assert p.returncode == 2, p.stderr
-    lines = p.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in p.stderr
-    assert message in lines[0]
+    rc = main(["run", "--controller", spec, "--duration", "0.1", "--out", str(tmp_path)])
+    cap = capsys.readouterr()
+    assert rc == 2, cap.err
+    lines = cap.err.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0]
     assert not list(tmp_path.glob("*.mcap*"))  # nothing written
+
+
+def test_bad_plugin_through_the_real_cli_has_no_traceback(tmp_path):
+    (tmp_path / "syn.py").write_text("def broken(:\n")
+    p = subprocess.run([sys.executable, "-m", "arm_testbed.cli", "run", "--controller",
+                        f"{tmp_path}/syn.py:PD", "--duration", "0.1", "--out", str(tmp_path)],
+                       capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1 and "syn.py" in p.stderr
 
 
 def test_bad_params_name_the_params_file(tmp_path, capsys):
