@@ -302,3 +302,23 @@ def test_the_readme_controller_runs_as_written(tmp_path, capsys):
     rc, v, _ = cli_json(capsys, "replay", str(tmp_path / "r.mcap"), "--verify", "--controller",
                         f"{src}:PD", "--json")
     assert rc == 0 and v["verify"]["identical"]
+
+
+def test_sweep_unit_ships_the_plugin_as_content(tmp_path, example2):
+    """A sweep's work unit carries the plug-in (spec, arguments, the file's bytes and SHA-256):
+    rebuilt from the spec's content alone (as on a worker or a Dask cluster) it gives the
+    numbers of the unit run on the client's objects."""
+    from arm_testbed.control.plugin import load_plugin
+    from arm_testbed.sim import montecarlo
+
+    src = shutil.copy(ROOT / "examples/pd_controller.py", tmp_path / "pd_unit.py")
+    spec = load_plugin(f"{src}:PD", ROOT / PD_PARAMS, physics_dt_s=example2.physics_dt_s)
+    sw = montecarlo.make_spec(example2, spec, {}, episodes=2, seed=3, duration_s=0.3,
+                              engine="episodes")
+    assert sw.plugin and spec.sha256.encode() in sw.plugin
+    here = montecarlo.run_unit_on(example2, spec, sw, 0)
+    Path(src).unlink()  # the worker needs nothing from this filesystem
+    there = montecarlo.run_unit(sw, 0)
+    assert there.done == here.done == 2
+    assert np.array_equal(there.sum_x2, here.sum_x2) and there.x_final == here.x_final
+    assert there.l2_gain == here.l2_gain

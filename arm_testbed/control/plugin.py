@@ -22,6 +22,7 @@ from __future__ import annotations
 import hashlib
 import importlib
 import importlib.util
+import json
 import math
 import re
 import sys
@@ -200,6 +201,46 @@ def episode_arguments(sc, controller):
         return params, controller.make()
     check_controller(controller, type(controller).__name__, sc.physics_dt_s)
     return params, controller
+
+
+def to_blob(spec: PluginSpec) -> bytes:
+    """The plug-in as content for a worker without this filesystem (a sweep's work unit): the
+    spec, the arguments, and for a file plug-in the file's bytes (hex) and SHA-256."""
+    if spec.instance is not None:
+        return json.dumps({"instance": spec.spec}).encode()
+    source = None
+    if spec.target.endswith(".py"):
+        data = Path(spec.target).read_bytes()
+        if hashlib.sha256(data).hexdigest() != spec.sha256:
+            raise InputError(spec.target, None, "the controller file changed since it was loaded")
+        source = data.hex()
+    return json.dumps({"spec": spec.spec, "target": spec.target, "class": spec.class_name,
+                       "kwargs": spec.kwargs, "sha256": spec.sha256, "source": source,
+                       "params_path": str(spec.params_path) if spec.params_path else None,
+                       "params_text": spec.params_text}, sort_keys=True).encode()
+
+
+def from_blob(blob: bytes, folder: Path, physics_dt_s: float | None = None) -> PluginSpec:
+    """The PluginSpec a worker rebuilds from :func:`to_blob`'s bytes (a file plug-in is written
+    into ``folder`` and imported from there; its SHA-256 must match)."""
+    d = json.loads(blob.decode())
+    if "instance" in d:
+        raise InputError(d["instance"], None, "a ready controller object cannot run in another "
+                         "process; name it as a plug-in (file.py:ClassName)")
+    if d["source"] is not None:
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        path = folder / Path(d["target"]).name
+        path.write_bytes(bytes.fromhex(d["source"]))
+        spec_text = f"{path}:{d['class']}"
+    else:
+        spec_text = f"{d['target']}:{d['class']}"
+    out = load_plugin(spec_text, physics_dt_s=physics_dt_s, kwargs=d["kwargs"])
+    if d["sha256"] and out.sha256 != d["sha256"]:
+        raise InputError(str(out.source_path), None, "SHA-256 differs from the client's plug-in")
+    return PluginSpec(d["spec"], out.target, out.class_name, out.source_path, out.sha256,
+                      out.period_s, out.kwargs,
+                      Path(d["params_path"]) if d["params_path"] else None, d["params_text"])
 
 
 def read_params(path: Path) -> tuple[dict, str]:
