@@ -319,12 +319,9 @@ class McapLog:
         self._register(SCENE_TOPIC, SceneUpdate)
         self._register(LOG_TOPIC, Log)
         # a plug-in's signals() (issue 14): a topic of its own, with a schema for its keys
-        from arm_testbed.telemetry import plugin_signals as ps
-
-        self._signal_cols = ps.signal_columns(shapes)
-        if self._signal_cols:
-            self._register(ps.SIGNALS_TOPIC, ps.message_class(self._signal_cols))
-            self._signal_fields = ps.topic_fields(self._signal_cols)
+        # (registered at the first block that has them: the file may be opened before the run)
+        self._signal_cols: list[str] = []
+        self._add_signal_channel(shapes)
         layout = {"columns": {k: list(v) for k, v in shapes.items()},
                   "fields": {k: list(v) for k, v in COLUMN_FIELDS.items()}}
         meta = {
@@ -353,6 +350,17 @@ class McapLog:
                 self._w.add_attachment(create_time=now, log_time=0, name=name, media_type=media,
                                        data=text.encode())
         self._file.flush()
+
+    def _add_signal_channel(self, columns) -> None:
+        """A plug-in's signals() (issue 14): the /controller/signals channel, one double field
+        per ``signals/<key>`` column, registered once (before its first message)."""
+        from arm_testbed.telemetry import plugin_signals as ps
+
+        cols = ps.signal_columns(columns)
+        if cols and not self._signal_cols:
+            self._signal_cols = cols
+            self._register(ps.SIGNALS_TOPIC, ps.message_class(cols))
+            self._signal_fields = ps.topic_fields(cols)
 
     def _register(self, topic: str, cls) -> None:
         sid = self._w.register_schema(name=cls.DESCRIPTOR.full_name, encoding="protobuf",
@@ -414,6 +422,8 @@ class McapLog:
         if n:
             payloads = [_signal_payload(fields, cols, a, b) for _, _, fields in SIGNAL_TOPICS]
             payloads.append(_pose_payload(cols, a, b, ns))
+        if not self._signal_cols and n:
+            self._add_signal_channel(cols)
         if self._signal_cols:  # plug-in signals (issue 14), after the built-in tick topics
             from arm_testbed.telemetry.plugin_signals import SIGNALS_TOPIC
 

@@ -49,7 +49,11 @@ def topic_fields(columns: list[str]) -> tuple[tuple[str, str, str], ...]:
 
 
 def read_columns(messages: list, shapes: dict, n: int) -> dict[str, np.ndarray]:
-    """The signal columns back from decoded ``/controller/signals`` messages (first n)."""
+    """The signal columns back from decoded ``/controller/signals`` messages (first n); the
+    keys are the fields of the schema stored in the log (``shapes`` is not needed)."""
     msgs = messages[:n]
-    return {c: np.array([getattr(m, field_name(c)) for m in msgs], dtype=np.float64)
-            for c in signal_columns(shapes)}
+    if not msgs:
+        return {}
+    names = [f.name for f in msgs[0].DESCRIPTOR.fields]
+    return {PREFIX + name: np.array([getattr(m, name) for m in msgs], dtype=np.float64)
+            for name in names}
