@@ -3,14 +3,19 @@ sent in columns (``rr.send_columns``) a block of ticks at a time, with a bluepri
 
 Entities:
 
-- ``world/link``: the link's orientation from MuJoCo (``Transform3D`` per tick) and its capsule;
-  ``world/payload``: a sphere at MuJoCo's payload position, its size and colour showing the mode.
+- ``world/axis``: the pivot; ``world/link``: the link's orientation from MuJoCo (``Transform3D``
+  per tick) and its capsule; ``world/payload``: a sphere at MuJoCo's payload position, its size
+  and colour showing the mode.
 - time series (one row per control tick; several series per entity where they share a panel):
-  ``signals/x/x1``, ``signals/x/x2``, ``signals/mode``, ``signals/d0`` (d0, d̂0), ``signals/f``
-  (f(x), θ̂ᵀξ(x)), ``signals/u/u`` (u, sat(u)) with ``signals/u/rho`` (+ρ, −ρ: two points per
-  second), ``signals/theta_norm``, ``signals/theta`` (θ̂, one series per weight), ``signals/d3``,
-  ``signals/disturbance`` (d1, d2, F(t)), ``signals/z``, ``signals/omega``, ``signals/omega_hat``.
+  ``signals/x/x1``, ``signals/x/x2``, ``signals/mode`` (mode r, believed sigma), ``signals/d0``
+  (d0, d0_hat), ``signals/f`` (f(x), theta_hat^T xi(x)), ``signals/u/u`` (u, sat(u)) with
+  ``signals/u/rho`` (+rho, -rho: two points per block), ``signals/theta_norm``, ``signals/theta``
+  (one series per weight), ``signals/d3``, ``signals/disturbance`` (d1, d2, F(t)), ``signals/z``,
+  ``signals/omega``, ``signals/omega_hat``.
 - ``events``: a text log of mode switches and the stop reason.
+
+Every name the viewer draws is ASCII (``VIEW_NAMES``, ``SERIES_NAMES``; see ``blueprint``). The
+3D eye is set in the blueprint (``camera``) from the run's geometry.
 
 The same writer serves ``run`` (streaming while the episode runs, to a file and/or a spawned
 viewer) and ``replay --rrd`` (from an MCAP log alone).
@@ -28,10 +33,24 @@ import numpy as np
 
 APP_ID = "arm_testbed"
 #: Rerun's (Rust) log filter: its file sink logs a failed write in several lines of its own;
-#: ``RerunLog.close`` reports it instead, as one OSError naming the file. A RUST_LOG the user
-#: sets wins. Set before rerun is first imported (its logger reads it then).
+#: ``RerunLog.close`` reports it instead, as one OSError naming the file.
 RERUN_LOG_FILTER = "warn,re_log_encoding::rrd=off,re_sdk::recording_stream=off"
-os.environ.setdefault("RUST_LOG", RERUN_LOG_FILTER)
+
+
+def import_rerun_quietly() -> None:
+    """Import rerun with :data:`RERUN_LOG_FILTER` as RUST_LOG (its Rust logger reads RUST_LOG
+    once, when the bindings load), then restore the environment, so that the processes we
+    start (viewers, the ``rerun`` CLI) see the user's. A RUST_LOG the user sets wins."""
+    if "rerun_bindings" in sys.modules:
+        return
+    mine = "RUST_LOG" not in os.environ
+    if mine:
+        os.environ["RUST_LOG"] = RERUN_LOG_FILTER
+    try:
+        import rerun  # noqa: F401
+    finally:
+        if mine:
+            os.environ.pop("RUST_LOG", None)
 TIMELINE = "sim_time"
 
 _MODE_COLOURS = ((217, 89, 51), (51, 153, 217), (77, 191, 89), (204, 179, 51), (153, 102, 204))
@@ -175,6 +194,7 @@ class RerunLog:
 
     def __init__(self, path: Path | None, *, geometry: dict, rho: float, n_states: int,
                  recording_name: str, live=None) -> None:
+        import_rerun_quietly()
         import rerun as rr
 
         self.rr = rr
