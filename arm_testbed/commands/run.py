@@ -51,7 +51,12 @@ def main(args) -> int:
     outputs = RunOutputs(out_dir, name, mcap=not args.no_mcap, rrd=not args.no_rrd,
                          force=args.force)
     outputs.check()  # an existing target: one-line InputError, nothing written
-    estimate = budget.for_run(sc, params, seed, duration, mcap=not args.no_mcap,
+    sized = params  # a plug-in runs under the scenario's controller settings (issue 14)
+    if params.kind == "plugin":
+        from arm_testbed.control.plugin import settings_params
+
+        sized = settings_params(sc, params.period_s)
+    estimate = budget.for_run(sc, sized, seed, duration, mcap=not args.no_mcap,
                               rrd=not args.no_rrd, out_dir=out_dir, force=args.force,
                               from_cli=args.duration is not None)  # exit 2 if it cannot fit
     png = None if args.no_figure else out_dir / f"{name}.png"
@@ -59,19 +64,7 @@ def main(args) -> int:
         raise InputError(str(png), None, "exists; pass --force to overwrite or --name to rename")
     with interrupt.phase("gain check"):
         verdict = gainguard.require_verified(sc, params, args.allow_unverified)
-    info = {
-        "scenario": sc.name,
-        "controller": str(params.path),
-        "kind": params.kind,
-        "seed": seed,
-        "duration_s": duration,
-        "physics_dt": sc.physics_dt_s,
-        "control_dt": params.period_s,
-        "backend": sc.backend,
-        "torque_limit": sc.system.torque_limit,
-        "gain_verdict": verdict["verdict"],
-        "gains_unverified": verdict["verdict"] == "rejected",
-    }
+    info = run_info(sc, params, seed, duration, verdict)
     if info["gains_unverified"]:
         print(f"arm-testbed: warning: running with gains the checker rejects "
               f"({params.path}); --allow-unverified given, recorded in the log", file=sys.stderr)
@@ -82,21 +75,8 @@ def main(args) -> int:
             result = run_episode(sc, params, seed=seed, duration_s=duration,
                                  on_block=telemetry.on_block, on_start=telemetry.start,
                                  should_stop=stop)
-        metrics = result.metrics  # streamed over the blocks (sim/metrics.py)
-        simulated = result.recorder.rows * params.period_s
-        summary = {
-            **info,
-            **metrics,
-            "status": result.stop_reason or "ok",
-            "stop_time_s": result.stop_time_s,
-            "wall_s": result.wall_s,
-            "realtime_factor": simulated / result.wall_s if result.wall_s > 0 else None,
-            "estimate": estimate.as_dict(),
-            # the scenario's physical stages ([sensing], [actuation], [mode_observation])
-            "stages": {"sensing": dataclasses.asdict(sc.sensing),
-                       "actuation": dataclasses.asdict(sc.actuation),
-                       "mode_observation": dataclasses.asdict(sc.mode_observation)},
-        }
+        summary = episode_summary(info, result, sc)
+        summary["estimate"] = estimate.as_dict()
         summary.update(telemetry.close(result, summary))
     finally:
         telemetry.abort()  # no-op after close; otherwise keeps readable .part files
@@ -118,6 +98,47 @@ def main(args) -> int:
               file=sys.stderr)
         return stop.exit_code
     return EXIT_NUMERICAL_FAULT if result.stop_reason is not None else 0
+
+
+def run_info(sc, params, seed: int, duration: float, verdict: dict) -> dict:
+    """The keys of `run --json` that describe the run (before it runs)."""
+    info = {
+        "scenario": sc.name,
+        "controller": str(params.path),
+        "kind": params.kind,
+        "seed": seed,
+        "duration_s": duration,
+        "physics_dt": sc.physics_dt_s,
+        "control_dt": params.period_s,
+        "backend": sc.backend,
+        "torque_limit": sc.system.torque_limit,
+        "gain_verdict": verdict["verdict"],
+        "gains_unverified": verdict["verdict"] == "rejected",
+    }
+    if params.kind == "plugin":  # additive keys: which code ran (issue 14)
+        info["plugin"] = {"spec": params.spec, "sha256": params.sha256,
+                          "source_path": str(params.source_path) if params.source_path else None,
+                          "params_file": str(params.params_path) if params.params_path else None}
+    return info
+
+
+def episode_summary(info: dict, result, sc) -> dict:
+    """`run --json` without the file paths and the size estimate: the run's keys, its metrics,
+    status, timing and the scenario's physical stages."""
+    metrics = result.metrics  # streamed over the blocks (sim/metrics.py)
+    simulated = result.recorder.rows * result.control_dt_s
+    return {
+        **info,
+        **metrics,
+        "status": result.stop_reason or "ok",
+        "stop_time_s": result.stop_time_s,
+        "wall_s": result.wall_s,
+        "realtime_factor": simulated / result.wall_s if result.wall_s > 0 else None,
+        # the scenario's physical stages ([sensing], [actuation], [mode_observation])
+        "stages": {"sensing": dataclasses.asdict(sc.sensing),
+                   "actuation": dataclasses.asdict(sc.actuation),
+                   "mode_observation": dataclasses.asdict(sc.mode_observation)},
+    }
 
 
 def _print_summary(s: dict, result) -> None:

@@ -73,7 +73,8 @@ def main(args) -> int:
     with stop_on_signals() as stop, interrupt.phase("sweep"), tqdm(
             total=args.episodes, unit="ep", file=sys.stderr, disable=None, desc="sweep") as bar:
         try:
-            res = sweep(args.scenario, args.controller, overrides, episodes=args.episodes,
+            controller = params if params.kind == "plugin" else args.controller
+            res = sweep(args.scenario, controller, overrides, episodes=args.episodes,
                         seed=seed, duration_s=duration, sample_rates=args.sample_rates,
                         workers=args.workers, progress=bar.update, stop=stop, log=log,
                         cluster=args.cluster, connect_timeout_s=args.connect_timeout,
@@ -96,6 +97,8 @@ def main(args) -> int:
                "duration_s": duration, "sample_rates": args.sample_rates, **res.summary(),
                "cluster": args.cluster,
                "wall_s": wall, "png": str(png)}
+    if params.kind == "plugin":  # additive: which code ran (issue 14)
+        summary["plugin"] = {"spec": params.spec, "sha256": params.sha256}
     if args.json:
         print(json.dumps(summary))
     else:

@@ -319,11 +319,18 @@ def run_episode(
     block (signals).
     ``controller``: a Python controller object (``period_s``, ``reset``, ``step``, optional
     ``signals``) instead of the built-in law ``params`` describes (``params`` still gives the
-    period and the episode's settings). ``keep_columns=True`` keeps every row in
-    ``result.columns`` (memory grows with the horizon: short runs only).
+    period and the episode's settings). ``params`` may itself be a plug-in — a
+    :class:`~arm_testbed.control.plugin.PluginSpec` (a fresh instance per episode) or a protocol
+    object — with the scenario's controller file as the episode's settings.
+    ``keep_columns=True`` keeps every row in ``result.columns`` (memory grows with the
+    horizon: short runs only).
     """
     seed = sc.seed if seed is None else seed
     duration = sc.duration_s if duration_s is None else duration_s
+    if not isinstance(params, ControllerParams):  # a plug-in (issue 14): a PluginSpec or object
+        from arm_testbed.control.plugin import episode_arguments
+
+        params, controller = episode_arguments(sc, params)
     if controller is not None:
         params = _with_period(params, controller)
     spt, n_ticks = control_ticks(sc, params, duration)

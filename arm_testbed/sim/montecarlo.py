@@ -115,6 +115,10 @@ class SweepSpec:
     period_s: float  # control period T_c (s)
     design_gamma: float | None
     code: tuple[tuple[str, str], ...]  # code_fingerprint() of the client
+    # a plug-in controller (issue 14): its spec, arguments and file's bytes and SHA-256 as JSON
+    # (arm_testbed.control.plugin.to_blob); controller_* then hold the scenario's controller
+    # file, which gives the episode's settings
+    plugin: bytes = b""
 
     @functools.cached_property
     def sha256(self) -> str:
@@ -158,9 +162,16 @@ def make_spec(sc, params, overrides: dict, *, episodes: int, seed: int, duration
         for key, path in (("model", sc.model_path), ("mode_table", sc.mode_table_path)):
             refs.append((key, str(written[key]), Path(path).read_bytes()))
     n_ticks = int(np.floor(duration_s / params.period_s + 1e-9))
+    ctrl_file, blob = Path(params.path), b""
+    if params.kind == "plugin":  # the plug-in travels as content; the settings file beside it
+        from arm_testbed.control.plugin import settings_params, to_blob
+
+        blob = to_blob(params)
+        ctrl_file = Path(settings_params(sc).path)
     return SweepSpec(
         scenario_file=str(sc.path), scenario_bytes=sc.path.read_bytes(), refs=tuple(refs),
-        controller_name=Path(params.path).name, controller_bytes=Path(params.path).read_bytes(),
+        controller_name=ctrl_file.name, controller_bytes=ctrl_file.read_bytes(),
+        plugin=blob,
         overrides=tuple(sorted(overrides.items())), episodes=episodes, seed=seed,
         duration_s=float(duration_s), sample_rates=bool(sample_rates), l2_episodes=l2_episodes,
         engine=engine, unit_episodes=int(unit_episodes),
@@ -242,6 +253,11 @@ def _build(spec: SweepSpec):
     ctrl.write_bytes(spec.controller_bytes)
     try:
         sc, params = load_setup(str(scen), ctrl, dict(spec.overrides))
+        if spec.plugin:  # issue 14: the plug-in rebuilt from its bytes, settings from ctrl
+            from arm_testbed.control.plugin import from_blob
+
+            sc = dataclasses.replace(sc, controller_path=ctrl)
+            params = from_blob(spec.plugin, root / "plugin", sc.physics_dt_s)
     except BaseException:
         tmp.cleanup()
         raise
@@ -519,10 +535,18 @@ def sweep(scenario_arg: str, controller, overrides: dict, *, episodes: int, seed
     either, Dask is not imported. ``unit_episodes``: see make_spec.
     """
     sc, params = load_setup(scenario_arg, controller, overrides)
+    plugin = params.kind == "plugin"  # a Python controller: episode by episode (issue 14)
+    if plugin and params.instance is not None:
+        workers = 1  # the API's ready object lives in this process only
+        if cluster is not None or client is not None:
+            raise InputError("--cluster", None, "a ready controller object cannot run on a "
+                             "cluster; name it as a plug-in (file.py:ClassName)")
     if engine == "auto":
-        engine = "batched" if sc.backend == "mujoco" else "episodes"
+        engine = "batched" if sc.backend == "mujoco" and not plugin else "episodes"
     if engine == "batched" and sc.backend != "mujoco":
         raise ValueError("the batched engine needs the MuJoCo backend")
+    if engine == "batched" and plugin:
+        raise ValueError("the batched engine runs the built-in law; a plug-in runs per episode")
     spec = make_spec(sc, params, overrides, episodes=episodes, seed=seed, duration_s=duration_s,
                      sample_rates=sample_rates, l2_episodes=l2_episodes, engine=engine,
                      unit_episodes=unit_episodes)

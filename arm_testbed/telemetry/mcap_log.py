@@ -18,6 +18,8 @@ topic                    schema (protobuf)            content, per control tick 
 ``/arm/scene``           ``foxglove.SceneUpdate``     link and payload (its size shows the mode),
                                                       at t = 0 and at each switch
 ``/run/log``             ``foxglove.Log``             start, mode switches, stop, end
+``/controller/signals``  ``arm_testbed.ControllerSig  a plug-in's ``signals()``, one double field
+                         nals``                       per key (only in plug-in runs that have them)
 ======================== ============================ ============================================
 
 Every value is a protobuf ``double`` (or ``fixed32`` for the mode), so the log is lossless: the
@@ -316,6 +318,10 @@ class McapLog:
         self._register(MODE_TOPIC, MESSAGE_CLASSES[_MODE_SWITCH[0]])
         self._register(SCENE_TOPIC, SceneUpdate)
         self._register(LOG_TOPIC, Log)
+        # a plug-in's signals() (issue 14): a topic of its own, with a schema for its keys
+        # (registered at the first block that has them: the file may be opened before the run)
+        self._signal_cols: list[str] = []
+        self._add_signal_channel(shapes)
         layout = {"columns": {k: list(v) for k, v in shapes.items()},
                   "fields": {k: list(v) for k, v in COLUMN_FIELDS.items()}}
         meta = {
@@ -344,6 +350,17 @@ class McapLog:
                 self._w.add_attachment(create_time=now, log_time=0, name=name, media_type=media,
                                        data=text.encode())
         self._file.flush()
+
+    def _add_signal_channel(self, columns) -> None:
+        """A plug-in's signals() (issue 14): the /controller/signals channel, one double field
+        per ``signals/<key>`` column, registered once (before its first message)."""
+        from arm_testbed.telemetry import plugin_signals as ps
+
+        cols = ps.signal_columns(columns)
+        if cols and not self._signal_cols:
+            self._signal_cols = cols
+            self._register(ps.SIGNALS_TOPIC, ps.message_class(cols))
+            self._signal_fields = ps.topic_fields(cols)
 
     def _register(self, topic: str, cls) -> None:
         sid = self._w.register_schema(name=cls.DESCRIPTOR.full_name, encoding="protobuf",
@@ -405,6 +422,14 @@ class McapLog:
         if n:
             payloads = [_signal_payload(fields, cols, a, b) for _, _, fields in SIGNAL_TOPICS]
             payloads.append(_pose_payload(cols, a, b, ns))
+        if not self._signal_cols and n:
+            self._add_signal_channel(cols)
+        if self._signal_cols:  # plug-in signals (issue 14), after the built-in tick topics
+            from arm_testbed.telemetry.plugin_signals import SIGNALS_TOPIC
+
+            chans.append(self._channels[SIGNALS_TOPIC])
+            if n:
+                payloads.append(_signal_payload(self._signal_fields, cols, a, b))
         segs = []
         rec_len = np.zeros((n, len(chans)), dtype=np.int64)
         for c, (cid, pay) in enumerate(zip(chans, payloads, strict=False)):

@@ -167,7 +167,7 @@ class Telemetry:
                 self._live = spawn_viewer(outputs.name, sc.system.n)
 
     # -- opening ---------------------------------------------------------------------------------
-    def _open(self, result) -> None:
+    def _open(self, result, cols: dict | None = None) -> None:
         from arm_testbed.telemetry.provenance import run_record
 
         self._opened = True
@@ -180,6 +180,7 @@ class Telemetry:
         from arm_testbed.telemetry.recorder import UNLOGGED_COLUMNS
 
         shapes = {k: v for k, v in result.recorder.shapes.items() if k not in UNLOGGED_COLUMNS}
+        shapes.update({k: () for k in (cols or {}) if k.startswith("signals/")})  # plug-in (#14)
         if out.mcap is not None or out.rrd is not None:
             out.prepare()
         if out.mcap is not None:
@@ -210,7 +211,7 @@ class Telemetry:
         one) is held and written by ``close`` with the run's last events, so the files have the
         same bytes whatever the episode's own block size."""
         if not self._opened:
-            self._open(result)
+            self._open(result, cols)
         n = len(cols["t"])
         if n == 0:
             return

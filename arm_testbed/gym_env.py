@@ -1,0 +1,309 @@
+"""The Markov-switched arm as a Gymnasium environment: ``arm_testbed/MarkovArm-v0``.
+
+    import gymnasium as gym
+    import arm_testbed.gym_env  # registers the id (so does `import arm_testbed` after gymnasium)
+
+    env = gym.make("arm_testbed/MarkovArm-v0", scenario="example2")
+    obs, info = env.reset(seed=1)            # the same mode path as `arm-testbed run --seed 1`
+    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+
+- **Step** = one control period T_c (``control_period_s``; default the scenario's controller
+  period, 1 ms on Example 2): the torque is held and the arm advanced by the episode kernel's
+  own stages (:class:`arm_testbed.sim.episode.KernelEpisode`: ``sense_tick`` / ``act_tick``,
+  as a Python controller's episode runs them), disturbances, uncertainty, sensing, actuation
+  and mode switches included. MuJoCo scenarios only.
+- **Observation** ``[x1 (rad), x2 (rad/s), mode]`` (float64): the state as the sensing stage
+  measures it and the 0-based mode as the mode-observation stage reports it (what a plug-in's
+  ``step`` gets); ``[x1, x2]`` with ``observe_mode=False``. After the last period (truncation)
+  the state is MuJoCo's.
+- **Action** ``Box(−ρ, ρ, (1,))``: the commanded torque in N·m (ρ = the scenario's torque
+  limit); MuJoCo's actuator saturates it at ±ρ as in every episode.
+- **Reward** ``−(‖x_{k+1}‖² + c·u_k²)·T_c`` with ``c = u_weight`` (default 0.01 rad²/(N·m)²):
+  the return is a Riemann sum of −∫(‖x‖² + c u²) dt.
+- **Episode**: truncated after the scenario's horizon (``duration_s`` overrides it);
+  terminated when ‖x‖ exceeds the scenario's divergence bound, the state is not finite, or
+  MuJoCo warns (``info["stop_reason"]``).
+- **Seeds**: ``reset(seed=s)`` draws the mode path with :func:`arm_testbed.sim.episode.draw_exogenous`
+  (seed s), exactly as ``run --seed s``; ``reset()`` without a seed continues the env's
+  generator (``self.np_random``), which draws the next episode's seed.
+- **Recording**: ``record_dir=DIR`` writes each episode as ``DIR/<record_name>_ep<NNNN>.mcap``
+  (and ``.rrd`` with ``record_rrd=True``) through the same telemetry as ``run``; ``arm-testbed
+  replay``/``figures``/``view`` read them (there is no plug-in to re-simulate: no --verify).
+- **Rendering**: ``render_mode="rgb_array"`` renders MuJoCo's scene offscreen (``mujoco.Renderer``);
+  headless machines need an OpenGL backend: ``MUJOCO_GL=osmesa`` with ``libosmesa6`` installed
+  (EGL is not available everywhere).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+from arm_testbed.commands import runner
+from arm_testbed.control.plugin import PluginSpec
+from arm_testbed.model import scenario as _scenario
+from arm_testbed.sim import kernel
+from arm_testbed.sim.episode import (
+    EpisodeResult,
+    KernelEpisode,
+    _BlockSink,  # the episode's per-block bookkeeping (metrics, envelope, telemetry)
+    _stop,
+    _switch_events,
+    draw_exogenous,
+    make_plant,
+)
+
+ENV_ID = "arm_testbed/MarkovArm-v0"
+
+
+class MarkovArmEnv(gymnasium.Env):
+    """The arm of a scenario as a Gymnasium environment (module docstring: spaces, reward)."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+
+    def __init__(self, scenario: str | Path = "example2", *, observe_mode: bool = True,
+                 u_weight: float = 0.01, duration_s: float | None = None,
+                 control_period_s: float | None = None,
+                 record_dir: str | Path | None = None, record_name: str = "gym",
+                 record_rrd: bool = False, record_force: bool = False,
+                 render_mode: str | None = None, width: int = 480, height: int = 360) -> None:
+        self.sc = _scenario.load(scenario)
+        sc = self.sc
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}")
+        self.render_mode = render_mode
+        self.observe_mode = bool(observe_mode)
+        self.u_weight = float(u_weight)
+        self.rho = float(sc.system.torque_limit)
+        params = runner.resolve_controller(sc, None)  # the episode's settings (kernel bundles)
+        if control_period_s is None:  # the scenario's controller period (1 ms on Example 2)
+            control_period_s = params.period_s
+        self.params = dataclasses.replace(params, period_s=float(control_period_s))
+        self.period_s = float(control_period_s)
+        self.spt = int(round(self.period_s / sc.physics_dt_s))
+        if self.spt < 1 or abs(self.spt * sc.physics_dt_s - self.period_s) > 1e-9 * self.period_s:
+            raise ValueError(f"control_period_s = {self.period_s} s is not an integer multiple of "
+                             f"the physics step {sc.physics_dt_s} s")
+        self.duration_s = float(duration_s if duration_s is not None else sc.duration_s)
+        self.n_ticks = int(math.floor(self.duration_s / self.period_s + 1e-9))
+        s = sc.system.s
+        hi = np.array([np.inf, np.inf] + ([s - 1.0] if self.observe_mode else []))
+        lo = np.array([-np.inf, -np.inf] + ([0.0] if self.observe_mode else []))
+        self.observation_space = spaces.Box(lo, hi, dtype=np.float64)
+        self.action_space = spaces.Box(-self.rho, self.rho, shape=(1,), dtype=np.float64)
+        if sc.backend != "mujoco":
+            raise ValueError("the Gymnasium environment steps the MuJoCo arm (backend = "
+                             f"\"mujoco\"); {sc.name} runs the {sc.backend} backend")
+        self.plant = make_plant(sc)
+        self.B = max(1, int(round(1.0 / self.period_s)))  # ticks per block: 1 s, as run's
+        self.sink = None
+        self.record_dir = Path(record_dir) if record_dir is not None else None
+        self.record_name, self.record_rrd, self.record_force = record_name, record_rrd, record_force
+        self.width, self.height = int(width), int(height)
+        self._renderer = None
+        self._telemetry = None
+        self._episodes = 0
+        self._k = 0
+        self._done = True
+        self._x = np.asarray(sc.system.x0, dtype=np.float64)
+        self._mode = int(sc.system.initial_mode)
+        self.episode_seed: int | None = None
+
+    # -- Gymnasium API -----------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self._finish_recording()
+        ep_seed = int(seed) if seed is not None else int(self.np_random.integers(0, 2**32))
+        self.episode_seed = ep_seed
+        sc = self.sc
+        self.exo = draw_exogenous(sc, ep_seed, self.duration_s)
+        # the episode kernel's stages, as a Python controller's episode runs them
+        self.ep = KernelEpisode(sc, self.params, self.plant, self.exo, self.n_ticks, self.B,
+                                builtin=False)
+        self.ep.warmup()
+        self.result = EpisodeResult(sc.name, ep_seed, self.duration_s, sc.physics_dt_s,
+                                    self.period_s, self.exo, self.ep.rec, 0.0)
+        _switch_events(self.ep.rec, self.exo.path)
+        self._start_recording(ep_seed)
+        self.sink = _BlockSink(self.result, sc.system.torque_limit, False,
+                               self._telemetry.on_block if self._telemetry else None, None)
+        self._k = 0
+        self._blk = 0
+        self._done = self.n_ticks == 0
+        self._x = self.ep.x0.copy()
+        self._mode = int(self.ep.sig[1][0])
+        if self.n_ticks:
+            self.ep.prepare_block(0, min(self.B, self.n_ticks))
+            self._sense(0)
+        return self._observation(), self._info(0.0, None)
+
+    def step(self, action):
+        if self._done:
+            raise RuntimeError("step() after the episode ended: call reset()")
+        u = float(np.asarray(action, dtype=np.float64).reshape(-1)[0])
+        if not math.isfinite(u):
+            raise ValueError(f"action must be a finite torque (N·m), got {u}")
+        ep, k, Tc = self.ep, self._k, self.period_s
+        j = k - self._blk
+        code = ep.act_tick(k, j, u)
+        applied = float(ep.rec.columns["sat_u"][j])
+        self._k = k = k + 1
+        stop = None
+        if code != kernel.OK:
+            stop = ep.stop_detail(code, (k - 1) * Tc)
+        block_end = min(self._blk + self.B, self.n_ticks)
+        if stop is None and k < self.n_ticks:
+            if k == block_end:
+                self._flush(k - self._blk)
+                self._blk = k
+                ep.prepare_block(k, min(k + self.B, self.n_ticks))
+            code = self._sense(k)
+            if code != kernel.OK:
+                stop = ep.stop_detail(code, k * Tc)
+        elif k >= self.n_ticks:  # the horizon: the state after the last period
+            d = ep.data
+            self._x = np.array([float(d.qpos[0]), float(d.qvel[0])])
+        x = self._x
+        sq = float(x @ x)
+        terminated = stop is not None
+        truncated = not terminated and k >= self.n_ticks
+        reward = -(sq + self.u_weight * u * u) * Tc if math.isfinite(sq) else -math.inf
+        if terminated or truncated:
+            self._done = True
+            self._flush(k - self._blk)
+            if stop is not None:
+                _stop(self.result, *stop)
+            self._finish_recording()
+        info = self._info(applied, None if stop is None else (stop[0], stop[2]))
+        return self._observation(), float(reward), terminated, truncated, info
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        import mujoco
+
+        arm = getattr(self.plant, "arm", None)
+        if arm is None:
+            raise RuntimeError("rendering needs the MuJoCo backend")
+        mode = self._true_mode()  # one renderer per mode's model: the payload's size shows it
+        if self._renderer is None:
+            self._renderer = {}
+            self._camera = mujoco.MjvCamera()
+            self._camera.lookat[:] = (0.0, 0.0, -0.1)
+            self._camera.distance, self._camera.azimuth, self._camera.elevation = 0.9, 90.0, -10.0
+        if mode not in self._renderer:
+            try:
+                self._renderer[mode] = mujoco.Renderer(arm.models[mode], self.height, self.width)
+            except Exception as exc:  # noqa: BLE001 - no OpenGL context on this machine
+                raise RuntimeError("offscreen rendering needs an OpenGL backend: set "
+                                   "MUJOCO_GL=osmesa (apt-get install libosmesa6) or egl before "
+                                   f"importing mujoco ({exc})") from None
+        data = self.plant.data
+        mujoco.mj_forward(arm.models[mode], data)
+        renderer = self._renderer[mode]
+        renderer.update_scene(data, camera=self._camera)
+        return renderer.render().copy()
+
+    def close(self) -> None:
+        self._finish_recording()
+        for r in (self._renderer or {}).values():
+            r.close()
+        self._renderer = None
+
+    # -- helpers -----------------------------------------------------------------------------
+    def _sense(self, k: int) -> int:
+        code = self.ep.sense_tick(k, k - self._blk)
+        if code == kernel.OK:
+            self._x = self.ep.y.copy()  # as the sensing stage measured it
+            self._mode = self.ep.sigma  # as the mode observation stage reports it
+        else:
+            d = self.ep.data
+            self._x = np.array([float(d.qpos[0]), float(d.qvel[0])])
+        return code
+
+    def _true_mode(self) -> int:
+        start, mode = self.ep.seg
+        return int(mode[np.searchsorted(start, self._k, side="right") - 1])
+
+    def _flush(self, rows: int) -> None:
+        """Hand the block's acted rows to the metrics, the envelope and the recording."""
+        rec = self.ep.rec
+        rec.block_rows = rows
+        rec.rows = self._blk + rows
+        self.sink.block(self._blk)
+
+    def _observation(self) -> np.ndarray:
+        head = [float(self._x[0]), float(self._x[1])]
+        return np.array(head + ([float(self._mode)] if self.observe_mode else []),
+                        dtype=np.float64)
+
+    def _info(self, applied: float, stop) -> dict:
+        info = {"t": self._k * self.period_s, "seed": self.episode_seed, "sat_u": applied,
+                "mode": self._mode}
+        if stop is not None:
+            info["stop_reason"], info["stop_detail"] = stop
+        return info
+
+    # -- recording (the run's telemetry; arm_testbed/telemetry/outputs.py) -------------------
+    def _agent_spec(self) -> PluginSpec:
+        return PluginSpec(f"gymnasium agent ({ENV_ID})", "gymnasium", "agent", None, "",
+                          self.period_s)
+
+    def _start_recording(self, ep_seed: int) -> None:
+        self._telemetry = None
+        if self.record_dir is None:
+            return
+        from arm_testbed.telemetry.outputs import RunOutputs, Telemetry
+
+        sc, sysm = self.sc, self.sc.system
+        name = f"{self.record_name}_ep{self._episodes:04d}"
+        self._episodes += 1
+        outputs = RunOutputs(self.record_dir, name, mcap=True, rrd=self.record_rrd,
+                             force=self.record_force)
+        outputs.check()
+        spec = self._agent_spec()
+        self._run_info = {
+            "scenario": sc.name, "controller": spec.spec, "kind": "gymnasium", "seed": ep_seed,
+            "duration_s": self.duration_s, "physics_dt": sc.physics_dt_s,
+            "control_dt": self.period_s, "backend": sc.backend, "torque_limit": sysm.torque_limit,
+            "gain_verdict": "not_applicable", "gains_unverified": False}
+        self._telemetry = Telemetry(outputs, sc=sc, params=spec, seed=ep_seed,
+                                    duration_s=self.duration_s, run_info=self._run_info)
+
+    def _finish_recording(self) -> None:
+        tel = self._telemetry
+        self._telemetry = None
+        if getattr(self, "sink", None) is None:
+            return
+        if not self._done:  # reset/close before the end: what was stepped, as interrupted
+            self._done = True
+            self._flush(self._k - self._blk)
+            _stop(self.result, "interrupted", self._k * self.period_s,
+                  "episode not finished (reset or close)")
+        self.sink.finish()
+        self.sink = None
+        if tel is None:
+            return
+        from arm_testbed.commands.run import episode_summary
+
+        try:
+            summary = episode_summary(self._run_info, self.result, self.sc)
+            summary.update(tel.close(self.result, summary))
+        finally:
+            tel.abort()
+        self.last_recording = summary
+
+
+def register() -> None:
+    """Register ``arm_testbed/MarkovArm-v0`` with Gymnasium (idempotent)."""
+    if ENV_ID not in gymnasium.registry:
+        gymnasium.register(id=ENV_ID, entry_point="arm_testbed.gym_env:MarkovArmEnv",
+                           disable_env_checker=False)
+
+
+register()
