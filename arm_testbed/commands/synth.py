@@ -45,6 +45,13 @@ class Settings:
     max_gain: float | None
     max_observer_gain: float | None
     solver: str
+    closed_loop_decay: float = 0.0  # α_x (1/s), Theorem 4 decay region
+    observer_decay: float = 0.0  # α_o (1/s)
+    maximize_decay: str | None = None  # observer | closed-loop | both
+    observer_input: str = "command"  # written to the controller file
+    adaptive_law: str | None = None  # None: the theorem's own law
+    leakage: float | None = None  # σ-modification μ written with adaptive_law theorem2
+    adaptation_gain: float | None = None  # Q written to the file
 
 
 def register(sub) -> None:
@@ -77,6 +84,26 @@ def register(sub) -> None:
                    f"{HELP_Q:g})")
     p.add_argument("--epsilon", type=float, default=None, metavar="EPS",
                    help=f"strictness margin: < 0 imposed as <= -EPS*I (default {HELP_EPSILON:g})")
+    p.add_argument("--observer-decay", type=float, default=None, metavar="A",
+                   help="Theorem 4: every observer pole (W_i + L B_i V_i) left of -A, 1/s "
+                   "(half-plane LMI region: + 2A P2 in Upsilon22; default 0)")
+    p.add_argument("--closed-loop-decay", type=float, default=None, metavar="A",
+                   help="Theorem 4: mean-square decay rate A of x'P1i x, 1/s (+ 2A X1i in "
+                   "Upsilon11; default 0)")
+    p.add_argument("--maximize-decay", choices=("observer", "closed-loop", "both"),
+                   default=None, help="Theorem 4: largest decay rate within the gain bounds "
+                   "(bisection); the other rate stays at its flag's value")
+    p.add_argument("--observer-input", choices=("command", "applied"), default=None,
+                   help="written to the controller file: the observer is fed u (command, the "
+                   "paper's) or sat(u) (applied); default command")
+    p.add_argument("--adaptive-law", choices=("theorem4", "theorem2"), default=None,
+                   help="written to the controller file (default: the theorem's own law)")
+    p.add_argument("--leakage", type=float, default=None, metavar="MU",
+                   help="sigma-modification mu of the theorem2 law written to the file "
+                   "(Theorem 2: the synthesized mu)")
+    p.add_argument("--adaptation-gain", type=float, default=None, metavar="Q",
+                   help="adaptation gain Q (scalar) written to the file (default: Theorem 2's "
+                   "synthesized Q, else 1)")
     p.add_argument("--solver", choices=SOLVER_NAMES, default=None,
                    help="clarabel (default) or scs, for comparison")
     p.add_argument("--out", type=Path, default=None, metavar="PATH",
@@ -151,8 +178,27 @@ def settings(args, sc: scenario.Scenario) -> Settings:
     solver = args.solver or solver
     if theorem == 4 and not minimize and gamma is None:
         gamma = 1.0
+    ax = getattr(args, "closed_loop_decay", None)
+    ao = getattr(args, "observer_decay", None)
+    for val, key in ((ax, "--closed-loop-decay"), (ao, "--observer-decay")):
+        if val is not None and not (np.isfinite(val) and val >= 0):
+            raise InputError(CLI, key, f"must be a finite number >= 0, got {val}")
+    maximize = getattr(args, "maximize_decay", None)
+    if theorem == 2 and (ax or ao or maximize):
+        raise InputError(CLI, "--maximize-decay" if maximize else
+                         ("--observer-decay" if ao else "--closed-loop-decay"),
+                         "decay regions are added to Theorem 4's LMIs (use --theorem 4)")
+    law = getattr(args, "adaptive_law", None)
+    leakage = _positive(getattr(args, "leakage", None), "--leakage")
+    qgain = _positive(getattr(args, "adaptation_gain", None), "--adaptation-gain")
+    if law == "theorem2" and theorem == 4 and leakage is None:
+        raise InputError(CLI, "--leakage", "the theorem2 law on Theorem 4 gains needs the "
+                         "sigma-modification mu (--leakage MU)")
+    if leakage is not None and (law or ("theorem2" if theorem == 2 else "theorem4")) != "theorem2":
+        raise InputError(CLI, "--leakage", "only the theorem2 (sigma-modified) law has a leakage")
     return Settings(theorem, None if (theorem == 4 and minimize) else gamma, mu_i, lam, q, eps,
-                    max_gain, max_obs, solver)
+                    max_gain, max_obs, solver, ax or 0.0, ao or 0.0, maximize,
+                    getattr(args, "observer_input", None) or "command", law, leakage, qgain)
 
 
 def command_line(sc: scenario.Scenario, st: Settings, out: Path) -> str:
@@ -168,6 +214,20 @@ def command_line(sc: scenario.Scenario, st: Settings, out: Path) -> str:
         parts.append(f"--max-observer-gain {st.max_observer_gain:g}")
     from arm_testbed.synthesis.toml_out import relative
 
+    if st.maximize_decay is not None:
+        parts.append(f"--maximize-decay {st.maximize_decay}")
+    if st.closed_loop_decay and st.maximize_decay not in ("closed-loop", "both"):
+        parts.append(f"--closed-loop-decay {st.closed_loop_decay:g}")
+    if st.observer_decay and st.maximize_decay not in ("observer", "both"):
+        parts.append(f"--observer-decay {st.observer_decay:g}")
+    if st.observer_input != "command":
+        parts.append(f"--observer-input {st.observer_input}")
+    if st.adaptive_law is not None:
+        parts.append(f"--adaptive-law {st.adaptive_law}")
+    if st.leakage is not None:
+        parts.append(f"--leakage {st.leakage:g}")
+    if st.adaptation_gain is not None:
+        parts.append(f"--adaptation-gain {st.adaptation_gain:g}")
     parts += [f"--epsilon {st.eps:g}", f"--solver {st.solver}", f"--out {relative(out)}"]
     return " ".join(parts)
 
@@ -175,10 +235,17 @@ def command_line(sc: scenario.Scenario, st: Settings, out: Path) -> str:
 def run_synthesis(sc: scenario.Scenario, st: Settings) -> SynthesisResult:
     from arm_testbed.synthesis import theorem2, theorem4
 
+    if st.theorem == 4 and st.maximize_decay is not None:
+        # nothing is written before the bisection ends: SIGINT/SIGTERM between solves stop it
+        return theorem4.maximize_decay(
+            sc.system, st.maximize_decay, gamma=st.gamma, mu_i=st.mu_i, eps=st.eps,
+            max_gain=st.max_gain, max_observer_gain=st.max_observer_gain, solver=st.solver,
+            alpha_x=st.closed_loop_decay, alpha_o=st.observer_decay)
     if st.theorem == 4:
         return theorem4.synthesize(sc.system, gamma=st.gamma, mu_i=st.mu_i, eps=st.eps,
                                    max_gain=st.max_gain, max_observer_gain=st.max_observer_gain,
-                                   solver=st.solver)
+                                   solver=st.solver, alpha_x=st.closed_loop_decay,
+                                   alpha_o=st.observer_decay)
     return theorem2.synthesize(sc.system, lam=st.lam, q=st.q, mu_i=st.mu_i, eps=st.eps,
                                max_gain=st.max_gain, max_observer_gain=st.max_observer_gain,
                                solver=st.solver)
@@ -197,6 +264,12 @@ def failure_message(r: SynthesisResult) -> str:
     return f"{head}; {body}; no gain file written"
 
 
+def law_settings(st: Settings) -> dict[str, Any]:
+    """What the controller file's [controller]/[adaptation] get beyond the theorem's default."""
+    return {"observer_input": st.observer_input, "adaptive_law": st.adaptive_law,
+            "mu": st.leakage, "Q": st.adaptation_gain}
+
+
 def main(args) -> int:
     sc = scenario.load(args.scenario)
     st = settings(args, sc)
@@ -211,7 +284,8 @@ def main(args) -> int:
             print(f"arm-testbed: {msg}", file=sys.stderr)
             return SynthesisError.exit_code
         raise SynthesisError(msg)
-    written = write_controller(Path(out), r, sc, command_line(sc, st, Path(out)))
+    written = write_controller(Path(out), r, sc, command_line(sc, st, Path(out)),
+                               law=law_settings(st))
     if args.json:
         print(json.dumps(_json(r, written, sc, st)))
     else:
@@ -246,7 +320,15 @@ def _json(r: SynthesisResult, out: Path | None, sc: scenario.Scenario, st: Setti
 
         h = hurwitz_report(sc.system, r.K, r.L)
         d.update(closed_loop_hurwitz=h["closed_loop_hurwitz"],
-                 observer_hurwitz=h["observer_hurwitz"])
+                 observer_hurwitz=h["observer_hurwitz"],
+                 observer_poles_max_real=max(float(e.real.max()) for e in h["observer_eig"]),
+                 closed_loop_poles_max_real=max(float(e.real.max())
+                                                for e in h["closed_loop_eig"]))
+    if r.theorem == 4:
+        d.update(observer_decay=r.observer_decay if r.ok else None,
+                 closed_loop_decay=r.closed_loop_decay if r.ok else None,
+                 maximize_decay=st.maximize_decay,
+                 decay_bracket=list(r.decay_bracket) if r.decay_bracket else None)
     if error:
         d["error"] = error
     return d
@@ -270,6 +352,9 @@ def _print(r: SynthesisResult, out: Path, sc: scenario.Scenario, st: Settings) -
     bound = "" if r.max_gain is None else f", ||K_i|| <= {r.max_gain:g}"
     if r.max_observer_gain is not None:
         bound += f", ||L|| <= {r.max_observer_gain:g}"
+    if r.observer_decay or r.closed_loop_decay:
+        what += (f", decay regions: observer {r.observer_decay:.4g} 1/s, closed loop "
+                 f"{r.closed_loop_decay:.4g} 1/s")
     print(f"arm-testbed synth: Theorem {r.theorem}, scenario {sc.name}, {what}, "
           f"mu_i = {_fmt(np.array(r.mu_i))}{bound}")
     print(f"  status {r.status} ({r.solver}, {r.solve_s:.2f} s); {len(r.margins)} LMI blocks "

@@ -459,6 +459,9 @@ class SynthesisResult:
     Q: float | None = None  # Theorem 2: adaptation gain Q (scalar, Q·I)
     tau: list[float] = field(default_factory=list)
     detail: str = ""
+    closed_loop_decay: float = 0.0  # α_x imposed by the decay region (1/s; 0: none)
+    observer_decay: float = 0.0  # α_o imposed by the decay region (1/s; 0: none)
+    decay_bracket: tuple[float, float] | None = None  # bisection: (feasible, infeasible) α
 
     @property
     def ok(self) -> bool:

@@ -111,8 +111,35 @@ def relative(path: Path | str) -> str:
         return str(path)
 
 
-def controller_document(result: SynthesisResult, sc: Scenario, command: str = "") -> dict:
-    """The controller file's tables for a certified result."""
+def decay_provenance(result: SynthesisResult, sc: Scenario) -> dict[str, Any] | None:
+    """The decay regions imposed and their numpy re-check on the written gains: the largest real
+    part of the observer poles (must be < −α_o) and of A_i + B_i K_i, per mode."""
+    if not (result.observer_decay or result.closed_loop_decay or result.decay_bracket):
+        return None
+    from arm_testbed.synthesis.lmi import hurwitz_report
+
+    h = hurwitz_report(sc.system, result.K, result.L)
+    out: dict[str, Any] = {
+        "observer_decay": float(result.observer_decay),
+        "closed_loop_decay": float(result.closed_loop_decay),
+        "region": "half-plane Re(s) < -alpha (Chilali-Gahinet): Psi_i + diag(2 alpha_x X1i, "
+                  "2 alpha_o P2, 0, ...) < 0",
+        "observer_poles_max_real": [float(e.real.max()) for e in h["observer_eig"]],
+        "closed_loop_poles_max_real": [float(e.real.max()) for e in h["closed_loop_eig"]],
+        "observer_poles_left_of_region": bool(all(
+            float(e.real.max()) < -result.observer_decay for e in h["observer_eig"])),
+    }
+    if result.decay_bracket is not None:
+        out["bisection_feasible"] = float(result.decay_bracket[0])
+        out["bisection_infeasible"] = float(result.decay_bracket[1])
+    return out
+
+
+def controller_document(result: SynthesisResult, sc: Scenario, command: str = "",
+                        law: dict[str, Any] | None = None) -> dict:
+    """The controller file's tables for a certified result; ``law`` overrides the observer
+    input, adaptive law, μ and Q the theorem would write (keys observer_input, adaptive_law,
+    mu, Q; None values keep the default)."""
     assert result.ok and result.K is not None and result.L is not None
     system = sc.system
     thm2 = result.theorem == 2
@@ -121,6 +148,14 @@ def controller_document(result: SynthesisResult, sc: Scenario, command: str = ""
         gains["gamma"] = float(result.gamma)
     adaptation = ({"Q": float(result.Q), "mu": float(result.mu)} if thm2
                   else {"Q": 1.0, "mu": 0.0})
+    law = {k: v for k, v in (law or {}).items() if v is not None}
+    adaptive_law = law.get("adaptive_law", "theorem2" if thm2 else "theorem4")
+    if "Q" in law:
+        adaptation["Q"] = float(law["Q"])
+    if "mu" in law:
+        adaptation["mu"] = float(law["mu"])
+    if adaptive_law == "theorem4":
+        adaptation["mu"] = 0.0
     created = _dt.datetime.now(_dt.UTC).replace(microsecond=0).isoformat().replace("+00:00", "Z")
     prov: dict[str, Any] = {
         "source": f"arm-testbed synth, Theorem {result.theorem} "
@@ -149,13 +184,14 @@ def controller_document(result: SynthesisResult, sc: Scenario, command: str = ""
         "tau": result.tau if thm2 else None,
         "rbf_xi_sq_max": xi_sq_max(system.n),
         "margins": {k: float(v) for k, v in result.margins.items()},
+        "decay": decay_provenance(result, sc),
     }
     return {
         "controller": {
             "kind": "composite",
             "period_s": 0.001,
-            "observer_input": "command",
-            "adaptive_law": "theorem2" if thm2 else "theorem4",
+            "observer_input": law.get("observer_input", "command"),
+            "adaptive_law": adaptive_law,
             "scenario": sc.name,
         },
         "gains": gains,
@@ -185,12 +221,12 @@ def write_atomic(path: Path, text: str, sc: Scenario) -> Path:
     return path
 
 
-def write_controller(path: Path, result: SynthesisResult, sc: Scenario, command: str = ""
-                     ) -> Path:
+def write_controller(path: Path, result: SynthesisResult, sc: Scenario, command: str = "",
+                     law: dict[str, Any] | None = None) -> Path:
     thm = result.theorem
     header = (
         f"Synthesized by `arm-testbed synth` (Theorem {thm}) for scenario {sc.name}.\n"
         "K_i = R1i X1i^-1, L = P2^-1 R2; every LMI block re-checked in numpy (see provenance).\n"
         "Regenerate rather than edit: the numbers belong together."
     )
-    return write_atomic(path, dumps(controller_document(result, sc, command), header), sc)
+    return write_atomic(path, dumps(controller_document(result, sc, command, law), header), sc)
