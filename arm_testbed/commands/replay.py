@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from arm_testbed.errors import InputError
-from arm_testbed.sim.metrics import METRIC_KEYS, episode_metrics
+from arm_testbed.sim.metrics import METRIC_KEYS, SETTLED_FROM_S, SETTLED_KEYS, episode_metrics
 
 #: Keys of `run --json` that come from the run itself rather than from its signals.
 RUN_KEYS = ("scenario", "controller", "kind", "seed", "duration_s", "physics_dt", "control_dt",
@@ -59,11 +59,14 @@ def main(args) -> int:
                          "arm_testbed.run record, no arm topics)")
     record = data.record or {}
     rho = float(record.get("torque_limit", data.run_info.get("torque_limit", math.inf)))
-    metrics = episode_metrics(data.columns, rho)
     ran = data.summary or {}
+    # the settled window the run used (logs written before it existed: the default)
+    settled_from = float(ran.get("settled_from_s") or SETTLED_FROM_S)
+    metrics = episode_metrics(data.columns, rho, settled_from)
     match = None
-    if data.summary is not None and all(k in ran for k in METRIC_KEYS):
-        match = all(_same(metrics[k], ran[k]) for k in METRIC_KEYS)
+    compared = [k for k in METRIC_KEYS if k in ran]  # older logs lack the settled metrics
+    if data.summary is not None and all(k in ran for k in METRIC_KEYS if k not in SETTLED_KEYS):
+        match = all(_same(metrics[k], ran[k]) for k in compared)
     out: dict = {k: data.run_info.get(k, ran.get(k)) for k in RUN_KEYS}
     out.update(metrics)
     out.update({
@@ -103,7 +106,7 @@ def main(args) -> int:
               f"read {data.how_much()}", file=err)
         code = 1
     if match is False and data.complete:
-        bad = [k for k in METRIC_KEYS if not _same(metrics[k], ran.get(k))]
+        bad = [k for k in compared if not _same(metrics[k], ran.get(k))]
         print(f"arm-testbed: {args.log}: metrics recomputed from the log differ from those the run "
               f"printed: {', '.join(bad)}", file=err)
         code = 1

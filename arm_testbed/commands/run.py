@@ -112,6 +112,12 @@ def _print_summary(s: dict, result) -> None:
               f"({result.stop_detail})", file=out)
     print(f"  x_rms {s['x_rms']:.4g}   x_final {s['x_final']:.4g}   "
           f"dob_err_rms {s['dob_err_rms']:.4g}   nn_err_rms {s['nn_err_rms']:.4g}", file=out)
+    def g(v) -> str:
+        return "—" if v is None else f"{v:.3g}"
+
+    print(f"  after t = {s['settled_from_s']:g} s: dob_err_rms {g(s['dob_err_rms_settled'])}   "
+          f"nn_err_rms {g(s['nn_err_rms_settled'])}   max |x| {g(s['x_peak_settled'])};   "
+          f"|x| < 0.1 from t = {g(s['settle_time_s'])} s", file=out)
     print(f"  saturation {100 * s['saturation_fraction']:.1f} % of ticks (rho = "
           f"{s['torque_limit']:g} N·m), u_max {s['u_max']:.3g}, applied_max "
           f"{s['applied_max']:.3g}, max |theta| {s['theta_norm_max']:.3g}", file=out)

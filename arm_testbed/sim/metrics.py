@@ -17,10 +17,17 @@ import numpy as np
 FINAL_WINDOW_S = 5.0
 #: Rows reduced together (sums of squares, maxima); fixed so that results are reproducible.
 GROUP = 1000
+#: Start of the settled window (s): the paper's Fig. 8 errors are read after the transient.
+SETTLED_FROM_S = 10.0
+#: ‖x‖ level that settle_time_s refers to (the time after which ‖x‖ stays below it).
+SETTLE_LEVEL = 0.1
 
+#: Metrics of the settled window (added after logs existed: replay compares them when present).
+SETTLED_KEYS = ("settled_from_s", "dob_err_rms_settled", "nn_err_rms_settled", "x_peak_settled",
+                "settle_time_s")
 METRIC_KEYS = (
     "x_rms", "x_final", "dob_err_rms", "nn_err_rms", "saturation_fraction", "u_max",
-    "applied_max", "theta_norm_max", "mode_switches",
+    "applied_max", "theta_norm_max", "mode_switches", *SETTLED_KEYS,
 )
 #: Columns the metrics read.
 COLUMNS = ("t", "x", "mode", "d0", "d0_hat", "f", "nn", "u", "sat_u", "theta_norm")
@@ -31,11 +38,23 @@ class MetricsStream:
     nn_err_rms: RMS of f − θ̂ᵀξ; saturation_fraction: ticks with |u| > ρ (N·m); u_max: max |u|;
     applied_max: max |sat(u)| as applied (≤ ρ); theta_norm_max: max ‖θ̂‖; mode_switches.
 
+    Settled window (rows with t ≥ ``settled_from_s``, default 10 s, the part of the run the
+    paper's Fig. 8 shows after the transient): dob_err_rms_settled, nn_err_rms_settled (RMS over
+    the window), x_peak_settled (max ‖x‖ over it); ``None`` when the run ends before the window.
+    settle_time_s: the time of the first row after the last row with ‖x‖ ≥ 0.1 (the time after
+    which ‖x‖ stays below 0.1; the first row's time if it never reaches 0.1, ``None`` if the
+    last row is still above). All are sums, maxima and one time kept per group: O(1) memory.
+
     ``update(cols)`` takes the next rows (a dict of column arrays, rows in tick order);
     ``result()`` the metrics of everything seen so far."""
 
-    def __init__(self, rho: float) -> None:
+    def __init__(self, rho: float, settled_from_s: float = SETTLED_FROM_S) -> None:
         self.rho = rho
+        self.settled_from_s = float(settled_from_s)
+        self._settled = {"n": 0, "dob2": 0.0, "nn2": 0.0, "x_peak": -math.inf}
+        self._t_first: float | None = None
+        self._above_last: bool = False  # the last row seen had ‖x‖ ≥ SETTLE_LEVEL
+        self._settle_t: float | None = None  # first row after the last row above the level
         self.rows = 0
         self._pending: list[dict[str, np.ndarray]] = []
         self._pending_rows = 0
@@ -90,6 +109,24 @@ class MetricsStream:
             self._switches += int(modes[0] != self._last_mode)
         self._switches += int(np.count_nonzero(np.diff(modes)))
         self._last_mode = int(modes[-1])
+        t = c["t"]
+        if self._t_first is None:
+            self._t_first = float(t[0])
+            self._settle_t = self._t_first
+        late = t >= self.settled_from_s
+        if np.any(late):
+            self._settled["n"] += int(np.count_nonzero(late))
+            self._settled["dob2"] += float(np.sum(np.square((c["d0"] - c["d0_hat"])[late])))
+            self._settled["nn2"] += float(np.sum(np.square((c["f"] - c["nn"])[late])))
+            self._settled["x_peak"] = max(self._settled["x_peak"], float(np.max(xn[late])))
+        above = np.flatnonzero(xn >= SETTLE_LEVEL)
+        if above.size:
+            k = int(above[-1])
+            self._above_last = k == n - 1
+            self._settle_t = None if self._above_last else float(t[k + 1])
+        elif self._above_last:  # the previous group ended above: this group's first row
+            self._above_last = False
+            self._settle_t = float(t[0])
         self._tail_t.append(c["t"])
         self._tail_x.append(xn)
         t_end = float(c["t"][-1])
@@ -98,15 +135,19 @@ class MetricsStream:
             self._tail_x.pop(0)
         self.rows += n
 
-    def result(self) -> dict[str, float | int]:
+    def result(self) -> dict[str, float | int | None]:
         if self._pending_rows:
             self._reduce(self._pending_rows)  # a last, partial group
         if self.rows == 0:
-            return {k: (0 if k == "mode_switches" else float("nan")) for k in METRIC_KEYS}
+            out = {k: (0 if k == "mode_switches" else float("nan")) for k in METRIC_KEYS}
+            out.update(settled_from_s=self.settled_from_s, dob_err_rms_settled=None,
+                       nn_err_rms_settled=None, x_peak_settled=None, settle_time_s=None)
+            return out
         t = np.concatenate(self._tail_t)
         xn = np.concatenate(self._tail_x)
         final = t >= t[-1] - FINAL_WINDOW_S + 1e-12
         n = self.rows
+        ns = self._settled["n"]
         return {
             "x_rms": math.sqrt(self._sums["x2"] / n),
             "x_final": float(np.mean(xn[final])),
@@ -117,11 +158,17 @@ class MetricsStream:
             "applied_max": self._max["sat_u"],
             "theta_norm_max": self._max["theta_norm"],
             "mode_switches": self._switches,
+            "settled_from_s": self.settled_from_s,
+            "dob_err_rms_settled": math.sqrt(self._settled["dob2"] / ns) if ns else None,
+            "nn_err_rms_settled": math.sqrt(self._settled["nn2"] / ns) if ns else None,
+            "x_peak_settled": self._settled["x_peak"] if ns else None,
+            "settle_time_s": self._settle_t,
         }
 
 
-def episode_metrics(cols: dict[str, np.ndarray], rho: float) -> dict[str, float | int]:
+def episode_metrics(cols: dict[str, np.ndarray], rho: float,
+                    settled_from_s: float = SETTLED_FROM_S) -> dict[str, float | int | None]:
     """The metrics of whole columns (see :class:`MetricsStream`)."""
-    m = MetricsStream(rho)
+    m = MetricsStream(rho, settled_from_s)
     m.update(cols)
     return m.result()
