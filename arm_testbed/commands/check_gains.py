@@ -23,6 +23,7 @@ from arm_testbed.commands.synth import (
     _mu_list,
     _positive,
 )
+from arm_testbed.errors import InputError
 from arm_testbed.model import scenario
 from arm_testbed.model.config import Table
 
@@ -71,7 +72,14 @@ def main(args) -> int:
     lam = _positive(args.lam, "--lambda") or lam
     q = _positive(args.q, "--q") or q
     eps = _positive(args.epsilon, "--epsilon") or EPSILON
-    res = checker.check(sc.system, gf, mu_i=mu_i, lam=lam, q=q, eps=eps, solver=args.solver)
+    from arm_testbed.control.params import load_controller
+
+    try:  # P1i (X1i⁻¹, or the Lyapunov fallback) for the certified ellipsoids
+        P1 = load_controller(args.file, sc.system).P1
+    except InputError:
+        P1 = None  # a file the checker can read but `run` cannot: no ellipsoid
+    res = checker.check(sc.system, gf, mu_i=mu_i, lam=lam, q=q, eps=eps, solver=args.solver,
+                        P1=P1)
     d = res.as_dict()
     d["scenario"] = sc.name
     if args.json:
@@ -117,4 +125,10 @@ def _print(r: checker.GainCheck, scen: str) -> None:
     print(f"  probes: gamma with K fixed and L re-synthesized: {_g(r.gamma_with_L_free)}; "
           f"with -L: observer Hurwitz {r.negated_L_observer_hurwitz}, certified gamma "
           f"{_g(r.negated_L_certified_gamma)}")
+    print(f"  decay: observer {r.observer_decay:.4g} 1/s, closed loop {r.closed_loop_decay:.4g} "
+          "1/s (minus the largest real part over the modes)")
+    if r.certified_levels is not None:
+        lv = ", ".join(f"{c:.4g}" for c in r.certified_levels)
+        print(f"  certified ellipsoids x'P1i x <= c_i (|K_i x| <= rho inside): c = [{lv}]; "
+              f"x(0) inside: {r.x0_in_certified_set}")
     print(f"  verdict: {r.verdict}: " + "; ".join(r.reasons))

@@ -169,6 +169,19 @@ class GainCheck:
     gamma_with_L_free: float | None = None
     negated_L_observer_hurwitz: list[bool] = field(default_factory=list)
     negated_L_certified_gamma: float | None = None
+    # certified ellipsoids ε(P1i, c_i) (see arm_testbed.synthesis.ellipsoid); None without P1
+    certified_levels: list[float] | None = None
+    x0_in_certified_set: bool | None = None
+
+    @property
+    def observer_decay(self) -> float:
+        """−max over modes of the largest real part of eig(W_i + L B_i V_i), 1/s."""
+        return -max(float(e.real.max()) for e in self.observer_eig)
+
+    @property
+    def closed_loop_decay(self) -> float:
+        """−max over modes of the largest real part of eig(A_i + B_i K_i), 1/s."""
+        return -max(float(e.real.max()) for e in self.closed_loop_eig)
 
     @property
     def certified_gamma(self) -> float | None:
@@ -187,6 +200,10 @@ class GainCheck:
             observer_hurwitz=self.observer_hurwitz,
             closed_loop_hurwitz=self.closed_loop_hurwitz,
             certified_gamma=self.certified_gamma,
+            observer_decay=self.observer_decay,
+            closed_loop_decay=self.closed_loop_decay,
+            certified_levels=self.certified_levels,
+            x0_in_certified_set=self.x0_in_certified_set,
             observer_eigenvalues=[eig(e) for e in self.observer_eig],
             closed_loop_eigenvalues=[eig(e) for e in self.closed_loop_eig],
             K=self.K.tolist(),
@@ -212,13 +229,14 @@ def _gamma(r: SynthesisResult) -> float | None:
 
 def check(system: MJSystem, gf: GainFile, *, mu_i: Sequence[float], lam: float = theorem2.LAMBDA,
           q: float = theorem2.Q_DECAY, eps: float = EPSILON, solver: str = "clarabel",
-          probes: bool = True) -> GainCheck:
+          probes: bool = True, P1: np.ndarray | None = None) -> GainCheck:
     """Every check of the module docstring, and a verdict on the file's claim.
 
     With ``probes``, two diagnostics that do not enter the verdict: the smallest γ of
     Theorem 4 with K fixed and L free (is K alone compatible?), and the Hurwitz test and
     certified γ of the file's L with its sign flipped (a different observer sign convention,
-    e.g. ω̂ = v + L x, would print −L)."""
+    e.g. ω̂ = v + L x, would print −L). With ``P1`` (s, n, n) also the certified ellipsoid
+    levels and whether the scenario's x(0) lies in its initial mode's ellipsoid."""
     K, L = gf.K, gf.L
     h = hurwitz_report(system, K, L)
     claimed_theorem = 2 if gf.law == "theorem2" else 4
@@ -263,6 +281,13 @@ def check(system: MJSystem, gf: GainFile, *, mu_i: Sequence[float], lam: float =
             reasons.append(f"Theorem 2 LMIs infeasible with these gains (lambda = {lam:g}, "
                            f"q = {q:g}; solver status {t2.status})")
     extra: dict[str, Any] = {}
+    if P1 is not None:
+        from arm_testbed.synthesis import ellipsoid
+
+        lv = ellipsoid.levels(K, P1, system.torque_limit)
+        extra["certified_levels"] = [float(c) for c in lv]
+        extra["x0_in_certified_set"] = bool(
+            ellipsoid.inside(system.x0, system.initial_mode, P1, lv))
     if probes:
         extra["gamma_with_L_free"] = _gamma(
             analyse_theorem4(system, K, None, gamma=None, mu_i=mu_i, eps=eps, solver=solver))

@@ -1,0 +1,67 @@
+"""Certified ellipsoids ε(P1i, c_i) = {x : xᵀ P1i x ≤ c_i} of a synthesized gain set.
+
+P1i = X1i⁻¹ is the mode-i Lyapunov matrix of Theorem 4 (V(x, i) = xᵀ P1i x, eq. 36 ff.). The
+paper treats the saturation error d3 = sat(u) − u as one more L2 input of the H∞ bound and gives
+no set. The standard local treatment (Hu & Lin, *Control Systems with Actuator Saturation*,
+2001, Ch. 7; the polytopic condition with the auxiliary feedback H_i = K_i) gives one:
+
+    ε(P1i, c) ⊂ 𝓛(K_i) = {x : |K_i x| ≤ ρ}   ⇔   c · K_i X1i K_iᵀ ≤ ρ²,
+
+so c_i = ρ² / (K_i X1i K_iᵀ) is the largest level on which the state-feedback part K_i x of the
+command stays within the actuator limit ρ: there sat(K_i x) = K_i x and the loop is the linear
+one whose Lyapunov decrease the LMIs certify (mean-square, with the jump terms Σ λij P1j).
+
+What it does not certify: (i) the compensation −d̂0 − θ̂ᵀξ shares the ±ρ budget, so the whole
+command may still clip inside ε while the observer and the network are far off; (ii) the
+certificate is stochastic (𝓛V < 0 in expectation): a mode jump i → j may land outside
+ε(P1j, c_j) without contradicting it. Leaving the set is therefore a warning sign, not a proof
+of failure — which is exactly why a sweep reports how often it happens.
+
+The per-sample test :func:`inside` is pure numpy so that the batched sweep (or a compiled
+kernel) can call it on (x, mode) arrays.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def levels(K: np.ndarray, P1: np.ndarray, rho: float) -> np.ndarray:
+    """c_i = ρ² / (K_i P1i⁻¹ K_iᵀ) per mode, shape (s,); K (s, n), P1 (s, n, n), ρ in N·m.
+    A mode with K_i = 0 gets ``inf`` (its feedback never saturates)."""
+    K = np.asarray(K, dtype=float)
+    P1 = np.asarray(P1, dtype=float)
+    out = np.empty(len(K))
+    for i, (k, p) in enumerate(zip(K, P1, strict=True)):
+        q = float(k @ np.linalg.solve(p, k))
+        out[i] = np.inf if q <= 0.0 else rho**2 / q
+    return out
+
+
+def inside(x: np.ndarray, mode: np.ndarray | int, P1: np.ndarray, level: np.ndarray
+           ) -> np.ndarray | bool:
+    """xᵀ P1_mode x ≤ level_mode for one state (x (n,), mode int, 0-based) or for rows
+    (x (m, n), mode (m,)); returns a bool or a bool array (m,)."""
+    x = np.asarray(x, dtype=float)
+    P1 = np.asarray(P1, dtype=float)
+    level = np.asarray(level, dtype=float)
+    if x.ndim == 1:
+        i = int(mode)
+        return bool(x @ P1[i] @ x <= level[i])
+    mode = np.asarray(mode, dtype=np.int64)
+    v = np.einsum("mi,mij,mj->m", x, P1[mode], x)
+    return v <= level[mode]
+
+
+def ever_left(x: np.ndarray, mode: np.ndarray, P1: np.ndarray, level: np.ndarray) -> bool:
+    """Did an episode's trajectory (rows of x, mode) ever leave its certified ellipsoid?"""
+    return not bool(np.all(inside(x, mode, P1, level)))
+
+
+def boundary(P1i: np.ndarray, level: float, points: int = 200) -> np.ndarray:
+    """(points, 2) points of the ellipse xᵀ P1i x = level (first two states), for drawing."""
+    P = np.asarray(P1i, dtype=float)[:2, :2]
+    w, V = np.linalg.eigh(0.5 * (P + P.T))
+    th = np.linspace(0.0, 2.0 * np.pi, points)
+    circle = np.stack([np.cos(th), np.sin(th)])
+    return (V @ (np.sqrt(level / w)[:, None] * circle)).T
