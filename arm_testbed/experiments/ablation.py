@@ -1,8 +1,12 @@
 """Ablation: the composite controller against its parts, on the same seeds.
 
-Rows: composite (observer fed u, the paper's), composite with the observer fed sat(u), DOBC
-without the network, the network without the observer, state feedback only, and the paper's
-printed gains (eq. 53) with the correct adaptive-law sign.
+Rows (:func:`rows`, one line each: a label, the controller file, the parameter overrides): the
+designed controller (the scenario's default: decay-region gains, observer fed sat(u),
+σ-modified law) and its variants with the observer fed u and/or the Theorem-4 law without
+leakage, DOBC without the network, the network without the observer, state feedback only, the
+Theorem-4 feasibility gains (the paper's way of designing) and the paper's printed gains
+(eq. 53) with the correct adaptive-law sign. Every row runs the same episode seeds; each metric
+is reported as mean, standard deviation, min and max over the seeds.
 """
 
 from __future__ import annotations
@@ -19,19 +23,35 @@ from arm_testbed.sim.episode import run_episode
 from arm_testbed.sim.metrics import episode_metrics
 from arm_testbed.sim.montecarlo import episode_seeds
 
-TABLE_KEYS = ("x_rms", "x_final", "dob_err_rms", "nn_err_rms", "saturation_fraction")
+TABLE_KEYS = ("x_rms", "x_final", "dob_err_rms", "nn_err_rms", "saturation_fraction",
+              "dob_err_rms_settled", "nn_err_rms_settled", "x_peak_settled", "settle_time_s")
+#: Columns of the markdown table (the full statistics are in the JSON rows).
+SHOWN_KEYS = ("x_final", "dob_err_rms_settled", "nn_err_rms_settled", "x_peak_settled",
+              "settle_time_s", "saturation_fraction")
+
+#: Overrides for the adaptive law without leakage (Theorem 4's) and with it (Theorem 2's μ is
+#: the controller file's own).
+NO_LEAKAGE = {"adaptive_law": "theorem4", "mu": 0.0}
 
 
 def rows(controller: Path | None) -> list[tuple[str, Path | None, dict]]:
-    """(label, controller file or None for the scenario's, overrides)."""
+    """(label, controller file or None for the scenario's, overrides of its parameters).
+    A row is added here in one line; ``overrides`` replace ControllerParams fields."""
+    feas = paths.CONTROLLERS / "example2_thm4.toml"
     return [
-        ("composite (observer fed u, paper)", controller, {"kind": "composite",
-                                                           "observer_input": "command"}),
-        ("composite (observer fed sat(u))", controller, {"kind": "composite",
-                                                         "observer_input": "applied"}),
-        ("DOBC, no network", controller, {"kind": "dobc"}),
-        ("network, no observer", controller, {"kind": "nn"}),
+        ("designed: composite, observer fed sat(u), sigma-law", controller,
+         {"kind": "composite", "observer_input": "applied"}),
+        ("composite, observer fed u, sigma-law", controller,
+         {"kind": "composite", "observer_input": "command"}),
+        ("composite, observer fed sat(u), no leakage", controller,
+         {"kind": "composite", "observer_input": "applied", **NO_LEAKAGE}),
+        ("composite, observer fed u, no leakage", controller,
+         {"kind": "composite", "observer_input": "command", **NO_LEAKAGE}),
+        ("DOBC, no network (observer fed sat(u))", controller,
+         {"kind": "dobc", "observer_input": "applied"}),
+        ("network, no observer (sigma-law)", controller, {"kind": "nn"}),
         ("state feedback only", controller, {"kind": "state_feedback"}),
+        ("feasibility gains example2_thm4 (paper's design way)", feas, {"kind": "composite"}),
         ("paper gains eq. (53), correct sign", paths.CONTROLLERS / "paper_eq53.toml",
          {"kind": "composite"}),
     ]
@@ -74,21 +94,30 @@ def ablate(scenario_arg: str, controller: Path | None, *, episodes: int, seed: i
         row = {"row": label, "controller": str(c) if c else None, "overrides": o,
                "episodes": episodes, "failures": len(chunk) - len(ok)}
         for k in TABLE_KEYS:
-            vals = np.array([m[k] for m in ok], dtype=float)
-            row[k] = float(np.mean(vals)) if vals.size else None
+            vals = np.array([np.nan if m[k] is None else m[k] for m in ok], dtype=float)
+            vals = vals[np.isfinite(vals)]
+            row[k] = float(np.mean(vals)) if vals.size else None  # the mean, as before
+            row[f"{k}_std"] = float(np.std(vals)) if vals.size else None
+            row[f"{k}_min"] = float(np.min(vals)) if vals.size else None
+            row[f"{k}_max"] = float(np.max(vals)) if vals.size else None
         table.append(row)
     return table
 
 
+def _cell(r: dict, k: str) -> str:
+    if r[k] is None:
+        return "—"
+    if k == "saturation_fraction":
+        return f"{100 * r[k]:.1f} % ({100 * r[k + '_min']:.1f}–{100 * r[k + '_max']:.1f})"
+    return f"{r[k]:.2g} ± {r[k + '_std']:.1g} ({r[k + '_min']:.2g}–{r[k + '_max']:.2g})"
+
+
 def markdown(table: list[dict]) -> str:
-    head = "| controller | x_rms | x_final | dob_err_rms | nn_err_rms | saturation | failures |"
-    lines = [head, "|---|---|---|---|---|---|---|"]
+    """Mean ± std (min–max) over the seeds; errors and peaks over the settled window."""
+    head = ("| controller | x_final | observer err RMS, t ≥ 10 s | network err RMS, t ≥ 10 s "
+            "| max ‖x‖, t ≥ 10 s | settle time ‖x‖ < 0.1 (s) | saturation | failures |")
+    lines = [head, "|---|---|---|---|---|---|---|---|"]
     for r in table:
-        cells = [r["row"]]
-        for k in TABLE_KEYS:
-            v = r[k]
-            cells.append("—" if v is None else (f"{100 * v:.1f} %" if k == "saturation_fraction"
-                                                else f"{v:.4g}"))
-        cells.append(f"{r['failures']}/{r['episodes']}")
+        cells = [r["row"], *(_cell(r, k) for k in SHOWN_KEYS), f"{r['failures']}/{r['episodes']}"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
