@@ -11,7 +11,8 @@ def register(sub) -> None:
     p = sub.add_parser(
         "figures", help="PNG panels reproducing Fig. 8 of the paper from an MCAP log",
         description="Read a run's MCAP log and draw (a) mode r(t), (b) f − θ̂ᵀξ, (c) d0 − d̂0, "
-        "(d) x1, x2 and (e) u vs sat(u) with ±ρ.",
+        "(d) x1, x2 and (e) u vs sat(u) with ±ρ; and <name>_phase.png, the x1-x2 phase plane "
+        "with the certified ellipsoids of the run's controller file (P1i = X1i^-1, K_i).",
     )
     p.add_argument("log", type=Path, metavar="RUN.mcap")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
@@ -33,6 +34,40 @@ def draw_run(cols, record: dict | None, run_info: dict, path: Path) -> Path:
     return figures.fig8(cols, rho, path, title=title, arm=arm)
 
 
+def certificate_from_record(record: dict | None):
+    """(K, P1) from the controller file the log carries (X1 or P1 in [gains]); (None, None)
+    when it has neither (e.g. P1_source = "lyapunov") or cannot be read. Data only: parsed as
+    TOML, nothing executed."""
+    import tomllib
+
+    import numpy as np
+
+    try:
+        g = tomllib.loads((record or {}).get("controller_toml", "")).get("gains", {})
+        K = np.asarray(g["K"], dtype=float)
+        if "X1" in g:
+            P1 = np.linalg.inv(np.asarray(g["X1"], dtype=float))
+        elif "P1" in g:
+            P1 = np.asarray(g["P1"], dtype=float)
+        else:
+            return None, None
+        if K.ndim != 2 or P1.shape != (K.shape[0], K.shape[1], K.shape[1]):
+            return None, None
+        return K, P1
+    except (tomllib.TOMLDecodeError, KeyError, TypeError, ValueError, np.linalg.LinAlgError):
+        return None, None
+
+
+def draw_phase(cols, record: dict | None, run_info: dict, path: Path) -> Path:
+    from arm_testbed.experiments import figures
+
+    rec = record or {}
+    rho = float(rec.get("torque_limit", run_info.get("torque_limit", 1.0)))
+    K, P1 = certificate_from_record(rec)
+    name = Path(rec.get("controller_path", run_info.get("controller", ""))).name
+    return figures.phase_plane(cols, K, P1, rho, path, title=f"phase plane — {name}")
+
+
 def main(args) -> int:
     from arm_testbed.telemetry.mcap_read import read_log
 
@@ -44,9 +79,11 @@ def main(args) -> int:
     out = args.out or args.log.parent
     stem = args.log.name.removesuffix(".part").removesuffix(".mcap")
     png = draw_run(log.columns, log.record, log.run_info, out / f"{stem}.png")
+    phase = draw_phase(log.columns, log.record, log.run_info, out / f"{stem}_phase.png")
     if args.json:
-        print(json.dumps({"log": str(args.log), "png": str(png), "ticks": log.ticks,
-                          "complete": log.complete}))
+        print(json.dumps({"log": str(args.log), "png": str(png), "phase_png": str(phase),
+                          "ticks": log.ticks, "complete": log.complete}))
     else:
         print(f"figure: {png}" + ("" if log.complete else f" (partial log: {log.how_much()})"))
+        print(f"phase plane: {phase}")
     return 0

@@ -126,3 +126,41 @@ def example1_figures(runs: dict[str, dict[str, np.ndarray]], out: Path, prefix: 
     fig.tight_layout()
     paths.append(_save(fig, out / f"{prefix}_nn_error_and_z.png"))
     return paths
+
+
+def phase_plane(cols: dict[str, np.ndarray], K: np.ndarray | None, P1: np.ndarray | None,
+                rho: float, path: Path, title: str = "", arm: bool = True) -> Path:
+    """x1–x2 phase plane: the trajectory (coloured by mode) and the certified ellipsoids
+    ε(P1i, c_i), c_i = ρ² / (K_i P1i⁻¹ K_iᵀ) (arm_testbed.synthesis.ellipsoid), one per mode."""
+    from arm_testbed.synthesis import ellipsoid
+
+    x, mode = cols["x"], np.asarray(cols["mode"], dtype=int) - 1  # the log's mode is 1-based
+    fig, ax = plt.subplots(figsize=(7, 6))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    modes = sorted(set(int(m) for m in np.unique(mode))) if mode.size else []
+    if K is not None and P1 is not None:
+        lv = ellipsoid.levels(K, P1, rho)
+        for i in range(len(K)):
+            if np.isfinite(lv[i]):
+                b = ellipsoid.boundary(P1[i], float(lv[i]))
+                ax.plot(b[:, 0], b[:, 1], ls="--", lw=1.2, color=colours[i % len(colours)],
+                        label=f"ε(P1_{i + 1}, {lv[i]:.3g}): |K_{i + 1} x| ≤ ρ")
+        inside = ellipsoid.inside(x, mode, P1, lv) if x.size else np.zeros(0, bool)
+        left = float(np.mean(~inside)) if inside.size else 0.0
+        ax.text(0.02, 0.02, f"outside its mode's ellipsoid: {100 * left:.1f} % of ticks",
+                transform=ax.transAxes, fontsize=9)
+    for m in modes:  # the trajectory, segment colours by the mode in force
+        sel = np.where(mode == m, 1.0, np.nan)
+        ax.plot(x[:, 0] * sel, x[:, 1] * sel, lw=0.9, color=colours[m % len(colours)],
+                alpha=0.8, label=f"trajectory, mode {m + 1}")
+    if x.size:
+        ax.plot(x[0, 0], x[0, 1], "ko", ms=5, label="x(0)")
+    ax.axhline(0, color="0.8", lw=0.5)
+    ax.axvline(0, color="0.8", lw=0.5)
+    ax.set_xlabel("x1 [rad]" if arm else "x1")
+    ax.set_ylabel("x2 [rad/s]" if arm else "x2")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper right")
+    ax.set_title(title or "phase plane with the certified ellipsoids")
+    fig.tight_layout()
+    return _save(fig, path)
