@@ -21,8 +21,6 @@ from arm_testbed.sim.montecarlo import sweep
 from arm_testbed.synthesis import gainguard
 from arm_testbed.telemetry import provenance
 
-AFTER_TRANSIENT_S = 10.0
-
 
 def _fmt(v, digits: int = 4) -> str:
     if v is None:
@@ -37,35 +35,20 @@ def _matrix(a) -> str:
     return "[" + "; ".join(", ".join(f"{v:.4g}" for v in row) for row in a) + "]"
 
 
-def settle_time(t: np.ndarray, xn: np.ndarray, level: float) -> float | None:
-    """First time after which ‖x‖ stays below ``level`` (None if it never does)."""
-    above = np.flatnonzero(xn >= level)
-    if above.size == 0:
-        return 0.0
-    k = above[-1] + 1
-    return float(t[k]) if k < len(t) else None
+def _certificate(sc, params) -> dict:
+    """Decay rates (−max real part over the modes) and the certified ellipsoids of a gain set."""
+    from arm_testbed.synthesis import ellipsoid
+    from arm_testbed.synthesis.lmi import hurwitz_report
 
-
-def fig8_scales(cols: dict, claims: dict) -> list[tuple[str, str, str]]:
-    t = cols["t"]
-    after = min(AFTER_TRANSIENT_S, 0.5 * float(t[-1]))
-    late = t >= after
-    nn_err = np.abs(cols["f"] - cols["nn"])
-    dob = np.abs(cols["d0"] - cols["d0_hat"])
-    xn = np.linalg.norm(cols["x"], axis=1)
-    st = settle_time(t, xn, claims["state_settle_level"])
-    return [
-        ("NN error f − θ̂ᵀξ (Fig. 8b)", f"≈ {claims['nn_error']:g}",
-         f"peak {nn_err[late].max():.3g}, RMS {np.sqrt(np.mean(nn_err[late] ** 2)):.3g} "
-         f"after {after:g} s"),
-        ("observer error d0 − d̂0 (Fig. 8c)",
-         f"≈ {claims['observer_error_low']:g}–{claims['observer_error_high']:g}",
-         f"peak {dob[late].max():.3g}, RMS {np.sqrt(np.mean(dob[late] ** 2)):.3g} after "
-         f"{after:g} s"),
-        (f"states settle within ±{claims['state_settle_level']:g} (Fig. 8d)", "yes",
-         f"‖x‖ < {claims['state_settle_level']:g} from t = {_fmt(st)} s on; x_final "
-         f"{np.mean(xn[t >= t[-1] - 5]):.3g}"),
-    ]
+    h = hurwitz_report(sc.system, params.K, params.L)
+    lv = ellipsoid.levels(params.K, params.P1, sc.system.torque_limit)
+    return {
+        "observer_decay": -max(float(e.real.max()) for e in h["observer_eig"]),
+        "closed_loop_decay": -max(float(e.real.max()) for e in h["closed_loop_eig"]),
+        "levels": [float(c) for c in lv],
+        "x0_in_certified_set": bool(ellipsoid.inside(sc.system.x0, sc.system.initial_mode,
+                                                     params.P1, lv)),
+    }
 
 
 def generate(out_md: Path, *, quick: bool = False, episodes: int = 20, workers: int | None = None,
@@ -94,6 +77,7 @@ def generate(out_md: Path, *, quick: bool = False, episodes: int = 20, workers: 
     w("| file | scenario | K_1; K_2; K_3 | L | checker verdict | certified γ | reason |")
     w("|---|---|---|---|---|---|---|")
     for f, scen in [("paper_eq53.toml", "example2"), ("example2_thm4.toml", "example2"),
+                    ("example2_design.toml", "example2"),
                     ("paper_eq49.toml", "example1"), ("paper_eq50.toml", "example1"),
                     ("example1_thm4.toml", "example1"), ("example1_thm2.toml", "example1")]:
         sc, params = load_setup(scen, paths.CONTROLLERS / f)
@@ -110,35 +94,68 @@ def generate(out_md: Path, *, quick: bool = False, episodes: int = 20, workers: 
     log("report: example 2 runs")
     w("## Example 2: the single-link arm in MuJoCo (Fig. 8)")
     w("")
-    w("| controller | x_rms | x_final | dob_err_rms | nn_err_rms | saturation | status |")
-    w("|---|---|---|---|---|---|---|")
-    runs2 = {}
-    for label, f in [("synthesized Theorem 4 (`example2_thm4.toml`)", "example2_thm4.toml"),
-                     ("paper's printed gains, eq. (53), correct sign", "paper_eq53.toml")]:
+    designs = [("designed (`example2_design.toml`, the default)", "example2_design.toml"),
+               ("feasibility point (`example2_thm4.toml`)", "example2_thm4.toml"),
+               ("paper's printed gains, eq. (53), correct sign", "paper_eq53.toml")]
+    runs2, mets2, certs2 = {}, {}, {}
+    for _, f in designs:
         sc, params = load_setup("example2", paths.CONTROLLERS / f)
         res = run_episode(sc, params, duration_s=dur2)
-        m = episode_metrics(res.columns, sc.system.torque_limit)
+        mets2[f] = episode_metrics(res.columns, sc.system.torque_limit)
         runs2[f] = res
-        w(f"| {label} | {m['x_rms']:.4g} | {m['x_final']:.4g} | {m['dob_err_rms']:.4g} | "
-          f"{m['nn_err_rms']:.4g} | {100 * m['saturation_fraction']:.1f} % | "
-          f"{res.stop_reason or 'ok'} |")
+        certs2[f] = _certificate(sc, params)
         figures.fig8(res.columns, sc.system.torque_limit, fig_dir / f"example2_{Path(f).stem}.png",
                      title=f"Example 2 — {f}, seed {res.seed}")
+        figures.phase_plane(res.columns, params.K, params.P1, sc.system.torque_limit,
+                            fig_dir / f"example2_{Path(f).stem}_phase.png",
+                            title=f"Example 2 — {f}: phase plane, certified ellipsoids")
+    first = runs2["example2_design.toml"]
+    sf = mets2["example2_design.toml"]["settled_from_s"]
+    w(f"Scenario `example2`, seed {first.seed}, {first.duration_s:g} s, ρ = "
+      f"{sc.system.torque_limit:g} N·m; errors over t ≥ {sf:g} s (the window after the "
+      "transient, as Fig. 8 is read), the same window `run --json` reports.")
     w("")
-    w(f"Scenario `example2`, seed {runs2['example2_thm4.toml'].seed}, "
-      f"{runs2['example2_thm4.toml'].duration_s:g} s, ρ = {sc.system.torque_limit:g} N·m.")
+    w("| quantity | paper (Fig. 8) | " + " | ".join(lab for lab, _ in designs) + " |")
+    w("|---|---|" + "---|" * len(designs))
+
+    def row(name: str, paper: str, cell) -> None:
+        w(f"| {name} | {paper} | " + " | ".join(cell(f) for _, f in designs) + " |")
+
+    def m(key: str, digits: int = 3):
+        return lambda f: _fmt(mets2[f][key], digits)
+
+    row("observer decay (1/s): −max Re eig(W_i + L B_i V_i)", "not given",
+        lambda f: _fmt(certs2[f]["observer_decay"], 3))
+    row("closed-loop decay (1/s): −max Re eig(A_i + B_i K_i)", "not given",
+        lambda f: _fmt(certs2[f]["closed_loop_decay"], 3))
+    row(f"observer error \\|d0 − d̂0\\|, peak after {sf:g} s",
+        f"≈ {c2['observer_error_low']:g}–{c2['observer_error_high']:g}", m("dob_err_peak_settled"))
+    row(f"observer error RMS after {sf:g} s (target ≤ 0.01)", "—", m("dob_err_rms_settled"))
+    row(f"network error \\|f − θ̂ᵀξ\\|, peak after {sf:g} s", f"≈ {c2['nn_error']:g}",
+        m("nn_err_peak_settled"))
+    row(f"network error RMS after {sf:g} s (target ≤ 0.005)", "—", m("nn_err_rms_settled"))
+    row(f"‖x‖ < {c2['state_settle_level']:g} from t = (s)", "yes (Fig. 8d)", m("settle_time_s"))
+    row(f"max ‖x‖ after {sf:g} s", "—", m("x_peak_settled"))
+    row("x_final: mean ‖x‖ over the last 5 s (target ≤ 1e-4)", "—", m("x_final"))
+    row("x_rms over the run", "—", m("x_rms"))
+    row("saturated ticks", "—", lambda f: f"{100 * mets2[f]['saturation_fraction']:.1f} %")
+    row("certified ellipsoid levels c_i (x'P1i x ≤ c_i ⇒ \\|K_i x\\| ≤ ρ)", "—",
+        lambda f: ", ".join(f"{c:.3g}" for c in certs2[f]["levels"]))
+    row("x(0) inside the certified ellipsoid", "—",
+        lambda f: str(certs2[f]["x0_in_certified_set"]))
+    row("status", "—", lambda f: runs2[f].stop_reason or "ok")
     w("")
-    w("Fig. 8 scales, paper vs this testbed (synthesized gains):")
+    w("Over the whole run (transient included) the observer error RMS is "
+      + ", ".join(f"{_fmt(mets2[f]['dob_err_rms'], 3)} ({f})" for _, f in designs)
+      + " and the network error RMS "
+      + ", ".join(f"{_fmt(mets2[f]['nn_err_rms'], 3)} ({f})" for _, f in designs) + ".")
     w("")
-    w("| quantity | paper | this testbed |")
-    w("|---|---|---|")
-    for q, p, o in fig8_scales(runs2["example2_thm4.toml"].columns, c2):
-        w(f"| {q} | {p} | {o} |")
-    w("")
-    w("![Example 2, synthesized gains](figures/example2_example2_thm4.png)")
-    w("")
-    w("![Example 2, printed gains eq. 53](figures/example2_paper_eq53.png)")
-    w("")
+    for _, f in designs:
+        stem = Path(f).stem
+        w(f"![Example 2, {f}](figures/example2_{stem}.png)")
+        w("")
+        w(f"![Example 2, {f}, phase plane](figures/example2_{stem}_phase.png)")
+        w("")
 
     # -- example 1 ---------------------------------------------------------------------
     c1 = claims["example1"]
@@ -195,11 +212,15 @@ def generate(out_md: Path, *, quick: bool = False, episodes: int = 20, workers: 
     w("")
 
     # -- ablation --------------------------------------------------------------------------
-    na = 2 if quick else 4
+    na = 2 if quick else 8
     log(f"report: ablation, {na} seeds per row")
     table = ablate("example2", None, episodes=na, seed=1, duration_s=dur2 or 70.0,
                    workers=workers)
     w(f"## Ablation (Example 2, {na} seeds per row, same seeds for every row)")
+    w("")
+    w("Each cell: mean ± standard deviation (min–max) over the seeds; errors and peaks over "
+      "t ≥ 10 s. Rows that change the observer input or the adaptive law keep the designed "
+      "gains.")
     w("")
     w(markdown(table))
     w("")

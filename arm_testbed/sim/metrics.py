@@ -24,7 +24,7 @@ SETTLE_LEVEL = 0.1
 
 #: Metrics of the settled window (added after logs existed: replay compares them when present).
 SETTLED_KEYS = ("settled_from_s", "dob_err_rms_settled", "nn_err_rms_settled", "x_peak_settled",
-                "settle_time_s")
+                "settle_time_s", "dob_err_peak_settled", "nn_err_peak_settled")
 METRIC_KEYS = (
     "x_rms", "x_final", "dob_err_rms", "nn_err_rms", "saturation_fraction", "u_max",
     "applied_max", "theta_norm_max", "mode_switches", *SETTLED_KEYS,
@@ -40,7 +40,9 @@ class MetricsStream:
 
     Settled window (rows with t ≥ ``settled_from_s``, default 10 s, the part of the run the
     paper's Fig. 8 shows after the transient): dob_err_rms_settled, nn_err_rms_settled (RMS over
-    the window), x_peak_settled (max ‖x‖ over it); ``None`` when the run ends before the window.
+    the window), x_peak_settled (max ‖x‖ over it), dob_err_peak_settled and nn_err_peak_settled
+    (max |d0 − d̂0|, max |f − θ̂ᵀξ| over it: the scale a figure shows); ``None`` when the run
+    ends before the window.
     settle_time_s: the time of the first row after the last row with ‖x‖ ≥ 0.1 (the time after
     which ‖x‖ stays below 0.1; the first row's time if it never reaches 0.1, ``None`` if the
     last row is still above). All are sums, maxima and one time kept per group: O(1) memory.
@@ -51,7 +53,8 @@ class MetricsStream:
     def __init__(self, rho: float, settled_from_s: float = SETTLED_FROM_S) -> None:
         self.rho = rho
         self.settled_from_s = float(settled_from_s)
-        self._settled = {"n": 0, "dob2": 0.0, "nn2": 0.0, "x_peak": -math.inf}
+        self._settled = {"n": 0, "dob2": 0.0, "nn2": 0.0, "x_peak": -math.inf,
+                         "dob_peak": -math.inf, "nn_peak": -math.inf}
         self._t_first: float | None = None
         self._above_last: bool = False  # the last row seen had ‖x‖ ≥ SETTLE_LEVEL
         self._settle_t: float | None = None  # first row after the last row above the level
@@ -115,10 +118,15 @@ class MetricsStream:
             self._settle_t = self._t_first
         late = t >= self.settled_from_s
         if np.any(late):
-            self._settled["n"] += int(np.count_nonzero(late))
-            self._settled["dob2"] += float(np.sum(np.square((c["d0"] - c["d0_hat"])[late])))
-            self._settled["nn2"] += float(np.sum(np.square((c["f"] - c["nn"])[late])))
-            self._settled["x_peak"] = max(self._settled["x_peak"], float(np.max(xn[late])))
+            st = self._settled
+            dob = (c["d0"] - c["d0_hat"])[late]
+            nn = (c["f"] - c["nn"])[late]
+            st["n"] += int(np.count_nonzero(late))
+            st["dob2"] += float(np.sum(np.square(dob)))
+            st["nn2"] += float(np.sum(np.square(nn)))
+            st["x_peak"] = max(st["x_peak"], float(np.max(xn[late])))
+            st["dob_peak"] = max(st["dob_peak"], float(np.max(np.abs(dob))))
+            st["nn_peak"] = max(st["nn_peak"], float(np.max(np.abs(nn))))
         above = np.flatnonzero(xn >= SETTLE_LEVEL)
         if above.size:
             k = int(above[-1])
@@ -140,8 +148,7 @@ class MetricsStream:
             self._reduce(self._pending_rows)  # a last, partial group
         if self.rows == 0:
             out = {k: (0 if k == "mode_switches" else float("nan")) for k in METRIC_KEYS}
-            out.update(settled_from_s=self.settled_from_s, dob_err_rms_settled=None,
-                       nn_err_rms_settled=None, x_peak_settled=None, settle_time_s=None)
+            out.update({k: None for k in SETTLED_KEYS}, settled_from_s=self.settled_from_s)
             return out
         t = np.concatenate(self._tail_t)
         xn = np.concatenate(self._tail_x)
@@ -163,6 +170,8 @@ class MetricsStream:
             "nn_err_rms_settled": math.sqrt(self._settled["nn2"] / ns) if ns else None,
             "x_peak_settled": self._settled["x_peak"] if ns else None,
             "settle_time_s": self._settle_t,
+            "dob_err_peak_settled": self._settled["dob_peak"] if ns else None,
+            "nn_err_peak_settled": self._settled["nn_peak"] if ns else None,
         }
 
 

@@ -17,13 +17,16 @@ certificate is stochastic (𝓛V < 0 in expectation): a mode jump i → j may la
 ε(P1j, c_j) without contradicting it. Leaving the set is therefore a warning sign, not a proof
 of failure — which is exactly why a sweep reports how often it happens.
 
-The per-sample test :func:`inside` is pure numpy so that the batched sweep (or a compiled
-kernel) can call it on (x, mode) arrays.
+The per-sample test :func:`inside` is pure numpy (rows of x, mode); :func:`mark_left` is the
+same test compiled with numba for a batched sweep's tick loop: call it once per control tick
+with the E episodes' states and 0-based modes, and it sets ``left[e]`` for every episode that
+is outside its mode's ellipsoid (fraction that ever left = ``left.mean()`` at the end).
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 
 def levels(K: np.ndarray, P1: np.ndarray, rho: float) -> np.ndarray:
@@ -51,6 +54,25 @@ def inside(x: np.ndarray, mode: np.ndarray | int, P1: np.ndarray, level: np.ndar
     mode = np.asarray(mode, dtype=np.int64)
     v = np.einsum("mi,mij,mj->m", x, P1[mode], x)
     return v <= level[mode]
+
+
+@njit(cache=True)
+def mark_left(x: np.ndarray, mode: np.ndarray, alive: np.ndarray, P1: np.ndarray,
+              level: np.ndarray, left: np.ndarray) -> None:
+    """In place, for E episodes at one tick: ``left[e] = True`` where episode e is alive and
+    x[e]ᵀ P1[mode[e]] x[e] > level[mode[e]]. x (E, n), mode (E,) int 0-based, alive (E,) bool,
+    P1 (s, n, n), level (s,), left (E,) bool."""
+    E, n = x.shape
+    for e in range(E):
+        if not alive[e] or left[e]:
+            continue
+        i = mode[e]
+        v = 0.0
+        for a in range(n):
+            for b in range(n):
+                v += x[e, a] * P1[i, a, b] * x[e, b]
+        if v > level[i]:
+            left[e] = True
 
 
 def ever_left(x: np.ndarray, mode: np.ndarray, P1: np.ndarray, level: np.ndarray) -> bool:
