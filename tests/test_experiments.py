@@ -61,14 +61,16 @@ def test_ablate_short(capsys):
     rc, out = run_json(capsys, "ablate", "--episodes", "2", "--duration", "2", "--json")
     assert rc == 0
     rows = {r["row"]: r for r in out["rows"]}
-    assert len(rows) == 6
+    assert len(rows) == 9
     for r in rows.values():
         for key in ("x_rms", "x_final", "dob_err_rms", "nn_err_rms", "saturation_fraction",
-                    "failures"):
+                    "failures", "x_final_std", "x_final_min", "x_final_max"):
             assert key in r
         assert r["failures"] == 0 and math.isfinite(r["x_rms"])
+        assert r["x_final_min"] <= r["x_final"] <= r["x_final_max"]
+        assert r["dob_err_rms_settled"] is None  # 2 s episodes end before the 10 s window
     sf = rows["state feedback only"]
-    comp = rows["composite (observer fed u, paper)"]
+    comp = rows["designed: composite, observer fed sat(u), sigma-law"]
     assert comp["dob_err_rms"] < sf["dob_err_rms"]  # the observer does estimate d0
     rc, again = run_json(capsys, "ablate", "--episodes", "2", "--duration", "2", "--json")
     assert [r["x_rms"] for r in again["rows"]] == [r["x_rms"] for r in out["rows"]]
@@ -80,8 +82,10 @@ def test_figures_from_a_log(tmp_path, capsys):
     rc = main(["figures", out["mcap"], "--out", str(tmp_path / "figs"), "--json"])
     fig = json.loads(capsys.readouterr().out)
     assert rc == 0 and fig["ticks"] == 1000
-    png = tmp_path / "figs" / "f.png"
-    assert png.exists() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for name in ("f.png", "f_phase.png"):  # Fig. 8 and the phase plane with the ellipsoids
+        png = tmp_path / "figs" / name
+        assert png.exists() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert fig["phase_png"] == str(tmp_path / "figs" / "f_phase.png")
 
 
 def test_report_quick(tmp_path, capsys):
@@ -91,7 +95,9 @@ def test_report_quick(tmp_path, capsys):
     for heading in ("## Gains", "## Example 2", "## Example 1", "## Monte Carlo", "## Ablation"):
         assert heading in text
     assert "rejected" in text and "certified" in text
+    assert "example2_design.toml" in text and "paper (Fig. 8)" in text  # side by side
     for ref in ("figures/example2_example2_thm4.png", "figures/example2_sweep.png",
+                "figures/example2_example2_design_phase.png",
                 "figures/example1_thm4_fig2_modes.png"):
         assert ref in text and (out.parent / ref).exists(), ref
 

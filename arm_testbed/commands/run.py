@@ -10,7 +10,7 @@ from arm_testbed.commands import runner
 from arm_testbed.errors import InputError
 from arm_testbed.interrupt import stop_on_signals
 from arm_testbed.sim.episode import run_episode
-from arm_testbed.sim.metrics import episode_metrics
+from arm_testbed.sim.metrics import SETTLED_FROM_S, episode_metrics
 from arm_testbed.synthesis import gainguard
 from arm_testbed.telemetry.outputs import RunOutputs, Telemetry
 
@@ -34,6 +34,9 @@ def register(sub) -> None:
                    help="stream live to a spawned Rerun viewer (besides the .rrd unless --no-rrd)")
     p.add_argument("--force", action="store_true", help="overwrite existing log files of that name")
     p.add_argument("--no-figure", action="store_true", help="do not draw <name>.png (Fig. 8)")
+    p.add_argument("--settled-from", type=runner._positive_float, default=SETTLED_FROM_S,
+                   metavar="S", help="start of the settled window of the *_settled metrics, s "
+                   f"(default {SETTLED_FROM_S:g}; replay uses the run's value)")
     p.add_argument("--allow-unverified", action="store_true",
                    help="run even when the gain checker rejects the controller's gains "
                    "(the run's log says so)")
@@ -73,7 +76,7 @@ def main(args) -> int:
         with stop_on_signals() as stop:
             result = run_episode(sc, params, seed=seed, duration_s=duration,
                                  on_tick=telemetry.on_tick, should_stop=stop)
-        metrics = episode_metrics(result.columns, sc.system.torque_limit)
+        metrics = episode_metrics(result.columns, sc.system.torque_limit, args.settled_from)
         simulated = result.recorder.rows * params.period_s
         summary = {
             **info,
