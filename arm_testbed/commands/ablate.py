@@ -10,7 +10,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from arm_testbed.commands import runner
-from arm_testbed.experiments.ablation import ablate, markdown, rows
+from arm_testbed.experiments.ablation import ROW_SETS, ablate, markdown
 
 
 def register(sub) -> None:
@@ -26,6 +26,10 @@ def register(sub) -> None:
     p.add_argument("--duration", type=runner._positive_float, default=None, metavar="S")
     p.add_argument("--seed", type=runner._seed, default=None, metavar="N")
     p.add_argument("--workers", type=runner.positive_int, default=None)
+    p.add_argument("--rows", choices=tuple(ROW_SETS), default="components",
+                   help="components: the design vs its parts and the printed gains (default); "
+                   "adaptive-law: the designed gains with the law without leakage and the "
+                   "sigma-law over mu and Q (the measurement in controllers/README.md)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=main)
 
@@ -34,15 +38,17 @@ def main(args) -> int:
     sc, _ = runner.load_setup(args.scenario, args.controller)  # validate before running
     seed = sc.seed if args.seed is None else args.seed
     duration = sc.duration_s if args.duration is None else args.duration
-    n_jobs = len(rows(args.controller)) * args.episodes
+    n_jobs = len(ROW_SETS[args.rows](args.controller)) * args.episodes
     t0 = time.perf_counter()
     with tqdm(total=n_jobs, unit="ep", file=sys.stderr, disable=None, desc="ablate") as bar:
         table = ablate(args.scenario, args.controller, episodes=args.episodes, seed=seed,
-                       duration_s=duration, workers=args.workers, progress=bar.update)
+                       duration_s=duration, workers=args.workers, progress=bar.update,
+                       row_set=args.rows)
     wall = time.perf_counter() - t0
     if args.json:
         print(json.dumps({"scenario": sc.name, "seed": seed, "duration_s": duration,
-                          "episodes": args.episodes, "rows": table, "wall_s": wall}))
+                          "episodes": args.episodes, "row_set": args.rows, "rows": table,
+                          "wall_s": wall}))
     else:
         print(f"ablation: {sc.name}, {args.episodes} seeds per row from seed {seed}, "
               f"{duration:g} s each ({wall:.1f} s wall)\n")

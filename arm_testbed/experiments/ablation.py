@@ -11,6 +11,7 @@ is reported as mean, standard deviation, min and max over the seeds.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -57,9 +58,30 @@ def rows(controller: Path | None) -> list[tuple[str, Path | None, dict]]:
     ]
 
 
+def law_rows(controller: Path | None) -> list[tuple[str, Path | None, dict]]:
+    """The measurement behind the designed file's adaptive law (controllers/README.md): its
+    gains and observer input, the law without leakage and the σ-law over μ and Q (Q a scalar,
+    Q·I)."""
+    base = {"kind": "composite", "observer_input": "applied"}
+    return [
+        ("no leakage (Theorem-4 law), Q = 1", controller, {**base, **NO_LEAKAGE, "Q": 1.0}),
+        *[(f"sigma-law mu = {mu:g}, Q = {q:g}", controller,
+           {**base, "adaptive_law": "theorem2", "mu": mu, "Q": q})
+          for mu, q in ((0.5, 1.0), (2.0, 1.0), (8.0, 1.0), (2.0, 0.3), (2.0, 3.0))],
+    ]
+
+
+#: Row sets of `arm-testbed ablate --rows`.
+ROW_SETS = {"components": rows, "adaptive-law": law_rows}
+
+
 def _job(args: tuple) -> dict:
     scenario_arg, controller, overrides, seed, duration = args
+    overrides = dict(overrides)
+    q = overrides.pop("Q", None)
     sc, params = load_setup(scenario_arg, controller, overrides)
+    if q is not None:  # a scalar adaptation gain: Q·I
+        params = dataclasses.replace(params, Q=float(q) * np.eye(params.Q.shape[0]))
     res = run_episode(sc, params, seed=seed, duration_s=duration)
     m = episode_metrics(res.columns, sc.system.torque_limit)
     m["failed"] = res.stop_reason is not None
@@ -68,9 +90,10 @@ def _job(args: tuple) -> dict:
 
 
 def ablate(scenario_arg: str, controller: Path | None, *, episodes: int, seed: int,
-           duration_s: float, workers: int | None = None, progress=None) -> list[dict]:
+           duration_s: float, workers: int | None = None, progress=None,
+           row_set: str = "components") -> list[dict]:
     seeds = episode_seeds(seed, episodes)
-    spec = rows(controller)
+    spec = ROW_SETS[row_set](controller)
     jobs = [(scenario_arg, c, o, s, duration_s) for (_, c, o) in spec for s in seeds]
     workers = workers or os.cpu_count() or 1
     if workers == 1:
