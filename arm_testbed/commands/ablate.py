@@ -29,7 +29,8 @@ def register(sub) -> None:
     p.add_argument("--rows", choices=tuple(ROW_SETS), default="components",
                    help="components: the design vs its parts and the printed gains (default); "
                    "adaptive-law: the designed gains with the law without leakage and the "
-                   "sigma-law over mu and Q (the measurement in controllers/README.md)")
+                   "sigma-law over mu and Q (the measurement in controllers/README.md); network: the "
+                   "designed composite vs DOBC alone vs no leakage")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=main)
 

@@ -71,8 +71,19 @@ def law_rows(controller: Path | None) -> list[tuple[str, Path | None, dict]]:
     ]
 
 
+def network_rows(controller: Path | None) -> list[tuple[str, Path | None, dict]]:
+    """Does the network pay for itself? The designed composite against DOBC alone (same gains,
+    observer fed sat(u)) and against the composite without leakage."""
+    base = {"observer_input": "applied"}
+    return [
+        ("designed composite (sigma-law)", controller, {"kind": "composite", **base}),
+        ("DOBC, no network", controller, {"kind": "dobc", **base}),
+        ("composite, no leakage", controller, {"kind": "composite", **base, **NO_LEAKAGE}),
+    ]
+
+
 #: Row sets of `arm-testbed ablate --rows`.
-ROW_SETS = {"components": rows, "adaptive-law": law_rows}
+ROW_SETS = {"components": rows, "adaptive-law": law_rows, "network": network_rows}
 
 
 def _job(args: tuple) -> dict:
