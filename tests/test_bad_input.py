@@ -128,7 +128,7 @@ CASES = [
 def _prepare(tmp_path: Path, target: str, edit) -> tuple[Path, Path]:
     scn = SCN.replace('model = "models/single_link_arm.xml"', 'model = "MODEL_PATH"')
     scn = scn.replace('mode_table = "models/single_link_arm.toml"', 'mode_table = "TABLE_PATH"')
-    scn = scn.replace('controller = "controllers/example2_thm4.toml"', 'controller = "CTRL_PATH"')
+    scn = re.sub(r'(?m)^controller = .*$', 'controller = "CTRL_PATH"', scn)
     texts = {"scn": scn, "table": TABLE, "ctrl": CTRL, "mjcf": MJCF}
     texts[target] = edit(texts[target])
     files = {"scn": tmp_path / "scn.toml", "table": tmp_path / "table.toml",

@@ -45,6 +45,7 @@ def test_paper_example1_gains_rejected(name, observer, example1):
 
 
 @pytest.mark.parametrize("name, scen", [("example2_thm4", "example2"),
+                                        ("example2_design", "example2"),
                                         ("example1_thm4", "example1"),
                                         ("example1_thm2", "example1")])
 def test_shipped_synthesized_files_certified(name, scen, example1, example2):
