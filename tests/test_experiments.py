@@ -58,22 +58,35 @@ def test_sweep_structure_and_same_seed_same_numbers(tmp_path, capsys):
 
 
 def test_ablate_short(capsys):
-    rc, out = run_json(capsys, "ablate", "--episodes", "2", "--duration", "2", "--json")
-    assert rc == 0
+    argv = ("ablate", "--episodes", "2", "--duration", "2", "--settled-from", "1", "--json")
+    rc, out = run_json(capsys, *argv)
+    assert rc == 0 and out["settled_from_s"] == 1.0
     rows = {r["row"]: r for r in out["rows"]}
     assert len(rows) == 9
     for r in rows.values():
         for key in ("x_rms", "x_final", "dob_err_rms", "nn_err_rms", "saturation_fraction",
-                    "failures", "x_final_std", "x_final_min", "x_final_max"):
+                    "failures", "x_final_std", "x_final_min", "x_final_max",
+                    "dob_err_rms_settled"):
             assert key in r
         assert r["failures"] == 0 and math.isfinite(r["x_rms"])
         assert r["x_final_min"] <= r["x_final"] <= r["x_final_max"]
-        assert r["dob_err_rms_settled"] is None  # 2 s episodes end before the 10 s window
-    sf = rows["state feedback only"]
-    comp = rows["designed: composite, observer fed sat(u), sigma-law"]
-    assert comp["dob_err_rms"] < sf["dob_err_rms"]  # the observer does estimate d0
-    rc, again = run_json(capsys, "ablate", "--episodes", "2", "--duration", "2", "--json")
+        assert r["dob_err_rms_settled_min"] <= r["dob_err_rms_settled_max"]
+    rc, again = run_json(capsys, *argv)
     assert [r["x_rms"] for r in again["rows"]] == [r["x_rms"] for r in out["rows"]]
+
+
+def test_designed_observer_estimates_d0_after_the_transient(tmp_path, capsys):
+    """The designed default against state feedback alone (no observer), 10 s, errors over
+    t >= 7 s: the high-gain observer peaks in the saturated transient (it also absorbs f(x(t))),
+    so the comparison is made after it, as the paper's Fig. 8 is read."""
+    errs = {}
+    for kind in ("composite", "state_feedback"):
+        rc, out = run_json(capsys, "run", "--duration", "10", "--settled-from", "7", "--kind",
+                           kind, "--out", str(tmp_path), "--name", kind, "--json", "--no-rrd",
+                           "--no-mcap", "--no-figure")
+        assert rc == 0
+        errs[kind] = out["dob_err_rms_settled"]
+    assert errs["composite"] < 0.05 * errs["state_feedback"]
 
 
 def test_figures_from_a_log(tmp_path, capsys):

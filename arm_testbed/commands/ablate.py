@@ -11,6 +11,7 @@ from tqdm import tqdm
 
 from arm_testbed.commands import runner
 from arm_testbed.experiments.ablation import ROW_SETS, ablate, markdown
+from arm_testbed.sim.metrics import SETTLED_FROM_S
 
 
 def register(sub) -> None:
@@ -26,6 +27,8 @@ def register(sub) -> None:
     p.add_argument("--duration", type=runner._positive_float, default=None, metavar="S")
     p.add_argument("--seed", type=runner._seed, default=None, metavar="N")
     p.add_argument("--workers", type=runner.positive_int, default=None)
+    p.add_argument("--settled-from", type=runner._positive_float, default=SETTLED_FROM_S,
+                   metavar="S", help=f"start of the settled window, s (default {SETTLED_FROM_S:g})")
     p.add_argument("--rows", choices=tuple(ROW_SETS), default="components",
                    help="components: the design vs its parts and the printed gains (default); "
                    "adaptive-law: the designed gains with the law without leakage and the "
@@ -44,11 +47,12 @@ def main(args) -> int:
     with tqdm(total=n_jobs, unit="ep", file=sys.stderr, disable=None, desc="ablate") as bar:
         table = ablate(args.scenario, args.controller, episodes=args.episodes, seed=seed,
                        duration_s=duration, workers=args.workers, progress=bar.update,
-                       row_set=args.rows)
+                       row_set=args.rows, settled_from_s=args.settled_from)
     wall = time.perf_counter() - t0
     if args.json:
         print(json.dumps({"scenario": sc.name, "seed": seed, "duration_s": duration,
-                          "episodes": args.episodes, "row_set": args.rows, "rows": table,
+                          "episodes": args.episodes, "row_set": args.rows,
+                          "settled_from_s": args.settled_from, "rows": table,
                           "wall_s": wall}))
     else:
         print(f"ablation: {sc.name}, {args.episodes} seeds per row from seed {seed}, "

@@ -21,7 +21,7 @@ import numpy as np
 from arm_testbed import paths
 from arm_testbed.commands.runner import load_setup
 from arm_testbed.sim.episode import run_episode
-from arm_testbed.sim.metrics import episode_metrics
+from arm_testbed.sim.metrics import SETTLED_FROM_S, episode_metrics
 from arm_testbed.sim.montecarlo import episode_seeds
 
 TABLE_KEYS = ("x_rms", "x_final", "dob_err_rms", "nn_err_rms", "saturation_fraction",
@@ -87,14 +87,14 @@ ROW_SETS = {"components": rows, "adaptive-law": law_rows, "network": network_row
 
 
 def _job(args: tuple) -> dict:
-    scenario_arg, controller, overrides, seed, duration = args
+    scenario_arg, controller, overrides, seed, duration, settled_from = args
     overrides = dict(overrides)
     q = overrides.pop("Q", None)
     sc, params = load_setup(scenario_arg, controller, overrides)
     if q is not None:  # a scalar adaptation gain: Q·I
         params = dataclasses.replace(params, Q=float(q) * np.eye(params.Q.shape[0]))
     res = run_episode(sc, params, seed=seed, duration_s=duration)
-    m = episode_metrics(res.columns, sc.system.torque_limit)
+    m = episode_metrics(res.columns, sc.system.torque_limit, settled_from)
     m["failed"] = res.stop_reason is not None
     m["stop_reason"] = res.stop_reason
     return m
@@ -102,10 +102,11 @@ def _job(args: tuple) -> dict:
 
 def ablate(scenario_arg: str, controller: Path | None, *, episodes: int, seed: int,
            duration_s: float, workers: int | None = None, progress=None,
-           row_set: str = "components") -> list[dict]:
+           row_set: str = "components", settled_from_s: float = SETTLED_FROM_S) -> list[dict]:
     seeds = episode_seeds(seed, episodes)
     spec = ROW_SETS[row_set](controller)
-    jobs = [(scenario_arg, c, o, s, duration_s) for (_, c, o) in spec for s in seeds]
+    jobs = [(scenario_arg, c, o, s, duration_s, settled_from_s) for (_, c, o) in spec
+            for s in seeds]
     workers = workers or os.cpu_count() or 1
     if workers == 1:
         results = []
