@@ -21,7 +21,7 @@ import numpy as np
 from arm_testbed import paths
 from arm_testbed.commands.runner import load_setup
 from arm_testbed.sim.episode import run_episode
-from arm_testbed.sim.metrics import SETTLED_FROM_S, episode_metrics
+from arm_testbed.sim.metrics import SETTLED_FROM_S
 from arm_testbed.sim.montecarlo import episode_seeds
 
 TABLE_KEYS = ("x_rms", "x_final", "dob_err_rms", "nn_err_rms", "saturation_fraction",
@@ -93,8 +93,8 @@ def _job(args: tuple) -> dict:
     sc, params = load_setup(scenario_arg, controller, overrides)
     if q is not None:  # a scalar adaptation gain: Q·I
         params = dataclasses.replace(params, Q=float(q) * np.eye(params.Q.shape[0]))
-    res = run_episode(sc, params, seed=seed, duration_s=duration)
-    m = episode_metrics(res.columns, sc.system.torque_limit, settled_from)
+    res = run_episode(sc, params, seed=seed, duration_s=duration, settled_from_s=settled_from)
+    m = res.metrics
     m["failed"] = res.stop_reason is not None
     m["stop_reason"] = res.stop_reason
     return m

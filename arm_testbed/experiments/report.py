@@ -100,8 +100,8 @@ def generate(out_md: Path, *, quick: bool = False, episodes: int = 20, workers: 
     runs2, mets2, certs2 = {}, {}, {}
     for _, f in designs:
         sc, params = load_setup("example2", paths.CONTROLLERS / f)
-        res = run_episode(sc, params, duration_s=dur2)
-        mets2[f] = episode_metrics(res.columns, sc.system.torque_limit)
+        res = run_episode(sc, params, duration_s=dur2, keep_columns=True)
+        mets2[f] = res.metrics  # streamed, the same numbers `run --json` prints
         runs2[f] = res
         certs2[f] = _certificate(sc, params)
         figures.fig8(res.columns, sc.system.torque_limit, fig_dir / f"example2_{Path(f).stem}.png",
@@ -178,7 +178,7 @@ def generate(out_md: Path, *, quick: bool = False, episodes: int = 20, workers: 
             system=dataclasses.replace(sc.system, omega0=np.zeros(sc.system.r)))
         runs = {}
         for label, s in (("without disturbances", quiet), ("with disturbances", sc)):
-            res = run_episode(s, params, duration_s=dur1)
+            res = run_episode(s, params, duration_s=dur1, keep_columns=True)
             m = episode_metrics(res.columns, s.system.torque_limit)
             runs[label] = res.columns
             w(f"| `{f}` | {label} | {m['x_rms']:.4g} | {m['x_final']:.4g} | "
