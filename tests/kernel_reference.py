@@ -17,17 +17,24 @@ import numpy as np
 from arm_testbed.commands import runner
 
 REFERENCE = Path(__file__).parent / "data" / "kernel_reference.json"
+ROOT = Path(__file__).resolve().parents[1]
 #: Columns the loop recorded before the kernel (the kernel adds y, sigma, u_applied_cmd).
 COLUMNS = ("t", "mode", "x", "omega", "omega_hat", "d0", "d0_hat", "f", "nn", "u", "sat_u", "d3",
            "theta_norm", "theta", "v", "z", "d1", "d2", "F", "payload_pos", "link_quat")
 
-#: (name, controller file or None, overrides, physics dt or None, seed, duration s)
+#: The controller file the references were generated with (then the scenario's default), bit for
+#: bit: the shipped file is regenerated with round-off in its last digits, and example2's default
+#: is now the designed controller.
+CONTROLLER = "tests/data/example2_thm4_reference.toml"
+
+#: (name, controller file, overrides, physics dt or None, seed, duration s)
 CASES = (
-    ("composite_seed1", None, {}, None, 1, 4.0),
-    ("composite_seed11_switches", None, {}, None, 11, 6.0),
-    ("dobc_applied_seed3", None, {"kind": "dobc", "observer_input": "applied"}, None, 3, 3.0),
-    ("nn_fine_step_seed5", None, {"kind": "nn"}, 0.00025, 5, 2.0),
-    ("thm4_seed2", "controllers/example2_thm4.toml", {}, None, 2, 3.0),
+    ("composite_seed1", CONTROLLER, {}, None, 1, 4.0),
+    ("composite_seed11_switches", CONTROLLER, {}, None, 11, 6.0),
+    ("dobc_applied_seed3", CONTROLLER, {"kind": "dobc", "observer_input": "applied"}, None, 3,
+     3.0),
+    ("nn_fine_step_seed5", CONTROLLER, {"kind": "nn"}, 0.00025, 5, 2.0),
+    ("thm4_seed2", CONTROLLER, {}, None, 2, 3.0),
 )
 
 
@@ -75,7 +82,7 @@ SWEEP_KW = dict(episodes=5, seed=2, duration_s=2.0, l2_episodes=3)
 def sweep_main() -> None:
     from arm_testbed.sim.montecarlo import sweep
 
-    res = sweep("example2", None, {}, workers=1, **SWEEP_KW)
+    res = sweep("example2", ROOT / CONTROLLER, {}, workers=1, **SWEEP_KW)
     s = res.summary()
     out = {"summary": {k: v for k, v in s.items() if k not in ("wall_s", "workers")},
            "ms_mean": [float(v) for v in res.ms_mean]}

@@ -28,7 +28,7 @@ def test_sweep_bit_identical_to_reference():
     from arm_testbed.sim.montecarlo import sweep
 
     want = json.loads(ref.SWEEP_REFERENCE.read_text())
-    res = sweep("example2", None, {}, workers=1, **ref.SWEEP_KW)
+    res = sweep("example2", ref.ROOT / ref.CONTROLLER, {}, workers=1, **ref.SWEEP_KW)
     s = res.summary()
     for k, v in want["summary"].items():
         assert s[k] == v, k
