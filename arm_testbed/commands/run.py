@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -83,8 +84,8 @@ def main(args) -> int:
     try:
         with stop_on_signals() as stop, interrupt.phase("episode"):
             result = run_episode(sc, params, seed=seed, duration_s=duration,
-                                 on_block=telemetry.on_block, should_stop=stop,
-                                 settled_from_s=args.settled_from)
+                                 on_block=telemetry.on_block, on_start=telemetry.start,
+                                 should_stop=stop, settled_from_s=args.settled_from)
         metrics = result.metrics  # streamed over the blocks (sim/metrics.py)
         simulated = result.recorder.rows * params.period_s
         summary = {
@@ -95,6 +96,10 @@ def main(args) -> int:
             "wall_s": result.wall_s,
             "realtime_factor": simulated / result.wall_s if result.wall_s > 0 else None,
             "estimate": estimate.as_dict(),
+            # the scenario's physical stages ([sensing], [actuation], [mode_observation])
+            "stages": {"sensing": dataclasses.asdict(sc.sensing),
+                       "actuation": dataclasses.asdict(sc.actuation),
+                       "mode_observation": dataclasses.asdict(sc.mode_observation)},
         }
         summary.update(telemetry.close(result, summary))
     finally:
@@ -143,8 +148,8 @@ def _print_summary(s: dict, result) -> None:
         print("  WARNING: the gain checker rejects these gains (run with --allow-unverified)",
               file=out)
     if s.get("mcap"):
-        print(f"  MCAP log:  {s['mcap']}   (arm-testbed replay FILE; opens in Foxglove and "
-              "`rerun FILE`)", file=out)
+        print(f"  MCAP log:  {s['mcap']}   (arm-testbed replay FILE; Foxglove/Lichtblick with "
+              "docs/foxglove_layout.json; for Rerun: arm-testbed replay FILE --rrd OUT.rrd)", file=out)
     if s.get("rrd"):
         print(f"  Rerun:     {s['rrd']}   (arm-testbed view FILE)", file=out)
     if s.get("png"):
