@@ -7,6 +7,7 @@ without --cluster. Short horizons (2 s episodes, units of 3) keep the file near 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import random
@@ -87,7 +88,7 @@ def test_task_names_identify_the_sweep_and_batch():
 
 def test_in_process_cluster_equals_local_and_resubmission_is_idempotent(local):
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
-                      dashboard_address=None) as lc, Client(lc) as client:
+                      dashboard_address="127.0.0.1:0") as lc, Client(lc) as client:
         seen = []
         a = sweep("example2", None, {}, client=client, progress=seen.append, **KW)
         same_statistics(a, local)
@@ -100,6 +101,13 @@ def test_in_process_cluster_equals_local_and_resubmission_is_idempotent(local):
         assert f1.key == f2.key and f1.result() is f2.result()
         assert len(client.who_has([f1])[f1.key]) == 1
         del f1, f2
+        # a worker whose code differs from the client's (one that joined after the check)
+        # refuses the unit in the task itself
+        other = dataclasses.replace(spec, code=(("arm_testbed", "0.0.0-other"),))
+        f3 = client.submit(cluster._unit_task, other, 0, "no-stop", key="arm-testbed-unit-other")
+        with pytest.raises(cluster.WorkerMismatch, match="the client has arm_testbed 0.0.0-other"):
+            f3.result()
+        del f3
         # the client is left open for the caller
         assert client.status == "running"
 
@@ -267,7 +275,7 @@ def test_workers_with_other_code_or_without_the_project_are_refused(scheduler):
 
 def test_stop_returns_the_running_units_partial_statistics_within_a_second(local):
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
-                      dashboard_address=None) as lc, Client(lc) as client:
+                      dashboard_address="127.0.0.1:0") as lc, Client(lc) as client:
         flag = {"at": None}
         threading.Timer(3.0, lambda: flag.update(at=time.monotonic())).start()
         res = sweep("example2", None, {}, client=client, stop=lambda: flag["at"] is not None,
@@ -308,11 +316,36 @@ def test_sigint_on_local_cluster_exits_130_and_closes_it(tmp_path):
     assert len(workers) >= 4 and all(_dead(w.pid) for w in workers)  # the cluster is gone
 
 
-def test_ode_backend_units_on_an_in_process_cluster_equal_the_process_pool():
-    kw = dict(episodes=4, seed=3, duration_s=0.5, unit_episodes=2)
-    a = sweep("example1", None, {}, workers=2, **kw)  # the local process pool
+def test_ode_backend_units_on_an_in_process_cluster_equal_the_local_sweep():
+    kw = dict(episodes=2, seed=3, duration_s=0.5, unit_episodes=1)
+    a = sweep("example1", None, {}, workers=1, **kw)  # local: the same units in this process
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
-                      dashboard_address=None) as lc, Client(lc) as client:
+                      dashboard_address="127.0.0.1:0") as lc, Client(lc) as client:
         b = sweep("example1", None, {}, client=client, **kw)
     assert a.summary()["engine"] == "episodes" and a.summary()["work_units"] == 2
     same_statistics(a, b)
+
+
+def test_spec_rebuilds_absolute_and_parent_relative_paths_from_content(tmp_path):
+    """The scenario's files travel as bytes: an absolute MJCF path and a "../../" mode-table
+    path are rebuilt in the worker's temporary folder, and the unit's numbers are the same."""
+    (tmp_path / "m").mkdir()
+    (tmp_path / "scen" / "sub").mkdir(parents=True)
+    mjcf = tmp_path / "m" / "arm.xml"
+    mjcf.write_bytes((paths.MODELS / "single_link_arm.xml").read_bytes())
+    (tmp_path / "m" / "table.toml").write_bytes((paths.MODELS / "single_link_arm.toml").read_bytes())
+    text = (paths.SCENARIOS / "example2.toml").read_text()
+    text = text.replace('"models/single_link_arm.xml"', f'"{mjcf}"')
+    text = text.replace('"models/single_link_arm.toml"', '"../../m/table.toml"')
+    text = text.replace('"controllers/example2_thm4.toml"',
+                        f'"{paths.CONTROLLERS / "example2_thm4.toml"}"')
+    scn = tmp_path / "scen" / "sub" / "mine.toml"
+    scn.write_text(text)
+    sc, params = load_setup(str(scn), None, {})
+    spec = make_spec(sc, params, {}, episodes=2, seed=1, duration_s=0.5, l2_episodes=1)
+    here = run_unit_on(sc, params, spec, 0)
+    mjcf.unlink()  # the worker needs none of the client's files
+    there = run_unit(spec, 0)
+    np.testing.assert_array_equal(here.sum_x2, there.sum_x2)
+    assert here.x_final == there.x_final
+    np.testing.assert_array_equal(here.l2_gain, there.l2_gain)  # NaN past the L2 episodes

@@ -29,6 +29,9 @@ from arm_testbed.telemetry.mcap_read import read_log
 
 DURATION = "3"  # three 1 s chunks; the mode switches at least once with seed 1
 LAYOUT = ROOT / "docs" / "foxglove_layout.json"
+#: The windowed test's viewer size (logical points): smaller than view --screenshot's 1600x1000,
+#: because lavapipe's time per frame grows with the pixels and each panel is a frame.
+TEST_WINDOW = (1280, 800)
 
 
 @pytest.fixture(scope="module")
@@ -82,8 +85,13 @@ def test_camera_frames_the_whole_reach():
 
 # -- ingest without a display, and the MCAP validator ---------------------------------------------
 def rerun_test_receive(path: Path) -> subprocess.CompletedProcess:
-    env = dict(os.environ, RERUN_PANIC_ON_WARN="1")
-    return subprocess.run([*rl.rerun_binary(), "--test-receive", "--bind", "127.0.0.1", "--port", "auto",
+    # RUST_LOG=info: the "Successfully ingested" line is an info line (arm_testbed sets a
+    # warn-level RUST_LOG for its own process, which subprocesses inherit)
+    env = dict(os.environ, RERUN_PANIC_ON_WARN="1", RUST_LOG="info")
+    # a port of our own: with the default port taken by someone's viewer, the CLI would hand the
+    # file to that viewer and exit 0 without ingesting anything itself
+    port = str(rv._free_port())
+    return subprocess.run([*rl.rerun_binary(), "--test-receive", "--bind", "127.0.0.1", "--port", port,
                            str(path)], capture_output=True, text=True, timeout=120, env=env)
 
 
@@ -206,7 +214,7 @@ def test_windowed_viewer_under_xvfb_shows_every_panel(recordings):
     env_display = os.environ.pop("DISPLAY", None)  # always on our own Xvfb
     try:
         rrd, mcap, ours = windowed_recording(recordings)
-        with rv.Viewer(headless=False) as v:
+        with rv.Viewer(headless=False, window=TEST_WINDOW) as v:
             rec = v.open(rrd, timeout_s=90)
             tl = next(t for t in rec.timelines if t.name == rl.TIMELINE)
             v.show_time(tl.end)
