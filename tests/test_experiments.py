@@ -58,22 +58,37 @@ def test_sweep_structure_and_same_seed_same_numbers(tmp_path, capsys):
 
 
 def test_ablate_short(capsys):
-    rc, out = run_json(capsys, "ablate", "--episodes", "2", "--duration", "2", "--json")
-    assert rc == 0
+    argv = ("ablate", "--episodes", "2", "--duration", "2", "--settled-from", "1", "--json")
+    rc, out = run_json(capsys, *argv)
+    assert rc == 0 and out["settled_from_s"] == 1.0
     rows = {r["row"]: r for r in out["rows"]}
-    assert len(rows) == 9  # 6 of the composite law and its parts, 3 baseline plug-ins (issue 14)
+    assert len(rows) == 12  # 9 of the composite law, its parts and gain files; 3 baseline plug-ins
     assert {"linear ADRC, b0 = 1/J_i (mode used)", "linear ADRC, b0 = 1/J_nominal (mode unused)",
             "sliding mode, boundary layer"} <= set(rows)
     for r in rows.values():
         for key in ("x_rms", "x_final", "dob_err_rms", "nn_err_rms", "saturation_fraction",
-                    "failures"):
+                    "failures", "x_final_std", "x_final_min", "x_final_max",
+                    "dob_err_rms_settled"):
             assert key in r
         assert r["failures"] == 0 and math.isfinite(r["x_rms"])
-    sf = rows["state feedback only"]
-    comp = rows["composite (observer fed u, paper)"]
-    assert comp["dob_err_rms"] < sf["dob_err_rms"]  # the observer does estimate d0
-    rc, again = run_json(capsys, "ablate", "--episodes", "2", "--duration", "2", "--json")
+        assert r["x_final_min"] <= r["x_final"] <= r["x_final_max"]
+        assert r["dob_err_rms_settled_min"] <= r["dob_err_rms_settled_max"]
+    rc, again = run_json(capsys, *argv)
     assert [r["x_rms"] for r in again["rows"]] == [r["x_rms"] for r in out["rows"]]
+
+
+def test_designed_observer_estimates_d0_after_the_transient(tmp_path, capsys):
+    """The designed default against state feedback alone (no observer), 10 s, errors over
+    t >= 7 s: the high-gain observer peaks in the saturated transient (it also absorbs f(x(t))),
+    so the comparison is made after it, as the paper's Fig. 8 is read."""
+    errs = {}
+    for kind in ("composite", "state_feedback"):
+        rc, out = run_json(capsys, "run", "--duration", "10", "--settled-from", "7", "--kind",
+                           kind, "--out", str(tmp_path), "--name", kind, "--json", "--no-rrd",
+                           "--no-mcap", "--no-figure")
+        assert rc == 0
+        errs[kind] = out["dob_err_rms_settled"]
+    assert errs["composite"] < 0.05 * errs["state_feedback"]
 
 
 def test_figures_from_a_log(tmp_path, capsys):
@@ -82,8 +97,10 @@ def test_figures_from_a_log(tmp_path, capsys):
     rc = main(["figures", out["mcap"], "--out", str(tmp_path / "figs"), "--json"])
     fig = json.loads(capsys.readouterr().out)
     assert rc == 0 and fig["ticks"] == 1000
-    png = tmp_path / "figs" / "f.png"
-    assert png.exists() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for name in ("f.png", "f_phase.png"):  # Fig. 8 and the phase plane with the ellipsoids
+        png = tmp_path / "figs" / name
+        assert png.exists() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert fig["phase_png"] == str(tmp_path / "figs" / "f_phase.png")
 
 
 def test_report_quick(tmp_path, capsys):
@@ -93,7 +110,9 @@ def test_report_quick(tmp_path, capsys):
     for heading in ("## Gains", "## Example 2", "## Example 1", "## Monte Carlo", "## Ablation"):
         assert heading in text
     assert "rejected" in text and "certified" in text
+    assert "example2_design.toml" in text and "paper (Fig. 8)" in text  # side by side
     for ref in ("figures/example2_example2_thm4.png", "figures/example2_sweep.png",
+                "figures/example2_example2_design_phase.png",
                 "figures/example1_thm4_fig2_modes.png"):
         assert ref in text and (out.parent / ref).exists(), ref
 

@@ -13,6 +13,7 @@ from arm_testbed.errors import InputError, OutputError
 from arm_testbed.interrupt import stop_on_signals
 from arm_testbed.sim import budget
 from arm_testbed.sim.episode import run_episode
+from arm_testbed.sim.metrics import SETTLED_FROM_S
 from arm_testbed.synthesis import gainguard
 from arm_testbed.telemetry.outputs import RunOutputs, Telemetry
 
@@ -38,6 +39,9 @@ def register(sub) -> None:
                    help="overwrite existing log files of that name, and run even when the "
                    "estimate says the logs or the record will not fit (disk, memory)")
     p.add_argument("--no-figure", action="store_true", help="do not draw <name>.png (Fig. 8)")
+    p.add_argument("--settled-from", type=runner._positive_float, default=SETTLED_FROM_S,
+                   metavar="S", help="start of the settled window of the *_settled metrics, s "
+                   f"(default {SETTLED_FROM_S:g}; replay uses the run's value)")
     p.add_argument("--allow-unverified", action="store_true",
                    help="run even when the gain checker rejects the controller's gains "
                    "(the run's log says so)")
@@ -74,7 +78,7 @@ def main(args) -> int:
         with stop_on_signals() as stop, interrupt.phase("episode"):
             result = run_episode(sc, params, seed=seed, duration_s=duration,
                                  on_block=telemetry.on_block, on_start=telemetry.start,
-                                 should_stop=stop)
+                                 should_stop=stop, settled_from_s=args.settled_from)
         summary = episode_summary(info, result, sc)
         summary["estimate"] = estimate.as_dict()
         summary.update(telemetry.close(result, summary))
@@ -150,6 +154,12 @@ def _print_summary(s: dict, result) -> None:
               f"({result.stop_detail})", file=out)
     print(f"  x_rms {s['x_rms']:.4g}   x_final {s['x_final']:.4g}   "
           f"dob_err_rms {s['dob_err_rms']:.4g}   nn_err_rms {s['nn_err_rms']:.4g}", file=out)
+    def g(v) -> str:
+        return "—" if v is None else f"{v:.3g}"
+
+    print(f"  after t = {s['settled_from_s']:g} s: dob_err_rms {g(s['dob_err_rms_settled'])}   "
+          f"nn_err_rms {g(s['nn_err_rms_settled'])}   max |x| {g(s['x_peak_settled'])};   "
+          f"|x| < 0.1 from t = {g(s['settle_time_s'])} s", file=out)
     print(f"  saturation {100 * s['saturation_fraction']:.1f} % of ticks (rho = "
           f"{s['torque_limit']:g} N·m), u_max {s['u_max']:.3g}, applied_max "
           f"{s['applied_max']:.3g}, max |theta| {s['theta_norm_max']:.3g}", file=out)

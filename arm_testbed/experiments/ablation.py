@@ -1,14 +1,19 @@
 """Ablation: the composite controller against its parts, on the same seeds.
 
-Rows: composite (observer fed u, the paper's), composite with the observer fed sat(u), DOBC
-without the network, the network without the observer, state feedback only, the paper's
-printed gains (eq. 53) with the correct adaptive-law sign; then the field's standard baselines
-as plug-ins (linear ADRC with and without the mode, boundary-layer sliding mode) and, when one
-is given, the user's plug-in.
+Rows (:func:`rows`, one line each: a label, the controller file, the parameter overrides): the
+designed controller (the scenario's default: decay-region gains, observer fed sat(u),
+σ-modified law) and its variants with the observer fed u and/or the Theorem-4 law without
+leakage, DOBC without the network, the network without the observer, state feedback only, the
+Theorem-4 feasibility gains (the paper's way of designing) and the paper's printed gains
+(eq. 53) with the correct adaptive-law sign. Every row runs the same episode seeds; each metric
+is reported as mean, standard deviation, min and max over the seeds. Then the field's standard
+baselines as plug-ins (linear ADRC with and without the mode, boundary-layer sliding mode) and,
+when one is given, the user's plug-in.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -18,9 +23,18 @@ import numpy as np
 from arm_testbed import paths
 from arm_testbed.commands.runner import load_setup
 from arm_testbed.sim.episode import run_episode
+from arm_testbed.sim.metrics import SETTLED_FROM_S
 from arm_testbed.sim.montecarlo import episode_seeds
 
-TABLE_KEYS = ("x_rms", "x_final", "dob_err_rms", "nn_err_rms", "saturation_fraction")
+TABLE_KEYS = ("x_rms", "x_final", "dob_err_rms", "nn_err_rms", "saturation_fraction",
+              "dob_err_rms_settled", "nn_err_rms_settled", "x_peak_settled", "settle_time_s")
+#: Columns of the markdown table (the full statistics are in the JSON rows).
+SHOWN_KEYS = ("x_final", "dob_err_rms_settled", "nn_err_rms_settled", "x_peak_settled",
+              "settle_time_s", "saturation_fraction")
+
+#: Overrides for the adaptive law without leakage (Theorem 4's) and with it (Theorem 2's μ is
+#: the controller file's own).
+NO_LEAKAGE = {"adaptive_law": "theorem4", "mu": 0.0}
 
 
 # -- the field's standard baselines as plug-in rows (issue 14) -----------------------------------
@@ -41,29 +55,75 @@ def plugin_rows(plugin=None) -> list[tuple[str, object, dict]]:
 # -------------------------------------------------------------------------------------------------
 
 
-def rows(controller: Path | None, plugin=None) -> list[tuple[str, Path | None, dict]]:
-    """(label, controller file or None for the scenario's, overrides)."""
+def rows(controller: Path | None, plugin=None) -> list[tuple[str, object, dict]]:
+    """The component rows and the plug-in baselines (and the user's plug-in, when given)."""
     return _builtin_rows(controller) + plugin_rows(plugin)
 
 
 def _builtin_rows(controller: Path | None) -> list[tuple[str, Path | None, dict]]:
+    """(label, controller file or None for the scenario's, overrides of its parameters).
+    A row is added here in one line; ``overrides`` replace ControllerParams fields."""
+    feas = paths.CONTROLLERS / "example2_thm4.toml"
     return [
-        ("composite (observer fed u, paper)", controller, {"kind": "composite",
-                                                           "observer_input": "command"}),
-        ("composite (observer fed sat(u))", controller, {"kind": "composite",
-                                                         "observer_input": "applied"}),
-        ("DOBC, no network", controller, {"kind": "dobc"}),
-        ("network, no observer", controller, {"kind": "nn"}),
+        ("designed: composite, observer fed sat(u), sigma-law", controller,
+         {"kind": "composite", "observer_input": "applied"}),
+        ("composite, observer fed u, sigma-law", controller,
+         {"kind": "composite", "observer_input": "command"}),
+        ("composite, observer fed sat(u), no leakage", controller,
+         {"kind": "composite", "observer_input": "applied", **NO_LEAKAGE}),
+        ("composite, observer fed u, no leakage", controller,
+         {"kind": "composite", "observer_input": "command", **NO_LEAKAGE}),
+        ("DOBC, no network (observer fed sat(u))", controller,
+         {"kind": "dobc", "observer_input": "applied"}),
+        ("network, no observer (sigma-law)", controller, {"kind": "nn"}),
         ("state feedback only", controller, {"kind": "state_feedback"}),
+        ("feasibility gains example2_thm4 (paper's design way)", feas, {"kind": "composite"}),
         ("paper gains eq. (53), correct sign", paths.CONTROLLERS / "paper_eq53.toml",
          {"kind": "composite"}),
     ]
 
 
+def law_rows(controller: Path | None) -> list[tuple[str, Path | None, dict]]:
+    """The measurement behind the designed file's adaptive law (controllers/README.md): its
+    gains and observer input, the law without leakage and the σ-law over μ and Q (Q a scalar,
+    Q·I)."""
+    base = {"kind": "composite", "observer_input": "applied"}
+    return [
+        ("no leakage (Theorem-4 law), Q = 1", controller, {**base, **NO_LEAKAGE, "Q": 1.0}),
+        *[(f"sigma-law mu = {mu:g}, Q = {q:g}", controller,
+           {**base, "adaptive_law": "theorem2", "mu": mu, "Q": q})
+          for mu, q in ((0.5, 1.0), (2.0, 1.0), (8.0, 1.0), (2.0, 0.3), (2.0, 3.0))],
+    ]
+
+
+def network_rows(controller: Path | None) -> list[tuple[str, Path | None, dict]]:
+    """Does the network pay for itself? The designed composite against DOBC alone (same gains,
+    observer fed sat(u)) and against the composite without leakage."""
+    base = {"observer_input": "applied"}
+    return [
+        ("designed composite (sigma-law)", controller, {"kind": "composite", **base}),
+        ("DOBC, no network", controller, {"kind": "dobc", **base}),
+        ("composite, no leakage", controller, {"kind": "composite", **base, **NO_LEAKAGE}),
+    ]
+
+
+#: Row sets of `arm-testbed ablate --rows`.
+ROW_SETS = {"components": rows, "adaptive-law": law_rows, "network": network_rows}
+
+
+def row_spec(row_set: str, controller: Path | None, plugin=None) -> list[tuple[str, object, dict]]:
+    """The rows of ``row_set``; the user's plug-in joins the component rows."""
+    return rows(controller, plugin) if row_set == "components" else ROW_SETS[row_set](controller)
+
+
 def _job(args: tuple) -> dict:
-    scenario_arg, controller, overrides, seed, duration = args
+    scenario_arg, controller, overrides, seed, duration, settled_from = args
+    overrides = dict(overrides)
+    q = overrides.pop("Q", None)
     sc, params = load_setup(scenario_arg, controller, overrides)
-    res = run_episode(sc, params, seed=seed, duration_s=duration)
+    if q is not None:  # a scalar adaptation gain: Q·I
+        params = dataclasses.replace(params, Q=float(q) * np.eye(params.Q.shape[0]))
+    res = run_episode(sc, params, seed=seed, duration_s=duration, settled_from_s=settled_from)
     m = res.metrics
     m["failed"] = res.stop_reason is not None
     m["stop_reason"] = res.stop_reason
@@ -71,11 +131,12 @@ def _job(args: tuple) -> dict:
 
 
 def ablate(scenario_arg: str, controller: Path | None, *, episodes: int, seed: int,
-           duration_s: float, workers: int | None = None, progress=None, plugin=None
-           ) -> list[dict]:
+           duration_s: float, workers: int | None = None, progress=None, plugin=None,
+           row_set: str = "components", settled_from_s: float = SETTLED_FROM_S) -> list[dict]:
     seeds = episode_seeds(seed, episodes)
-    spec = rows(controller, plugin)
-    jobs = [(scenario_arg, c, o, s, duration_s) for (_, c, o) in spec for s in seeds]
+    spec = row_spec(row_set, controller, plugin)
+    jobs = [(scenario_arg, c, o, s, duration_s, settled_from_s) for (_, c, o) in spec
+            for s in seeds]
     workers = workers or os.cpu_count() or 1
     if workers == 1:
         results = []
@@ -99,21 +160,30 @@ def ablate(scenario_arg: str, controller: Path | None, *, episodes: int, seed: i
         row = {"row": label, "controller": name, "overrides": o,
                "episodes": episodes, "failures": len(chunk) - len(ok)}
         for k in TABLE_KEYS:
-            vals = np.array([m[k] for m in ok], dtype=float)
-            row[k] = float(np.mean(vals)) if vals.size else None
+            vals = np.array([np.nan if m[k] is None else m[k] for m in ok], dtype=float)
+            vals = vals[np.isfinite(vals)]
+            row[k] = float(np.mean(vals)) if vals.size else None  # the mean, as before
+            row[f"{k}_std"] = float(np.std(vals)) if vals.size else None
+            row[f"{k}_min"] = float(np.min(vals)) if vals.size else None
+            row[f"{k}_max"] = float(np.max(vals)) if vals.size else None
         table.append(row)
     return table
 
 
+def _cell(r: dict, k: str) -> str:
+    if r[k] is None:
+        return "—"
+    if k == "saturation_fraction":
+        return f"{100 * r[k]:.1f} % ({100 * r[k + '_min']:.1f}–{100 * r[k + '_max']:.1f})"
+    return f"{r[k]:.2g} ± {r[k + '_std']:.1g} ({r[k + '_min']:.2g}–{r[k + '_max']:.2g})"
+
+
 def markdown(table: list[dict]) -> str:
-    head = "| controller | x_rms | x_final | dob_err_rms | nn_err_rms | saturation | failures |"
-    lines = [head, "|---|---|---|---|---|---|---|"]
+    """Mean ± std (min–max) over the seeds; errors and peaks over the settled window."""
+    head = ("| controller | x_final | observer err RMS, t ≥ 10 s | network err RMS, t ≥ 10 s "
+            "| max ‖x‖, t ≥ 10 s | settle time ‖x‖ < 0.1 (s) | saturation | failures |")
+    lines = [head, "|---|---|---|---|---|---|---|---|"]
     for r in table:
-        cells = [r["row"]]
-        for k in TABLE_KEYS:
-            v = r[k]
-            cells.append("—" if v is None else (f"{100 * v:.1f} %" if k == "saturation_fraction"
-                                                else f"{v:.4g}"))
-        cells.append(f"{r['failures']}/{r['episodes']}")
+        cells = [r["row"], *(_cell(r, k) for k in SHOWN_KEYS), f"{r['failures']}/{r['episodes']}"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)

@@ -34,7 +34,7 @@ from arm_testbed.model.mode_observation import believed_schedule
 from arm_testbed.model.scenario import Scenario
 from arm_testbed.plant import sensing
 from arm_testbed.sim import kernel
-from arm_testbed.sim.metrics import MetricsStream
+from arm_testbed.sim.metrics import SETTLED_FROM_S, MetricsStream
 from arm_testbed.telemetry.recorder import Envelope, Recorder, column_shapes
 
 #: Ticks per block when the caller does not say (1 s of simulated time at T_c = 1 ms).
@@ -308,6 +308,7 @@ def run_episode(
     controller=None,
     keep_columns: bool = False,
     block_s: float = BLOCK_S,
+    settled_from_s: float = SETTLED_FROM_S,
 ) -> EpisodeResult:
     """Run one episode; returns its result with streamed ``metrics`` and the figure's envelope.
 
@@ -324,6 +325,7 @@ def run_episode(
     object — with the scenario's controller file as the episode's settings.
     ``keep_columns=True`` keeps every row in ``result.columns`` (memory grows with the
     horizon: short runs only).
+    ``settled_from_s``: start of the settled window of the ``*_settled`` metrics (s).
     """
     seed = sc.seed if seed is None else seed
     duration = sc.duration_s if duration_s is None else duration_s
@@ -347,12 +349,13 @@ def run_episode(
 
         return run_reference_loop(sc, params, plant, exo, seed, duration, n_ticks, spt, B,
                                   on_tick=on_tick, on_block=on_block, should_stop=should_stop,
-                                  keep_columns=keep_columns)
+                                  keep_columns=keep_columns, settled_from_s=settled_from_s)
     ep = KernelEpisode(sc, params, plant, exo, n_ticks, B, builtin=controller is None)
     rec = ep.rec
     result = EpisodeResult(sc.name, seed, duration, sc.physics_dt_s, Tc, exo, rec, 0.0)
     _switch_events(rec, exo.path)
-    sink = _BlockSink(result, sc.system.torque_limit, keep_columns, on_block, on_tick)
+    sink = _BlockSink(result, sc.system.torque_limit, keep_columns, on_block, on_tick,
+                      settled_from_s)
     if on_start is not None:
         on_start(result)
     if n_ticks and controller is None:
@@ -432,9 +435,10 @@ class _BlockSink:
     """What happens to each block: the caller's callbacks, the metrics stream, the envelope,
     the optional whole columns, a Python controller's signals."""
 
-    def __init__(self, result: EpisodeResult, rho: float, keep: bool, on_block, on_tick) -> None:
+    def __init__(self, result: EpisodeResult, rho: float, keep: bool, on_block, on_tick,
+                 settled_from_s: float = SETTLED_FROM_S) -> None:
         self.result = result
-        self.metrics = MetricsStream(rho)
+        self.metrics = MetricsStream(rho, settled_from_s)
         self.envelope = Envelope()
         result.envelope = self.envelope
         self.keep: list[dict] | None = [] if keep else None

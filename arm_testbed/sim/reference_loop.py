@@ -18,7 +18,7 @@ from arm_testbed.telemetry.recorder import Recorder, column_shapes
 
 def run_reference_loop(sc: Scenario, params: ControllerParams, plant, exo, seed: int,
                        duration: float, n_ticks: int, spt: int, B: int, *, on_tick, on_block,
-                       should_stop, keep_columns: bool):
+                       should_stop, keep_columns: bool, settled_from_s: float | None = None):
     from arm_testbed.sim.episode import EpisodeResult, _BlockSink, _stop, _switch_events
 
     system = sc.system
@@ -29,7 +29,8 @@ def run_reference_loop(sc: Scenario, params: ControllerParams, plant, exo, seed:
     rec = Recorder(column_shapes(system.n, system.r, params.rbf.size, C1.shape[1]), B)
     result = EpisodeResult(sc.name, seed, duration, sc.physics_dt_s, Tc, exo, rec, 0.0)
     _switch_events(rec, exo.path)
-    sink = _BlockSink(result, system.torque_limit, keep_columns, on_block, on_tick)
+    sink = _BlockSink(result, system.torque_limit, keep_columns, on_block, on_tick,
+                      *(() if settled_from_s is None else (settled_from_s,)))
     bound = sc.divergence_bound
     state = ctrl.initial_state(plant.x[None, :])
     mode_arr = np.zeros(1, dtype=np.int64)
