@@ -137,7 +137,7 @@ def test_ablate_has_baseline_rows_and_the_plugin_row(capsys):
     assert f"plug-in {PD}" in rows and rows[f"plug-in {PD}"]["failures"] == 0
     for label in ("linear ADRC, b0 = 1/J_i (mode used)",
                   "linear ADRC, b0 = 1/J_nominal (mode unused)", "sliding mode, boundary layer",
-                  "composite (observer fed u, paper)"):
+                  "designed: composite, observer fed sat(u), sigma-law"):
         assert rows[label]["failures"] == 0 and np.isfinite(rows[label]["x_rms"])
 
 
