@@ -46,7 +46,8 @@ def local():
 
 def same_statistics(a, b) -> None:
     assert a.summary() == b.summary()
-    for name in ("t_grid", "ms_mean", "ms_lo", "ms_hi", "x_final", "saturation", "l2_gain"):
+    for name in ("t_grid", "ms_mean", "ms_lo", "ms_hi", "x_final", "saturation", "l2_gain",
+                 "left_certified"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
 
 

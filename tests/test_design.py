@@ -209,3 +209,41 @@ def test_ellipsoid_row_test_and_compiled_tick_test_agree(example2):
     assert np.array_equal(left, ~ins)
     assert ellipsoid.ever_left(x, mode, p.P1, lv)
     assert not ellipsoid.ever_left(x[ins], mode[ins], p.P1, lv)
+
+
+def test_sweep_reports_the_fraction_that_left_the_certified_set(example2, tmp_path, capsys):
+    """`sweep --json`: the certified levels of the controller and the fraction of episodes that
+    ever left ε(P1i, c_i). The shipped x(0) = [0.8, 0] is outside: every episode left (at t = 0).
+    From x(0) = [0.3, 0] (inside mode 1's set) some leave after a jump into mode 2, whose set is
+    smaller; the block-wise check in the sweep agrees with the tick-by-tick check of the traces."""
+    from arm_testbed.commands.runner import load_setup
+    from arm_testbed.sim.batch_episodes import run_batch
+    from arm_testbed.sim.episode import draw_exogenous
+    from arm_testbed.sim.montecarlo import episode_seed, sweep
+
+    p = load_controller(paths.CONTROLLERS / "example2_design.toml", example2.system)
+    lv = ellipsoid.levels(p.K, p.P1, example2.system.torque_limit)
+    assert not ellipsoid.inside(example2.system.x0, example2.system.initial_mode, p.P1, lv)
+    rc = main(["sweep", "--episodes", "3", "--duration", "0.5", "--out", str(tmp_path), "--json"])
+    s = json.loads(capsys.readouterr().out)
+    assert rc == 0 and s["episodes"] == 3
+    assert s["certified_levels"] == pytest.approx(lv.tolist(), rel=1e-12)
+    assert 0.0 <= s["left_certified_fraction"] <= 1.0
+    assert s["left_certified_fraction"] == 1.0  # all start outside
+    assert s["design_gamma"] == p.gamma and s["l2_gain_p95"] is not None  # reported beside it
+
+    scn = tmp_path / "inside.toml"
+    scn.write_text((paths.SCENARIOS / "example2.toml").read_text() + "\n[initial]\nx = [0.3, 0.0]\n")
+    sc, params = load_setup(str(scn), None, {})
+    assert ellipsoid.inside(sc.system.x0, sc.system.initial_mode, params.P1, lv)
+    E, T = 4, 3.0
+    res = sweep(str(scn), None, {}, workers=1, episodes=E, seed=5, duration_s=T, l2_episodes=1,
+                unit_episodes=3)
+    left = res.left_certified
+    assert left.shape == (E,) and res.summary()["left_certified_fraction"] == left.mean()
+    assert 0 < left.sum() < E, "expected some episodes to stay inside and some to leave"
+    exos = [draw_exogenous(sc, episode_seed(5, e), T) for e in range(E)]
+    st = run_batch(sc, params, exos, T, 1, 10, nthread=1, trace=True)
+    by_tick = [ellipsoid.ever_left(st.trace["x"][e], st.trace["mode"][e], params.P1, lv)
+               for e in range(E)]
+    assert st.left_certified.tolist() == by_tick == left.tolist()

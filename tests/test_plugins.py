@@ -124,6 +124,7 @@ def test_sweep_runs_a_plugin_episode_by_episode(capsys, tmp_path):
     for key in ("ms_bound", "x_final_p95", "saturation_fraction_mean", "l2_gain_p95", "failures"):
         assert key in s  # the statistics of the built-in law's sweep, same form
     assert s["design_gamma"] is None
+    assert s["left_certified_fraction"] is None and s["certified_levels"] is None  # no certificate
     # the same seeds, episode by episode: run --seed of the first episode seed gives its x_final
     rc, again, _ = cli_json(capsys, *args[:-1], "--name", "again", "--json")
     assert again["x_final_quantiles"] == s["x_final_quantiles"]

@@ -112,6 +112,14 @@ def main(args) -> int:
               f"{_fmt(summary['x_final_p95'])}   saturation {sat}")
         print(f"  empirical L2 gain p95 (estimate, zero initial state) = "
               f"{_fmt(summary['l2_gain_p95'])}   design γ = {_fmt(summary['design_gamma'])}")
+        left = summary["left_certified_fraction"]
+        if summary["certified_levels"] is None:
+            print("  certified set: none (a plug-in controller has no certificate)")
+        else:
+            lv = ", ".join(_fmt(c) for c in summary["certified_levels"])
+            left = "n/a" if left is None else f"{100 * left:.1f} %"
+            print(f"  left the certified set x'P1i x <= c_i (c = [{lv}]) at some tick: {left} "
+                  "of the episodes from x(0)")
         print(f"  failures: {summary['failures']}   figure: {png}")
     if stop():
         print(f"sweep: interrupted by signal {stop.signum}: {res.episodes} of {args.episodes} "

@@ -33,6 +33,7 @@ from arm_testbed.sim.batch_kernel import (
 )
 from arm_testbed.sim.episode import BLOCK_S, Exogenous, KernelEpisode, control_ticks
 from arm_testbed.sim.metrics import FINAL_WINDOW_S
+from arm_testbed.synthesis import ellipsoid
 
 TRACE = ("x", "u", "omega", "omega_hat", "mode")
 STATS = ("x", "u", "omega", "omega_hat", "mode", "d2")
@@ -52,6 +53,9 @@ class BatchStats:
     failed: np.ndarray  # (E,) bool
     stop_reason: list[str | None]
     stop_time: np.ndarray  # (E,) s, NaN when the episode ran to the end
+    # (E,) bool: x_kᵀ P1_{r_k} x_k > c_{r_k} at some tick it ran (the certified ellipsoid
+    # ε(P1i, c_i) of arm_testbed.synthesis.ellipsoid); all False without a certificate
+    left_certified: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     ticks_run: int = 0
     interrupted: bool = False
     arm_steps: int = 0
@@ -65,6 +69,7 @@ class _Episode:
     x2grid: np.ndarray  # NaN where the episode was not running
     acc: np.ndarray
     rows: int
+    left_certified: bool
     stop_reason: str | None
     stop_time: float
     interrupted: bool
@@ -97,6 +102,7 @@ def run_batch(sc: Scenario, params: ControllerParams, exos: list[Exogenous], dur
     final_from = t_last - FINAL_WINDOW_S + 1e-12
     stop = should_stop or (lambda: False)
     rho = system.torque_limit
+    cert = ellipsoid.certificate(params, rho)
 
     def one(e: int) -> _Episode | None:
         if stop():
@@ -108,13 +114,14 @@ def run_batch(sc: Scenario, params: ControllerParams, exos: list[Exogenous], dur
             ep = KernelEpisode(sc, params, physics, exos[e], n_ticks, B, data=d, x0=x0,
                                omega0=w0, law=law, inputs=inputs)
             return _run_one(ep, n_ticks, B, n_grid, grid_ticks, C1, C2, rho, Tc, final_from,
-                            stop, trace)
+                            stop, trace, cert)
         finally:
             datas.put(d)
 
     st = BatchStats(np.zeros(n_grid), np.zeros(n_grid), np.zeros(n_grid, dtype=np.int64),
                     np.full(E, np.nan), np.zeros(E), np.zeros(E), np.zeros(E),
-                    np.zeros(E, dtype=bool), [None] * E, np.full(E, np.nan))
+                    np.zeros(E, dtype=bool), [None] * E, np.full(E, np.nan),
+                    left_certified=np.zeros(E, dtype=bool))
     traces: list[dict] = []
     with ThreadPoolExecutor(max_workers=nthread) as pool:
         window = 2 * nthread  # episodes in flight; results are reduced in episode order
@@ -138,13 +145,17 @@ def run_batch(sc: Scenario, params: ControllerParams, exos: list[Exogenous], dur
 
 
 def _run_one(ep: KernelEpisode, n_ticks: int, B: int, n_grid: int, grid_ticks: int, C1, C2,
-             rho: float, Tc: float, final_from: float, stop, trace: bool) -> _Episode:
+             rho: float, Tc: float, final_from: float, stop, trace: bool,
+             cert: tuple[np.ndarray, np.ndarray] | None = None) -> _Episode:
+    """One episode, block by block; ``cert`` = (P1, c): whether it ever left ε(P1i, c_i),
+    checked once per block on the block's rows (compiled; stops checking once it has left)."""
     x2grid = np.full(n_grid, np.nan)
     acc = np.zeros(N_ACC)
     ep.warmup()
     rec = ep.rec
     kept: dict[str, list] = {k: [] for k in TRACE} if trace else {}
     reason, t_stop, interrupted = None, math.nan, False
+    left = False
     k = 0
     while k < n_ticks:
         if stop():
@@ -158,6 +169,8 @@ def _run_one(ep: KernelEpisode, n_ticks: int, B: int, n_grid: int, grid_ticks: i
         episode_stats(k, rows, cols["x"], cols["u"], cols["omega"], cols["omega_hat"],
                       cols["mode"], cols["d2"], C1, C2, rho, Tc, final_from, grid_ticks,
                       x2grid, acc)
+        if cert is not None and not left:  # mode column is 1-based
+            left = ellipsoid.block_left(cols["x"], cols["mode"], 1, cert[0], cert[1])
         if trace:
             for name in TRACE:
                 v = cols[name]
@@ -169,7 +182,7 @@ def _run_one(ep: KernelEpisode, n_ticks: int, B: int, n_grid: int, grid_ticks: i
             break
         k = k1
     tr = {n: np.concatenate(v) for n, v in kept.items()} if trace else None
-    return _Episode(x2grid, acc, k, reason, t_stop, interrupted, tr)
+    return _Episode(x2grid, acc, k, left, reason, t_stop, interrupted, tr)
 
 
 def _reduce(st: BatchStats, e: int, res: _Episode, zero: bool, spt: int) -> None:
@@ -183,6 +196,7 @@ def _reduce(st: BatchStats, e: int, res: _Episode, zero: bool, spt: int) -> None
     st.saturation[e] = acc[A_SAT] / max(acc[A_ALIVE], 1)
     st.l2_num[e], st.l2_den[e] = acc[A_L2_NUM], acc[A_L2_DEN]
     st.stop_reason[e] = res.stop_reason
+    st.left_certified[e] = res.left_certified
     st.failed[e] = res.stop_reason is not None
     if res.stop_reason is not None:
         st.stop_time[e] = res.stop_time

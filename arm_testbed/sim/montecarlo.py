@@ -23,7 +23,11 @@ Estimates:
 - saturation fraction (ticks with |u| > ρ);
 - an *empirical* L2 gain sqrt(∫zᵀz dt / ∫(d1² + d2² + d3²) dt) per episode, from the zero
   initial state (x = 0, ω = 0) on the same mode path: an estimate, not a certificate — compare
-  it with the design γ, which bounds it only when the H∞ assumptions hold.
+  it with the design γ, which bounds it only when the H∞ assumptions hold;
+- the fraction of episodes (from the scenario's x(0); the zero-start L2 runs excluded) that
+  ever left the certified invariant ellipsoid ε(P1i, c_i), c_i = ρ² / (K_i X1i K_iᵀ)
+  (arm_testbed.synthesis.ellipsoid), at any control tick they ran; None for a plug-in
+  controller, which has no certificate.
 """
 
 from __future__ import annotations
@@ -40,7 +44,7 @@ import tomllib
 from collections import OrderedDict
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -119,6 +123,9 @@ class SweepSpec:
     # (arm_testbed.control.plugin.to_blob); controller_* then hold the scenario's controller
     # file, which gives the episode's settings
     plugin: bytes = b""
+    # c_i of the certified ellipsoids ε(P1i, c_i) per mode (synthesis.ellipsoid.levels); None
+    # without a certificate (a plug-in). inf: K_i = 0, the feedback never saturates
+    certified_levels: tuple[float, ...] | None = None
 
     @functools.cached_property
     def sha256(self) -> str:
@@ -168,6 +175,9 @@ def make_spec(sc, params, overrides: dict, *, episodes: int, seed: int, duration
 
         blob = to_blob(params)
         ctrl_file = Path(settings_params(sc).path)
+    from arm_testbed.synthesis.ellipsoid import certificate
+
+    cert = certificate(params, sc.system.torque_limit)
     return SweepSpec(
         scenario_file=str(sc.path), scenario_bytes=sc.path.read_bytes(), refs=tuple(refs),
         controller_name=ctrl_file.name, controller_bytes=ctrl_file.read_bytes(),
@@ -176,7 +186,8 @@ def make_spec(sc, params, overrides: dict, *, episodes: int, seed: int, duration
         duration_s=float(duration_s), sample_rates=bool(sample_rates), l2_episodes=l2_episodes,
         engine=engine, unit_episodes=int(unit_episodes),
         n_grid=(n_ticks + GRID_TICKS - 1) // GRID_TICKS, period_s=params.period_s,
-        design_gamma=params.gamma, code=tuple(sorted(code_fingerprint().items())))
+        design_gamma=params.gamma, code=tuple(sorted(code_fingerprint().items())),
+        certified_levels=None if cert is None else tuple(float(c) for c in cert[1]))
 
 
 def _literal(text: str, ref: str, src: str, key: str) -> str:
@@ -279,6 +290,9 @@ class UnitStats:
     interrupted: bool = False
     arm_steps: int = 0
     batch: int = 0
+    # per finished episode: left the certified set ε(P1i, c_i) at some tick (empty without a
+    # certificate)
+    left_certified: list[bool] = field(default_factory=list)
 
 
 ChunkStats = UnitStats  # the name before the work unit was explicit
@@ -336,6 +350,9 @@ def _episodes_unit(sc, params, spec: SweepSpec, b: int, should_stop) -> UnitStat
         sc, system=dataclasses.replace(sc.system, x0=np.zeros(sc.system.n),
                                        omega0=np.zeros(sc.system.r)))
     rho = sc.system.torque_limit
+    from arm_testbed.synthesis import ellipsoid
+
+    cert = ellipsoid.certificate(params, rho)
     st = UnitStats(np.zeros(n_grid), np.zeros(n_grid), np.zeros(n_grid, dtype=np.int64),
                    [], [], [], [], batch=b)
     for e in spec.unit_range(b):
@@ -364,6 +381,9 @@ def _episodes_unit(sc, params, spec: SweepSpec, b: int, should_stop) -> UnitStat
             final = c["t"] >= c["t"][-1] - FINAL_WINDOW_S + 1e-12
             st.x_final.append(float(xn[final].mean()))
         st.saturation.append(float(np.mean(np.abs(c["u"]) > rho)) if len(c["u"]) else 0.0)
+        if cert is not None:
+            st.left_certified.append(bool(len(c["x"])) and
+                                     ellipsoid.ever_left(c["x"], c["mode"] - 1, *cert))
         zc = z.columns
         num = float(np.sum(zc["z"] ** 2))
         den = float(np.sum(zc["d1"] ** 2 + zc["d2"] ** 2 + zc["d3"] ** 2))
@@ -396,7 +416,8 @@ def _batched_unit(sc, params, spec: SweepSpec, b: int, stop, nthread: int) -> Un
     cut = r.interrupted
     return UnitStats(r.sum_x2, r.sum_x4, r.count, [] if cut else r.x_final[:m].tolist(),
                      [] if cut else r.saturation[:m].tolist(), [] if cut else l2, fails,
-                     done=0 if cut else m, interrupted=cut, arm_steps=r.arm_steps, batch=b)
+                     done=0 if cut else m, interrupted=cut, arm_steps=r.arm_steps, batch=b,
+                     left_certified=[] if cut else r.left_certified[:m].tolist())
 
 
 @dataclass
@@ -416,6 +437,8 @@ class SweepResult:
     path: str = "episodes"
     units: int = 0  # work units the sweep was cut into
     unit_episodes: int = 0
+    left_certified: np.ndarray | None = None  # (episodes,) bool; None without a certificate
+    certified_levels: tuple[float, ...] | None = None
 
     def summary(self) -> dict:
         def p95(a: np.ndarray) -> float | None:
@@ -439,6 +462,15 @@ class SweepResult:
             "l2_gain_p95": p95(self.l2_gain),
             "l2_gain_is_estimate": True,
             "design_gamma": self.design_gamma,
+            # episodes from x(0) that ever left ε(P1i, c_i); None: no certificate (plug-in)
+            # or no episode finished
+            "left_certified_fraction": (float(np.mean(self.left_certified))
+                                        if self.left_certified is not None
+                                        and self.left_certified.size else None),
+            # c_i per mode (None where K_i = 0: no level bounds it)
+            "certified_levels": (None if self.certified_levels is None else
+                                 [float(c) if np.isfinite(c) else None
+                                  for c in self.certified_levels]),
             "failures": len(self.failures),
             "interrupted": self.interrupted,
             "arm_steps": self.arm_steps,
@@ -464,6 +496,7 @@ class Merger:
         self.saturation: list[float] = []
         self.l2_gain: list[float] = []
         self.failures: list[dict] = []
+        self.left_certified: list[bool] = []
         self.done = self.arm_steps = 0
         self.interrupted = False
         self.next = 0  # the batch to fold next
@@ -487,6 +520,7 @@ class Merger:
         self.saturation += r.saturation
         self.l2_gain += r.l2_gain
         self.failures += r.failures
+        self.left_certified += r.left_certified
         self.done += r.done
         self.arm_steps += r.arm_steps
         self.interrupted |= r.interrupted
@@ -507,7 +541,10 @@ class Merger:
                            interrupted=interrupted or self.interrupted or
                            len(self.batches) < spec.n_units,
                            arm_steps=self.arm_steps, path=spec.engine, units=spec.n_units,
-                           unit_episodes=spec.unit_episodes)
+                           unit_episodes=spec.unit_episodes,
+                           left_certified=(None if spec.certified_levels is None else
+                                           np.array(self.left_certified, dtype=bool)),
+                           certified_levels=spec.certified_levels)
 
 
 def merge(spec: SweepSpec, units: list[UnitStats], interrupted: bool = False) -> SweepResult:

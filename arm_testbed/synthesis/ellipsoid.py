@@ -21,6 +21,8 @@ The per-sample test :func:`inside` is pure numpy (rows of x, mode); :func:`mark_
 same test compiled with numba for a batched sweep's tick loop: call it once per control tick
 with the E episodes' states and 0-based modes, and it sets ``left[e]`` for every episode that
 is outside its mode's ellipsoid (fraction that ever left = ``left.mean()`` at the end).
+:func:`block_left` is the one-episode form a sweep's block loop calls once per block of ticks
+(arm_testbed.sim.batch_episodes), :func:`certificate` the (P1, c) pair of a controller.
 """
 
 from __future__ import annotations
@@ -73,6 +75,35 @@ def mark_left(x: np.ndarray, mode: np.ndarray, alive: np.ndarray, P1: np.ndarray
                 v += x[e, a] * P1[i, a, b] * x[e, b]
         if v > level[i]:
             left[e] = True
+
+
+@njit(cache=True)
+def block_left(x: np.ndarray, mode: np.ndarray, base: int, P1: np.ndarray,
+               level: np.ndarray) -> bool:
+    """Did one episode leave its certified set in a block of ticks? x (rows, n), mode (rows,)
+    int with first mode ``base`` (1 for the recorder's 1-based column, 0 for 0-based),
+    P1 (s, n, n), level (s,). Stops at the first row outside; a NaN row is outside (as in
+    :func:`inside`)."""
+    rows, n = x.shape
+    for k in range(rows):
+        i = mode[k] - base
+        v = 0.0
+        for a in range(n):
+            for b in range(n):
+                v += x[k, a] * P1[i, a, b] * x[k, b]
+        if not v <= level[i]:
+            return True
+    return False
+
+
+def certificate(params, rho: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """(P1 (s, n, n), levels c_i (s,)) of a controller's certified ellipsoids, ρ in N·m; None
+    for a controller without one (a plug-in: no P1i, no K_i of the synthesis)."""
+    P1, K = getattr(params, "P1", None), getattr(params, "K", None)
+    if P1 is None or K is None or getattr(params, "kind", None) == "plugin":
+        return None
+    P1 = np.ascontiguousarray(P1, dtype=np.float64)
+    return P1, levels(K, P1, rho)
 
 
 def ever_left(x: np.ndarray, mode: np.ndarray, P1: np.ndarray, level: np.ndarray) -> bool:
