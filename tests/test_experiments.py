@@ -111,6 +111,8 @@ def test_report_quick(tmp_path, capsys):
         assert heading in text
     assert "rejected" in text and "certified" in text
     assert "example2_design.toml" in text and "paper (Fig. 8)" in text  # side by side
+    assert "ever left the certified ellipsoids x'P1i x ≤ c_i: 100.0 % (x(0) = [0.8, 0] is " \
+        "outside)" in text  # the sweep's certificate line: x(0) starts outside
     for ref in ("figures/example2_example2_thm4.png", "figures/example2_sweep.png",
                 "figures/example2_example2_design_phase.png",
                 "figures/example1_thm4_fig2_modes.png"):

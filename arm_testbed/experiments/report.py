@@ -30,6 +30,11 @@ def _fmt(v, digits: int = 4) -> str:
     return str(v)
 
 
+def _share(v: float | None) -> str:
+    """A fraction in [0, 1] as a percentage ("—" when there is none)."""
+    return "—" if v is None else f"{100 * v:.1f} %"
+
+
 def _matrix(a) -> str:
     a = np.atleast_2d(np.asarray(a))
     return "[" + "; ".join(", ".join(f"{v:.4g}" for v in row) for row in a) + "]"
@@ -206,7 +211,10 @@ def generate(out_md: Path, *, quick: bool = False, episodes: int = 20, workers: 
       f"{_fmt(s['x_final_p95'])}, mean saturation {100 * s['saturation_fraction_mean']:.1f} %, "
       f"failures {s['failures']}. Empirical L2 gain (an estimate from the zero initial state, "
       f"not a certificate): p95 = {_fmt(s['l2_gain_p95'])} vs design γ = "
-      f"{_fmt(s['design_gamma'])}.")
+      f"{_fmt(s['design_gamma'])}. Episodes that ever left the certified ellipsoids "
+      f"x'P1i x ≤ c_i: {_share(s['left_certified_fraction'])} (x(0) = "
+      f"{_matrix(sc.system.x0)} is "
+      f"{'inside' if certs2['example2_design.toml']['x0_in_certified_set'] else 'outside'}).")
     w("")
     w("![E‖x‖²](figures/example2_sweep.png)")
     w("")
