@@ -115,6 +115,7 @@ def generate(out_md: Path, *, quick: bool = False, episodes: int = 20, workers: 
                             fig_dir / f"example2_{Path(f).stem}_phase.png",
                             title=f"Example 2 — {f}: phase plane, certified ellipsoids")
     first = runs2["example2_design.toml"]
+    x0_2 = sc.system.x0  # Example 2's x(0), for the sweep's certificate line (sc is reused below)
     sf = mets2["example2_design.toml"]["settled_from_s"]
     w(f"Scenario `example2`, seed {first.seed}, {first.duration_s:g} s, ρ = "
       f"{sc.system.torque_limit:g} N·m; errors over t ≥ {sf:g} s (the window after the "
@@ -213,7 +214,7 @@ def generate(out_md: Path, *, quick: bool = False, episodes: int = 20, workers: 
       f"not a certificate): p95 = {_fmt(s['l2_gain_p95'])} vs design γ = "
       f"{_fmt(s['design_gamma'])}. Episodes that ever left the certified ellipsoids "
       f"x'P1i x ≤ c_i: {_share(s['left_certified_fraction'])} (x(0) = "
-      f"{_matrix(sc.system.x0)} is "
+      f"{_matrix(x0_2)} is "
       f"{'inside' if certs2['example2_design.toml']['x0_in_certified_set'] else 'outside'}).")
     w("")
     w("![E‖x‖²](figures/example2_sweep.png)")
