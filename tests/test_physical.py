@@ -400,7 +400,8 @@ def test_robustness_json_covers_every_imperfection_at_three_levels(tmp_path):
     assert len(res["seeds"]) == 2
     names = {imp["name"] for imp in res["imperfections"]}
     assert names == {imp.name for imp in IMPERFECTIONS} and len(names) == 8
-    for ctrl in ("composite", "DOBC"):
+    assert res["controllers"] == ["composite", "DOBC", "ADRC", "SMC"]
+    for ctrl in res["controllers"]:
         for imp in res["imperfections"]:
             assert len(imp["levels"]) >= 4 and imp["levels"][0] == 0.0  # ideal + ≥ 3 harsher
             cells = [c for c in res["cells"] if c["controller"] == ctrl
@@ -410,9 +411,50 @@ def test_robustness_json_covers_every_imperfection_at_three_levels(tmp_path):
                 assert c["episodes"] == 2 and 0.0 <= c["failure_rate"] <= 1.0
                 xf = c["x_final"]
                 assert xf["min"] <= xf["mean"] <= xf["max"] and xf["std"] >= 0
-    ideal = [c for c in res["cells"] if c["imperfection"] == "ideal"]
-    assert len(ideal) == 2
-    assert set(res["breaks_first"]) == {"composite", "DOBC"}
+    ideal = {c["controller"]: c for c in res["cells"] if c["imperfection"] == "ideal"}
+    assert list(ideal) == res["controllers"]
+    assert set(res["breaks_first"]) == set(res["controllers"])
+    assert {k for per in res["breaks_first"].values() for k in per} == names
+
+
+def test_robustness_composite_and_dobc_are_the_scenarios_design_with_the_same_gains():
+    import numpy as np
+
+    from arm_testbed import paths
+    from arm_testbed.commands.runner import load_setup
+    from arm_testbed.control.params import ControllerParams
+    from arm_testbed.experiments.robustness import controllers_for
+    from arm_testbed.model import scenario
+
+    sc = scenario.load("example2")
+    assert sc.controller_path.name == "example2_design.toml"
+    spec = {label: (c, o) for label, c, o in controllers_for("example2")}
+    assert list(spec) == ["composite", "DOBC", "ADRC", "SMC"]
+    _, comp = load_setup("example2", *spec["composite"])
+    _, dobc = load_setup("example2", *spec["DOBC"])
+    _, design = load_setup("example2", None)
+    assert comp.path == design.path == sc.controller_path and comp.kind == "composite"
+    assert dobc.path == design.path and dobc.kind == "dobc"
+    assert dobc.observer_input == comp.observer_input == "applied"
+    for p in (comp, dobc):
+        assert np.array_equal(np.asarray(p.K), np.asarray(design.K))
+        assert np.array_equal(np.asarray(p.L), np.asarray(design.L))
+    assert spec["ADRC"][0] == paths.CONTROLLERS / "adrc.toml"  # b0 = 1/J_i: the mode used
+    assert spec["SMC"][0] == paths.CONTROLLERS / "smc.toml"
+    for label in ("ADRC", "SMC"):
+        assert not isinstance(load_setup("example2", *spec[label])[1], ControllerParams)
+    # a plug-in has no d̂0 / θ̂ᵀξ: its estimation errors are None, not |d0|, |f| themselves
+    from arm_testbed.experiments.robustness import _job
+
+    for label in spec:
+        m = _job(("example2", *spec[label], "sensor_noise_std_rad", 0.01, 2, 0.2),
+                 should_stop=lambda: False)
+        assert m["stop_reason"] is None and np.isfinite(m["x_final"])
+        builtin = label in ("composite", "DOBC")
+        assert (m["dob_err_rms"] is not None) == builtin
+        assert (m["nn_err_rms"] is not None) == builtin
+    # Example 1 is no arm: the arm's baselines do not join its study
+    assert [label for label, _, _ in controllers_for("example1")] == ["composite", "DOBC"]
 
 
 @pytest.mark.parametrize("workers", ["1", "2"])

@@ -1,6 +1,6 @@
 """`arm-testbed robustness`: every physical imperfection alone at three levels from ideal to
-harsh, the composite law against DOBC on the same seeds; a table, a JSON object and a PNG of the
-degradation curves."""
+harsh, the composite law, DOBC, linear ADRC and sliding mode on the same seeds; a table, a JSON
+object and a PNG of the degradation curves."""
 
 from __future__ import annotations
 
@@ -13,19 +13,23 @@ from pathlib import Path
 from tqdm import tqdm
 
 from arm_testbed.commands import runner
+from arm_testbed.control.params import ControllerParams
 from arm_testbed.errors import InputError
-from arm_testbed.experiments.robustness import cells, figure, markdown, study
+from arm_testbed.experiments.robustness import cells, controllers_for, figure, markdown, study
 from arm_testbed.interrupt import stop_on_signals
 
-#: Default horizon (s): x_final averages the last 5 s; the whole default study (50 cells × 4
-#: seeds of 30 s) takes ≈ 4 min on 2 busy cores.
+#: Default horizon (s): x_final averages the last 5 s; the whole default study (100 cells × 4
+#: seeds of 30 s; the plug-ins' episodes run their Python step every tick) takes ≈ 10 min on 2
+#: busy cores.
 DEFAULT_DURATION_S = 30.0
 
 
 def register(sub) -> None:
     p = sub.add_parser(
         "robustness", help="degradation under sensors, delays, motor lag, friction, mode errors",
-        description="Run the composite law and DOBC under each physical imperfection alone "
+        description="Run the composite law, DOBC (the same gains, no network) and, on the MuJoCo "
+        "arm, the linear-ADRC and sliding-mode baselines (controllers/adrc.toml, smc.toml) under "
+        "each physical imperfection alone "
         "(encoder resolution, sensor noise, measurement delay, computation delay, actuator lag, "
         "Coulomb friction, mode-detection delay, mode-observation error) at three levels from "
         "ideal to harsh, on the same seeds per cell; print a table (or --json) and write a PNG "
@@ -34,7 +38,8 @@ def register(sub) -> None:
     p.add_argument("--scenario", default="example2", help="scenario name or path (the ideal "
                    "level of every imperfection is this scenario as it is)")
     p.add_argument("--controller", type=Path, default=None,
-                   help="the composite design (default: the scenario's); DOBC is its dobc kind")
+                   help="the composite design, a controller TOML (default: the scenario's); DOBC "
+                   "is its dobc kind")
     p.add_argument("--episodes", type=runner.positive_int, default=4, metavar="N",
                    help="seeds per cell (default 4)")
     p.add_argument("--duration", type=runner._positive_float, default=None, metavar="S",
@@ -49,6 +54,10 @@ def register(sub) -> None:
 
 def main(args) -> int:
     sc, params = runner.load_setup(args.scenario, args.controller)  # validate before running
+    if not isinstance(params, ControllerParams):
+        raise InputError(str(args.controller), None, "--controller names the composite design "
+                         "(a gain TOML); the plug-in baselines are already in the study")
+    labels = [c[0] for c in controllers_for(args.scenario, args.controller)]
     out = runner.out_dir(args.out)
     seed = sc.seed if args.seed is None else args.seed
     duration = DEFAULT_DURATION_S if args.duration is None else args.duration
@@ -56,7 +65,7 @@ def main(args) -> int:
         raise InputError("command line", "--duration", f"horizon {duration:g} s is shorter than "
                          f"one control period ({params.period_s:g} s): no episode would tick")
     name = args.name or f"robustness_{sc.name}_seed{seed}_n{args.episodes}"
-    n_jobs = len(cells()) * args.episodes
+    n_jobs = len(cells(labels)) * args.episodes
     t0 = time.perf_counter()
     with stop_on_signals() as stop, tqdm(total=n_jobs, unit="ep", file=sys.stderr,
                                          disable=None, desc="robustness") as bar:
@@ -84,6 +93,6 @@ def main(args) -> int:
         print(f"figure: {png}")
     if stop():
         print(f"robustness: interrupted by signal {stop.signum}: {len(res['cells'])} of "
-              f"{len(cells())} cells complete", file=sys.stderr)
+              f"{len(cells(labels))} cells complete", file=sys.stderr)
         return stop.exit_code
     return 0

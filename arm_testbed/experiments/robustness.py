@@ -1,4 +1,4 @@
-"""Robustness study: how the composite law and its baselines degrade under each physical
+"""Robustness study: how the composite law, DOBC, linear ADRC and sliding mode degrade under each physical
 imperfection alone, from ideal to harsh, on the same seeds in every cell.
 
 Each imperfection is applied on its own to the scenario's stages (everything else as the
@@ -36,8 +36,10 @@ from pathlib import Path
 
 import numpy as np
 
-from arm_testbed.commands.runner import load_setup
+from arm_testbed.commands.runner import load_setup, resolve_controller
+from arm_testbed.control.params import ControllerParams
 from arm_testbed.interrupt import ignore_signals_in_worker, worker_should_stop
+from arm_testbed.model import scenario
 from arm_testbed.model.mode_observation import ModeObservationConfig
 from arm_testbed.model.scenario import Scenario
 from arm_testbed.sim import metrics
@@ -112,17 +114,30 @@ IMPERFECTIONS: tuple[Imperfection, ...] = (
 )
 BY_NAME = {imp.name: imp for imp in IMPERFECTIONS}
 
-#: (label, controller-file overrides) of the controllers compared (the scenario's design).
-CONTROLLERS: tuple[tuple[str, dict], ...] = (
-    ("composite", {"kind": "composite"}),
-    ("DOBC", {"kind": "dobc"}),
+#: (label, controller file, overrides) of the controllers compared, on the same seeds per cell.
+#: ``None``: the study's composite design (the scenario's default controller file, or the
+#: ``--controller`` given), run as the composite law and as DOBC (the same file, so the same K_i,
+#: L and observer input; kind "dobc" drops the network). The baselines are the plug-ins the
+#: ablation runs (experiments/ablation.py PLUGIN_ROWS; controllers/README.md): linear ADRC with
+#: b0 = 1/J of the believed mode, and boundary-layer sliding mode. They read the same sensed y
+#: and believed mode σ, and their torque goes through the same delay, motor and friction.
+CONTROLLERS: tuple[tuple[str, str | None, dict], ...] = (
+    ("composite", None, {"kind": "composite"}),
+    ("DOBC", None, {"kind": "dobc"}),
+    ("ADRC", "adrc.toml", {}),
+    ("SMC", "smc.toml", {}),
 )
+#: The plug-in baselines carry Example 2's arm in their data (J_i, m_i g L): they join the study
+#: only on a MuJoCo-arm scenario with as many modes as their files list.
+BASELINES = ("ADRC", "SMC")
 #: Metrics reduced per cell (each: mean, std, min, max over the seeds that finished).
 CELL_METRICS = ("x_final", "dob_err_rms", "nn_err_rms", "saturation_fraction", "x_rms")
 #: A cell is "degraded" when its mean x_final exceeds this factor times the ideal cell's, or
 #: any episode failed.
 DEGRADED_FACTOR = 2.0
-FAILURE_REASONS = ("diverged", "nonfinite", "mujoco_warning")
+FAILURE_REASONS = ("diverged", "nonfinite", "mujoco_warning", "controller_error")
+#: The composite law's estimation errors (whole-run and settled), undefined for a plug-in.
+ESTIMATE_METRICS = ("dob_err_rms", "nn_err_rms", "dob_err_rms_settled", "nn_err_rms_settled")
 
 
 def _settled_keys() -> tuple[str, ...]:
@@ -141,6 +156,30 @@ def _setup(scenario_arg: str, controller: Path | None, overrides: tuple) -> tupl
     return load_setup(scenario_arg, controller, dict(overrides))
 
 
+def controllers_for(scenario_arg: str, controller: Path | None = None
+                    ) -> list[tuple[str, object, dict]]:
+    """(label, controller — a file, or None for the scenario's —, overrides) of the study's
+    controllers on this scenario: the composite design and DOBC always, the plug-in baselines
+    on a MuJoCo arm whose mode count their data match."""
+    from arm_testbed import paths
+    from arm_testbed.control.params import ControllerParams
+
+    sc = scenario.load(scenario_arg)
+    out = []
+    for label, file, over in CONTROLLERS:
+        if file is None:
+            out.append((label, controller, over))
+            continue
+        if sc.backend != "mujoco":
+            continue
+        spec = resolve_controller(sc, paths.CONTROLLERS / file)
+        n = len(spec.kwargs.get("inertia_kgm2", ())) if not isinstance(spec, ControllerParams) \
+            else 0
+        if n == sc.system.s:
+            out.append((label, paths.CONTROLLERS / file, over))
+    return out
+
+
 def _job(args: tuple, should_stop=worker_should_stop) -> dict:
     scenario_arg, controller, overrides, imp_name, level, seed, duration = args
     if should_stop():  # queued before the signal: skip it
@@ -150,6 +189,10 @@ def _job(args: tuple, should_stop=worker_should_stop) -> dict:
         sc = BY_NAME[imp_name].apply(sc, level)
     res = run_episode(sc, params, seed=seed, duration_s=duration, should_stop=should_stop)
     m = dict(res.metrics)  # streamed over the kernel's blocks
+    if not isinstance(params, ControllerParams):  # a plug-in has no d̂0 and no θ̂ᵀξ: its
+        for k in ESTIMATE_METRICS:  # "errors" would be |d0|, |f| themselves, not estimates
+            if k in m:
+                m[k] = None
     m["stop_reason"] = res.stop_reason
     return m
 
@@ -161,9 +204,10 @@ class Cell:
     level: float
 
 
-def cells() -> list[Cell]:
+def cells(labels: list[str] | None = None) -> list[Cell]:
+    """The study's cells, per controller (default: all of CONTROLLERS) the ideal one first."""
     out = []
-    for label, _ in CONTROLLERS:
+    for label in labels if labels is not None else [c[0] for c in CONTROLLERS]:
         out.append(Cell(label, None, 0.0))
         for imp in IMPERFECTIONS:
             out.extend(Cell(label, imp.name, v) for v in imp.levels)
@@ -183,10 +227,10 @@ def study(scenario_arg: str, controller: Path | None, *, episodes: int, seed: in
           duration_s: float, workers: int | None = None, progress=None, stop=None) -> dict:
     """Run every cell on the same ``episodes`` seeds; the study's JSON-ready result."""
     seeds = episode_seeds(seed, episodes)
-    spec = cells()
-    ctrl_over = dict(CONTROLLERS)
-    jobs = [(scenario_arg, controller, ctrl_over[c.controller], c.imperfection, c.level, s,
-             duration_s) for c in spec for s in seeds]
+    ctrls = {label: (c, o) for label, c, o in controllers_for(scenario_arg, controller)}
+    spec = cells(list(ctrls))
+    jobs = [(scenario_arg, *ctrls[c.controller], c.imperfection, c.level, s, duration_s)
+            for c in spec for s in seeds]
     stop = stop or (lambda: False)
     workers = workers or os.cpu_count() or 1
     results: list[dict] = []
@@ -230,7 +274,7 @@ def study(scenario_arg: str, controller: Path | None, *, episodes: int, seed: in
             "complete": len(table) == len(spec),
             "imperfections": [{"name": imp.name, "label": imp.label, "unit": imp.unit,
                                "levels": [0.0, *imp.levels]} for imp in IMPERFECTIONS],
-            "controllers": [label for label, _ in CONTROLLERS],
+            "controllers": list(ctrls),
             "breaks_first": breaks_first(table)}
 
 
@@ -270,27 +314,33 @@ def _fmt(s: dict | None, pct: bool = False) -> str:
 
 
 def markdown(res: dict) -> str:
-    """The study as a markdown table: one row per imperfection level, both controllers."""
+    """The study as a markdown table: one row per imperfection level, every controller (the
+    estimation-error columns only for the controllers that have the estimates)."""
     ctrls = res["controllers"]
     dob, nn = res["metrics"][1], res["metrics"][2]
-    head = ["imperfection", "level"]
-    for k in ("x_final", dob, nn):
-        head += [f"{k} {c}" for c in ctrls]
-    head += [f"saturation {c}" for c in ctrls] + [f"failures {c}" for c in ctrls]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     by = {(r["controller"], r["imperfection"], r["level"]): r for r in res["cells"]}
+
+    def has(c: str, k: str) -> bool:
+        return any(r[k]["mean"] is not None for (cc, _, _), r in by.items() if cc == c)
+
+    cols = [("x_final", c) for c in ctrls] + [(k, c) for k in (dob, nn) for c in ctrls
+                                              if has(c, k)]
+    head = ["imperfection", "level", *(f"{k} {c}" for k, c in cols),
+            *(f"saturation {c}" for c in ctrls), "failures " + " / ".join(ctrls)]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     rows = [("ideal", "ideal", 0.0, "")]
     for imp in res["imperfections"]:
         rows += [(imp["name"], imp["label"], v, imp["unit"]) for v in imp["levels"][1:]]
     for name, label, v, unit in rows:
-        got = [by.get((c, name, v)) for c in ctrls]
-        if not any(got):
+        got = {c: by.get((c, name, v)) for c in ctrls}
+        if not any(got.values()):
             continue
         cells_ = [label, "—" if name == "ideal" else f"{v:g} {unit}".strip()]
-        for k in ("x_final", dob, nn):
-            cells_ += [_fmt(g[k]) if g else "—" for g in got]
-        cells_ += [_fmt(g["saturation_fraction"], pct=True) if g else "—" for g in got]
-        cells_ += [f"{g['failures']}/{g['episodes']}" if g else "—" for g in got]
+        cells_ += [_fmt(got[c][k]) if got[c] else "—" for k, c in cols]
+        cells_ += [_fmt(got[c]["saturation_fraction"], pct=True) if got[c] else "—"
+                   for c in ctrls]
+        cells_.append(" / ".join(f"{g['failures']}" if g else "—" for g in got.values())
+                      + f" of {next(g for g in got.values() if g)['episodes']}")
         lines.append("| " + " | ".join(cells_) + " |")
     return "\n".join(lines)
 
