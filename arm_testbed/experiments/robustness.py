@@ -128,8 +128,7 @@ CONTROLLERS: tuple[tuple[str, str | None, dict], ...] = (
     ("SMC", "smc.toml", {}),
 )
 #: The plug-in baselines carry Example 2's arm in their data (J_i, m_i g L): they join the study
-#: only on a MuJoCo-arm scenario with as many modes as their files list.
-BASELINES = ("ADRC", "SMC")
+#: only on a MuJoCo-arm scenario with as many modes as their files list (controllers_for).
 #: Metrics reduced per cell (each: mean, std, min, max over the seeds that finished).
 CELL_METRICS = ("x_final", "dob_err_rms", "nn_err_rms", "saturation_fraction", "x_rms")
 #: A cell is "degraded" when its mean x_final exceeds this factor times the ideal cell's, or
@@ -162,7 +161,6 @@ def controllers_for(scenario_arg: str, controller: Path | None = None
     controllers on this scenario: the composite design and DOBC always, the plug-in baselines
     on a MuJoCo arm whose mode count their data match."""
     from arm_testbed import paths
-    from arm_testbed.control.params import ControllerParams
 
     sc = scenario.load(scenario_arg)
     out = []
