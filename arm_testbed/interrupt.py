@@ -234,13 +234,21 @@ def stop_on_signals(event=None) -> Iterator[StopFlag]:
         flag.attach(event)
     if _STATE.pending is not None:  # arrived just before the region: honour it
         flag.set(_STATE.pending)
+    with _registered(flag):
+        yield flag
+
+
+@contextmanager
+def _registered(flag: StopFlag) -> Iterator[None]:
+    """``flag`` receives the signals while the body runs (the handlers installed if no
+    :func:`session` has)."""
     _STATE.flags.append(flag)
     try:
         if _STATE.installed:
-            yield flag
+            yield
         else:
             with _installed():
-                yield flag
+                yield
     finally:
         _STATE.flags.remove(flag)
 
@@ -252,15 +260,8 @@ def deferred() -> Iterator[StopFlag]:
     takes care of it."""
     outer = bool(_STATE.flags)
     flag = StopFlag(deferred=True)  # only signals that arrive while the body runs
-    _STATE.flags.append(flag)
-    try:
-        if _STATE.installed:
-            yield flag
-        else:
-            with _installed():
-                yield flag
-    finally:
-        _STATE.flags.remove(flag)
+    with _registered(flag):
+        yield flag
     if flag.signum is not None and not outer:
         raise Interrupted(flag.signum, _STATE.phase)
 
