@@ -155,6 +155,13 @@ def test_flag_without_address_reads_dask_scheduler_address(tmp_path, capsys, mon
     assert rc == 2 and addr in capsys.readouterr().err
 
 
+def _cmdline(proc: psutil.Process) -> str:
+    try:
+        return " ".join(proc.cmdline())
+    except psutil.Error:  # gone between the listing and the read
+        return ""
+
+
 def _dead(pid: int) -> bool:
     try:
         return psutil.Process(pid).status() == psutil.STATUS_ZOMBIE
@@ -289,19 +296,25 @@ def test_stop_returns_the_running_units_partial_statistics_within_a_second(local
 
 
 def test_sigint_on_local_cluster_exits_130_and_closes_it(tmp_path):
+    # 2 units of 2 × 6000 s: minutes of work even on a fast machine, so the signal always lands
+    # while the units run (with 600 s a fast CI machine finished the sweep before the signal)
     proc = subprocess.Popen(
         [sys.executable, "-m", "arm_testbed.cli", "sweep", "--episodes", "4", "--duration",
-         "600", "--unit-episodes", "2", "--cluster", "local:2", "--out", str(tmp_path),
+         "6000", "--unit-episodes", "2", "--cluster", "local:2", "--out", str(tmp_path),
          "--json"], cwd=paths.ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         me = psutil.Process(proc.pid)
-        workers = []
-        for _ in range(600):  # the LocalCluster's nanny and worker processes are up
+        workers, spawned = [], []
+        for _ in range(600):  # the LocalCluster's 2 worker processes are up (each nanny lives
+            # in this process and spawns one; multiprocessing's resource tracker is a 3rd child)
             workers = [c for c in me.children(recursive=True) if "python" in c.name().lower()]
-            if len(workers) >= 4:
+            spawned = [c for c in workers if "spawn_main" in _cmdline(c)]
+            if len(spawned) >= 2:
                 break
             time.sleep(0.1)
+        assert len(spawned) == 2, [_cmdline(c) for c in workers]
         time.sleep(6.0)  # the workers import the project and start their units
+        assert proc.poll() is None, proc.communicate()
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=90)
     finally:
@@ -312,9 +325,9 @@ def test_sigint_on_local_cluster_exits_130_and_closes_it(tmp_path):
     if out:  # the running units had begun their ticks: their partial sums came back
         s = json.loads(out)
         assert s["interrupted"] is True and s["cluster"] == "local:2"
-        assert 0 < s["ms_covers_until_s"] < 600
+        assert 0 < s["ms_covers_until_s"] < 6000
     time.sleep(1.0)
-    assert len(workers) >= 4 and all(_dead(w.pid) for w in workers)  # the cluster is gone
+    assert all(_dead(w.pid) for w in workers)  # the cluster is gone
 
 
 def test_ode_backend_units_on_an_in_process_cluster_equal_the_local_sweep():
