@@ -7,18 +7,19 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def composite_tick(x, mode, v, theta, K, L, V, phi_v, hx, hu, pb, centres, neg_inv_2s2,
                    normalize, phi_th, gam_th, diag_q, use_obs, use_nn, applied, rho, proj,
-                   u_out, omega_hat, d0_hat, nn_out, theta_norm, v_next, theta_next):
+                   u_out, omega_hat, d0_hat, nn_out, theta_norm, v_next, theta_next, xi):
+    """One tick of E episodes; ``xi`` (N,) is the caller's scratch for the basis ξ(x) (no
+    allocation per tick). ``inline="always"``: compiled into the episode kernel's tick, so the
+    30 arguments are not marshalled (and reference-counted) once per tick."""
     E, n = x.shape
     r = v.shape[1]
     N = theta.shape[1]
-    xi = np.empty(N)
     for e in range(E):
         i = mode[e]
         nn = 0.0

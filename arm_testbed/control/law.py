@@ -88,6 +88,7 @@ class CompositeController:
         self.diag_q = bool(np.all(params.Q == np.diag(np.diag(params.Q))))  # elementwise law
         self.rbf = params.rbf
         self._neg_inv_2s2 = -0.5 / self.rbf.width**2
+        self._xi = np.zeros(self.rbf.size)  # composite_tick's scratch for ξ(x)
         for name in ("K", "L", "V", "phi_v", "hx", "hu", "pb", "phi_th", "gam_th"):
             setattr(self, name, np.ascontiguousarray(getattr(self, name), dtype=np.float64))
         self.use_obs = params.uses_observer
@@ -116,7 +117,7 @@ class CompositeController:
             self.rbf.centres, self._neg_inv_2s2, self.rbf.normalize, self.phi_th, self.gam_th,
             self.diag_q, self.use_obs, self.use_nn, self.applied_input, self.rho,
             self.proj if self.proj is not None else 0.0,
-            u, omega_hat, d0_hat, nn, tn, v_next, theta_next,
+            u, omega_hat, d0_hat, nn, tn, v_next, theta_next, self._xi,
         )
         out = TickOutput(u=u, omega_hat=omega_hat, d0_hat=d0_hat, nn=nn, theta_norm=tn)
         return ControllerState(state.k + 1, v_next, theta_next, u), out

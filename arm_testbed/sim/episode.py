@@ -34,6 +34,7 @@ from arm_testbed.model.mode_observation import believed_schedule
 from arm_testbed.model.scenario import Scenario
 from arm_testbed.plant import sensing
 from arm_testbed.sim import kernel
+from arm_testbed.sim.metrics import COLUMNS as METRIC_COLUMNS
 from arm_testbed.sim.metrics import SETTLED_FROM_S, MetricsStream
 from arm_testbed.telemetry.recorder import Envelope, Recorder, column_shapes
 
@@ -212,7 +213,7 @@ class KernelEpisode:
         self.needs_noise = sc.sensing.needs_noise
         self.law = (law.K, law.L, law.V, law.phi_v, law.hx, law.hu, law.pb,
                     np.ascontiguousarray(law.rbf.centres, dtype=np.float64), law.phi_th,
-                    law.gam_th)
+                    law.gam_th, np.zeros(law.rbf.size))  # the last: ξ scratch of the tick
         inp = self.inputs
         C1 = np.ascontiguousarray(system.stacked("C1"), dtype=np.float64)
         C2 = np.ascontiguousarray(system.stacked("C2"), dtype=np.float64)
@@ -431,6 +432,11 @@ def _python_block(ep: KernelEpisode, controller, k0: int, k1: int, sink, should_
     return k1 - k0, kernel.OK, None
 
 
+#: The columns the metrics stream and the figure's envelope read.
+SINK_COLUMNS = tuple(dict.fromkeys((*METRIC_COLUMNS, "t", "mode", "x", "f", "nn", "d0", "d0_hat",
+                                    "u", "sat_u")))
+
+
 class _BlockSink:
     """What happens to each block: the caller's callbacks, the metrics stream, the envelope,
     the optional whole columns, a Python controller's signals."""
@@ -456,7 +462,9 @@ class _BlockSink:
 
     def block(self, k0: int) -> None:
         rec = self.result.recorder
-        cols = rec.view()
+        # without a consumer of whole blocks, only the columns the metrics and envelope read
+        cols = rec.view(None if self.on_block is not None or self.keep is not None
+                        else SINK_COLUMNS)
         for n, v in self.extra.items():
             cols[f"signals/{n}"] = v[: rec.block_rows].copy()
         if rec.block_rows:

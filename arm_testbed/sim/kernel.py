@@ -41,6 +41,7 @@ from arm_testbed.plant.actuation import delayed_command
 from arm_testbed.plant.matched_kernel import inputs_tick
 from arm_testbed.plant.mj_ctypes import mj_step, mj_step1, mj_step2
 from arm_testbed.plant.sensing import measure
+from arm_testbed.sim.borrow import borrowed
 
 #: Stop codes (0: the tick ran).
 OK, NONFINITE, DIVERGED, MUJOCO, CONTROLLER_NONFINITE = 0, 1, 2, 3, 4
@@ -64,7 +65,7 @@ N_COLS = 24
 N_ST = 20
 
 
-@njit(nogil=True, cache=True)
+@njit(nogil=True, cache=True, inline="always")
 def tick_sense(k, j, ip, fp, mptr, views, sched, sense, st, blk, cols):
     """Stages 1–3 at tick ``k`` into row ``j`` of the block; returns OK or a stop code
     (NONFINITE, DIVERGED: the row is not recorded)."""
@@ -109,23 +110,23 @@ def tick_sense(k, j, ip, fp, mptr, views, sched, sense, st, blk, cols):
     return OK
 
 
-@njit(nogil=True, cache=True)
+@njit(nogil=True, cache=True, inline="always")
 def tick_law(ip, fp, law, st):
     """Stage 4, the built-in composite law (eqs. 10, 11, 24) at (y_k, σ_k); returns OK or
     CONTROLLER_NONFINITE."""
-    K, L, V, phi_v, hx, hu, pb, centres, phi_th, gam_th = law
+    K, L, V, phi_v, hx, hu, pb, centres, phi_th, gam_th, xi = law
     (x, y, omega, omega_next, v, theta, v_next, theta_next, mode1, sig1, omega_hat, y1, u1, d0h1,
      nn1, tn1, tau1, d01, f1, ucmd1) = st
     composite_tick(y, sig1, v, theta, K, L, V, phi_v, hx, hu, pb, centres,
                    fp[F_NEG_INV_2S2], ip[I_NORMALIZE] != 0, phi_th, gam_th, ip[I_DIAG_Q] != 0,
                    ip[I_USE_OBS] != 0, ip[I_USE_NN] != 0, ip[I_APPLIED] != 0, fp[F_RHO],
-                   fp[F_PROJ], u1, omega_hat, d0h1, nn1, tn1, v_next, theta_next)
+                   fp[F_PROJ], u1, omega_hat, d0h1, nn1, tn1, v_next, theta_next, xi)
     if not (math.isfinite(u1[0]) and math.isfinite(nn1[0])):
         return CONTROLLER_NONFINITE
     return OK
 
 
-@njit(nogil=True, cache=True)
+@njit(nogil=True, cache=True, inline="always")
 def tick_act(k, j, ip, fp, mptr, views, sched, sense, plant, st, blk, cols):
     """Stages 5–8 at tick ``k`` with the command ``st[S_U][0]``; records row ``j`` and
     returns OK or MUJOCO (a warning was counted: the row is recorded, the episode stops)."""
@@ -190,6 +191,12 @@ def tick_act(k, j, ip, fp, mptr, views, sched, sense, plant, st, blk, cols):
 def run_block(k0, k1, ip, fp, mptr, views, sched, sense, law, plant, st, blk, cols):
     """Ticks k0 .. k1 − 1 with the built-in law into rows 0 .. k1 − k0 − 1; returns
     (rows recorded, stop code)."""
+    # the bundles as views without reference counts, for this call only (sim/borrow.py)
+    ip, fp, mptr, views, sched = borrowed(ip), borrowed(fp), borrowed(mptr), borrowed(views), \
+        borrowed(sched)
+    sense, law, plant, st, blk = borrowed(sense), borrowed(law), borrowed(plant), borrowed(st), \
+        borrowed(blk)
+    cols = borrowed(cols)
     for k in range(k0, k1):
         j = k - k0
         code = tick_sense(k, j, ip, fp, mptr, views, sched, sense, st, blk, cols)
