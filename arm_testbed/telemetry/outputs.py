@@ -13,6 +13,12 @@ Rerun writes the ``.rrd`` from its own (Rust) thread and reports a failed write 
 recording is flushed: ``close`` flushes and turns that into the same one-line error (the
 ``.rrd.part`` is kept as far as it got). An ``--out`` folder that cannot be written is found
 before the run starts (:meth:`RunOutputs.check`).
+
+Overlap: each writer (MCAP, Rerun) encodes on a thread of its own (:class:`BlockWriter`) while
+the episode kernel, which releases the GIL, simulates the next block; a writer is at most
+:data:`QUEUE_BLOCKS` blocks behind (bounded memory), and gets its blocks in order, so the bytes
+it writes are those of a synchronous run. A writer's failure is reported by the next block (or
+``close``) in the main thread.
 """
 
 from __future__ import annotations
@@ -20,7 +26,9 @@ from __future__ import annotations
 import errno
 import math
 import os
+import queue
 import tempfile
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +37,64 @@ from arm_testbed import interrupt
 from arm_testbed.errors import InputError, OutputError
 
 PART_SUFFIX = ".part"
+#: Blocks a writer thread may hold queued before the episode waits for it.
+QUEUE_BLOCKS = 2
+
+
+class BlockWriter:
+    """Calls ``write(*item)`` on a thread of its own for each ``put(*item)``, in order.
+
+    The first exception a write raises is kept in ``error`` (later items are dropped, never
+    written past a failure); :meth:`drain` waits until every queued item is written."""
+
+    def __init__(self, name: str, write) -> None:
+        self._write = write
+        self._queue: queue.Queue = queue.Queue(maxsize=QUEUE_BLOCKS)
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name=f"arm-testbed-{name}-writer",
+                                        daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            item = self._queue.get()
+            try:
+                if item is None:
+                    return
+                if self.error is None:
+                    self._write(*item)
+            except BaseException as exc:  # noqa: BLE001 - handed to the main thread
+                self.error = exc
+            finally:
+                self._queue.task_done()
+
+    def put(self, *item) -> None:
+        """Queue one item; waits (in steps of 0.1 s, so signals are handled) while the queue is
+        full."""
+        self._enqueue(item)
+
+    def _enqueue(self, item: tuple | None) -> None:
+        while True:
+            try:
+                self._queue.put(item, timeout=0.1)
+                return
+            except queue.Full:
+                if not self._thread.is_alive():
+                    return
+
+    def drain(self) -> None:
+        """Wait until every queued item is written (or dropped after an error)."""
+        while self._thread.is_alive() and self._queue.unfinished_tasks:
+            with self._queue.all_tasks_done:
+                if self._queue.unfinished_tasks:
+                    self._queue.all_tasks_done.wait(0.1)
+
+    def stop(self) -> None:
+        """Drain, then end the thread."""
+        self.drain()
+        if self._thread.is_alive():
+            self._enqueue(None)
+            self._thread.join(5.0)
 
 
 def part_path(path: Path) -> Path:
@@ -127,8 +193,9 @@ class Telemetry:
 
     def __init__(self, outputs: RunOutputs, *, sc, params, seed: int, duration_s: float,
                  overrides: dict | None = None, run_info: dict | None = None, spawn: bool = False,
-                 flush_every_s: float = 1.0) -> None:
+                 flush_every_s: float = 1.0, overlap: bool = True) -> None:
         self.outputs = outputs
+        self.overlap = overlap  # the writers on threads of their own (False: in this thread)
         self.sc, self.params = sc, params
         self.seed, self.duration_s = seed, duration_s
         self.overrides = overrides or {}
@@ -148,6 +215,9 @@ class Telemetry:
         self._held: dict | None = None  # a short last block, written by close()
         self._last_t: float | None = None
         self._events_src: list[dict] = []
+        self._threads: dict[str, BlockWriter] = {}  # "mcap"/"rrd" -> its writer thread
+        self._good = 0  # MCAP bytes known complete (the writer thread's last flushed size)
+        self._kept_t = 0.0  # simulated time up to which the MCAP is complete (s)
         # import the writers now, so that the episode's wall time does not include it
         if outputs.mcap is not None:
             import arm_testbed.telemetry.mcap_log  # noqa: F401
@@ -198,6 +268,12 @@ class Telemetry:
             self.rrd = RerunLog(part_path(out.rrd) if out.rrd is not None else None,
                                 geometry=self.geometry, rho=self.sc.system.torque_limit,
                                 n_states=n, recording_name=out.name, live=self._live)
+        if self.mcap is not None:
+            self._good = self.mcap.flushed_size()
+            if self.overlap:
+                self._threads["mcap"] = BlockWriter("mcap", self._write_mcap)
+        if self.rrd is not None and self.overlap:
+            self._threads["rrd"] = BlockWriter("rrd", self.rrd.write)
 
     # -- streaming -------------------------------------------------------------------------------
     def start(self, result) -> None:
@@ -254,16 +330,47 @@ class Telemetry:
                 t_last = max([self._last_t if self._last_t is not None else 0.0]
                              + [ev["t"] for ev in events])
                 msgs.append(self.mcap.log_message(t_last, _end_text(summary), Log.INFO))
-            good = self.mcap.flushed_size()  # flushed after every block: cannot fail here
-            try:
-                self.mcap.write(cols, 0, n, msgs)
-                self.mcap.flushed_size()  # the block reaches the OS now, errors included
-            except OSError as exc:
-                self.mcap.abandon(good)
-                self._fail("mcap", exc, self.written * self.Tc)
+            self._put("mcap", cols, n, msgs, self.written * self.Tc, b * self.Tc)
         if self.rrd is not None:
-            self.rrd.write(cols, 0, n, events)
+            self._put("rrd", cols, 0, n, events)
         self.written = b
+        if final:
+            for w in self._threads.values():
+                w.stop()
+            self._check_writers()
+
+    def _put(self, which: str, *item) -> None:
+        """Hand a block to its writer thread (or write it here when there is none)."""
+        w = self._threads.get(which)
+        if w is None:
+            (self._write_mcap if which == "mcap" else self.rrd.write)(*item)
+        else:
+            w.put(*item)
+        self._check_writers()
+
+    def _write_mcap(self, cols: dict, n: int, msgs: list, t0: float, t1: float) -> None:
+        """One block into the MCAP (the writer thread); on a failed write the file is cut back
+        to its last complete chunk, and the error raised for the main thread."""
+        try:
+            self.mcap.write(cols, 0, n, msgs)
+            good = self.mcap.flushed_size()  # the block reaches the OS now, errors included
+        except OSError:
+            self.mcap.abandon(self._good)
+            raise
+        self._good, self._kept_t = good, t1
+
+    def _check_writers(self) -> None:
+        """Raise (in the main thread) the first failure of a writer thread."""
+        w = self._threads.get("mcap")
+        if w is not None and w.error is not None:
+            exc = w.error
+            if not isinstance(exc, OSError):
+                raise exc
+            del self._threads["mcap"]
+            self._fail("mcap", exc, self._kept_t)
+        w = self._threads.get("rrd")
+        if w is not None and w.error is not None:
+            raise w.error
 
     def _fail(self, which: str, exc: BaseException, t_kept: float) -> None:
         """A writer failed: record it, finish the other files, raise the one-line error."""
@@ -273,6 +380,7 @@ class Telemetry:
         self.failed[which] = f"write failed: {describe(exc)}; {kept}"
         if which == "mcap":
             self.mcap = None  # abandoned: nothing more goes into it
+            self._threads.pop("mcap", None)
         self.abort()
         raise OutputError(str(path), self.failed[which])
 
@@ -334,6 +442,14 @@ class Telemetry:
             self._finish(None)
 
     def _finish(self, summary: dict | None, stop: dict | None = None) -> None:
+        for which, w in list(self._threads.items()):  # every queued block written first
+            w.stop()
+            if which == "mcap" and w.error is not None and self.mcap is not None:
+                self.mcap = None  # abandoned by its thread (cut back to its last chunk)
+                self.failed.setdefault("mcap", f"write failed: {describe(w.error)}; the log "
+                                       f"up to t = {self._kept_t:g} s is kept in this file "
+                                       "(arm-testbed replay reads it)")
+        self._threads.clear()
         try:
             if self.mcap is not None:
                 try:
