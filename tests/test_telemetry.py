@@ -161,6 +161,38 @@ def test_bulk_chunks_equal_mcap_add_message(logged, tmp_path):
     assert files[0] == files[1]
 
 
+def test_logged_messages_equal_the_stored_reference(tmp_path):
+    """Message by message, the bytes `run` logs equal those of the stored reference runs (the
+    built-in law with mode switches; a plug-in with signals()), whatever encodes them."""
+    from tests import mcap_reference as ref
+
+    want = json.loads(ref.REFERENCE.read_text())
+    for case in ref.CASES:
+        got = ref.describe(ref.run_case(case, tmp_path))
+        assert got == want[case[0]], case[0]
+
+
+def test_writer_threads_do_not_change_the_bytes(tmp_path, monkeypatch):
+    """The writers on threads of their own (the default) and in the episode's thread write the
+    same MCAP data: every chunk (compressed bytes) and message index, byte for byte (the summary
+    metadata differs: it holds the run's wall time)."""
+    from mcap.records import Chunk, MessageIndex
+    from mcap.stream_reader import StreamReader
+
+    from arm_testbed.telemetry import outputs
+
+    logs = {}
+    for overlap in (True, False):
+        monkeypatch.setattr(outputs, "OVERLAP", overlap)
+        assert main(["run", "--duration", "3.5", "--seed", "4", "--out", str(tmp_path), "--name",
+                     f"o{int(overlap)}", "--no-figure", "--no-rrd", "--json"]) == 0
+        with open(tmp_path / f"o{int(overlap)}.mcap", "rb") as fh:
+            logs[overlap] = [r for r in StreamReader(fh, skip_magic=False, emit_chunks=True).records
+                             if isinstance(r, Chunk | MessageIndex)]
+    assert sum(isinstance(r, Chunk) for r in logs[True]) == 4  # 3 whole blocks and the rest
+    assert logs[True] == logs[False]
+
+
 def test_rerun_imports_the_mcap(logged, tmp_path):
     out = tmp_path / "from_mcap.rrd"
     conv = rerun_cli("mcap", "convert", str(logged["mcap"]), "-o", str(out))

@@ -39,6 +39,9 @@ from arm_testbed.errors import InputError, OutputError
 PART_SUFFIX = ".part"
 #: Blocks a writer thread may hold queued before the episode waits for it.
 QUEUE_BLOCKS = 2
+#: Whether a Telemetry runs its writers on threads of their own unless told (the bench's
+#: comparison and a test of the bytes set it False).
+OVERLAP = True
 
 
 class BlockWriter:
@@ -193,9 +196,10 @@ class Telemetry:
 
     def __init__(self, outputs: RunOutputs, *, sc, params, seed: int, duration_s: float,
                  overrides: dict | None = None, run_info: dict | None = None, spawn: bool = False,
-                 flush_every_s: float = 1.0, overlap: bool = True) -> None:
+                 flush_every_s: float = 1.0, overlap: bool | None = None) -> None:
         self.outputs = outputs
-        self.overlap = overlap  # the writers on threads of their own (False: in this thread)
+        # the writers on threads of their own (False: in this thread)
+        self.overlap = OVERLAP if overlap is None else overlap
         self.sc, self.params = sc, params
         self.seed, self.duration_s = seed, duration_s
         self.overrides = overrides or {}
