@@ -27,10 +27,10 @@ replayed columns are bit-identical to the run's. The reproduction record is the 
 ``arm_testbed.run`` plus attachments (scenario, controller, mode table, MJCF, the record as
 JSON); ``arm_testbed.summary`` (metrics, stop reason) is written when the run ends.
 
-Speed: messages are encoded a whole block of ticks at a time with numpy (protobuf's wire format
-for fixed-width fields is a fixed byte layout, built column-wise), and a block becomes one
-chunk that is handed to the ``mcap`` library's writer, which does the compression, the indexes
-and the summary. Where that writer's internals are not what this module expects, it falls back
+Speed: messages are encoded a whole block of ticks at a time in compiled code
+(telemetry/mcap_encode.py: protobuf's wire format for fixed-width fields is a fixed byte
+layout), and a block becomes one chunk that is handed to the ``mcap`` library's writer, which
+does the compression, the indexes and the summary. Where that writer's internals are not what this module expects, it falls back
 to ``Writer.add_message`` per message (same bytes, slower).
 """
 
@@ -54,6 +54,12 @@ from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from arm_testbed import __version__
+from arm_testbed.telemetry.mcap_encode import (
+    BlockEncoder,
+    ValueLayout,
+    compile_pose,
+    compile_topic,
+)
 
 PACKAGE = "arm_testbed"
 PROTO_FILE = "arm_testbed/telemetry.proto"
@@ -129,139 +135,6 @@ def schema_data(cls) -> bytes:
     return build_file_descriptor_set(cls).SerializeToString()
 
 
-# -- vectorised protobuf encoding ----------------------------------------------------------------
-# A segment is (bytes per row as a (rows, width) uint8 array, valid length per row or None when
-# every row uses the whole width). Rows of a block are concatenated segment by segment.
-def _key(number: int, wire: int) -> bytes:
-    return _varint_bytes((number << 3) | wire)
-
-
-def _varint_bytes(v: int) -> bytes:
-    out = bytearray()
-    while True:
-        b = v & 0x7F
-        v >>= 7
-        if v:
-            out.append(b | 0x80)
-        else:
-            out.append(b)
-            return bytes(out)
-
-
-_SHIFTS = np.arange(10, dtype=np.uint64) * np.uint64(7)
-
-
-def _varint_seg(v: np.ndarray):
-    v = np.asarray(v, dtype=np.uint64)
-    shifted = v[:, None] >> _SHIFTS[None, :]
-    lens = np.maximum(1, np.count_nonzero(shifted, axis=1))
-    data = (shifted & np.uint64(0x7F)).astype(np.uint8)
-    data[np.arange(10)[None, :] < (lens[:, None] - 1)] |= 0x80
-    return data, lens
-
-
-def _const_seg(b: bytes, n: int):
-    return np.frombuffer(b, dtype=np.uint8), None  # one row, the same for every row
-
-
-def _num_seg(a: np.ndarray, dtype: str, n: int):
-    a = np.ascontiguousarray(a, dtype=dtype).reshape(n, -1)
-    return a.view(np.uint8), None
-
-
-def _seg_lengths(segs, n: int) -> np.ndarray:
-    total = np.zeros(n, dtype=np.int64)
-    for data, lens in segs:
-        total += data.shape[-1] if lens is None else lens
-    return total
-
-
-def _double(number: int, col: np.ndarray, n: int):
-    return [_const_seg(_key(number, 1), n), _num_seg(col, "<f8", n)]
-
-
-def _submessage(number: int, inner, n: int):
-    length = _seg_lengths(inner, n)
-    if n == 0 or np.all(length == length[0]):  # one length for every row: a constant prefix
-        head = _const_seg(_key(number, 2) + _varint_bytes(int(length[0]) if n else 0), n)
-        return [head, *inner]
-    return [_const_seg(_key(number, 2), n), _varint_seg(length), *inner]
-
-
-def _string(number: int, text: str, n: int):
-    b = text.encode()
-    return [_const_seg(_key(number, 2) + _varint_bytes(len(b)) + b, n)]
-
-
-def _signal_payload(fields, cols: dict[str, np.ndarray], a: int, b: int):
-    n = b - a
-    segs = []
-    for number, (_, col, kind) in enumerate(fields, start=1):
-        values = cols[col][a:b]
-        if kind == "double":
-            segs += _double(number, values, n)
-        elif kind == "fixed32":
-            segs += [_const_seg(_key(number, 5), n), _num_seg(values, "<u4", n)]
-        else:  # packed repeated double
-            width = int(np.prod(values.shape[1:], dtype=np.int64))
-            segs.append(_const_seg(_key(number, 2) + _varint_bytes(8 * width), n))
-            if width:
-                segs.append(_num_seg(values, "<f8", n))
-    return segs
-
-
-def _timestamp(number: int, ns: np.ndarray, n: int):
-    sec, nsec = np.divmod(ns.astype(np.uint64), np.uint64(1_000_000_000))
-    inner = [_const_seg(_key(1, 0), n), _varint_seg(sec), _const_seg(_key(2, 0), n), _varint_seg(nsec)]
-    return _submessage(number, inner, n)
-
-
-def _pose_payload(cols: dict[str, np.ndarray], a: int, b: int, ns: np.ndarray):
-    """foxglove.FrameTransform with every field set (Rerun's importer needs the translation)."""
-    n = b - a
-    pos = cols["payload_pos"][a:b]
-    q = cols["link_quat"][a:b]  # MuJoCo order w x y z -> foxglove x y z w
-    trans = [s for i in range(3) for s in _double(i + 1, pos[:, i], n)]
-    rot = [s for i, j in enumerate((1, 2, 3, 0)) for s in _double(i + 1, q[:, j], n)]
-    return [*_timestamp(1, ns, n), *_string(2, WORLD_FRAME, n), *_string(3, PAYLOAD_FRAME, n),
-            *_submessage(4, trans, n), *_submessage(5, rot, n)]
-
-
-def _flatten(segs, n: int) -> tuple[bytes, np.ndarray]:
-    """Concatenate the rows of segments; returns the bytes and each row's length.
-
-    Rows are cut into runs over which every variable-length segment keeps its length (within
-    one second of ticks a timestamp's varints change length a few times at most), so each run
-    is a plain rectangular block."""
-    lengths = _seg_lengths(segs, n)
-    var = [lens for _, lens in segs if lens is not None]
-    if var:
-        change = np.zeros(n, dtype=bool)
-        change[0] = True
-        for lens in var:
-            change[1:] |= lens[1:] != lens[:-1]
-        starts = np.flatnonzero(change).tolist() + [n]
-    else:
-        starts = [0, n]
-    out = []
-    for s, e in zip(starts[:-1], starts[1:], strict=True):
-        block = np.empty((e - s, int(lengths[s])), dtype=np.uint8)
-        pos = 0
-        for d, lens in segs:
-            if lens is not None:
-                w = int(lens[s])
-                block[:, pos:pos + w] = d[s:e, :w]
-            elif d.ndim == 1:
-                w = d.shape[0]
-                block[:, pos:pos + w] = d
-            else:
-                w = d.shape[1]
-                block[:, pos:pos + w] = d[s:e]
-            pos += w
-        out.append(block.tobytes())
-    return b"".join(out), lengths
-
-
 def _message_record(channel: int, seq: int, ns: int, payload: bytes) -> bytes:
     return struct.pack("<BQHIQQ", Opcode.MESSAGE, 22 + len(payload), channel, seq, ns, ns) + payload
 
@@ -321,6 +194,8 @@ class McapLog:
         # a plug-in's signals() (issue 14): a topic of its own, with a schema for its keys
         # (registered at the first block that has them: the file may be opened before the run)
         self._signal_cols: list[str] = []
+        self._shapes = dict(shapes)
+        self._encoder = None  # (BlockEncoder, ValueLayout, topics, channel ids), built when needed
         self._add_signal_channel(shapes)
         layout = {"columns": {k: list(v) for k, v in shapes.items()},
                   "fields": {k: list(v) for k, v in COLUMN_FIELDS.items()}}
@@ -359,6 +234,7 @@ class McapLog:
         cols = ps.signal_columns(columns)
         if cols and not self._signal_cols:
             self._signal_cols = cols
+            self._shapes.update({c: () for c in cols})
             self._register(ps.SIGNALS_TOPIC, ps.message_class(cols))
             self._signal_fields = ps.topic_fields(cols)
 
@@ -367,6 +243,25 @@ class McapLog:
                                       data=schema_data(cls))
         self._channels[topic] = self._w.register_channel(topic=topic, message_encoding="protobuf",
                                                          schema_id=sid)
+
+    def _block_encoder(self) -> tuple[BlockEncoder, ValueLayout, list[int]]:
+        """The compiled encoder of the tick topics (telemetry/mcap_encode.py), in channel order:
+        the signal topics, the pose, then a plug-in's signals; rebuilt when that topic appears."""
+        from arm_testbed.telemetry.plugin_signals import SIGNALS_TOPIC
+
+        topics = [*TICK_TOPICS, *([SIGNALS_TOPIC] if self._signal_cols else [])]
+        if self._encoder is None or self._encoder[2] != len(topics):
+            fields = [f for _, _, f in SIGNAL_TOPICS]
+            if self._signal_cols:
+                fields.append(self._signal_fields)
+            used = {col for fs in fields for _, col, _ in fs} | {"payload_pos", "link_quat"}
+            layout = ValueLayout({k: v for k, v in self._shapes.items() if k in used})
+            programs = [compile_topic(f, layout) for f in fields[:len(SIGNAL_TOPICS)]]
+            programs.append(compile_pose(layout, WORLD_FRAME, PAYLOAD_FRAME))
+            programs += [compile_topic(f, layout) for f in fields[len(SIGNAL_TOPICS):]]
+            chans = [self._channels[t] for t in topics]
+            self._encoder = (BlockEncoder(programs, chans), layout, len(topics), chans)
+        return self._encoder[0], self._encoder[1], self._encoder[3]
 
     # -- events (rare messages) -------------------------------------------------------------------
     def mode_message(self, t: float, from_mode: int, to_mode: int) -> tuple[str, int, bytes]:
@@ -417,30 +312,16 @@ class McapLog:
         if n == 0 and not events:
             return
         ns = log_time_ns(cols["t"][a:b]) if n else np.zeros(0, dtype=np.uint64)
-        chans = [self._channels[t] for t in TICK_TOPICS]
-        payloads = []
-        if n:
-            payloads = [_signal_payload(fields, cols, a, b) for _, _, fields in SIGNAL_TOPICS]
-            payloads.append(_pose_payload(cols, a, b, ns))
         if not self._signal_cols and n:
             self._add_signal_channel(cols)
-        if self._signal_cols:  # plug-in signals (issue 14), after the built-in tick topics
-            from arm_testbed.telemetry.plugin_signals import SIGNALS_TOPIC
-
-            chans.append(self._channels[SIGNALS_TOPIC])
-            if n:
-                payloads.append(_signal_payload(self._signal_fields, cols, a, b))
-        segs = []
-        rec_len = np.zeros((n, len(chans)), dtype=np.int64)
-        for c, (cid, pay) in enumerate(zip(chans, payloads, strict=False)):
-            plen = _seg_lengths(pay, n)
-            seq = np.arange(self._seq.get(cid, 0), self._seq.get(cid, 0) + n, dtype=np.uint32)
-            self._seq[cid] = self._seq.get(cid, 0) + n
-            segs += [_const_seg(bytes([Opcode.MESSAGE]), n), _num_seg(22 + plen, "<u8", n),
-                     _const_seg(struct.pack("<H", cid), n), _num_seg(seq, "<u4", n),
-                     _num_seg(ns, "<u8", n), _num_seg(ns, "<u8", n), *pay]
-            rec_len[:, c] = 31 + plen
-        body, _ = _flatten(segs, n) if n else (b"", None)
+        encoder, layout, chans = self._block_encoder()
+        if n:
+            seq0 = np.array([self._seq.get(cid, 0) for cid in chans], dtype=np.int64)
+            body, rec_len = encoder.encode(layout.matrix(cols, a, b), ns, seq0)
+            for cid in chans:
+                self._seq[cid] = self._seq.get(cid, 0) + n
+        else:
+            body, rec_len = b"", np.zeros((0, len(chans)), dtype=np.int64)
         # events go before the first tick at or after their log time
         ev_records = []
         for topic, t_ns, payload in events:
