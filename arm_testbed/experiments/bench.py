@@ -209,18 +209,28 @@ class Bench:
         _log("warm-up episode (imports and first calls are not timed)")
         _run_cli(["run", "--scenario", SCENARIO, "--duration", "0.2", "--out",
                   str(self.tmp / "episodes"), "--json", "--force", "--no-figure", "--name", "warm"])
-        tel, bare, plain = [], [], []
+        from arm_testbed.telemetry import outputs
+
+        tel, bare, plain, sync = [], [], [], []
         for k in range(z.repeats):  # interleaved, so that slow phases of the machine hit all
             _log(f"episode {k + 1}/{z.repeats}: {z.episode_s:g} s with MCAP + RRD")
             js, total = _run_cli([*base, "--name", f"tel{k}"])
             tel.append({"wall_s": js["wall_s"], "total_s": total,
                         "realtime_factor": js["realtime_factor"],
                         "mcap_bytes": _size(js.get("mcap")), "rrd_bytes": _size(js.get("rrd"))})
+            _log(f"episode {k + 1}/{z.repeats}: {z.episode_s:g} s with MCAP + RRD written in "
+                 "the episode's thread (no overlap)")
+            outputs.OVERLAP = False
+            try:
+                js, total = _run_cli([*base, "--name", f"sync{k}"])
+            finally:
+                outputs.OVERLAP = True
+            sync.append({"wall_s": js["wall_s"], "total_s": total})
             _log(f"episode {k + 1}/{z.repeats}: {z.episode_s:g} s without recording")
             js, total = _run_cli([*base, "--name", f"plain{k}", "--no-mcap", "--no-rrd"])
             plain.append({"wall_s": js["wall_s"], "total_s": total})
             bare.append(bare_physics_s(nstep, 1)[0])
-        return {"nstep": nstep, "telemetry": tel, "plain": plain, "bare": bare}
+        return {"nstep": nstep, "telemetry": tel, "plain": plain, "bare": bare, "sync": sync}
 
     def episode_vs_physics(self) -> dict:
         e = self.episodes()
@@ -232,6 +242,7 @@ class Bench:
         plain = min(s["wall_s"] for s in e["plain"])
         ratio_plain = _ratio(plain, bare)
         rtf_plain = self.z.episode_s / plain
+        sync = min(s["wall_s"] for s in e["sync"])
         return {
             "episode_s": self.z.episode_s, "physics_steps": e["nstep"],
             "episode_wall_s": wall, "episode_total_s": total,
@@ -243,19 +254,25 @@ class Bench:
             "ratio_no_telemetry": ratio_plain, "target_no_telemetry": 1.5,
             "episode_no_telemetry_wall_s": plain,
             "realtime_factor_no_telemetry": rtf_plain,
+            "episode_telemetry_no_overlap_wall_s": sync,
+            "ratio_telemetry_no_overlap": _ratio(sync, bare),
             "met": ratio <= 3.0 and ratio_plain <= 1.5,
             "samples": {"episode_wall_s": [s["wall_s"] for s in e["telemetry"]],
                         "episode_total_s": [s["total_s"] for s in e["telemetry"]],
                         "episode_no_telemetry_wall_s": [s["wall_s"] for s in e["plain"]],
+                        "episode_telemetry_no_overlap_wall_s": [s["wall_s"] for s in e["sync"]],
                         "bare_physics_s": e["bare"]},
             "measured": f"episode {plain:.3g} s without telemetry ({rtf_plain:.0f}x real time, "
-                        f"ratio {ratio_plain:.3g}), {wall:.3g} s with MCAP + RRD ({rtf:.0f}x)",
+                        f"ratio {ratio_plain:.3g}), {wall:.3g} s with MCAP + RRD ({rtf:.0f}x; "
+                        f"{sync:.3g} s with the writers in the episode's thread)",
             "baseline": f"mj_step x {e['nstep']} {bare:.3g} s ({1e6 * bare / e['nstep']:.2f} us/step)",
             "target_text": "<= 1.5 without telemetry, <= 3 with MCAP + RRD (ratio)",
             "note": "episode_wall_s is run_episode with telemetry streaming (the `run` JSON's "
                     "wall_s); episode_total_s is all of `arm-testbed run --no-figure` in process "
                     "(setup, gain verdict, closing the logs); the no-telemetry episode is `run "
-                    "--no-mcap --no-rrd` (metrics and the figure's envelope still streamed)",
+                    "--no-mcap --no-rrd` (metrics and the figure's envelope still streamed); "
+                    "the no-overlap episode writes MCAP + RRD from the episode's thread "
+                    "(telemetry/outputs.py OVERLAP = False), for the gain of the writer threads",
         }
 
     def telemetry_overhead(self) -> dict:
