@@ -103,7 +103,7 @@ def test_command_is_held_between_ticks(example2):
         np.testing.assert_array_equal(x[0], c["x"][k])  # the same bits, tick after tick
         mode = np.array([c["mode"][k] - 1])
         inputs_tick(c["omega"][k][None].copy(), x, mode, c["F"][k], c["d2"][k], inp.V, inp.h,
-                    inp.phi, inp.gam, inp.fcode, tau, d0, f, wn)
+                    inp.phi, inp.gam, inp.fcode, inp.fpar, tau, d0, f, wn)
         d.ctrl[0] = c["u_applied_cmd"][k]
         d.qfrc_applied[0] = tau[0]
         for _ in range(spt):

@@ -88,39 +88,107 @@ def read_signal(parent: Table, name: str, default: dict | None = None, *, bound:
     return sig
 
 
-#: The nonlinearities f(x) a scenario can name, and their codes in the compiled loops.
-NONLINEARITIES = ("x1_sin_x2", "zero", "x1_squared", "sin_x1")
+#: The nonlinearities f(x) a scenario can name, and their codes in the compiled loops. The
+#: first four take no parameters (the bare string form ``f = "x1_sin_x2"``); the parametric
+#: ones are tables, ``f = { kind = "cogging", amplitude_nm = ..., cycles_per_rev = ... }``.
+NONLINEARITIES = ("x1_sin_x2", "zero", "x1_squared", "sin_x1", "cogging", "friction")
+PARAMETRIC = {
+    # kind: its parameters, in the order of the compiled parameter vector
+    "cogging": ("amplitude_nm", "cycles_per_rev", "phase_rad"),
+    "friction": ("coulomb_nm", "velocity_scale_rad_s"),
+}
+#: Length of the parameter vector handed to the compiled loops (one layout for every kind).
+N_PARAMS = 3
 
 
 @njit(cache=True)
-def nonlinearity(code: int, x1: float, x2: float) -> float:
-    """f(x) by code (index into NONLINEARITIES): the one definition, used by every plant."""
+def nonlinearity(code: int, x1: float, x2: float, p) -> float:
+    """f(x) by code (index into NONLINEARITIES) with the parameter vector ``p`` (float64,
+    N_PARAMS; unused by the parameter-free kinds): the one definition, used by every plant.
+
+    cogging (4): p = (A N·m, N cycles/rev, φ rad), f = A sin(N x1 + φ) — a position-periodic
+    torque (permanent-magnet cogging, gear-mesh ripple): N periods per revolution of the joint.
+    friction (5): p = (c N·m, v rad/s), f = −c tanh(x2 / v) — Coulomb friction smoothed over
+    |x2| ≲ v (a state-dependent torque, not a MuJoCo frictionloss constraint).
+    """
     if code == 0:
         return x1 * math.sin(x2)
     if code == 2:
         return x1 * x1
     if code == 3:
         return math.sin(x1)
+    if code == 4:
+        return p[0] * math.sin(p[1] * x1 + p[2])
+    if code == 5:
+        return -p[0] * math.tanh(x2 / p[1])
     return 0.0
 
 
 @dataclass(frozen=True)
 class Nonlinearity:
-    """The unknown smooth f(x) of eq. (1), torque units (N·m) on the arm; x is (..., n)."""
+    """The unknown smooth f(x) of eq. (1), torque units (N·m) on the arm; x is (..., n).
+
+    ``params`` holds the parametric kinds' values in :data:`PARAMETRIC` order (empty for the
+    others)."""
 
     kind: str = "x1_sin_x2"
+    params: tuple[float, ...] = ()
 
     @property
     def code(self) -> int:
         return NONLINEARITIES.index(self.kind)
 
+    @property
+    def param_array(self) -> np.ndarray:
+        """The parameter vector of the compiled loops: float64, length N_PARAMS, zero-padded."""
+        p = np.zeros(N_PARAMS)
+        p[: len(self.params)] = self.params
+        return p
+
+    @property
+    def bound(self) -> float | None:
+        """sup_x |f(x)| in N·m where it is finite (the parametric kinds), else None."""
+        return abs(self.params[0]) if self.kind in PARAMETRIC else None
+
     def __call__(self, x: np.ndarray) -> float | np.ndarray:
         x = np.asarray(x, dtype=float)
+        p = self.param_array
         if x.ndim == 1:
-            return nonlinearity(self.code, x[0], x[1] if x.shape[0] > 1 else 0.0)
+            return nonlinearity(self.code, x[0], x[1] if x.shape[0] > 1 else 0.0, p)
         flat = x.reshape(-1, x.shape[-1])
-        out = np.array([nonlinearity(self.code, r[0], r[1] if len(r) > 1 else 0.0) for r in flat])
+        out = np.array([nonlinearity(self.code, r[0], r[1] if len(r) > 1 else 0.0, p)
+                        for r in flat])
         return out.reshape(x.shape[:-1])
+
+
+def read_nonlinearity(parent: Table, name: str = "f", default: str = "x1_sin_x2"
+                      ) -> Nonlinearity:
+    """Read ``f = "kind"`` (a parameter-free kind) or ``f = { kind = ..., ... }``."""
+    raw = parent.data.get(name, default)
+    parent._used.add(name)
+    if isinstance(raw, str):
+        if raw in PARAMETRIC:
+            fields = ", ".join(f"{k} = ..." for k in PARAMETRIC[raw])
+            raise parent.error(name, f"{raw!r} takes parameters: write it as a table, "
+                                     f"{{ kind = \"{raw}\", {fields} }}")
+        plain = tuple(k for k in NONLINEARITIES if k not in PARAMETRIC)
+        if raw not in plain:
+            raise parent.error(name, f"must be one of {', '.join(plain)} (or a table for "
+                                     f"{', '.join(PARAMETRIC)}); got {raw!r}")
+        return Nonlinearity(raw)
+    if not isinstance(raw, dict):
+        raise parent.error(name, f"must be a string or a table, got {type(raw).__name__}")
+    t = Table(raw, parent.source, parent.key(name))
+    kind = t.str("kind", choices=NONLINEARITIES)
+    params: tuple[float, ...] = ()
+    if kind == "cogging":
+        params = (t.float("amplitude_nm"), t.float("cycles_per_rev", positive=True),
+                  t.float("phase_rad", 0.0))
+    elif kind == "friction":
+        params = (t.float("coulomb_nm", nonnegative=True),
+                  t.float("velocity_scale_rad_s", positive=True))
+    t.done()
+    return Nonlinearity(kind, params)
 
 
 @dataclass(frozen=True)
@@ -140,6 +208,6 @@ def read_disturbances(t: Table, *, d1_is_gravity: bool) -> Disturbances:
         d1 = read_signal(t, "d1")
     d2 = read_signal(t, "d2")
     F = read_signal(t, "F", bound=1.0)
-    f = Nonlinearity(t.str("f", "x1_sin_x2", choices=NONLINEARITIES))
+    f = read_nonlinearity(t, "f")
     t.done()
     return Disturbances(d1=d1, d2=d2, F=F, f=f)

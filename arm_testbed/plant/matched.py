@@ -27,6 +27,7 @@ class MatchedInputs:
         self.V = system.stacked("V")[:, 0, :]  # (s, r)
         self.h = uncertainty_torque_gain(system)  # (s, n)
         self.fcode = sc.disturbances.f.code
+        self.fpar = np.ascontiguousarray(sc.disturbances.f.param_array)  # (N_PARAMS,) float64
         self.V, self.h = np.ascontiguousarray(self.V), np.ascontiguousarray(self.h)
         self.phi, self.gam = np.ascontiguousarray(self.phi), np.ascontiguousarray(self.gam)
 

@@ -9,8 +9,9 @@ from arm_testbed.model.disturbance import nonlinearity
 
 
 @njit(cache=True)
-def inputs_tick(omega, x, mode, F, d2, V, h, phi, gam, fcode, tau, d0, f, omega_next):
-    """τ = d0 + f(x) + F h_i·x and ω_{k+1} = Φ_i ω + Γ_i d2 for every episode."""
+def inputs_tick(omega, x, mode, F, d2, V, h, phi, gam, fcode, fpar, tau, d0, f, omega_next):
+    """τ = d0 + f(x) + F h_i·x and ω_{k+1} = Φ_i ω + Γ_i d2 for every episode (f by its code
+    ``fcode`` and parameter vector ``fpar``, model/disturbance.py)."""
     E, n = x.shape
     r = omega.shape[1]
     for e in range(E):
@@ -21,7 +22,7 @@ def inputs_tick(omega, x, mode, F, d2, V, h, phi, gam, fcode, tau, d0, f, omega_
         hx = 0.0
         for c in range(n):
             hx += h[i, c] * x[e, c]
-        fe = nonlinearity(fcode, x[e, 0], x[e, 1] if n > 1 else 0.0)
+        fe = nonlinearity(fcode, x[e, 0], x[e, 1] if n > 1 else 0.0, fpar)
         d0[e] = dd
         f[e] = fe
         tau[e] = dd + fe + F * hx

@@ -216,7 +216,7 @@ class KernelEpisode:
         inp = self.inputs
         C1 = np.ascontiguousarray(system.stacked("C1"), dtype=np.float64)
         C2 = np.ascontiguousarray(system.stacked("C2"), dtype=np.float64)
-        self.plant = (inp.V, inp.h, inp.phi, inp.gam, C1, C2)
+        self.plant = (inp.V, inp.h, inp.phi, inp.gam, C1, C2, inp.fpar)
         n, r, N = system.n, system.r, law.rbf.size
         init = law.initial_state(self.x0[None, :])  # v_0 = L x_0, θ̂_0 = 0
         v0 = init.v if builtin else np.zeros((1, r))

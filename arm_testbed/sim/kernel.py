@@ -24,7 +24,8 @@ Argument bundles (tuples of arrays, built by :class:`arm_testbed.sim.episode.Ker
 ``ip`` int64 parameters (layout ``I_*``), ``fp`` float64 parameters (``F_*``), ``mptr`` the
 per-mode ``mjModel*`` addresses, ``views`` the MjData arrays, ``sched`` the two schedules and
 their cursors, ``sense`` the measurement and actuation stages' arrays, ``law`` and ``plant``
-the per-mode matrices, ``st`` the episode's state, ``blk`` this block's exogenous samples,
+the per-mode matrices (``plant`` ends with f(x)'s parameter vector), ``st`` the episode's
+state, ``blk`` this block's exogenous samples,
 ``cols`` = (the block buffer, one row-major float64 array (block ticks, width), and ``co`` the
 offset of each column in :func:`arm_testbed.telemetry.recorder.column_shapes` order): a tick
 writes one contiguous row.
@@ -130,7 +131,7 @@ def tick_act(k, j, ip, fp, mptr, views, sched, sense, plant, st, blk, cols):
     """Stages 5–8 at tick ``k`` with the command ``st[S_U][0]``; records row ``j`` and
     returns OK or MUJOCO (a warning was counted: the row is recorded, the episode stops)."""
     qpos, qvel, ctrl, qfrc, sdata, xpos, xquat, act_force, warn = views
-    Vd, h, phi, gam, C1, C2 = plant
+    Vd, h, phi, gam, C1, C2, fpar = plant
     (x, y, omega, omega_next, v, theta, v_next, theta_next, mode1, sig1, omega_hat, y1, u1, d0h1,
      nn1, tn1, tau1, d01, f1, ucmd1) = st
     F_blk, d2_blk = blk[0], blk[1]
@@ -138,8 +139,8 @@ def tick_act(k, j, ip, fp, mptr, views, sched, sense, plant, st, blk, cols):
     u = u1[0]
     ucmd = delayed_command(k, u, ip[I_DELAY], sense[2])  # 5
     ucmd1[0] = ucmd
-    inputs_tick(omega, x, mode1, F_blk[j], d2_blk[j], Vd, h, phi, gam, ip[I_FCODE], tau1, d01,
-                f1, omega_next)  # 6
+    inputs_tick(omega, x, mode1, F_blk[j], d2_blk[j], Vd, h, phi, gam, ip[I_FCODE], fpar,
+                tau1, d01, f1, omega_next)  # 6
     ctrl[0] = ucmd  # 7
     qfrc[0] = tau1[0]
     m, d = mptr[mode], ip[I_DATA]
