@@ -39,7 +39,9 @@ def register(sub) -> None:
                    help="components: the design vs its parts and the printed gains (default); "
                    "adaptive-law: the designed gains with the law without leakage and the "
                    "sigma-law over mu and Q (the measurement in controllers/README.md); network: the "
-                   "designed composite vs DOBC alone vs no leakage")
+                   "designed composite vs DOBC alone vs no leakage; network-layout: the scenario's "
+                   "network vs DOBC, the Example-2 network, a cogging-shaped layout and the "
+                   "sigma-leakage (scenario example2_cogging, controllers/README.md)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=main)
 

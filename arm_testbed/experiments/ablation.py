@@ -107,8 +107,28 @@ def network_rows(controller: Path | None) -> list[tuple[str, Path | None, dict]]
     ]
 
 
+def network_layout_rows(controller: Path | None) -> list[tuple[str, Path | None, dict]]:
+    """Which network pays for itself (scenario example2_cogging, controllers/README.md): the
+    scenario's composite (for example2_cogging: one centre at the set point, leakage-free law)
+    against DOBC alone, the Example-2 design's network (5 x 5 grid, sigma-law), a layout that
+    represents the cogging's shape (example2_cogging_shaped.toml) and the scenario's network
+    with the design's sigma-leakage. Same gains in every row, observer fed sat(u)."""
+    base = {"observer_input": "applied"}
+    return [
+        ("scenario's composite (its own network)", controller, {"kind": "composite", **base}),
+        ("DOBC, no network", controller, {"kind": "dobc", **base}),
+        ("Example-2 network: 5 x 5 grid, sigma 0.5, sigma-law mu = 2",
+         paths.CONTROLLERS / "example2_design.toml", {"kind": "composite", **base}),
+        ("shape-matched network: 77 centres along x1, sigma-law mu = 2",
+         paths.CONTROLLERS / "example2_cogging_shaped.toml", {"kind": "composite", **base}),
+        ("scenario's network with sigma-leakage mu = 2", controller,
+         {"kind": "composite", **base, "adaptive_law": "theorem2", "mu": 2.0}),
+    ]
+
+
 #: Row sets of `arm-testbed ablate --rows`.
-ROW_SETS = {"components": rows, "adaptive-law": law_rows, "network": network_rows}
+ROW_SETS = {"components": rows, "adaptive-law": law_rows, "network": network_rows,
+            "network-layout": network_layout_rows}
 
 
 def row_spec(row_set: str, controller: Path | None, plugin=None) -> list[tuple[str, object, dict]]:
