@@ -55,6 +55,39 @@ CASES = [
      "disturbance.f"),
     ("scenario-toml-syntax", "scn", sub("[disturbance]", "[disturbance"), "scn.toml",
      "not valid TOML"),
+    # the parametric f(x) kinds (issue 11: cogging, friction), read strictly like the signals
+    ("cogging-bare-string", "scn", sub('f = "x1_sin_x2"', 'f = "cogging"'), "scn.toml",
+     "disturbance.f"),
+    ("cogging-missing-amplitude", "scn",
+     sub('f = "x1_sin_x2"', 'f = { kind = "cogging", cycles_per_rev = 60.0 }'), "scn.toml",
+     "disturbance.f.amplitude_nm"),
+    ("cogging-zero-period", "scn",
+     sub('f = "x1_sin_x2"', 'f = { kind = "cogging", amplitude_nm = 0.1, cycles_per_rev = 0 }'),
+     "scn.toml", "disturbance.f.cycles_per_rev"),
+    ("cogging-amplitude-string", "scn",
+     sub('f = "x1_sin_x2"', 'f = { kind = "cogging", amplitude_nm = "big", cycles_per_rev = 6 }'),
+     "scn.toml", "disturbance.f.amplitude_nm"),
+    ("cogging-phase-inf", "scn",
+     sub('f = "x1_sin_x2"', 'f = { kind = "cogging", amplitude_nm = 0.1, cycles_per_rev = 6, '
+                            'phase_rad = inf }'), "scn.toml", "disturbance.f.phase_rad"),
+    ("cogging-missing-period", "scn",
+     sub('f = "x1_sin_x2"', 'f = { kind = "cogging", amplitude_nm = 0.1, periods_per_rad = 6 }'),
+     "scn.toml", "disturbance.f.cycles_per_rev"),
+    ("cogging-typo-key", "scn",
+     sub('f = "x1_sin_x2"', 'f = { kind = "cogging", amplitude_nm = 0.1, cycles_per_rev = 6, '
+                            'phase = 1.0 }'), "scn.toml", "disturbance.f.phase"),
+    ("nonlinearity-kind-in-table", "scn", sub('f = "x1_sin_x2"', 'f = { kind = "ripple" }'),
+     "scn.toml", "disturbance.f.kind"),
+    ("nonlinearity-number", "scn", sub('f = "x1_sin_x2"', 'f = 3.0'), "scn.toml",
+     "disturbance.f"),
+    ("friction-negative-scale", "scn",
+     sub('f = "x1_sin_x2"', 'f = { kind = "friction", coulomb_nm = 0.1, '
+                            'velocity_scale_rad_s = -0.01 }'),
+     "scn.toml", "disturbance.f.velocity_scale_rad_s"),
+    ("friction-negative-level", "scn",
+     sub('f = "x1_sin_x2"', 'f = { kind = "friction", coulomb_nm = -0.1, '
+                            'velocity_scale_rad_s = 0.01 }'),
+     "scn.toml", "disturbance.f.coulomb_nm"),
     # issue 16: a non-finite mu_i reached cvxpy through the gain check ("Problem data contains
     # NaN or Inf" traceback); every [synthesis] number is now checked when the scenario is read
     ("synthesis-mu-inf", "scn", sub("mu = [1.0, 1.0, 1.0]", "mu = [1.0, inf, 1.0]"), "scn.toml",

@@ -52,12 +52,13 @@ TORQUES: tuple[tuple[str, str, tuple[float, ...]], ...] = (
 NETWORKS: tuple[tuple[str, str, dict], ...] = (
     ("Example-2 network (5×5, σ 0.5, σ-law μ 2)", "example2_design.toml", {}),
     ("shape-matched (77 along x1, σ-law μ 2)", "example2_cogging_shaped.toml", {}),
-    ("set-point centre (σ 0.02, no leakage, Q 0.003)", "example2_cogging_design.toml", {}),
+    ("set-point centre (σ 0.01, no leakage, Q 0.01)", "example2_cogging_design.toml", {}),
 )
 #: The set-point centre's parameters tried on example2_cogging: (width σ, Q, μ); μ = 0 is the
 #: leakage-free (Theorem-4) law, μ > 0 the σ-law.
-SETPOINT = tuple((s, q, 0.0) for s in (0.02, 0.05, 0.1) for q in (0.001, 0.003, 0.01, 0.03)) \
-    + ((0.02, 0.003, 0.001), (0.02, 0.003, 0.01), (0.02, 0.003, 2.0), (0.05, 0.01, 0.01))
+SETPOINT = tuple((s, q, 0.0) for s in (0.01, 0.02, 0.05, 0.1)
+                 for q in (0.001, 0.003, 0.01, 0.03, 0.1)) \
+    + ((0.01, 0.01, 0.001), (0.01, 0.01, 0.01), (0.01, 0.01, 2.0))
 
 
 def with_torque(sc: Scenario, kind: str, params: tuple[float, ...]) -> Scenario:
