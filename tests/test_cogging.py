@@ -63,12 +63,16 @@ def test_compiled_f_is_the_formula_on_mujoco_and_the_ode(cogging, f):
     np.testing.assert_allclose(a["x"], b["x"], atol=2e-4)
 
 
-def test_cogging_scenario_runs(tmp_path, capsys):
+def test_cogging_scenario_runs_and_replays(tmp_path, capsys):
     rc = main(["run", "--scenario", "example2_cogging", "--duration", "2", "--out",
                str(tmp_path), "--json", "--no-rrd", "--no-figure"])
     out = json.loads(capsys.readouterr().out)
     assert rc == 0 and out["scenario"] == "example2_cogging" and out["status"] == "ok"
     assert math.isfinite(out["x_rms"]) and out["theta_norm_max"] >= 0.0
+    # the log names the scenario's cogging table: replay re-simulates it bit for bit
+    assert main(["replay", out["mcap"], "--verify", "--json"]) == 0
+    again = json.loads(capsys.readouterr().out)
+    assert again["verify"]["identical"] and again["metrics_match_run"]
 
 
 def test_network_layout_ablation_short(capsys):
