@@ -10,12 +10,13 @@ shown as the largest |ratio − 1|. ``resid`` is the RMS over t ≥ 10 s of the 
 (d0 + f) − (d̂0 + θ̂ᵀξ) (N·m): what the observer and the network leave of the lumped torque
 together (the observer error d0 − d̂0 alone counts the network's share as an error).
 
-    uv run python -m arm_testbed.experiments.cogging_study [--table torques|setpoint]
+    uv run python -m arm_testbed.experiments.cogging_study [--table torques|setpoint|realistic]
         [--episodes 4] [--duration 70] [--seed 1]
 
 ``torques``: the networks over cogging amplitudes, periods and phases, friction, and Example 2's
-own f; ``setpoint``: the set-point centre's width, Q and μ on example2_cogging. The grids are
-this study's choice (not the paper's numbers).
+own f; ``setpoint``: the set-point centre's width, Q and μ on example2_cogging; ``realistic``:
+the networks on example2_realistic's arm (encoder, delays, motor lag, joint friction) with
+example2_cogging's torque. The grids are this study's choice (not the paper's numbers).
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ import numpy as np
 from arm_testbed import paths
 from arm_testbed.commands.runner import load_setup, resolve_controller
 from arm_testbed.control.params import ControllerParams, RBFLayout
+from arm_testbed.model import scenario
 from arm_testbed.model.disturbance import Nonlinearity
 from arm_testbed.model.scenario import Scenario
 from arm_testbed.sim.episode import run_episode
@@ -115,11 +117,12 @@ HEAD = ("| f(x) | network | x_final (rad) | x_final / DOBC | settled peak / DOBC
         "| max \\|x_rms / DOBC − 1\\| | resid (N·m) |\n|---|---|---|---|---|---|---|")
 
 
-def torques_table(episodes: int, duration_s: float, seed: int, out=print) -> None:
-    base_sc, _ = load_setup(SCENARIO, None)
+def torques_table(episodes: int, duration_s: float, seed: int, out=print,
+                  base: str = SCENARIO, torques=TORQUES) -> None:
+    base_sc, _ = load_setup(base, None)
     seeds = episode_seeds(seed, episodes)
     out(HEAD)
-    for label, kind, fp in TORQUES:
+    for label, kind, fp in torques:
         sc = with_torque(base_sc, kind, fp)
         dobc = measure(sc, controller(sc, "example2_cogging_design.toml", "dobc"), seeds,
                        duration_s)
@@ -127,6 +130,14 @@ def torques_table(episodes: int, duration_s: float, seed: int, out=print) -> Non
         for net, file, fields in NETWORKS:
             out(_row(label, net, measure(sc, controller(sc, file, **dict(fields)), seeds,
                                          duration_s), dobc))
+
+
+def realistic_table(episodes: int, duration_s: float, seed: int, out=print) -> None:
+    """example2_cogging's torque on example2_realistic's arm (4096-count encoder, delays, motor
+    lag, MuJoCo frictionloss 0.05 N·m, a delayed mode detector)."""
+    f = scenario.load(SCENARIO).disturbances.f
+    torques_table(episodes, duration_s, seed, out, base="example2_realistic",
+                  torques=((f"{SCENARIO}'s cogging on example2_realistic", f.kind, f.params),))
 
 
 def setpoint_table(episodes: int, duration_s: float, seed: int, out=print) -> None:
@@ -143,17 +154,19 @@ def setpoint_table(episodes: int, duration_s: float, seed: int, out=print) -> No
                  measure(sc, p, seeds, duration_s), dobc))
 
 
+TABLES = {"torques": torques_table, "setpoint": setpoint_table, "realistic": realistic_table}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--table", choices=("torques", "setpoint"), default="torques")
+    ap.add_argument("--table", choices=tuple(TABLES), default="torques")
     ap.add_argument("--episodes", type=int, default=4)
     ap.add_argument("--duration", type=float, default=70.0)
     ap.add_argument("--seed", type=int, default=1)
     a = ap.parse_args(argv)
     print(f"{a.table}: {a.episodes} seeds spawned from {a.seed}, {a.duration:g} s each; "
           f"ratios per seed, mean (min–max)\n")
-    fn = torques_table if a.table == "torques" else setpoint_table
-    fn(a.episodes, a.duration, a.seed, out=lambda s: print(s, flush=True))
+    TABLES[a.table](a.episodes, a.duration, a.seed, out=lambda s: print(s, flush=True))
     return 0
 
 
