@@ -30,8 +30,8 @@ JSON); ``arm_testbed.summary`` (metrics, stop reason) is written when the run en
 Speed: messages are encoded a whole block of ticks at a time in compiled code
 (telemetry/mcap_encode.py: protobuf's wire format for fixed-width fields is a fixed byte
 layout), and a block becomes one chunk that is handed to the ``mcap`` library's writer, which
-does the compression, the indexes and the summary. Where that writer's internals are not what this module expects, it falls back
-to ``Writer.add_message`` per message (same bytes, slower).
+does the compression, the indexes and the summary. Where that writer's internals are not what
+this module expects, it falls back to ``Writer.add_message`` per message (same bytes, slower).
 """
 
 from __future__ import annotations
