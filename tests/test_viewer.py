@@ -347,7 +347,11 @@ def test_foxglove_layout_matches_the_log(recordings):
     assert 0.5 < reach / half_height < 0.9  # the whole reach disc fits, and fills most of the height
     assert cam["near"] < cam["distance"] - reach and cam["far"] > cam["distance"] + reach
     tf = three["scene"]["transforms"]
-    assert tf["labelSize"] <= 0.1 * reach and tf["axisScale"] * 0.2 <= 0.5 * reach  # readable labels
+    # readable frame labels: a label is labelSize x labelScaleFactor metres tall; checked in
+    # Lichtblick 1.28 (docs/lichtblick_check.py): 0.01 m (the first layout) was a few unreadable
+    # pixels, 0.025 m reads well, and one tenth of the reach does not cover the arm
+    label_m = tf["labelSize"] * three["scene"].get("labelScaleFactor", 1.0)
+    assert 0.06 * reach <= label_m <= 0.1 * reach and tf["axisScale"] * 0.2 <= 0.5 * reach
     assert tf["enablePreloading"] is True and tf["maxPreloadMessages"] >= 70_000  # the 70 s run's poses
 
 

@@ -16,7 +16,7 @@ topic                    schema (protobuf)            content, per control tick 
 ``/disturbance``         ``arm_testbed.Disturbance``  ω, d0, d1, d2, F(t), f(x)
 ``/arm/mode``            ``arm_testbed.ModeSwitch``   the initial mode at t = 0, then each switch
 ``/arm/scene``           ``foxglove.SceneUpdate``     link and payload (its size shows the mode),
-                                                      at t = 0 and at each switch
+                                                      the pivot's axle; at t = 0 and at each switch
 ``/run/log``             ``foxglove.Log``             start, mode switches, stop, end
 ``/controller/signals``  ``arm_testbed.ControllerSig  a plug-in's ``signals()``, one double field
                          nals``                       per key (only in plug-in runs that have them)
@@ -90,6 +90,10 @@ MODE_TOPIC = "/arm/mode"
 SCENE_TOPIC = "/arm/scene"
 LOG_TOPIC = "/run/log"
 WORLD_FRAME, PAYLOAD_FRAME = "world", "payload"
+#: Drawing sizes of the pivot in /arm/scene (not physics): the axle's radius (Rerun's pivot point
+#: has the same), half its length along the hinge axis, its colour (MuJoCo's "base" material).
+PIVOT_RADIUS_M, PIVOT_AXLE_LENGTH_M = 0.016, 0.03
+PIVOT_COLOUR = (0.3, 0.3, 0.35, 1.0)
 
 #: (topic, field) of every recorder column, for messages and ``replay --verify``.
 COLUMN_FIELDS: dict[str, tuple[str, str]] = {
@@ -398,6 +402,17 @@ class McapLog:
             c.color.r, c.color.g, c.color.b, c.color.a = (0.75, 0.75, 0.8, 1.0)
         e.metadata.add(key="mode", value=str(mode))
         e.metadata.add(key="payload_radius_m", value=repr(r))
+        # the pivot: the hinge axle (MuJoCo's y axis) at the world origin, which the link turns about
+        p = msg.entities.add(id="pivot", frame_id=WORLD_FRAME, frame_locked=True)
+        p.timestamp.FromNanoseconds(ns)
+        p.lifetime.FromNanoseconds(0)
+        a = p.cylinders.add()
+        a.pose.orientation.x = a.pose.orientation.w = np.sqrt(0.5)  # +z -> -y: along the hinge
+        rp = float(self.geometry.get("pivot_radius_m", PIVOT_RADIUS_M))
+        a.size.x = a.size.y = 2.0 * rp
+        a.size.z = 2.0 * PIVOT_AXLE_LENGTH_M
+        a.bottom_scale = a.top_scale = 1.0
+        a.color.r, a.color.g, a.color.b, a.color.a = PIVOT_COLOUR
         return SCENE_TOPIC, ns, msg.SerializeToString()
 
     def log_message(self, t: float, text: str, level: int = Log.INFO) -> tuple[str, int, bytes]:

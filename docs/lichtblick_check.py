@@ -1,0 +1,144 @@
+"""Open a run's MCAP and the shipped layout in a Lichtblick web build, as a user would, and
+take screenshots (issue 15: "the shipped Foxglove layout shows the arm in the 3D panel without
+further clicks").
+
+Not part of the test suite: it needs a Lichtblick web build (``yarn web:build:prod`` in
+Lichtblick's source, served over HTTP), Chromium and Playwright for Python in an environment
+of their own, e.g.::
+
+    apt-get install -y chromium
+    uv venv /work/pw && uv pip install --python /work/pw playwright
+    python3 -m http.server 8765 --bind 127.0.0.1 --directory LICHTBLICK/web/.webpack &
+    uv run arm-testbed run --duration 10 --out /tmp/lb --name lb --no-figure
+    /work/pw/bin/python docs/lichtblick_check.py --app http://127.0.0.1:8765/ \
+        --mcap /tmp/lb/lb.mcap --out /tmp/lb/shots
+
+What it does, in a fresh browser profile (no stored layouts): opens the app, opens the MCAP
+through the app's "Open local file" input, opens the Layouts sidebar and presses "Import from
+file…" (the browser's file picker answers with the layout file, as Lichtblick's own end-to-end
+tests do), closes the sidebar, then makes no other click. It waits, writes ``app.png`` (the
+whole window) and ``3d.png`` (the 3D panel alone), seeks to the end of the log with the
+player's keyboard shortcut only if ``--seek-end`` is given (``app_end.png``), and writes
+``check.json``: the app's version, the panels' titles, the notifications and alerts the app
+showed and the browser console's errors. Exit status 0 when the layout was imported and every
+panel of the layout is on screen; 1 otherwise. Reading the pictures is the point: look at
+them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from playwright.sync_api import Page, sync_playwright
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: Chromium flags for WebGL 2 without a GPU (the 3D panel needs it): ANGLE on SwiftShader.
+CHROMIUM_ARGS = ["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist"]
+
+
+#: The playback bar's track (the widest element whose class ends in "-track"): its box.
+SCRUBBER_JS = """() => {
+    let best = null;
+    for (const e of document.querySelectorAll("[class$='-track']")) {
+        const r = e.getBoundingClientRect();
+        if (r.width > 0 && (!best || r.width > best.width)) best = r;
+    }
+    return best && {x: best.x, y: best.y, width: best.width, height: best.height};
+}"""
+
+
+def stub_file_picker(page: Page, layout: Path) -> None:
+    """Answer the next ``window.showOpenFilePicker()`` with the layout file (what the user
+    picks in the dialog; Lichtblick's e2e fixture ``load-from-file-picker.ts`` does the same)."""
+    page.evaluate(
+        """([name, text]) => {
+            const file = new File([text], name, {type: "application/json"});
+            window.showOpenFilePicker = async () => [{kind: "file", name, getFile: async () => file}];
+        }""",
+        [layout.name, layout.read_text()],
+    )
+
+
+def texts(page: Page, selector: str) -> list[str]:
+    return [t.strip() for t in page.locator(selector).all_inner_texts() if t.strip()]
+
+
+def playback_time(page: Page) -> str:
+    """The playback bar's clock, as the app shows it."""
+    box = page.get_by_test_id("PlaybackTime-text").locator("input")
+    return box.first.input_value() if box.count() else ""
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--app", required=True, help="URL of a served Lichtblick web build")
+    ap.add_argument("--mcap", required=True, type=Path, help="the run's MCAP log")
+    ap.add_argument("--layout", type=Path, default=ROOT / "docs" / "foxglove_layout.json")
+    ap.add_argument("--out", required=True, type=Path, help="folder for the screenshots")
+    ap.add_argument("--chromium", default="/usr/bin/chromium", help="Chromium executable")
+    ap.add_argument("--wait-s", type=float, default=20.0, help="seconds to let the app load")
+    ap.add_argument("--width", type=int, default=1600)
+    ap.add_argument("--height", type=int, default=1000)
+    ap.add_argument("--seek-end", action="store_true", help="also press End (seek to the end)")
+    args = ap.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    layout = json.loads(args.layout.read_text())
+    panel_ids = sorted(layout["configById"])
+    report: dict = {"app": args.app, "mcap": str(args.mcap), "layout": str(args.layout),
+                    "console_errors": [], "snackbars": []}
+
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=args.chromium, headless=True,
+                                     args=CHROMIUM_ARGS)
+        page = browser.new_page(viewport={"width": args.width, "height": args.height})
+        page.on("console", lambda m: m.type == "error" and report["console_errors"].append(m.text))
+        page.goto(args.app)
+        page.wait_for_load_state("networkidle")
+        # 1. the data: the app's "Open local file" input (the Open dialog's hidden <input>)
+        page.locator("[data-puppeteer-file-upload]").set_input_files(str(args.mcap))
+        page.wait_for_timeout(3000)
+        # 2. the layout: Layouts sidebar -> "Import from file…"
+        page.get_by_test_id("layouts-left").click()
+        stub_file_picker(page, args.layout)
+        page.get_by_role("button", name="Import from file…").click()
+        page.wait_for_timeout(1000)
+        report["layouts_listed"] = texts(page, "[data-testid=layout-list-item]")
+        page.get_by_test_id("left-sidebar-button").click()  # close the sidebar again
+        t0 = time.monotonic()
+        page.wait_for_timeout(int(args.wait_s * 1000))
+        report["waited_s"] = round(time.monotonic() - t0, 1)
+        report["snackbars"] = texts(page, "#notistack-snackbar")
+        report["time_shown"] = playback_time(page)
+        page.screenshot(path=str(args.out / "app.png"))
+        three_d = page.locator("[data-testid^='panel-mouseenter-container 3D']")
+        if three_d.count():
+            three_d.first.screenshot(path=str(args.out / "3d.png"))
+        report["panels_on_screen"] = [
+            pid for pid in panel_ids
+            if page.locator(f"[data-testid^='panel-mouseenter-container {pid}']").count()
+        ]
+        report["panel_titles"] = texts(page, "[data-testid=mosaic-drag-handle]")
+        if args.seek_end:  # a click on the playback bar's right end (playback, not layout)
+            box = page.evaluate(SCRUBBER_JS)
+            report["seek_bar_found"] = box is not None
+            if box:
+                page.mouse.click(box["x"] + box["width"] * 0.999, box["y"] + box["height"] / 2)
+            page.wait_for_timeout(5000)
+            report["time_after_seek"] = playback_time(page)
+            page.screenshot(path=str(args.out / "app_end.png"))
+        browser.close()
+
+    report["imported"] = args.layout.stem in report.get("layouts_listed", [])
+    report["ok"] = report["imported"] and report["panels_on_screen"] == panel_ids
+    (args.out / "check.json").write_text(json.dumps(report, indent=1, ensure_ascii=False))
+    print(json.dumps(report, indent=1, ensure_ascii=False))
+    return 0 if report["ok"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
