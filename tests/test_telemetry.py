@@ -161,6 +161,33 @@ def test_bulk_chunks_equal_mcap_add_message(logged, tmp_path):
     assert files[0] == files[1]
 
 
+def test_small_chunk_that_lz4_cannot_shrink_is_written_uncompressed(logged, tmp_path):
+    """A block of ticks is LZ4-compressed; an events-only chunk (the closing log line) that LZ4
+    would not shrink is stored uncompressed (pymcap-cli doctor: CHUNK_COMPRESSION_INEFFICIENT),
+    and every message reads back either way."""
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    result = logged["result"]
+    path = tmp_path / "chunks.mcap"
+    log = mcap_log.McapLog(path, record={"format": "test"}, run_info={},
+                           shapes=result.recorder.shapes,
+                           geometry={"link_length_m": 0.2, "payload_radius_m": [0.05]},
+                           create_time_ns=0)
+    log.write(result.columns, 0, 1000, [log.scene_message(0.0, 1)])
+    log.write(result.columns, 1000, 1000, [log.log_message(1.0, "end")])
+    log.close({"status": "ok"})
+    with open(path, "rb") as f:
+        chunks = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+    assert [c.compression for c in chunks] == ["lz4", ""]
+    assert len(chunks[0].data) < chunks[0].uncompressed_size
+    assert len(chunks[1].data) == chunks[1].uncompressed_size
+    with open(path, "rb") as f:
+        topics = Counter(ch.topic for _, ch, _ in make_reader(f).iter_messages())
+    assert topics[mcap_log.LOG_TOPIC] == 1 and topics[mcap_log.SCENE_TOPIC] == 1
+    assert topics["/arm/state"] == 1000
+
+
 def test_rerun_imports_the_mcap(logged, tmp_path):
     out = tmp_path / "from_mcap.rrd"
     conv = rerun_cli("mcap", "convert", str(logged["mcap"]), "-o", str(out))

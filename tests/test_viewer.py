@@ -115,9 +115,10 @@ def test_pymcap_doctor_finds_no_errors(recordings):
     assert summary, r.stdout[-2000:] + r.stderr[-2000:]
     assert summary[0]["errors"] == 0, [x for x in lines if x.get("severity") == "error"]
     assert summary[0]["complete"] is True
-    # the one known warning: the last chunk (the closing /run/log lines) is too small to shrink
+    # no warning: the last chunk (the closing /run/log lines), too small for LZ4 to shrink, is
+    # stored uncompressed (doctor's info MIXED_COMPRESSION_TYPES says so)
     warnings = [x for x in lines if x.get("severity") == "warning"]
-    assert {w["code"] for w in warnings} <= {"CHUNK_COMPRESSION_INEFFICIENT"}, warnings
+    assert not warnings, warnings
 
 
 # -- the viewer, headless and windowed ------------------------------------------------------------

@@ -40,9 +40,11 @@ import json
 import os
 import struct
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
+import lz4.frame
 import numpy as np
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.Log_pb2 import Log
@@ -505,7 +507,8 @@ class McapLog:
             self._emit_bulk(data, order, chans, offsets, ns, ev_entries, times)
         else:
             self._emit_slow(data)
-        self._w.flush()
+        with _uncompressed_if_no_gain(self._w, data):
+            self._w.flush()
 
     def _emit_bulk(self, data, order, chans, offsets, ns, ev_entries, times) -> None:
         cb, stats = _writer_internals(self._w)
@@ -584,6 +587,30 @@ class McapLog:
                 os.truncate(self.path, size)
         except OSError:
             pass
+
+
+#: Chunks smaller than this (bytes of records) are tried with LZ4 first and written uncompressed
+#: when it does not shrink them (a short last block or an events-only chunk: pymcap-cli doctor's
+#: CHUNK_COMPRESSION_INEFFICIENT); a block of ticks always shrinks, and is not tried twice.
+SMALL_CHUNK_BYTES = 1 << 16
+
+
+@contextmanager
+def _uncompressed_if_no_gain(w: Writer, records: bytes):
+    """While the writer finishes the chunk holding ``records``: no compression if LZ4 would not
+    make it smaller. The choice depends on the bytes alone (the log stays deterministic); where
+    the writer lacks the private attribute, chunks are compressed as before."""
+    attr = "_Writer__compression"
+    current = getattr(w, attr, None)
+    if (current != CompressionType.LZ4 or len(records) >= SMALL_CHUNK_BYTES
+            or len(lz4.frame.compress(records)) < len(records)):
+        yield
+        return
+    setattr(w, attr, CompressionType.NONE)
+    try:
+        yield
+    finally:
+        setattr(w, attr, current)
 
 
 def _writer_internals(w: Writer):
