@@ -52,6 +52,23 @@ SCRUBBER_JS = """() => {
 }"""
 
 
+#: How much of the log the app has loaded for the plots: the playback bar's loaded ranges (the
+#: elements whose class ends in "-range" beside the track), as a fraction of the track's width.
+LOADED_JS = """() => {
+    let track = null;
+    for (const e of document.querySelectorAll("[class$='-track']")) {
+        if (!track || e.getBoundingClientRect().width > track.getBoundingClientRect().width) track = e;
+    }
+    if (!track) return null;
+    const t = track.getBoundingClientRect();
+    let loaded = 0;
+    for (const e of track.parentElement.parentElement.querySelectorAll("[class$='-range']")) {
+        loaded += e.getBoundingClientRect().width;
+    }
+    return t.width ? loaded / t.width : null;
+}"""
+
+
 def stub_file_picker(page: Page, layout: Path) -> None:
     """Answer the next ``window.showOpenFilePicker()`` with the layout file (what the user
     picks in the dialog; Lichtblick's e2e fixture ``load-from-file-picker.ts`` does the same)."""
@@ -81,7 +98,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--layout", type=Path, default=ROOT / "docs" / "foxglove_layout.json")
     ap.add_argument("--out", required=True, type=Path, help="folder for the screenshots")
     ap.add_argument("--chromium", default="/usr/bin/chromium", help="Chromium executable")
-    ap.add_argument("--wait-s", type=float, default=20.0, help="seconds to let the app load")
+    ap.add_argument("--wait-s", type=float, default=120.0,
+                    help="at most this many seconds for the app to load the whole log")
     ap.add_argument("--width", type=int, default=1600)
     ap.add_argument("--height", type=int, default=1000)
     ap.add_argument("--seek-end", action="store_true", help="also press End (seek to the end)")
@@ -109,9 +127,15 @@ def main(argv: list[str] | None = None) -> int:
         page.wait_for_timeout(1000)
         report["layouts_listed"] = texts(page, "[data-testid=layout-list-item]")
         page.get_by_test_id("left-sidebar-button").click()  # close the sidebar again
+        page.mouse.move(args.width / 2, 10)  # off the button: no tooltip in the pictures
         t0 = time.monotonic()
-        page.wait_for_timeout(int(args.wait_s * 1000))
+        loaded = 0.0
+        while time.monotonic() - t0 < args.wait_s and loaded < 0.98:
+            page.wait_for_timeout(1000)
+            loaded = page.evaluate(LOADED_JS) or 0.0
+        page.wait_for_timeout(2000)  # the panels draw what arrived last
         report["waited_s"] = round(time.monotonic() - t0, 1)
+        report["loaded_fraction"] = round(loaded, 3)
         report["snackbars"] = texts(page, "#notistack-snackbar")
         report["time_shown"] = playback_time(page)
         page.screenshot(path=str(args.out / "app.png"))
@@ -123,6 +147,23 @@ def main(argv: list[str] | None = None) -> int:
             if page.locator(f"[data-testid^='panel-mouseenter-container {pid}']").count()
         ]
         report["panel_titles"] = texts(page, "[data-testid=mosaic-drag-handle]")
+        # what the app says, read after the pictures (these clicks change nothing drawn above):
+        # each panel's log count (the red dot on its list icon) and the Alerts tab
+        report["panel_logs"] = {}
+        for pid in panel_ids:
+            button = page.locator(f"[data-testid^='panel-mouseenter-container {pid}'] "
+                                  "button[title^='Show logs']")
+            title = button.first.get_attribute("title") if button.count() else None
+            if title and "(" in title:
+                report["panel_logs"][pid] = int(title.split("(")[1].rstrip(")"))
+        page.get_by_test_id("left-sidebar-button").click()
+        page.get_by_test_id("alerts-left").click()
+        page.wait_for_timeout(1000)
+        lines = page.get_by_test_id("sidebar-left").inner_text().splitlines()
+        report["alerts"] = [ln for ln in lines[lines.index("Layouts") + 1:] if ln.strip()] \
+            if "Layouts" in lines else lines
+        page.get_by_test_id("left-sidebar-button").click()
+        page.mouse.move(args.width / 2, 10)
         if args.seek_end:  # a click on the playback bar's right end (playback, not layout)
             box = page.evaluate(SCRUBBER_JS)
             report["seek_bar_found"] = box is not None
