@@ -11,18 +11,20 @@ of their own, e.g.::
     python3 -m http.server 8765 --bind 127.0.0.1 --directory LICHTBLICK/web/.webpack &
     uv run arm-testbed run --duration 10 --out /tmp/lb --name lb --no-figure
     /work/pw/bin/python docs/lichtblick_check.py --app http://127.0.0.1:8765/ \
-        --mcap /tmp/lb/lb.mcap --out /tmp/lb/shots
+        --mcap /tmp/lb/lb.mcap --out /tmp/lb/shots --seek-end
 
 What it does, in a fresh browser profile (no stored layouts): opens the app, opens the MCAP
 through the app's "Open local file" input, opens the Layouts sidebar and presses "Import from
 file…" (the browser's file picker answers with the layout file, as Lichtblick's own end-to-end
-tests do), closes the sidebar, then makes no other click. It waits, writes ``app.png`` (the
-whole window) and ``3d.png`` (the 3D panel alone), seeks to the end of the log with the
-player's keyboard shortcut only if ``--seek-end`` is given (``app_end.png``), and writes
-``check.json``: the app's version, the panels' titles, the notifications and alerts the app
-showed and the browser console's errors. Exit status 0 when the layout was imported and every
-panel of the layout is on screen; 1 otherwise. Reading the pictures is the point: look at
-them.
+tests do), closes the sidebar, then makes no other click. It waits until the playback bar shows
+the whole log loaded (at most ``--wait-s``), writes ``app.png`` (the whole window) and ``3d.png``
+(the 3D panel alone); then, for the record, reads each panel's log count and the Alerts tab;
+with ``--seek-end`` it clicks the playback bar's right end (playback, not layout) and writes
+``app_end.png``; and it writes ``check.json``: whether the layout was imported, the panels on
+screen and their titles, the fraction of the log loaded, the clock, panel logs, alerts,
+notifications and the browser console's errors. Exit status 0 when the layout was imported,
+every panel of the layout is on screen and the whole log was loaded in time; 1 otherwise.
+Reading the pictures is the point: look at them.
 """
 
 from __future__ import annotations
@@ -102,7 +104,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="at most this many seconds for the app to load the whole log")
     ap.add_argument("--width", type=int, default=1600)
     ap.add_argument("--height", type=int, default=1000)
-    ap.add_argument("--seek-end", action="store_true", help="also press End (seek to the end)")
+    ap.add_argument("--seek-end", action="store_true",
+                    help="also click the playback bar's right end and write app_end.png")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     layout = json.loads(args.layout.read_text())
@@ -175,7 +178,8 @@ def main(argv: list[str] | None = None) -> int:
         browser.close()
 
     report["imported"] = args.layout.stem in report.get("layouts_listed", [])
-    report["ok"] = report["imported"] and report["panels_on_screen"] == panel_ids
+    report["ok"] = (report["imported"] and report["panels_on_screen"] == panel_ids
+                    and report["loaded_fraction"] >= 0.98)
     (args.out / "check.json").write_text(json.dumps(report, indent=1, ensure_ascii=False))
     print(json.dumps(report, indent=1, ensure_ascii=False))
     return 0 if report["ok"] else 1
