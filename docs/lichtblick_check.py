@@ -25,15 +25,26 @@ screen and their titles, the fraction of the log loaded, the clock, panel logs, 
 notifications and the browser console's errors. Exit status 0 when the layout was imported,
 every panel of the layout is on screen and the whole log was loaded in time; 1 otherwise.
 Reading the pictures is the point: look at them.
+
+``--via-url`` checks the other route, one link and no click at all: the script serves the MCAP
+and the layout on 127.0.0.1 (byte ranges and CORS, which the app's remote-file source needs) and
+opens ``APP/?ds=remote-file&ds.url=…/run.mcap&layoutUrl=…/foxglove_layout.json``; the app
+installs a layout from ``layoutUrl`` with the same code as *Import from file…*.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
+import http.server
 import json
+import re
 import sys
+import tempfile
+import threading
 import time
 from pathlib import Path
+from urllib.parse import urlencode
 
 from playwright.sync_api import Page, sync_playwright
 
@@ -71,6 +82,52 @@ LOADED_JS = """() => {
 }"""
 
 
+class _RangeHandler(http.server.SimpleHTTPRequestHandler):
+    """Files with CORS headers and byte ranges: what Lichtblick's remote-file source reads."""
+
+    def log_message(self, *args) -> None:  # quiet
+        pass
+
+    def end_headers(self) -> None:
+        self.send_header("Access-Control-Allow-Origin", "*")
+        self.send_header("Access-Control-Allow-Headers", "Range")
+        self.send_header("Access-Control-Expose-Headers", "Content-Range, Content-Length, Accept-Ranges")
+        self.send_header("Accept-Ranges", "bytes")
+        super().end_headers()
+
+    def do_OPTIONS(self) -> None:
+        self.send_response(204)
+        self.end_headers()
+
+    def do_GET(self) -> None:
+        m = re.fullmatch(r"bytes=(\d+)-(\d*)", self.headers.get("Range", ""))
+        path = Path(self.translate_path(self.path))
+        if not m or not path.is_file():
+            super().do_GET()
+            return
+        size = path.stat().st_size
+        a, b = int(m.group(1)), min(int(m.group(2) or size - 1), size - 1)
+        self.send_response(206)
+        self.send_header("Content-Type", "application/octet-stream")
+        self.send_header("Content-Range", f"bytes {a}-{b}/{size}")
+        self.send_header("Content-Length", str(b - a + 1))
+        self.end_headers()
+        with open(path, "rb") as f:
+            f.seek(a)
+            self.wfile.write(f.read(b - a + 1))
+
+
+def serve_files(files: list[Path]) -> tuple[http.server.ThreadingHTTPServer, str]:
+    """Serve copies of ``files`` (by name) on 127.0.0.1 at a free port; the server and its URL."""
+    folder = Path(tempfile.mkdtemp(prefix="lichtblick_check_"))
+    for f in files:
+        (folder / f.name).symlink_to(f.resolve())
+    handler = functools.partial(_RangeHandler, directory=str(folder))
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    return server, f"http://127.0.0.1:{server.server_address[1]}/"
+
+
 def stub_file_picker(page: Page, layout: Path) -> None:
     """Answer the next ``window.showOpenFilePicker()`` with the layout file (what the user
     picks in the dialog; Lichtblick's e2e fixture ``load-from-file-picker.ts`` does the same)."""
@@ -106,6 +163,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--height", type=int, default=1000)
     ap.add_argument("--seek-end", action="store_true",
                     help="also click the playback bar's right end and write app_end.png")
+    ap.add_argument("--via-url", action="store_true",
+                    help="open both through one link (?ds=remote-file&ds.url=…&layoutUrl=…), the "
+                         "files served on 127.0.0.1 with byte ranges and CORS, instead of the "
+                         "file input and Import from file…")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     layout = json.loads(args.layout.read_text())
@@ -118,15 +179,25 @@ def main(argv: list[str] | None = None) -> int:
                                      args=CHROMIUM_ARGS)
         page = browser.new_page(viewport={"width": args.width, "height": args.height})
         page.on("console", lambda m: m.type == "error" and report["console_errors"].append(m.text))
-        page.goto(args.app)
-        page.wait_for_load_state("networkidle")
-        # 1. the data: the app's "Open local file" input (the Open dialog's hidden <input>)
-        page.locator("[data-puppeteer-file-upload]").set_input_files(str(args.mcap))
-        page.wait_for_timeout(3000)
-        # 2. the layout: Layouts sidebar -> "Import from file…"
-        page.get_by_test_id("layouts-left").click()
-        stub_file_picker(page, args.layout)
-        page.get_by_role("button", name="Import from file…").click()
+        if args.via_url:  # one link: the app's remote-file source and its layoutUrl parameter
+            server, base = serve_files([args.mcap, args.layout])
+            query = urlencode({"ds": "remote-file", "ds.url": base + args.mcap.name,
+                               "layoutUrl": base + args.layout.name})
+            report["url"] = f"{args.app.rstrip('/')}/?{query}"
+            page.goto(report["url"])
+            page.wait_for_load_state("networkidle")
+            page.wait_for_timeout(3000)
+            page.get_by_test_id("layouts-left").click()  # only to read the list of layouts
+        else:
+            page.goto(args.app)
+            page.wait_for_load_state("networkidle")
+            # 1. the data: the app's "Open local file" input (the Open dialog's hidden <input>)
+            page.locator("[data-puppeteer-file-upload]").set_input_files(str(args.mcap))
+            page.wait_for_timeout(3000)
+            # 2. the layout: Layouts sidebar -> "Import from file…"
+            page.get_by_test_id("layouts-left").click()
+            stub_file_picker(page, args.layout)
+            page.get_by_role("button", name="Import from file…").click()
         page.wait_for_timeout(1000)
         report["layouts_listed"] = texts(page, "[data-testid=layout-list-item]")
         page.get_by_test_id("left-sidebar-button").click()  # close the sidebar again
@@ -176,6 +247,8 @@ def main(argv: list[str] | None = None) -> int:
             report["time_after_seek"] = playback_time(page)
             page.screenshot(path=str(args.out / "app_end.png"))
         browser.close()
+        if args.via_url:
+            server.shutdown()
 
     report["imported"] = args.layout.stem in report.get("layouts_listed", [])
     report["ok"] = (report["imported"] and report["panels_on_screen"] == panel_ids
