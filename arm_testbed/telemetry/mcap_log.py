@@ -29,8 +29,9 @@ JSON); ``arm_testbed.summary`` (metrics, stop reason) is written when the run en
 
 Speed: messages are encoded a whole block of ticks at a time with numpy (protobuf's wire format
 for fixed-width fields is a fixed byte layout, built column-wise), and a block becomes one
-chunk that is handed to the ``mcap`` library's writer, which does the compression, the indexes
-and the summary. Where that writer's internals are not what this module expects, it falls back
+chunk that is handed to the ``mcap`` library's writer, which does the compression (LZ4; a small
+chunk that LZ4 does not shrink, such as the closing log lines, is stored uncompressed), the
+indexes and the summary. Where that writer's internals are not what this module expects, it falls back
 to ``Writer.add_message`` per message (same bytes, slower).
 """
 
