@@ -317,6 +317,8 @@ def test_foxglove_layout_matches_the_log(recordings):
         if not pid.startswith("Plot!"):
             continue
         assert cfg["xAxisVal"] == "timestamp" and cfg["paths"]
+        # a legend on top is sidebarDimension px tall: 240 px left the plots a strip in the app
+        assert cfg["legendDisplay"] != "top" or cfg["sidebarDimension"] <= 60, pid
         for p in cfg["paths"]:
             m = re.fullmatch(r"(/[\w/]+)\.(\w+)(\[\d+\])?", p["value"])
             assert m, p["value"]
