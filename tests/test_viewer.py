@@ -115,9 +115,10 @@ def test_pymcap_doctor_finds_no_errors(recordings):
     assert summary, r.stdout[-2000:] + r.stderr[-2000:]
     assert summary[0]["errors"] == 0, [x for x in lines if x.get("severity") == "error"]
     assert summary[0]["complete"] is True
-    # the one known warning: the last chunk (the closing /run/log lines) is too small to shrink
+    # no warning: the last chunk (the closing /run/log lines), too small for LZ4 to shrink, is
+    # stored uncompressed (doctor's info MIXED_COMPRESSION_TYPES says so)
     warnings = [x for x in lines if x.get("severity") == "warning"]
-    assert {w["code"] for w in warnings} <= {"CHUNK_COMPRESSION_INEFFICIENT"}, warnings
+    assert not warnings, warnings
 
 
 # -- the viewer, headless and windowed ------------------------------------------------------------
@@ -316,6 +317,8 @@ def test_foxglove_layout_matches_the_log(recordings):
         if not pid.startswith("Plot!"):
             continue
         assert cfg["xAxisVal"] == "timestamp" and cfg["paths"]
+        # a legend on top is sidebarDimension px tall: 240 px left the plots a strip in the app
+        assert cfg["legendDisplay"] != "top" or cfg["sidebarDimension"] <= 60, pid
         for p in cfg["paths"]:
             m = re.fullmatch(r"(/[\w/]+)\.(\w+)(\[\d+\])?", p["value"])
             assert m, p["value"]
@@ -347,7 +350,11 @@ def test_foxglove_layout_matches_the_log(recordings):
     assert 0.5 < reach / half_height < 0.9  # the whole reach disc fits, and fills most of the height
     assert cam["near"] < cam["distance"] - reach and cam["far"] > cam["distance"] + reach
     tf = three["scene"]["transforms"]
-    assert tf["labelSize"] <= 0.1 * reach and tf["axisScale"] * 0.2 <= 0.5 * reach  # readable labels
+    # readable frame labels: a label is labelSize x labelScaleFactor metres tall; checked in
+    # Lichtblick 1.28 (docs/lichtblick_check.py): 0.01 m (the first layout) was a few unreadable
+    # pixels, 0.025 m reads well, and one tenth of the reach does not cover the arm
+    label_m = tf["labelSize"] * three["scene"].get("labelScaleFactor", 1.0)
+    assert 0.06 * reach <= label_m <= 0.1 * reach and tf["axisScale"] * 0.2 <= 0.5 * reach
     assert tf["enablePreloading"] is True and tf["maxPreloadMessages"] >= 70_000  # the 70 s run's poses
 
 

@@ -16,7 +16,7 @@ topic                    schema (protobuf)            content, per control tick 
 ``/disturbance``         ``arm_testbed.Disturbance``  ω, d0, d1, d2, F(t), f(x)
 ``/arm/mode``            ``arm_testbed.ModeSwitch``   the initial mode at t = 0, then each switch
 ``/arm/scene``           ``foxglove.SceneUpdate``     link and payload (its size shows the mode),
-                                                      at t = 0 and at each switch
+                                                      the pivot's axle; at t = 0 and at each switch
 ``/run/log``             ``foxglove.Log``             start, mode switches, stop, end
 ``/controller/signals``  ``arm_testbed.ControllerSig  a plug-in's ``signals()``, one double field
                          nals``                       per key (only in plug-in runs that have them)
@@ -30,8 +30,10 @@ JSON); ``arm_testbed.summary`` (metrics, stop reason) is written when the run en
 Speed: messages are encoded a whole block of ticks at a time in compiled code
 (telemetry/mcap_encode.py: protobuf's wire format for fixed-width fields is a fixed byte
 layout), and a block becomes one chunk that is handed to the ``mcap`` library's writer, which
-does the compression, the indexes and the summary. Where that writer's internals are not what
-this module expects, it falls back to ``Writer.add_message`` per message (same bytes, slower).
+does the compression (LZ4; a small chunk that LZ4 does not shrink, such as the closing log
+lines, is stored uncompressed), the indexes and the summary. Where that writer's internals are
+not what this module expects, it falls back to ``Writer.add_message`` per message (same bytes,
+slower).
 """
 
 from __future__ import annotations
@@ -40,9 +42,11 @@ import json
 import os
 import struct
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
+import lz4.frame
 import numpy as np
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.Log_pb2 import Log
@@ -96,6 +100,10 @@ MODE_TOPIC = "/arm/mode"
 SCENE_TOPIC = "/arm/scene"
 LOG_TOPIC = "/run/log"
 WORLD_FRAME, PAYLOAD_FRAME = "world", "payload"
+#: Drawing sizes of the pivot in /arm/scene (not physics): the axle's radius (Rerun's pivot point
+#: has the same), half its length along the hinge axis, its colour (MuJoCo's "base" material).
+PIVOT_RADIUS_M, PIVOT_AXLE_LENGTH_M = 0.016, 0.03
+PIVOT_COLOUR = (0.3, 0.3, 0.35, 1.0)
 
 #: (topic, field) of every recorder column, for messages and ``replay --verify``.
 COLUMN_FIELDS: dict[str, tuple[str, str]] = {
@@ -293,6 +301,17 @@ class McapLog:
             c.color.r, c.color.g, c.color.b, c.color.a = (0.75, 0.75, 0.8, 1.0)
         e.metadata.add(key="mode", value=str(mode))
         e.metadata.add(key="payload_radius_m", value=repr(r))
+        # the pivot: the hinge axle (MuJoCo's y axis) at the world origin, which the link turns about
+        p = msg.entities.add(id="pivot", frame_id=WORLD_FRAME, frame_locked=True)
+        p.timestamp.FromNanoseconds(ns)
+        p.lifetime.FromNanoseconds(0)
+        a = p.cylinders.add()
+        a.pose.orientation.x = a.pose.orientation.w = np.sqrt(0.5)  # +z -> -y: along the hinge
+        rp = float(self.geometry.get("pivot_radius_m", PIVOT_RADIUS_M))
+        a.size.x = a.size.y = 2.0 * rp
+        a.size.z = 2.0 * PIVOT_AXLE_LENGTH_M
+        a.bottom_scale = a.top_scale = 1.0
+        a.color.r, a.color.g, a.color.b, a.color.a = PIVOT_COLOUR
         return SCENE_TOPIC, ns, msg.SerializeToString()
 
     def log_message(self, t: float, text: str, level: int = Log.INFO) -> tuple[str, int, bytes]:
@@ -371,7 +390,8 @@ class McapLog:
             self._emit_bulk(data, order, chans, offsets, ns, ev_entries, times)
         else:
             self._emit_slow(data)
-        self._w.flush()
+        with _uncompressed_if_no_gain(self._w, data):
+            self._w.flush()
 
     def _emit_bulk(self, data, order, chans, offsets, ns, ev_entries, times) -> None:
         cb, stats = _writer_internals(self._w)
@@ -450,6 +470,30 @@ class McapLog:
                 os.truncate(self.path, size)
         except OSError:
             pass
+
+
+#: Chunks smaller than this (bytes of records) are tried with LZ4 first and written uncompressed
+#: when it does not shrink them (a short last block or an events-only chunk: pymcap-cli doctor's
+#: CHUNK_COMPRESSION_INEFFICIENT); a block of ticks always shrinks, and is not tried twice.
+SMALL_CHUNK_BYTES = 1 << 16
+
+
+@contextmanager
+def _uncompressed_if_no_gain(w: Writer, records: bytes):
+    """While the writer finishes the chunk holding ``records``: no compression if LZ4 would not
+    make it smaller. The choice depends on the bytes alone (the log stays deterministic); where
+    the writer lacks the private attribute, chunks are compressed as before."""
+    attr = "_Writer__compression"
+    current = getattr(w, attr, None)
+    if (current != CompressionType.LZ4 or len(records) >= SMALL_CHUNK_BYTES
+            or len(lz4.frame.compress(records)) < len(records)):
+        yield
+        return
+    setattr(w, attr, CompressionType.NONE)
+    try:
+        yield
+    finally:
+        setattr(w, attr, current)
 
 
 def _writer_internals(w: Writer):
