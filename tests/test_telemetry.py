@@ -161,6 +161,26 @@ def test_bulk_chunks_equal_mcap_add_message(logged, tmp_path):
     assert files[0] == files[1]
 
 
+def test_check_complete_streams_the_crcs_and_finds_the_summary(logged, tmp_path):
+    """The O(1)-memory check the 24 h bench uses: a whole log passes; one cut short, one with a
+    flipped byte in a chunk, and one closed without the run's summary (aborted) do not."""
+    from arm_testbed.telemetry.mcap_read import check_complete
+
+    data = logged["mcap"].read_bytes()
+    assert check_complete(logged["mcap"])
+    (tmp_path / "cut.mcap").write_bytes(data[:-100])
+    flipped = bytearray(data)
+    flipped[len(data) // 2] ^= 0xFF
+    (tmp_path / "flip.mcap").write_bytes(bytes(flipped))
+    r = logged["result"]
+    log = mcap_log.McapLog(tmp_path / "aborted.mcap", record={}, run_info={},
+                           shapes=r.recorder.shapes, geometry={})
+    log.write(r.columns, 0, 500)
+    log.close()  # no summary: an aborted run
+    for name in ("cut", "flip", "aborted"):
+        assert not check_complete(tmp_path / f"{name}.mcap"), name
+
+
 def test_logged_messages_equal_the_stored_reference(tmp_path):
     """Message by message, the bytes `run` logs equal those of the stored reference runs (the
     built-in law with mode switches; a plug-in with signals()), whatever encodes them."""

@@ -510,11 +510,10 @@ class Bench:
                 raise RuntimeError(f"run --duration {dur:g} exited with {child.get('rc')}")
             mcap = (child.get("summary") or {}).get("mcap")
             valid = False
-            if mcap:
-                from arm_testbed.telemetry.mcap_read import read_log
+            if mcap:  # O(1) memory: read_log would hold the 24 h log's columns (≈ 40 GB)
+                from arm_testbed.telemetry.mcap_read import check_complete
 
-                log = read_log(Path(mcap))
-                valid = bool(log.complete)
+                valid = check_complete(Path(mcap))
                 Path(mcap).unlink(missing_ok=True)
             rows[tag] = {"duration_s": dur, "peak_mb": child["tree_peak_kb"] / 1024,
                          "wall_s": child["wall_total_s"], "mcap_valid": valid}
@@ -529,7 +528,8 @@ class Bench:
             "baseline": f"10 s run: {rows['short']['peak_mb']:.0f} MB",
             "target_text": "<= 500 MB peak RSS and a valid MCAP (ratio: peak / 500 MB)",
             "note": "the episode holds one block of rows; metrics and the figure's envelope are "
-                    "streamed; the MCAP is read back and deleted",
+                    "streamed; the MCAP's CRCs and summary are checked (streamed) and it is "
+                    "deleted",
         }
 
     # sweeps on a cluster ---------------------------------------------------------------------------

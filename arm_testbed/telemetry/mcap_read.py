@@ -121,6 +121,24 @@ def read_log(path: str | Path) -> LogData:
                          + (f" (after: {'; '.join(problems)})" if problems else "")) from None
 
 
+def check_complete(path: str | Path) -> bool:
+    """Whether a (possibly huge) log is whole: both file CRCs over every byte, read in 8 MB
+    blocks, and the run's summary metadata in the summary section; O(1) memory, unlike
+    :func:`read_log`, which holds every tick's columns."""
+    from mcap.reader import make_reader
+
+    from arm_testbed.telemetry.mcap_log import SUMMARY_METADATA
+
+    try:
+        with open(path, "rb") as fh:
+            _check_file_crcs(fh)
+            summary = make_reader(fh).get_summary()
+    except Exception:  # noqa: BLE001 - any damage or read error means "not complete"
+        return False
+    return summary is not None and any(
+        m.name == SUMMARY_METADATA for m in summary.metadata_indexes)
+
+
 def _check_file_crcs(fh) -> None:
     """Check the data-section CRC (DataEnd) and the summary CRC (Footer) over the whole file, so
     that damage anywhere (message indexes included, which the indexed reader never reads) is
