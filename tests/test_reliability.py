@@ -487,16 +487,18 @@ def _file_size_limit(limit: int):
     return preexec
 
 
-def _run_limited(tmp_path: Path, *flags: str, limit: int = 1_000_000):
+def _run_limited(tmp_path: Path, *flags: str, limit: int = 1_000_000, threads: bool = True):
+    env = {**os.environ, "ARM_TESTBED_WRITER_THREADS": "1" if threads else "0"}
     return subprocess.run(
         [sys.executable, "-m", "arm_testbed.cli", "run", "--duration", "4", "--no-figure",
          "--out", str(tmp_path), "--name", "f", *flags],
         cwd=paths.ROOT, capture_output=True, text=True, timeout=300,
-        preexec_fn=_file_size_limit(limit))
+        preexec_fn=_file_size_limit(limit), env=env)
 
 
-def test_full_disk_while_writing_the_mcap(tmp_path, capsys):
-    r = _run_limited(tmp_path)
+@pytest.mark.parametrize("threads", [True, False], ids=["writer-threads", "episode-thread"])
+def test_full_disk_while_writing_the_mcap(tmp_path, capsys, threads):
+    r = _run_limited(tmp_path, threads=threads)
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 1 and len(lines) == 1, r.stderr
     assert "f.mcap.part" in lines[0] and "EFBIG" in lines[0] and "Traceback" not in r.stderr

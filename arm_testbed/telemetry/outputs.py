@@ -39,9 +39,9 @@ from arm_testbed.errors import InputError, OutputError
 PART_SUFFIX = ".part"
 #: Blocks a writer thread may hold queued before the episode waits for it.
 QUEUE_BLOCKS = 2
-#: Whether a Telemetry runs its writers on threads of their own unless told (the bench's
-#: comparison and a test of the bytes set it False).
-OVERLAP = True
+#: Whether a Telemetry runs its writers on threads of their own unless told
+#: (``ARM_TESTBED_WRITER_THREADS=0`` writes from the episode's thread; the bench compares both).
+OVERLAP = os.environ.get("ARM_TESTBED_WRITER_THREADS", "1") != "0"
 
 
 class BlockWriter:
@@ -346,10 +346,15 @@ class Telemetry:
     def _put(self, which: str, *item) -> None:
         """Hand a block to its writer thread (or write it here when there is none)."""
         w = self._threads.get(which)
-        if w is None:
-            (self._write_mcap if which == "mcap" else self.rrd.write)(*item)
-        else:
+        if w is not None:
             w.put(*item)
+        elif which == "mcap":
+            try:
+                self._write_mcap(*item)
+            except OSError as exc:
+                self._fail("mcap", exc, self._kept_t)
+        else:
+            self.rrd.write(*item)
         self._check_writers()
 
     def _write_mcap(self, cols: dict, n: int, msgs: list, t0: float, t1: float) -> None:
