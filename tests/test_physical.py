@@ -467,7 +467,7 @@ def test_signal_stops_the_robustness_study_with_the_complete_cells(tmp_path, wor
 
     proc = subprocess.Popen(
         [sys.executable, "-m", "arm_testbed.cli", "robustness", "--episodes", "1", "--duration",
-         "600", "--workers", workers, "--out", str(tmp_path), "--json"],
+         "6000", "--workers", workers, "--out", str(tmp_path), "--json"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         time.sleep(6.0)  # imports, then the first episodes are running
@@ -482,7 +482,9 @@ def test_signal_stops_the_robustness_study_with_the_complete_cells(tmp_path, wor
     assert proc.returncode == 130, err
     res = json.loads(out)
     assert res["interrupted"] is True and res["complete"] is False
-    assert res["cells"] == []  # the 600-s episodes of the first cell never finished
+    # the 6000-s episodes of the first cell never finished (600 s now take ≈ 3.5 s: the kernel is
+    # faster than the 6 s this test waits)
+    assert res["cells"] == []
     assert "interrupted by signal" in err and "Traceback" not in err
     assert stopped_s < 3.0, stopped_s
 
