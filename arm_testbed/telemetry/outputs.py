@@ -375,7 +375,6 @@ class Telemetry:
             exc = w.error
             if not isinstance(exc, OSError):
                 raise exc
-            del self._threads["mcap"]
             self._fail("mcap", exc, self._kept_t)
         w = self._threads.get("rrd")
         if w is not None and w.error is not None:
@@ -384,9 +383,7 @@ class Telemetry:
     def _fail(self, which: str, exc: BaseException, t_kept: float) -> None:
         """A writer failed: record it, finish the other files, raise the one-line error."""
         path = part_path(self.outputs.mcap if which == "mcap" else self.outputs.rrd)
-        kept = (f"the log up to t = {t_kept:g} s is kept in this file (arm-testbed replay "
-                "reads it)" if which == "mcap" else "the recording is kept as far as it got")
-        self.failed[which] = f"write failed: {describe(exc)}; {kept}"
+        self.failed[which] = _write_failed(which, exc, t_kept)
         if which == "mcap":
             self.mcap = None  # abandoned: nothing more goes into it
             self._threads.pop("mcap", None)
@@ -455,9 +452,7 @@ class Telemetry:
             w.stop()
             if which == "mcap" and w.error is not None and self.mcap is not None:
                 self.mcap = None  # abandoned by its thread (cut back to its last chunk)
-                self.failed.setdefault("mcap", f"write failed: {describe(w.error)}; the log "
-                                       f"up to t = {self._kept_t:g} s is kept in this file "
-                                       "(arm-testbed replay reads it)")
+                self.failed.setdefault("mcap", _write_failed("mcap", w.error, self._kept_t))
         self._threads.clear()
         try:
             if self.mcap is not None:
@@ -490,6 +485,13 @@ class Telemetry:
         o = self.outputs
         return {"mcap": str(o.mcap) if o.mcap is not None else None,
                 "rrd": str(o.rrd) if o.rrd is not None else None}
+
+
+def _write_failed(which: str, exc: BaseException, t_kept: float) -> str:
+    """The one-line account of a failed write: what failed and what is kept."""
+    kept = (f"the log up to t = {t_kept:g} s is kept in this file (arm-testbed replay reads it)"
+            if which == "mcap" else "the recording is kept as far as it got")
+    return f"write failed: {describe(exc)}; {kept}"
 
 
 def _end_text(s: dict) -> str:
