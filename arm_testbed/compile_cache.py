@@ -15,7 +15,11 @@ from pathlib import Path
 
 
 def configure() -> None:
-    """Point NUMBA_CACHE_DIR at this source tree's folder (before numba is imported)."""
+    """Point NUMBA_CACHE_DIR at this source tree's folder, and keep Intel's SVML out of numba's
+    loop vectoriser (before numba is imported): with SVML present (the ``intel-cmplr-lib-rt``
+    package), numba would hand vectorisable ``math.sin``/``math.exp`` loops to SVML's SIMD
+    versions, whose bits differ from the C library's scalar ones the testbed's results use."""
+    os.environ.setdefault("NUMBA_DISABLE_INTEL_SVML", "1")
     if "NUMBA_CACHE_DIR" in os.environ:
         return
     pkg = Path(__file__).resolve().parent

@@ -47,6 +47,7 @@ from gymnasium import spaces
 from arm_testbed.commands import runner
 from arm_testbed.control.plugin import PluginSpec
 from arm_testbed.model import scenario as _scenario
+from arm_testbed.model.portable_linalg import row_squared_norms
 from arm_testbed.sim import kernel
 from arm_testbed.sim.episode import (
     EpisodeResult,
@@ -169,7 +170,7 @@ class MarkovArmEnv(gymnasium.Env):
             d = ep.data
             self._x = np.array([float(d.qpos[0]), float(d.qvel[0])])
         x = self._x
-        sq = float(x @ x)
+        sq = float(row_squared_norms(x[None, :])[0])
         terminated = stop is not None
         truncated = not terminated and k >= self.n_ticks
         reward = -(sq + self.u_weight * u * u) * Tc if math.isfinite(sq) else -math.inf

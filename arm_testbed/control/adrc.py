@@ -26,6 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from arm_testbed.model.discretize import zoh
+from arm_testbed.model.portable_linalg import matmul
 
 
 class LinearADRC:
@@ -78,7 +79,7 @@ class LinearADRC:
         z1, z2, z3 = self.z
         u = (wc * wc * (0.0 - z1) - 2.0 * wc * z2 - z3) / b0
         u_o = min(max(u, -self.limit), self.limit)
-        self.z = self.phi @ self.z + self.gam_u * (b0 * u_o) + self.gam_y * y
+        self.z = matmul(self.phi, self.z) + self.gam_u * (b0 * u_o) + self.gam_y * y
         self.u = u
         return u
 

@@ -27,6 +27,7 @@ import numpy as np
 from arm_testbed.control.kernel import composite_tick
 from arm_testbed.control.params import ControllerParams
 from arm_testbed.model.discretize import zoh
+from arm_testbed.model.portable_linalg import inv, matmul
 from arm_testbed.model.system import MJSystem
 
 
@@ -75,14 +76,14 @@ class CompositeController:
         self.hx = np.empty((s, r, system.n))
         self.hu = np.empty((s, r))
         for i in range(s):
-            F = W[i] + L @ B[i] @ V[i]  # observer error dynamics W_i + L B_i V_i
-            forcing = np.hstack([L @ A[i] - F @ L, L @ B[i]])  # multiplies [x; u_o + nn]
+            F = W[i] + matmul(matmul(L, B[i]), V[i])  # observer error dynamics W_i + L B_i V_i
+            forcing = np.hstack([matmul(L, A[i]) - matmul(F, L), matmul(L, B[i])])  # [x; u_o + nn]
             phi, gam = zoh(F, forcing, T)
             self.phi_v[i] = phi
             self.hx[i] = gam[:, : system.n]
             self.hu[i] = gam[:, system.n]
-        self.pb = np.einsum("sij,sj->si", params.P1, B[:, :, 0])  # P1i B_i, (s, n)
-        Qinv = np.linalg.inv(params.Q)
+        self.pb = np.stack([matmul(params.P1[i], B[i, :, 0]) for i in range(s)])  # P1i B_i, (s, n)
+        Qinv = inv(params.Q)
         sign = -1.0 if params.paper_sign else 1.0  # paper prints −; correct is + (READING §2)
         self.phi_th, self.gam_th = zoh(-params.mu * Qinv, sign * Qinv, T)
         self.diag_q = bool(np.all(params.Q == np.diag(np.diag(params.Q))))  # elementwise law

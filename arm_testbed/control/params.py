@@ -13,10 +13,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import scipy.linalg
 
 from arm_testbed.errors import InputError
 from arm_testbed.model.config import Table, as_array, load_toml
+from arm_testbed.model.portable_linalg import inv, lyapunov, matmul
 from arm_testbed.model.system import MJSystem
 
 KINDS = ("composite", "dobc", "nn", "state_feedback")
@@ -112,7 +112,7 @@ def _rbf(t: Table, n: int) -> RBFLayout:
 def _positive_definite(mat: np.ndarray, t: Table, key: str) -> None:
     if not np.allclose(mat, mat.T, atol=1e-9 * max(1.0, np.abs(mat).max())):
         raise t.error(key, "must be symmetric")
-    eig = np.linalg.eigvalsh(0.5 * (mat + mat.T))
+    eig = np.linalg.eigvalsh(0.5 * (mat + mat.T))  # not a result: a check of the input
     if eig.min() <= 0:
         raise t.error(key, f"must be positive definite (smallest eigenvalue {eig.min():.3g})")
     if eig.min() < MIN_RELATIVE_EIGENVALUE * eig.max():
@@ -136,10 +136,10 @@ def lyapunov_P1(system: MJSystem, K: np.ndarray) -> np.ndarray:
     """P1i solving (A_i + B_i K_i)ᵀ P + P (A_i + B_i K_i) = −I (when a gain file has no X1i)."""
     out = []
     for i, m in enumerate(system.modes):
-        acl = m.A + m.B @ K[i : i + 1]
+        acl = m.A + matmul(m.B, K[i : i + 1])
         with np.errstate(all="ignore"):
             try:
-                p = scipy.linalg.solve_continuous_lyapunov(acl.T, -np.eye(system.n))
+                p = lyapunov(acl.T, -np.eye(system.n))
             except (np.linalg.LinAlgError, ValueError):
                 p = np.full((system.n, system.n), np.nan)
         out.append(p)
@@ -184,8 +184,10 @@ def load_controller(path: Path, system: MJSystem, physics_dt_s: float | None = N
             raise g.error("P1_source", "P1_source = \"lyapunov\" conflicts with X1/P1 in the file")
         P1 = lyapunov_P1(system, K)
         for i, m in enumerate(system.modes):
-            hurwitz = np.linalg.eigvals(m.A + m.B @ K[i : i + 1]).real.max() < 0
-            if not (hurwitz and np.isfinite(P1[i]).all() and np.linalg.eigvalsh(P1[i]).min() > 0):
+            acl = m.A + matmul(m.B, K[i : i + 1])
+            hurwitz = np.linalg.eigvals(acl).real.max() < 0  # not a result: a check of the input
+            if not (hurwitz and np.isfinite(P1[i]).all()
+                    and np.linalg.eigvalsh(P1[i]).min() > 0):  # not a result: a check
                 raise g.error("P1_source",
                               f"mode {i + 1}: A+BK is not Hurwitz, no Lyapunov P1 exists")
     elif g.has("X1"):
@@ -194,7 +196,7 @@ def load_controller(path: Path, system: MJSystem, physics_dt_s: float | None = N
         X1 = g.array("X1", (s, n, n))
         for i in range(s):
             _positive_definite(X1[i], g, f"X1[{i}]")
-        P1 = np.linalg.inv(X1)
+        P1 = np.stack([inv(x) for x in X1])
     elif g.has("P1"):
         P1 = g.array("P1", (s, n, n))
         for i in range(s):

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
+
+from arm_testbed.model.portable_linalg import expm
 
 
 def zoh(F: np.ndarray, G: np.ndarray, T: float) -> tuple[np.ndarray, np.ndarray]:
@@ -12,5 +13,5 @@ def zoh(F: np.ndarray, G: np.ndarray, T: float) -> tuple[np.ndarray, np.ndarray]
     big = np.zeros((a + b, a + b))
     big[:a, :a] = F * T
     big[:a, a:] = G * T
-    e = scipy.linalg.expm(big)
+    e = expm(big)  # fixed-order arithmetic: the same Φ, Γ on every CPU
     return e[:a, :a], e[:a, a:]

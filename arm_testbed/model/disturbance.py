@@ -16,6 +16,30 @@ from arm_testbed.model.config import Table
 SIGNAL_KINDS = ("zero", "constant", "sine", "decaying_sine", "step", "pulse")
 
 
+@njit(cache=True)
+def signal_values(code: int, amplitude: float, freq_rad_s: float, phase_rad: float,
+                  decay_per_s: float, t_on_s: float, t_off_s: float, t: np.ndarray,
+                  out: np.ndarray) -> None:
+    """``out[k]`` = the signal of kind ``SIGNAL_KINDS[code]`` at ``t[k]`` (s), one sample at a
+    time with scalar libm calls (``math.sin``/``math.exp``), the same bits as CPython's
+    ``math`` module on every CPU (a test compares them)."""
+    for k in range(t.shape[0]):
+        tk = t[k]
+        if code == 0:  # zero
+            v = 0.0
+        elif code == 1:  # constant
+            v = amplitude
+        elif code == 2:  # sine
+            v = amplitude * math.sin(freq_rad_s * tk + phase_rad)
+        elif code == 3:  # decaying_sine
+            v = amplitude * math.exp(-decay_per_s * tk) * math.sin(freq_rad_s * tk)
+        elif code == 4:  # step
+            v = amplitude if tk >= t_on_s else 0.0
+        else:  # pulse
+            v = amplitude if t_on_s <= tk < t_off_s else 0.0
+        out[k] = v
+
+
 @dataclass(frozen=True)
 class Signal:
     """A scalar signal of time t (s).
@@ -34,21 +58,15 @@ class Signal:
     t_off_s: float = 0.0
 
     def __call__(self, t: float | np.ndarray) -> float | np.ndarray:
-        t = np.asarray(t, dtype=float)
-        k = self.kind
-        if k == "zero":
-            out = np.zeros_like(t)
-        elif k == "constant":
-            out = np.full_like(t, self.amplitude)
-        elif k == "sine":
-            out = self.amplitude * np.sin(self.freq_rad_s * t + self.phase_rad)
-        elif k == "decaying_sine":
-            out = self.amplitude * np.exp(-self.decay_per_s * t) * np.sin(self.freq_rad_s * t)
-        elif k == "step":
-            out = np.where(t >= self.t_on_s, self.amplitude, 0.0)
-        else:  # pulse
-            out = np.where((t >= self.t_on_s) & (t < self.t_off_s), self.amplitude, 0.0)
-        return out if out.ndim else float(out)
+        """The signal at t (s): a float for a scalar t, else an array of t's shape. Evaluated
+        sample by sample with the C library's scalar ``exp``/``sin`` (compiled), never with
+        numpy's vectorised ufuncs, whose SIMD kernels differ between CPUs."""
+        ta = np.ascontiguousarray(t, dtype=np.float64)
+        out = np.empty(ta.size)
+        signal_values(SIGNAL_KINDS.index(self.kind), self.amplitude, self.freq_rad_s,
+                      self.phase_rad, self.decay_per_s, self.t_on_s, self.t_off_s,
+                      ta.reshape(-1), out)
+        return out.reshape(ta.shape) if ta.ndim else float(out[0])
 
     @property
     def bound(self) -> float:

@@ -15,8 +15,11 @@ is real).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from arm_testbed.model.portable_linalg import matmul
 from arm_testbed.model.system import MJSystem
 
 
@@ -32,7 +35,7 @@ def uncertainty_torque_gain(system: MJSystem) -> np.ndarray:
     assert system.arm is not None
     rows = []
     for i, m in enumerate(system.modes):
-        MN = m.M @ m.N
+        MN = matmul(m.M, m.N)
         rows.append(system.arm.inertia_kgm2[i] * MN[1])
     return np.stack(rows)
 
@@ -43,10 +46,10 @@ def mjs_xdot(
 ) -> np.ndarray:
     """ẋ of eq. (1) with the unrealizable rows of ΔA x removed (see module doc)."""
     m = system.modes[mode]
-    dA = F * (m.M @ m.N)
+    dA = F * matmul(m.M, m.N)
     dA[~realizable_rows(system)] = 0.0
-    d0 = float(m.V[0] @ omega)
-    return m.A @ x + dA @ x + m.B[:, 0] * (applied_u + d0 + f) + m.E[:, 0] * d1
+    d0 = float(matmul(m.V, omega)[0])
+    return matmul(m.A, x) + matmul(dA, x) + m.B[:, 0] * (applied_u + d0 + f) + m.E[:, 0] * d1
 
 
 def arm_acceleration(
@@ -57,10 +60,10 @@ def arm_acceleration(
     assert arm is not None
     J, m = arm.inertia_kgm2[mode], arm.payload_mass_kg[mode]
     mode_m = system.modes[mode]
-    dA_row2 = F * float((mode_m.M @ mode_m.N)[1] @ x)
+    dA_row2 = F * float(matmul(matmul(mode_m.M, mode_m.N), x)[1])
     torque = (
         -arm.damping_Nms_per_rad * x[1]
-        - m * arm.gravity_m_s2 * arm.payload_distance_m * np.sin(x[0])
+        - m * arm.gravity_m_s2 * arm.payload_distance_m * math.sin(x[0])
         + applied_u + d0 + f + J * dA_row2
     )
     return float(torque / J)

@@ -1,5 +1,12 @@
-"""The scipy ODE reference plant: eq. (1)-(2) integrated with ``solve_ivp`` over each control
-period, the command held, the mode switched at the exact switch times.
+"""The scipy ODE reference plant: eq. (1)-(2) integrated with Hairer's DOP853 (scipy's compiled
+``ode(...).set_integrator("dop853")``) over each control period, the command held, the mode
+switched at the exact switch times.
+
+Why that code and not ``solve_ivp``: ``solve_ivp``'s Runge-Kutta stages and error norm are numpy
+``dot`` calls, which BLAS carries out with kernels chosen at run time from the CPU, so its steps
+(and the logged state) differed in their last bits between an AVX-512 and an AVX2 machine. The
+compiled DOP853 has its own loops, and the right-hand side here sums in a fixed order
+(:mod:`arm_testbed.model.portable_linalg`): the same bits on every CPU.
 
 It is the backend of Example 1 (not an arm) and, for the arm, an independent cross-check and
 performance baseline of the MuJoCo plant (same analytic model as eq. 51, realizable ΔA only).
@@ -11,9 +18,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.integrate import solve_ivp
+from scipy.integrate import ode
 
 from arm_testbed.model import markov
+from arm_testbed.model.portable_linalg import matmul
 from arm_testbed.model.scenario import Scenario
 from arm_testbed.plant.analytic import realizable_rows
 
@@ -30,7 +38,7 @@ class OdePlant:
         s = self.system
         self.A, self.B, self.E = s.stacked("A"), s.stacked("B")[:, :, 0], s.stacked("E")[:, :, 0]
         self.W, self.G, self.V = s.stacked("W"), s.stacked("G")[:, :, 0], s.stacked("V")[:, 0, :]
-        MN = np.einsum("sij,sjk->sik", s.stacked("M"), s.stacked("N"))
+        MN = np.stack([matmul(m.M, m.N) for m in s.modes])
         MN[:, ~realizable_rows(s), :] = 0.0
         self.MN = MN
         self.n = s.n
@@ -58,7 +66,7 @@ class OdePlant:
     def observe(self) -> tuple[np.ndarray, np.ndarray, int, float, float]:
         """At t_k: x_k, ω(t_k), r_k, d0(t_k), f(x_k)."""
         x, w, i = self.x, self.omega, self.mode
-        return x, w, i, float(self.V[i] @ w), float(self.dist.f(x))
+        return x, w, i, float(matmul(self.V[i][None, :], w)[0]), float(self.dist.f(x))
 
     def _d1(self, t: float, x: np.ndarray) -> float:
         if self.dist.d1 is None:  # the arm: d1 = sin(x1) (gravity)
@@ -73,9 +81,10 @@ class OdePlant:
         def rhs(t: float, y: np.ndarray) -> np.ndarray:
             x, w = y[:n], y[n:]
             F = float(dist.F(t))
-            dx = A @ x + F * (MN @ x) + B * (applied + V @ w + float(dist.f(x))) \
+            d0 = float(matmul(V[None, :], w)[0])
+            dx = matmul(A, x) + F * matmul(MN, x) + B * (applied + d0 + float(dist.f(x))) \
                 + E * self._d1(t, x)
-            dw = W @ w + G * float(dist.d2(t))
+            dw = matmul(W, w) + G * float(dist.d2(t))
             return np.concatenate([dx, dw])
 
         return rhs
@@ -89,9 +98,12 @@ class OdePlant:
         for a, b in zip(np.concatenate([[self.t], cuts]), np.concatenate([cuts, [t_end]]),
                         strict=True):
             i = int(self.path.mode_at(a))
-            sol = solve_ivp(self._rhs(i, applied), (a, b), self.y, method="DOP853",
-                            rtol=RTOL, atol=ATOL)
-            self.y = sol.y[:, -1]
+            solver = ode(self._rhs(i, applied)).set_integrator("dop853", rtol=RTOL, atol=ATOL,
+                                                               nsteps=100_000)
+            solver.set_initial_value(self.y, float(a))
+            self.y = np.array(solver.integrate(float(b)), dtype=np.float64)
+            if not solver.successful():
+                self.y = np.full_like(self.y, np.nan)  # the episode stops as non-finite
         self.t = t_end
         return applied
 

@@ -11,6 +11,7 @@ chain's memory (delay line, filter state) as another (``state_size``). The ideal
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -94,7 +95,7 @@ def measure(q: float, qd: float, noise: np.ndarray, p: np.ndarray, state: np.nda
         else:
             raw = (y1 - state[_PREV_ANGLE]) / period
         if tau > 0.0 and state[_STARTED] != 0.0:
-            a = np.exp(-period / tau)
+            a = math.exp(-period / tau)
             y2 = a * state[_VEL_FILTERED] + (1.0 - a) * raw
         else:
             y2 = raw

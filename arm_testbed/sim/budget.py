@@ -16,12 +16,12 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-import scipy.linalg
 
 from arm_testbed import paths
 from arm_testbed.errors import InputError
 from arm_testbed.model import markov
 from arm_testbed.model.config import Table, load_toml
+from arm_testbed.model.portable_linalg import expm, matmul
 from arm_testbed.sim.episode import BLOCK_S
 from arm_testbed.telemetry.recorder import UNLOGGED_COLUMNS, column_shapes
 
@@ -94,8 +94,11 @@ def expected_switches(generator: np.ndarray, initial_mode: int, horizon_s: float
     aug[:s, :s] = q * horizon_s
     aug[:s, s:] = np.eye(s) * horizon_s
     with np.errstate(all="ignore"):
-        integral = scipy.linalg.expm(aug)[:s, s:]  # ∫₀ᵀ e^{Λt} dt
-        value = float(integral[initial_mode] @ exit_rates)
+        try:
+            integral = expm(aug)[:s, s:]  # ∫₀ᵀ e^{Λt} dt
+            value = float(matmul(integral[initial_mode : initial_mode + 1], exit_rates)[0])
+        except (ValueError, np.linalg.LinAlgError):  # overflow: a horizon of many lifetimes
+            value = math.nan
     if not math.isfinite(value) or value < 0:
         value = float(horizon_s * exit_rates.max())  # an upper bound
     return value

@@ -13,6 +13,8 @@ import math
 
 import numpy as np
 
+from arm_testbed.model.portable_linalg import row_norms
+
 #: Window at the end of an episode over which x_final averages ‖x‖ (s).
 FINAL_WINDOW_S = 5.0
 #: Rows reduced together (sums of squares, maxima); fixed so that results are reproducible.
@@ -99,7 +101,7 @@ class MetricsStream:
 
     def _reduce(self, n: int) -> None:
         c = self._take(n)
-        xn = np.linalg.norm(c["x"], axis=1)
+        xn = row_norms(c["x"])
         self._sums["x2"] += float(np.sum(np.square(xn)))
         self._sums["dob2"] += float(np.sum(np.square(c["d0"] - c["d0_hat"])))
         self._sums["nn2"] += float(np.sum(np.square(c["f"] - c["nn"])))

@@ -52,6 +52,7 @@ import numpy as np
 from arm_testbed.commands.runner import load_setup
 from arm_testbed.errors import InputError
 from arm_testbed.interrupt import ignore_signals_in_worker, worker_should_stop
+from arm_testbed.model.portable_linalg import row_norms, row_squared_norms
 from arm_testbed.sim.episode import draw_exogenous, run_episode
 from arm_testbed.sim.metrics import FINAL_WINDOW_S
 
@@ -367,7 +368,7 @@ def _episodes_unit(sc, params, spec: SweepSpec, b: int, should_stop) -> UnitStat
             break  # an interrupted episode is not counted at all
         st.done += 1
         c = res.columns
-        x2 = np.einsum("ki,ki->k", c["x"], c["x"])[::GRID_TICKS]
+        x2 = row_squared_norms(c["x"])[::GRID_TICKS]
         m = min(len(x2), n_grid)
         st.sum_x2[:m] += x2[:m]
         st.sum_x4[:m] += x2[:m] ** 2
@@ -377,7 +378,7 @@ def _episodes_unit(sc, params, spec: SweepSpec, b: int, should_stop) -> UnitStat
                                 "t": res.stop_time_s})
             st.x_final.append(float("nan"))
         else:
-            xn = np.linalg.norm(c["x"], axis=1)
+            xn = row_norms(c["x"])
             final = c["t"] >= c["t"][-1] - FINAL_WINDOW_S + 1e-12
             st.x_final.append(float(xn[final].mean()))
         st.saturation.append(float(np.mean(np.abs(c["u"]) > rho)) if len(c["u"]) else 0.0)

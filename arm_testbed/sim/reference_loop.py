@@ -12,6 +12,7 @@ import numpy as np
 
 from arm_testbed.control.law import CompositeController
 from arm_testbed.control.params import ControllerParams
+from arm_testbed.model.portable_linalg import matmul, row_squared_norms
 from arm_testbed.model.scenario import Scenario
 from arm_testbed.telemetry.recorder import Recorder, column_shapes
 
@@ -47,7 +48,7 @@ def run_reference_loop(sc: Scenario, params: ControllerParams, plant, exo, seed:
             j = k - k0
             t = k * Tc
             x, omega, mode, d0, f = plant.observe()
-            sq = float(x @ x)
+            sq = float(row_squared_norms(x[None, :])[0])
             if not (math.isfinite(sq) and math.isfinite(float(omega.sum()))):
                 _stop(result, "nonfinite", t, "plant state is NaN or inf")
                 stopped = True
@@ -74,7 +75,7 @@ def run_reference_loop(sc: Scenario, params: ControllerParams, plant, exo, seed:
                                 ("f", f), ("nn", out.nn[0]), ("u", u), ("sat_u", applied),
                                 ("d3", applied - u), ("theta_norm", out.theta_norm[0]),
                                 ("theta", prev_theta), ("v", prev_v),
-                                ("z", C1[mode] @ x + C2[mode] @ (omega - omega_hat)),
+                                ("z", matmul(C1[mode], x) + matmul(C2[mode], omega - omega_hat)),
                                 ("d1", d1), ("d2", d2), ("F", F), ("payload_pos", pos),
                                 ("link_quat", quat), ("y", x), ("sigma", mode + 1),
                                 ("u_applied_cmd", u)):

@@ -30,6 +30,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from arm_testbed.model.portable_linalg import solve
+
 
 def levels(K: np.ndarray, P1: np.ndarray, rho: float) -> np.ndarray:
     """c_i = ρ² / (K_i P1i⁻¹ K_iᵀ) per mode, shape (s,); K (s, n), P1 (s, n, n), ρ in N·m.
@@ -38,7 +40,10 @@ def levels(K: np.ndarray, P1: np.ndarray, rho: float) -> np.ndarray:
     P1 = np.asarray(P1, dtype=float)
     out = np.empty(len(K))
     for i, (k, p) in enumerate(zip(K, P1, strict=True)):
-        q = float(k @ np.linalg.solve(p, k))
+        y = solve(p, k)
+        q = 0.0
+        for a in range(len(k)):  # kᵀ P1⁻¹ k in a fixed order (the same bits on every CPU)
+            q += float(k[a]) * float(y[a])
         out[i] = np.inf if q <= 0.0 else rho**2 / q
     return out
 
@@ -48,14 +53,29 @@ def inside(x: np.ndarray, mode: np.ndarray | int, P1: np.ndarray, level: np.ndar
     """xᵀ P1_mode x ≤ level_mode for one state (x (n,), mode int, 0-based) or for rows
     (x (m, n), mode (m,)); returns a bool or a bool array (m,)."""
     x = np.asarray(x, dtype=float)
-    P1 = np.asarray(P1, dtype=float)
+    P1 = np.ascontiguousarray(P1, dtype=np.float64)
     level = np.asarray(level, dtype=float)
     if x.ndim == 1:
         i = int(mode)
-        return bool(x @ P1[i] @ x <= level[i])
+        return bool(quadratic_forms(x[None, :], np.array([i]), P1)[0] <= level[i])
     mode = np.asarray(mode, dtype=np.int64)
-    v = np.einsum("mi,mij,mj->m", x, P1[mode], x)
-    return v <= level[mode]
+    return quadratic_forms(np.ascontiguousarray(x), mode, P1) <= level[mode]
+
+
+@njit(cache=True)
+def quadratic_forms(x: np.ndarray, mode: np.ndarray, P1: np.ndarray) -> np.ndarray:
+    """x[k]ᵀ P1[mode[k]] x[k] per row (x (m, n), mode (m,) 0-based), summed in the order of
+    :func:`mark_left` and :func:`block_left`, so the three tests agree bit for bit."""
+    rows, n = x.shape
+    out = np.empty(rows)
+    for k in range(rows):
+        i = mode[k]
+        v = 0.0
+        for a in range(n):
+            for b in range(n):
+                v += x[k, a] * P1[i, a, b] * x[k, b]
+        out[k] = v
+    return out
 
 
 @njit(cache=True)
@@ -108,13 +128,13 @@ def certificate(params, rho: float) -> tuple[np.ndarray, np.ndarray] | None:
 
 def ever_left(x: np.ndarray, mode: np.ndarray, P1: np.ndarray, level: np.ndarray) -> bool:
     """Did an episode's trajectory (rows of x, mode) ever leave its certified ellipsoid?"""
-    return not bool(np.all(inside(x, mode, P1, level)))
+    return not bool(np.all(inside(x, mode, P1, level)))  # a NaN row is outside
 
 
 def boundary(P1i: np.ndarray, level: float, points: int = 200) -> np.ndarray:
     """(points, 2) points of the ellipse xᵀ P1i x = level (first two states), for drawing."""
     P = np.asarray(P1i, dtype=float)[:2, :2]
-    w, V = np.linalg.eigh(0.5 * (P + P.T))
+    w, V = np.linalg.eigh(0.5 * (P + P.T))  # not a result: a curve to draw
     th = np.linspace(0.0, 2.0 * np.pi, points)
-    circle = np.stack([np.cos(th), np.sin(th)])
-    return (V @ (np.sqrt(level / w)[:, None] * circle)).T
+    circle = np.stack([np.cos(th), np.sin(th)])  # not a result: a curve to draw
+    return (V @ (np.sqrt(level / w)[:, None] * circle)).T  # not a result: a curve to draw
