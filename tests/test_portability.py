@@ -79,6 +79,7 @@ def test_signal_equals_scalar_math_bit_for_bit(sig):
     want = np.array([_scalar(sig, float(v)) for v in t])
     assert got.tobytes() == want.tobytes()
     assert sig(float(t[1234])) == want[1234]  # the scalar call is the same value
+    assert isinstance(sig(t[7]), float) and sig(t[7]) == want[7]  # a numpy scalar too
     assert sig(t.reshape(100, 200)).tobytes() == want.tobytes()
 
 

@@ -61,11 +61,11 @@ class Signal:
         """The signal at t (s): a float for a scalar t, else an array of t's shape. Evaluated
         sample by sample with the C library's scalar ``exp``/``sin`` (compiled), never with
         numpy's vectorised ufuncs, whose SIMD kernels differ between CPUs."""
-        ta = np.ascontiguousarray(t, dtype=np.float64)
+        ta = np.asarray(t, dtype=np.float64)  # (ascontiguousarray would make a scalar 1-d)
         out = np.empty(ta.size)
         signal_values(SIGNAL_KINDS.index(self.kind), self.amplitude, self.freq_rad_s,
                       self.phase_rad, self.decay_per_s, self.t_on_s, self.t_off_s,
-                      ta.reshape(-1), out)
+                      np.ascontiguousarray(ta.reshape(-1)), out)
         return out.reshape(ta.shape) if ta.ndim else float(out[0])
 
     @property
