@@ -94,15 +94,17 @@ def _main(argv: list[str] | None) -> int:
     from arm_testbed.telemetry.rerun_log import import_rerun_quietly
 
     import_rerun_quietly()  # before any command imports it: its file sink's errors are ours
-    parser = _parser()
     try:
-        args = parser.parse_args(argv)
-    except SystemExit as exc:  # --help, --version, usage errors (exit 2)
-        return int(exc.code or 0)
-    if not getattr(args, "func", None):
-        parser.print_help()
-        return 0
-    try:
+        # building the parser imports the commands, and with them the compiled kernel and the
+        # check of libmujoco (plant/mj_ctypes.py), which raises InputError on a mismatch
+        parser = _parser()
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as exc:  # --help, --version, usage errors (exit 2)
+            return int(exc.code or 0)
+        if not getattr(args, "func", None):
+            parser.print_help()
+            return 0
         return int(args.func(args) or 0)
     except InputError as exc:
         print(f"arm-testbed: {exc.one_line()}", file=sys.stderr)

@@ -4,7 +4,6 @@ recording to MCAP/RRD, offscreen rendering (skipped only when libOSMesa is absen
 
 from __future__ import annotations
 
-import ctypes.util
 import os
 import subprocess
 import sys
@@ -112,11 +111,11 @@ def test_records_mcap_and_rrd(tmp_path, capsys):
     capsys.readouterr()
 
 
+@pytest.mark.system_packages("libosmesa6")
 def test_rgb_array(tmp_path):
     """Offscreen rendering through MuJoCo with OSMesa (MUJOCO_GL is read when mujoco is
-    imported, so in a fresh process); skipped only where libOSMesa is not installed."""
-    if ctypes.util.find_library("OSMesa") is None:
-        pytest.skip("libOSMesa not installed (apt-get install libosmesa6): rgb_array unavailable")
+    imported, so in a fresh process); skipped where libOSMesa is not installed (failed with
+    ARM_TESTBED_REQUIRE_VIEWER=1, tests/conftest.py)."""
     code = (
         "import warnings, numpy as np, gymnasium as gym, arm_testbed.gym_env\n"
         "from gymnasium.utils.env_checker import check_env\n"

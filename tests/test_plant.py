@@ -11,7 +11,7 @@ from arm_testbed.plant.analytic import arm_acceleration, mjs_xdot, uncertainty_t
 from arm_testbed.plant.mujoco_arm import ArmPhysics, MujocoArm
 from arm_testbed.plant.ode import OdePlant
 from arm_testbed.sim.episode import Exogenous, run_episode
-from tests.conftest import ROOT
+from tests.conftest import ROOT, inertia_matrix
 
 
 def test_mujoco_acceleration_matches_eq51(example2):
@@ -42,7 +42,7 @@ def test_mujoco_acceleration_matches_eq51(example2):
             assert np.isclose(want_mjs[0], x[1]) and np.isclose(want_mjs[1], want, rtol=1e-12)
             rel = abs(d.qacc[0] - want) / max(abs(want), 1e-12)
             worst = max(worst, rel)
-            np.testing.assert_allclose(d.qM[0], system.arm.inertia_kgm2[i], rtol=1e-12)
+            np.testing.assert_allclose(inertia_matrix(model, d)[0, 0], system.arm.inertia_kgm2[i], rtol=1e-12)
             checked += 1
     assert checked >= 1000
     assert worst <= 1e-9, worst
@@ -56,7 +56,8 @@ def test_mode_models_have_exact_inertia_and_gravity(example2):
         d.qpos[0] = 0.7
         mujoco.mj_forward(model, d)
         J, m = system.arm.inertia_kgm2[i], system.arm.payload_mass_kg[i]
-        assert d.qM[0] == np.float64(d.qM[0]) and abs(d.qM[0] - J) < 1e-12 * J
+        M = inertia_matrix(model, d)
+        assert M.shape == (1, 1) and abs(M[0, 0] - J) < 1e-12 * J
         grav = m * 9.8 * 0.2 * np.sin(0.7)
         assert abs(d.qfrc_bias[0] - grav) < 1e-12
         assert model.body_subtreemass[arm.link_id] > m  # mj_setConst refreshed derived fields
@@ -86,7 +87,8 @@ def test_switches_change_inertia_without_state_jump(example2):
         i = modes[k]
         d = mujoco.MjData(plant.arm.models[i])
         mujoco.mj_forward(plant.arm.models[i], d)
-        assert abs(d.qM[0] - example2.system.arm.inertia_kgm2[i]) < 1e-12 * 15
+        M = inertia_matrix(plant.arm.models[i], d)
+        assert abs(M[0, 0] - example2.system.arm.inertia_kgm2[i]) < 1e-12 * 15
     # the recorded modes follow the sampled path on the tick grid
     np.testing.assert_array_equal(modes, exo.mode_at(cols["t"]))
 

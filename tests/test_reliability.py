@@ -23,7 +23,7 @@ from arm_testbed import paths
 from arm_testbed.cli import main
 from arm_testbed.sim.montecarlo import episode_seeds
 from arm_testbed.telemetry.mcap_read import read_log
-from tests.conftest import ROOT, controller_file
+from tests.conftest import ROOT, controller_file, inertia_matrix
 
 I3 = [[[1.0, 0.0], [0.0, 1.0]]] * 3
 ZERO_L = [[0.0, 0.0], [0.0, 0.0]]
@@ -466,7 +466,7 @@ def test_shipped_mjcf_is_mode_1(example2):
     model = mujoco.MjModel.from_xml_path(str(ROOT / "models/single_link_arm.xml"))
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
-    assert data.qM[0] == pytest.approx(arm.inertia_kgm2[0], rel=1e-12)
+    assert inertia_matrix(model, data)[0, 0] == pytest.approx(arm.inertia_kgm2[0], rel=1e-12)
     mgl = arm.payload_mass_kg[0] * arm.gravity_m_s2 * arm.payload_distance_m
     for q in (0.3, -1.2, 2.5):
         data.qpos[0], data.qvel[0] = q, 0.0

@@ -8,11 +8,13 @@ import json
 import os
 import re
 import subprocess
+import sys
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import env_tool
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
@@ -26,11 +28,12 @@ from arm_testbed.telemetry.rerun_log import rerun_binary
 
 CONTROLLER = "controllers/example2_thm4.toml"
 DURATION = 2.5  # three chunks: 1000 + 1000 + 500 ticks
-RERUN = rerun_binary()
+RERUN = rerun_binary()  # what `view` runs
 
 
 def rerun_cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([*RERUN, *args], capture_output=True, text=True, timeout=120)
+    """The environment's own Rerun CLI (next to the interpreter, not found through PATH)."""
+    return subprocess.run([str(env_tool("rerun")), *args], capture_output=True, text=True, timeout=120)
 
 
 def bits_equal(a: np.ndarray, b: np.ndarray) -> bool:
@@ -345,6 +348,7 @@ def test_view_builds_the_viewer_command(logged, capsys):
     cmd = shlex.split(out)
     assert cmd[-1] == str(logged["rrd"])
     assert cmd[:-1] == RERUN
+    assert Path(cmd[0]).is_relative_to(sys.prefix)  # the environment's own viewer, not one on PATH
     exe = Path(cmd[0])
     assert exe.exists() and os.access(exe, os.X_OK)
     assert subprocess.run([*cmd[:-1], "--version"], capture_output=True, timeout=60).returncode == 0

@@ -4,10 +4,11 @@ Vulkan driver, driven with `rerun.experimental.ViewerClient`), the MCAP validato
 (`doctor`), and the shipped Foxglove/Lichtblick layout against the topics and fields the MCAP
 really has.
 
-The windowed tests need the Debian packages xvfb, mesa-vulkan-drivers and libvulkan1 (`.ci/run`
-installs them); without them they fail naming the packages, they are not skipped. They open the
-main job's recording too (the newest `logs/*.rrd`, written by the README quick start's
-`arm-testbed run`) when there is one."""
+The viewer tests need the Debian packages mesa-vulkan-drivers and libvulkan1, the windowed ones
+xvfb too (marked ``system_packages``, tests/conftest.py): without them they are skipped, naming
+the apt-get line, unless ARM_TESTBED_REQUIRE_VIEWER=1 (set by `.ci/run`, which installs them),
+then they fail. They open the main job's recording too (the newest `logs/*.rrd`, written by the
+README quick start's `arm-testbed run`) when there is one."""
 
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ROOT, cli
+from conftest import ROOT, cli, env_tool
 
 from arm_testbed import paths
 from arm_testbed.telemetry import mcap_log
@@ -54,10 +55,10 @@ def main_job_files(suffix: str) -> list[Path]:
     return files[-1:]
 
 
-def require_packages(*, windowed: bool) -> None:
-    missing = rv.missing_packages(windowed=windowed)
-    if missing:
-        pytest.fail(f"{rv.install_hint(missing)}: the viewer tests need them (.ci/run installs them)")
+#: The Debian packages of the viewer tests: the headless viewer (Mesa's lavapipe and the Vulkan
+#: loader), the windowed one (and Xvfb; always our own Xvfb, $DISPLAY is not used).
+HEADLESS = pytest.mark.system_packages("mesa-vulkan-drivers", "libvulkan1")
+WINDOWED = pytest.mark.system_packages("xvfb", "mesa-vulkan-drivers", "libvulkan1")
 
 
 # -- names the viewer can draw -------------------------------------------------------------------
@@ -92,7 +93,7 @@ def rerun_test_receive(path: Path) -> subprocess.CompletedProcess:
     # a port of our own: with the default port taken by someone's viewer, the CLI would hand the
     # file to that viewer and exit 0 without ingesting anything itself
     port = str(rv._free_port())
-    return subprocess.run([*rl.rerun_binary(), "--test-receive", "--bind", "127.0.0.1", "--port", port,
+    return subprocess.run([str(env_tool("rerun")), "--test-receive", "--bind", "127.0.0.1", "--port", port,
                            str(path)], capture_output=True, text=True, timeout=120, env=env)
 
 
@@ -108,7 +109,7 @@ def test_rerun_ingests_every_recording(recordings):
 
 def test_pymcap_doctor_finds_no_errors(recordings):
     # the 3 s log only: doctor takes minutes on the 39 MB main log on 2 cores
-    r = subprocess.run(["pymcap-cli", "doctor", "--format", "jsonl", str(recordings["mcap"])],
+    r = subprocess.run([str(env_tool("pymcap-cli")), "doctor", "--format", "jsonl", str(recordings["mcap"])],
                        capture_output=True, text=True, timeout=180, cwd=ROOT)
     lines = [json.loads(line) for line in r.stdout.splitlines() if line.startswith("{")]
     summary = [x for x in lines if x.get("type") == "summary"]
@@ -185,11 +186,11 @@ def mode_times_ns(mcap: Path) -> list[int]:
     return out
 
 
+@HEADLESS
 def test_headless_viewer_loads_the_recording(recordings):
     """`rerun --headless` (it panicked on a glyph its font lacks) loads the short run's recording
     (its name, the sim_time timeline, no view error, every plot panel drawn) and the main job's
     (no view error)."""
-    require_packages(windowed=False)
     with rv.Viewer(headless=True) as v:
         rec = v.open(recordings["rrd"])
         assert rec.location.endswith("recording_id=short")  # the recording's name
@@ -215,11 +216,11 @@ def windowed_recording(recordings) -> tuple[Path, Path | None, bool]:
     return recordings["rrd"], recordings["mcap"], True
 
 
+@WINDOWED
 def test_windowed_viewer_under_xvfb_shows_every_panel(recordings):
     """The screenshot test: the windowed viewer (Xvfb + lavapipe) loads the main job's recording
     (or the short run's) with no view error; every plot has its series drawn; the arm is framed
     whole in every mode the run visited."""
-    require_packages(windowed=True)
     env_display = os.environ.pop("DISPLAY", None)  # always on our own Xvfb
     try:
         rrd, mcap, ours = windowed_recording(recordings)
@@ -243,8 +244,8 @@ def test_windowed_viewer_under_xvfb_shows_every_panel(recordings):
             os.environ["DISPLAY"] = env_display
 
 
+@WINDOWED
 def test_view_screenshot_command(recordings, tmp_path):
-    require_packages(windowed=True)
     png = tmp_path / "shot.png"
     env = {k: v for k, v in os.environ.items() if k != "DISPLAY"}
     r = subprocess.run([*cli_cmd(), "view", str(recordings["rrd"]), "--screenshot", str(png), "--json"],
@@ -358,6 +359,7 @@ def test_foxglove_layout_matches_the_log(recordings):
     assert tf["enablePreloading"] is True and tf["maxPreloadMessages"] >= 70_000  # the 70 s run's poses
 
 
+@WINDOWED
 def test_view_screenshot_stops_on_sigint(recordings, tmp_path):
     """Ctrl-C while the viewer loads: exit 130 within a second or two, the viewer and Xvfb gone,
     no PNG."""
@@ -366,7 +368,6 @@ def test_view_screenshot_stops_on_sigint(recordings, tmp_path):
 
     import psutil
 
-    require_packages(windowed=True)
     png = tmp_path / "shot.png"
     env = {k: v for k, v in os.environ.items() if k != "DISPLAY"}
     proc = subprocess.Popen([*cli_cmd(), "view", str(recordings["rrd"]), "--screenshot", str(png)],
