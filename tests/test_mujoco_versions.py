@@ -90,3 +90,24 @@ def test_kernel_and_plant_tests_pass_under_the_oldest_mujoco():
     tail = (p.stdout[-4000:] + p.stderr[-2000:])
     assert p.returncode == 0, tail
     assert " passed" in p.stdout and " failed" not in p.stdout, tail
+
+
+def test_the_cli_names_a_mismatched_libmujoco_in_one_line(tmp_path):
+    """The whole path through the CLI: the check runs when the commands are imported, before any
+    compiled code has called libmujoco, and a mismatch is one line on stderr, exit 2, nothing
+    written. A second build of libmujoco is not at hand, so in that process only the bindings
+    claim another version (``mujoco.__version__``) before arm_testbed is imported."""
+    import sys
+
+    other = "4.0.1" if mujoco.__version__.startswith("3.") else OLDEST
+    code = (f"import sys, mujoco; mujoco.__version__ = {other!r}\n"
+            "from arm_testbed.cli import main\n"
+            f"sys.exit(main(['run', '--duration', '0.1', '--out', {str(tmp_path)!r}]))\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                       timeout=300)
+    err = p.stderr.strip().splitlines()
+    assert p.returncode == 2, p.stderr
+    assert len(err) == 1 and "Traceback" not in p.stderr, p.stderr
+    assert err[0].startswith(f"arm-testbed: {mj_ctypes.LIBRARY.path}: libmujoco {mujoco.__version__}")
+    assert other in err[0] and "uv sync --locked" in err[0]
+    assert not list(tmp_path.iterdir())

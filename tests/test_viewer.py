@@ -61,6 +61,17 @@ HEADLESS = pytest.mark.system_packages("mesa-vulkan-drivers", "libvulkan1")
 WINDOWED = pytest.mark.system_packages("xvfb", "mesa-vulkan-drivers", "libvulkan1")
 
 
+def test_ci_installs_and_requires_the_packages_the_tests_skip_without():
+    """.ci/run installs every Debian package a ``system_packages`` test checks for, and sets
+    ARM_TESTBED_REQUIRE_VIEWER=1 so that none of those tests is skipped there."""
+    from conftest import REQUIRE_VIEWER_ENV, _debian_packages
+
+    ci = (ROOT / ".ci" / "run").read_text()
+    m = re.search(r"^packages=\(([^)]*)\)$", ci, re.M)
+    assert m and set(m.group(1).split()) == set(_debian_packages())
+    assert re.search(rf"^export {REQUIRE_VIEWER_ENV}=1$", ci, re.M)
+
+
 # -- names the viewer can draw -------------------------------------------------------------------
 def test_every_rerun_name_is_ascii():
     bp = rl.blueprint(2, {"link_length_m": 0.2, "payload_radius_m": [0.05]})
