@@ -46,7 +46,7 @@ class Snippet:
     line: int
     lang: str
     text: str
-    marker: str
+    marker: list[str]
 
     @property
     def id(self) -> str:
@@ -66,10 +66,13 @@ def snippets() -> list[Snippet]:
             j = i + 1
             while j < len(lines) and not lines[j].startswith("```"):
                 j += 1
-            prev = lines[i - 1] if i > 0 else ""
-            mk = MARKER.search(prev)
+            marks, k = [], i - 1
+            while k >= 0 and re.match(r"^<!--.*-->\s*$", lines[k]):  # comments above the fence
+                if mk := MARKER.search(lines[k]):
+                    marks.insert(0, mk.group(1))
+                k -= 1
             out.append(Snippet(f, i + 1, m.group(1).lower(), "\n".join(lines[i + 1 : j]),
-                               mk.group(1) if mk else ""))
+                               marks))
             i = j + 1
     return out
 
@@ -79,10 +82,20 @@ ALL = snippets()
 
 def test_markers_give_reasons():
     for s in ALL:
-        if s.marker.startswith("skip"):
-            assert len(s.marker.split()) >= 3, f"{s.id}: a skip says why"
-        if s.marker.startswith("not-here"):
-            assert re.match(r'not-here "[^"]+" \S+', s.marker), f"{s.id}: not-here \"TEXT\" REASON"
+        for mk in s.marker:
+            assert mk.split()[0] in ("skip", "short", "not-here"), f"{s.id}: unknown {mk!r}"
+            if mk.startswith("skip"):
+                assert len(mk.split()) >= 3, f"{s.id}: a skip says why"
+            if mk.startswith("not-here"):
+                assert re.match(r'not-here "[^"]+" \S+', mk), f"{s.id}: not-here \"TEXT\" REASON"
+
+
+def _skipped(s: Snippet) -> bool:
+    return any(mk.startswith("skip") for mk in s.marker)
+
+
+def _option(s: Snippet, pattern: str) -> re.Match | None:
+    return next((m for mk in s.marker if (m := re.match(pattern, mk))), None)
 
 
 def _sandbox(tmp_path: Path) -> Path:
@@ -109,8 +122,8 @@ def _shell_lines(s: Snippet) -> list[str]:
         if not raw.rstrip().endswith("\\"):
             joined.append(cur)
             cur = ""
-    short = re.match(r"short (\S+)", s.marker)
-    skip_text = re.match(r'not-here "([^"]+)"', s.marker)
+    short = _option(s, r"short (\S+)")
+    skip_text = _option(s, r'not-here "([^"]+)"')
     out = []
     for line in joined:
         cmd = line.split("  #")[0].split(" # ")[0].strip()
@@ -127,7 +140,7 @@ def _shell_lines(s: Snippet) -> list[str]:
     return out
 
 
-@pytest.mark.parametrize("s", [s for s in ALL if not s.marker.startswith("skip")],
+@pytest.mark.parametrize("s", [s for s in ALL if not _skipped(s)],
                          ids=lambda s: s.id)
 def test_snippet_runs_as_written(s: Snippet, tmp_path):
     where = _sandbox(tmp_path)

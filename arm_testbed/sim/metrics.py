@@ -26,7 +26,8 @@ SETTLE_LEVEL = 0.1
 
 #: Metrics of the settled window (added after logs existed: replay compares them when present).
 SETTLED_KEYS = ("settled_from_s", "dob_err_rms_settled", "nn_err_rms_settled", "x_peak_settled",
-                "settle_time_s", "dob_err_peak_settled", "nn_err_peak_settled")
+                "settle_time_s", "dob_err_peak_settled", "nn_err_peak_settled",
+                "settled_window_too_short")
 METRIC_KEYS = (
     "x_rms", "x_final", "dob_err_rms", "nn_err_rms", "saturation_fraction", "u_max",
     "applied_max", "theta_norm_max", "mode_switches", *SETTLED_KEYS,
@@ -150,7 +151,8 @@ class MetricsStream:
             self._reduce(self._pending_rows)  # a last, partial group
         if self.rows == 0:
             out = {k: (0 if k == "mode_switches" else float("nan")) for k in METRIC_KEYS}
-            out.update({k: None for k in SETTLED_KEYS}, settled_from_s=self.settled_from_s)
+            out.update({k: None for k in SETTLED_KEYS}, settled_from_s=self.settled_from_s,
+                       settled_window_too_short=True)
             return out
         t = np.concatenate(self._tail_t)
         xn = np.concatenate(self._tail_x)
@@ -174,6 +176,8 @@ class MetricsStream:
             "settle_time_s": self._settle_t,
             "dob_err_peak_settled": self._settled["dob_peak"] if ns else None,
             "nn_err_peak_settled": self._settled["nn_peak"] if ns else None,
+            # the *_settled values are None: the episode ended before settled_from_s
+            "settled_window_too_short": ns == 0,
         }
 
 
