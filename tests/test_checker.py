@@ -24,7 +24,7 @@ def test_paper_eq53_observer_not_hurwitz_cli():
     p = cli("check-gains", str(CONTROLLERS / "paper_eq53.toml"), "--json")
     assert p.returncode == 1, p.stderr  # not certified
     d = json.loads(p.stdout)
-    assert d["observer_hurwitz"] == [False, False, False]  # READING.md §4: positive trace
+    assert d["observer_hurwitz"] == [False, False, False]  # docs/paper.md §4: positive trace
     assert d["closed_loop_hurwitz"] == [True, True, True]
     assert d["certified_gamma"] is None
     assert d["verdict"] == "rejected"

@@ -25,7 +25,7 @@ def _hurwitz(system, K, L) -> None:
 
 
 def _psi_by_hand(system, i, X, S, K, L, P2, gamma, mu):
-    """Ψ_i of eq. (46) written out from READING.md §3 for the TRM of eq. (48), independently
+    """Ψ_i of eq. (46) written out from docs/paper.md §3 for the TRM of eq. (48), independently
     of the package's block builder (plain numpy, modes 0-based)."""
     m = system.modes[i]
     lam = system.rates.known

@@ -10,7 +10,7 @@ with the sampled x_k and held u_k ("exact for the held inputs"):
 
     v̇ = (W_i + L B_i V_i) ω̂ + L (A_i x + B_i u_o + B_i θ̂ᵀξ)               (10)
       → v_{k+1} = Φ_i v_k + Γ_i [(L A_i − F_i L) x_k + L B_i (u_o + θ̂ᵀξ)],  F_i = W_i + L B_i V_i
-    θ̂̇ = Q⁻¹ (ξ xᵀ P1i B_i − μ θ̂)   (Theorem 2; μ = 0: Theorem 4; correct sign, READING §2)
+    θ̂̇ = Q⁻¹ (ξ xᵀ P1i B_i − μ θ̂)   (Theorem 2; μ = 0: Theorem 4; correct sign, docs/paper.md §2)
       → θ̂_{k+1} = Φθ θ̂_k + Γθ ξ_k (x_kᵀ P1i B_i)
 
 with Φ, Γ from the matrix exponential (exact, since the inputs are constant over a period).
@@ -84,7 +84,7 @@ class CompositeController:
             self.hu[i] = gam[:, system.n]
         self.pb = np.stack([matmul(params.P1[i], B[i, :, 0]) for i in range(s)])  # P1i B_i, (s, n)
         Qinv = inv(params.Q)
-        sign = -1.0 if params.paper_sign else 1.0  # paper prints −; correct is + (READING §2)
+        sign = -1.0 if params.paper_sign else 1.0  # paper prints −; correct is + (docs/paper.md §2)
         self.phi_th, self.gam_th = zoh(-params.mu * Qinv, sign * Qinv, T)
         self.diag_q = bool(np.all(params.Q == np.diag(np.diag(params.Q))))  # elementwise law
         self.rbf = params.rbf

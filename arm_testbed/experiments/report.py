@@ -71,7 +71,7 @@ def generate(out_md: Path, *, quick: bool = False, episodes: int = 20, workers: 
                                               provenance.versions().items()) + ".")
     w("")
     w("Paper: Wei, Liu, Zong, Shen, J. Franklin Inst. 356 (2019) 6926–6945. Matrices are our "
-      "reading of the extracted text (`../shared/paper/READING.md`), kept in `models/`, "
+      "reading of the extracted text (`docs/paper.md`), kept in `models/`, "
       "`scenarios/` and `controllers/`.")
     w("")
 

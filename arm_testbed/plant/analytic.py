@@ -9,7 +9,7 @@ and the arm's physical form, eq. (51):
     J_i ẍ1 = −D ẋ1 − m_i g L sin(x1) + sat(u) + d0 + f(x) + J_i (ΔA_i x)_2
 
 On the arm only the acceleration row of ΔA_i x is physical (a torque cannot change dx1/dt = x2);
-``realizable_rows`` masks the other rows (READING §4: design with the full M_i, simulate what
+``realizable_rows`` masks the other rows (docs/paper.md §4: design with the full M_i, simulate what
 is real).
 """
 

@@ -135,7 +135,7 @@ def rate_row(rates: RateMatrix, i: int) -> RateRow:
 # -- decision variables ---------------------------------------------------------------------
 @dataclass
 class Vars:
-    """Decision variables (cvxpy) or their values (numpy); see READING.md §3.
+    """Decision variables (cvxpy) or their values (numpy); see docs/paper.md §3.
 
     X[i] = X1i (n×n), S[i] (n×n, symmetric), R1[i] = K_i X1i (1×n), P2 (r×r), R2 = P2 L (r×n),
     gamma_sq = γ² (Theorem 4), tau[i] = τ_i, mu = μ (σ-modification), Q (scalar; Theorem 2).

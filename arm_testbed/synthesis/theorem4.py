@@ -6,7 +6,7 @@ Given γ > 0 and μ_i > 0, find X1i ≻ 0, S_i = S_iᵀ, R1i, P2 ≻ 0, R2 with,
 - (45) X_i + S_i ⪰ 0 when λii is unknown,
 - (46) Ψ_i ≺ 0 over the blocks (x | e_ω | d̃ = [δ*, d1, d2, d3] | N | M | θ | X_j | z),
 
-with the √λij Schur block of READING.md §3 (the extracted text prints λij). Gains:
+with the √λij Schur block of docs/paper.md §3 (the extracted text prints λij). Gains:
 K_i = R1i X1i⁻¹, L = P2⁻¹ R2. μ_i is *given*, so Ψ_i is linear in the variables.
 
 Two modes: feasibility at a prescribed γ (the paper's way; objective 0), or γ² as a variable
