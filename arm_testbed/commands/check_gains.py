@@ -52,6 +52,10 @@ def register(sub) -> None:
     p.add_argument("--epsilon", type=float, default=None, metavar="EPS",
                    help=f"strictness margin (default {HELP_EPSILON:g})")
     p.add_argument("--solver", choices=SOLVER_NAMES, default="clarabel")
+    p.add_argument("--saturation-condition", choices=("polytopic", "sector"),
+                   default="polytopic",
+                   help="saturation-aware certified set: polytopic (Hu & Lin, free H_i; "
+                   "default) or the generalised sector condition (controllers/README.md)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=main)
 
@@ -75,11 +79,13 @@ def main(args) -> int:
     from arm_testbed.control.params import load_controller
 
     try:  # P1i (X1i⁻¹, or the Lyapunov fallback) for the certified ellipsoids
-        P1 = load_controller(args.file, sc.system).P1
+        params = load_controller(args.file, sc.system)
+        P1 = params.P1
     except InputError:
-        P1 = None  # a file the checker can read but `run` cannot: no ellipsoid
+        params, P1 = None, None  # a file the checker can read but `run` cannot: no ellipsoid
     res = checker.check(sc.system, gf, mu_i=mu_i, lam=lam, q=q, eps=eps, solver=args.solver,
-                        P1=P1)
+                        P1=P1, params=params, disturbances=sc.disturbances,
+                        condition=args.saturation_condition)
     d = res.as_dict()
     d["scenario"] = sc.name
     if args.json:
@@ -131,4 +137,14 @@ def _print(r: checker.GainCheck, scen: str) -> None:
         lv = ", ".join(f"{c:.4g}" for c in r.certified_levels)
         print(f"  certified ellipsoids x'P1i x <= c_i (|K_i x| <= rho inside): c = [{lv}]; "
               f"x(0) inside: {r.x0_in_certified_set}")
+    cs = r.certified_set
+    if cs is not None:
+        if cs["X"] is not None:
+            print(f"  saturation-aware set ({cs['condition']}): one ellipsoid z'X^-1 z <= 1 in "
+                  f"z = (x, e_omega) for every mode, certified {cs['certified']}; largest "
+                  f"beta with beta*z(0) inside: {cs['beta']:.4g}; compensation bound "
+                  f"{_g(r.compensation_bound_Nm)} N*m (d0 {_g(cs['d0_bound_Nm'])}, network "
+                  f"{_g(cs['network_bound_Nm'])}); x(0) inside: {r.x0_in_certified_set}")
+        else:
+            print(f"  saturation-aware set ({cs['condition']}): none ({cs['detail']})")
     print(f"  verdict: {r.verdict}: " + "; ".join(r.reasons))

@@ -172,6 +172,11 @@ class GainCheck:
     # certified ellipsoids ε(P1i, c_i) (see arm_testbed.synthesis.ellipsoid); None without P1
     certified_levels: list[float] | None = None
     x0_in_certified_set: bool | None = None
+    # the saturation-aware set (arm_testbed.synthesis.invariant_set); None when not analysed
+    x0_in_linear_region: bool | None = None
+    certified_set: dict[str, Any] | None = None
+    compensation_bound_Nm: float | None = None
+    certificate: str | None = None
 
     @property
     def observer_decay(self) -> float:
@@ -204,6 +209,10 @@ class GainCheck:
             closed_loop_decay=self.closed_loop_decay,
             certified_levels=self.certified_levels,
             x0_in_certified_set=self.x0_in_certified_set,
+            x0_in_linear_region=self.x0_in_linear_region,
+            certified_set=self.certified_set,
+            compensation_bound_Nm=self.compensation_bound_Nm,
+            certificate=self.certificate,
             observer_eigenvalues=[eig(e) for e in self.observer_eig],
             closed_loop_eigenvalues=[eig(e) for e in self.closed_loop_eig],
             K=self.K.tolist(),
@@ -229,14 +238,19 @@ def _gamma(r: SynthesisResult) -> float | None:
 
 def check(system: MJSystem, gf: GainFile, *, mu_i: Sequence[float], lam: float = theorem2.LAMBDA,
           q: float = theorem2.Q_DECAY, eps: float = EPSILON, solver: str = "clarabel",
-          probes: bool = True, P1: np.ndarray | None = None) -> GainCheck:
+          probes: bool = True, P1: np.ndarray | None = None, params: Any = None,
+          disturbances: Any = None, condition: str = "polytopic") -> GainCheck:
     """Every check of the module docstring, and a verdict on the file's claim.
 
     With ``probes``, two diagnostics that do not enter the verdict: the smallest γ of
     Theorem 4 with K fixed and L free (is K alone compatible?), and the Hurwitz test and
     certified γ of the file's L with its sign flipped (a different observer sign convention,
     e.g. ω̂ = v + L x, would print −L). With ``P1`` (s, n, n) also the certified ellipsoid
-    levels and whether the scenario's x(0) lies in its initial mode's ellipsoid."""
+    levels and whether the scenario's x(0) lies in its initial mode's ellipsoid. With the
+    loaded ``params`` and the scenario's ``disturbances`` also the saturation-aware set of
+    :mod:`arm_testbed.synthesis.invariant_set` (``condition`` polytopic | sector), the largest
+    along z(0) = (x(0), ω(0)); ``x0_in_certified_set`` is then true when z(0) lies in it (or
+    x(0) in the linear region, ``x0_in_linear_region``)."""
     K, L = gf.K, gf.L
     h = hurwitz_report(system, K, L)
     claimed_theorem = 2 if gf.law == "theorem2" else 4
@@ -288,6 +302,19 @@ def check(system: MJSystem, gf: GainFile, *, mu_i: Sequence[float], lam: float =
         extra["certified_levels"] = [float(c) for c in lv]
         extra["x0_in_certified_set"] = bool(
             ellipsoid.inside(system.x0, system.initial_mode, P1, lv))
+        extra["x0_in_linear_region"] = extra["x0_in_certified_set"]
+    if params is not None and disturbances is not None and params.uses_observer:
+        from arm_testbed.synthesis import compensation, invariant_set
+
+        spec = invariant_set.spec_of(system, disturbances, L, params.observer_input, condition)
+        z0 = invariant_set.initial_point(system)
+        sr = invariant_set.analyse(spec, K, compensation.law_of(params), params.P1, z0,
+                                   eps=eps, solver=solver)
+        extra["certified_set"] = sr.as_dict()
+        extra["compensation_bound_Nm"] = sr.compensation_bound
+        extra["certificate"] = invariant_set.CERTIFICATE if sr.ok else None
+        inside = sr.ok and sr.contains(z0)
+        extra["x0_in_certified_set"] = bool(inside or extra.get("x0_in_certified_set"))
     if probes:
         extra["gamma_with_L_free"] = _gamma(
             analyse_theorem4(system, K, None, gamma=None, mu_i=mu_i, eps=eps, solver=solver))

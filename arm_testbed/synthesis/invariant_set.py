@@ -352,8 +352,7 @@ class _Problem:
     """One compiled set problem (α, ρ − c̄, 1/w̄² as parameters): solve many times."""
 
     def __init__(self, spec: SetSpec, K: np.ndarray | None, points: np.ndarray,
-                 extra_blocks: Any = None, hard: Sequence[cp.Constraint] = (),
-                 eps: float = EPSILON) -> None:
+                 extra_blocks: Any = None, hard: Any = (), eps: float = EPSILON) -> None:
         self.spec = spec
         self.points = points
         self.v, self.extra = make_vars(spec, K)
@@ -366,6 +365,8 @@ class _Problem:
         if extra_blocks is not None:
             blocks = blocks + extra_blocks(self.extra)
         self.blocks = blocks
+        if callable(hard):
+            hard = hard(self.extra)
         self.prob = cp.Problem(cp.Maximize(self.v.beta), [*to_constraints(blocks, eps), *hard])
 
     def run(self, alpha: float, budget: float, wb: dict[str, float], solver: str) -> str:
@@ -393,7 +394,7 @@ def _numeric(v: SetVars, K: np.ndarray | None, spec: SetSpec, extra: dict) -> Se
 def _solve_set(spec: SetSpec, K: np.ndarray | None, law: compensation.NetworkLaw,
                P1_of: Any, points: np.ndarray, *, eps: float, solver: str,
                alphas: Sequence[float], extra_blocks: Any = None,
-               hard: Sequence[cp.Constraint] = (), numeric_extra: Any = None
+               hard: Any = (), numeric_extra: Any = None
                ) -> tuple[SetResult, Any]:
     """Maximise β over the α grid and the network bound's fixed point. ``P1_of(values)``
     gives the adaptive law's P1 (s, n, n) for a solution (fixed, or from the synthesis)."""

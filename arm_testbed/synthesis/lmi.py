@@ -464,6 +464,7 @@ class SynthesisResult:
     closed_loop_decay: float = 0.0  # α_x imposed by the decay region (1/s; 0: none)
     observer_decay: float = 0.0  # α_o imposed by the decay region (1/s; 0: none)
     decay_bracket: tuple[float, float] | None = None  # bisection: (feasible, infeasible) α
+    certified_set: dict[str, Any] | None = None  # a saturation-aware set (invariant_set.py)
 
     @property
     def ok(self) -> bool:

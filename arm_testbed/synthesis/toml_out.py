@@ -186,6 +186,8 @@ def controller_document(result: SynthesisResult, sc: Scenario, command: str = ""
         "margins": {k: float(v) for k, v in result.margins.items()},
         "decay": decay_provenance(result, sc),
     }
+    if result.certified_set is not None:
+        prov["certified_set"] = result.certified_set
     return {
         "controller": {
             "kind": "composite",
