@@ -108,6 +108,14 @@ def register(sub) -> None:
                    help="clarabel (default) or scs, for comparison")
     p.add_argument("--out", type=Path, default=None, metavar="PATH",
                    help="controller file to write (default: controllers/<scenario>_thm<T>.toml)")
+    p.add_argument("--contain-x0", action="store_true",
+                   help="Theorem 4: design K_i whose saturation-aware certified set contains "
+                   "the scenario's x(0) (controllers/README.md, 'Certified sets')")
+    p.add_argument("--contain", type=Path, default=None, metavar="FILE",
+                   help="like --contain-x0 for the initial states x = [[x1, x2], ...] of a "
+                   "TOML file")
+    p.add_argument("--saturation-condition", choices=("polytopic", "sector"), default=None,
+                   help="with --contain-x0/--contain: polytopic (free H_i; default) or sector")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=main)
 
@@ -277,6 +285,11 @@ def main(args) -> int:
     from arm_testbed.synthesis.toml_out import write_controller
 
     r = run_synthesis(sc, st)
+    from arm_testbed.synthesis import containment
+
+    want = containment.request(args, sc, st)
+    if want is not None and r.ok:
+        r = containment.design(sc, st, r, want)
     if not r.ok:
         msg = failure_message(r)
         if args.json:
@@ -284,8 +297,8 @@ def main(args) -> int:
             print(f"arm-testbed: {msg}", file=sys.stderr)
             return SynthesisError.exit_code
         raise SynthesisError(msg)
-    written = write_controller(Path(out), r, sc, command_line(sc, st, Path(out)),
-                               law=law_settings(st))
+    written = write_controller(Path(out), r, sc, command_line(sc, st, Path(out))
+                               + containment.flags(want), law=law_settings(st))
     if args.json:
         print(json.dumps(_json(r, written, sc, st)))
     else:
@@ -329,6 +342,10 @@ def _json(r: SynthesisResult, out: Path | None, sc: scenario.Scenario, st: Setti
                  closed_loop_decay=r.closed_loop_decay if r.ok else None,
                  maximize_decay=st.maximize_decay,
                  decay_bracket=list(r.decay_bracket) if r.decay_bracket else None)
+    if r.certified_set is not None:
+        from arm_testbed.synthesis import containment
+
+        d.update(containment.json_keys(r))
     if error:
         d["error"] = error
     return d
