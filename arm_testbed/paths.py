@@ -21,3 +21,27 @@ def resolve(path: str | Path, relative_to: Path | None = None) -> Path:
     if relative_to is not None and (relative_to / p).exists():
         return relative_to / p
     return ROOT / p
+
+
+def portable(path: str | Path | None) -> str:
+    """How a log names a file without naming the machine that wrote it: relative to the
+    project root (POSIX separators) when the file lies inside it, else its name and SHA-256
+    (``name (sha256 HEX)``; the name alone when it cannot be read). ``""`` for no path."""
+    if path is None or str(path) == "":
+        return ""
+    p = Path(path)
+    with _suppress():
+        return p.resolve().relative_to(ROOT.resolve()).as_posix()
+    import hashlib
+
+    try:
+        digest = hashlib.sha256(p.read_bytes()).hexdigest()
+    except OSError:
+        return p.name
+    return f"{p.name} (sha256 {digest})"
+
+
+def _suppress():
+    import contextlib
+
+    return contextlib.suppress(ValueError, OSError)

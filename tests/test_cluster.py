@@ -113,6 +113,36 @@ def test_in_process_cluster_equals_local_and_resubmission_is_idempotent(local):
         assert client.status == "running"
 
 
+def test_a_worker_whose_platform_could_change_results_is_refused():
+    """The result fields of the platform (platform_fingerprint.RESULT_FIELDS: machine, libc and
+    the numerical packages' versions) travel in the spec; a worker that differs in one is
+    refused before the sweep (check_workers) and in the task (a worker that joined later). The
+    CPU model and its ISA features are not result fields: a worker may differ in them."""
+    import platform
+
+    from arm_testbed.platform_fingerprint import RESULT_FIELDS, fingerprint, result_fields
+
+    sc, params = load_setup("example2", None, {})
+    spec = make_spec(sc, params, {}, **KW)
+    assert dict(spec.platform) == result_fields(fingerprint()) and set(dict(spec.platform)) == set(RESULT_FIELDS)
+    theirs = {**fingerprint(), "cpu_model": "Other CPU", "numba_cpu_features": "+sse2"}
+    assert cluster.platform_mismatch(spec, theirs) == ""
+    other = dataclasses.replace(spec, platform=tuple(sorted(
+        {**dict(spec.platform), "machine": "other-isa", "libc": "glibc 0.1"}.items())))
+    assert other.sha256 != spec.sha256
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                      dashboard_address="127.0.0.1:0") as lc, Client(lc) as client:
+        assert cluster.check_workers(client, spec, "local:1") == 1
+        with pytest.raises(InputError, match=(
+                f"platform could change the results \\(machine worker '{platform.machine()}', "
+                "client 'other-isa'; libc worker")):
+            cluster.check_workers(client, other, "local:1")
+        f = client.submit(cluster._unit_task, other, 0, "no-stop", key="arm-testbed-unit-platform")
+        with pytest.raises(cluster.WorkerMismatch, match="platform could change the results: machine"):
+            f.result()
+        del f
+
+
 def test_no_cluster_flag_does_not_import_dask(tmp_path):
     code = ("import sys; from arm_testbed.cli import main; "
             f"rc = main(['sweep', '--episodes', '2', '--duration', '0.5', '--out', {str(tmp_path)!r},"

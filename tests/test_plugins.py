@@ -35,6 +35,12 @@ def cli_json(capsys, *args: str) -> tuple[int, dict | None, str]:
     return rc, (json.loads(cap.out) if cap.out.strip() else None), cap.err
 
 
+def cli_json_text(capsys, *args: str) -> tuple[int, str, str]:
+    rc = main(list(args))
+    cap = capsys.readouterr()
+    return rc, cap.out, cap.err
+
+
 def bits(a: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float64).view(np.uint64)
 
@@ -84,12 +90,18 @@ def test_replay_and_verify_need_the_plugin_named(pd_run, capsys):
     log = str(out / "pd.mcap")
     rc, s, _ = cli_json(capsys, "replay", log, "--json")
     assert rc == 0 and s["metrics_match_run"] is True and s["kind"] == "plugin"
+    # nothing compared: "not verified" (exit 2), with the reason and the flag to add
     rc, s, err = cli_json(capsys, "replay", log, "--verify", "--json")
-    assert rc == 1 and s["verify"]["identical"] is False
+    assert rc == 2 and s["verify"]["identical"] is False
+    assert s["verify"]["outcome"] == "not_verified" and s["verify"]["compared_ticks"] == 0
     assert "give --controller" in s["verify"]["first_difference"]["problem"]  # never imported
+    assert s["verify"]["flag"] == f"--controller {PD}"
+    assert "NOT VERIFIED" in err and f"add --controller {PD}" in err and "DIFFERENT" not in err
+    rc, text, err = cli_json_text(capsys, "replay", log, "--verify")
+    assert rc == 2 and "verify: NOT VERIFIED" in text and "DIFFERENT" not in text
     rc, s, _ = cli_json(capsys, "replay", log, "--verify", "--controller", PD, "--json")
     assert rc == 0 and s["verify"] == {"identical": True, "compared_ticks": 1200,
-                                       "first_difference": None}
+                                       "first_difference": None, "outcome": "identical"}
 
 
 def test_verify_refuses_a_changed_file(tmp_path, capsys):
@@ -103,7 +115,8 @@ def test_verify_refuses_a_changed_file(tmp_path, capsys):
                                                        "self.kp, self.kd = 2 * kp, kd"))
     rc, s, _ = cli_json(capsys, "replay", str(tmp_path / "a.mcap"), "--verify", "--controller",
                         spec, "--json")
-    assert rc == 1 and "differs from the logged" in s["verify"]["first_difference"]["problem"]
+    assert rc == 2 and "differs from the logged" in s["verify"]["first_difference"]["problem"]
+    assert s["verify"]["outcome"] == "not_verified" and "--controller" in s["verify"]["flag"]
 
 
 def test_figures_and_view(pd_run, capsys):

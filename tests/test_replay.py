@@ -63,7 +63,8 @@ def test_replay_metrics_equal_the_run(run_log, capsys):
 def test_verify_passes_on_an_untouched_log(run_log, capsys):
     rc, out, err = replay(capsys, str(run_log[1]), "--verify", "--json")
     assert rc == 0, err
-    assert out["verify"] == {"identical": True, "compared_ticks": 2500, "first_difference": None}
+    assert out["verify"] == {"identical": True, "compared_ticks": 2500, "first_difference": None,
+                             "outcome": "identical"}
 
 
 def rewrite(src: Path, dst: Path, alter) -> None:

@@ -69,17 +69,25 @@ def draw_phase(cols, record: dict | None, run_info: dict, path: Path) -> Path:
 
 
 def main(args) -> int:
-    from arm_testbed.telemetry.mcap_read import read_log
+    from arm_testbed.telemetry.mcap_read import LogStream
+    from arm_testbed.telemetry.recorder import Envelope, Subsample, figure_columns, figure_series
 
-    log = read_log(args.log)
+    log = LogStream(args.log)
+    # streamed: Fig. 8 from the bounded min/max envelope `run` draws from, the phase plane
+    # from a bounded subsample of the trajectory; memory does not grow with the log
+    envelope, phase = Envelope(), Subsample()
+    for b in log.blocks():
+        if b.ticks:
+            envelope.update(b.k0, b.columns["t"], figure_series(b.columns))
+            phase.update(b.k0, {"x": b.columns["x"], "mode": b.columns["mode"]})
     if log.ticks == 0:
         print(f"arm-testbed: {args.log}: no control ticks could be read ({log.how_much()})",
               file=sys.stderr)
         return 1
     out = args.out or args.log.parent
     stem = args.log.name.removesuffix(".part").removesuffix(".mcap")
-    png = draw_run(log.columns, log.record, log.run_info, out / f"{stem}.png")
-    phase = draw_phase(log.columns, log.record, log.run_info, out / f"{stem}_phase.png")
+    png = draw_run(figure_columns(envelope), log.record, log.run_info, out / f"{stem}.png")
+    phase = draw_phase(phase.cols, log.record, log.run_info, out / f"{stem}_phase.png")
     if args.json:
         print(json.dumps({"log": str(args.log), "png": str(png), "phase_png": str(phase),
                           "ticks": log.ticks, "complete": log.complete}))

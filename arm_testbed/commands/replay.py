@@ -22,7 +22,13 @@ from pathlib import Path
 import numpy as np
 
 from arm_testbed.errors import InputError
-from arm_testbed.sim.metrics import METRIC_KEYS, SETTLED_FROM_S, SETTLED_KEYS, episode_metrics
+from arm_testbed.sim.metrics import (
+    METRIC_KEYS,
+    SETTLED_FROM_S,
+    SETTLED_KEYS,
+    MetricsStream,
+    settled_line,
+)
 
 #: Keys of `run --json` that come from the run itself rather than from its signals.
 RUN_KEYS = ("scenario", "controller", "kind", "seed", "duration_s", "physics_dt", "control_dt",
@@ -56,25 +62,49 @@ def register(sub) -> None:
 
 
 def main(args) -> int:
-    from arm_testbed.telemetry.mcap_read import read_log
+    from arm_testbed import platform_fingerprint as pf
+    from arm_testbed.telemetry.mcap_read import LogStream
 
     if args.rrd is not None and args.rrd.exists() and not args.force:
         raise InputError(str(args.rrd), None, "exists; pass --force to overwrite it")
-    data = read_log(args.log)
-    if data.record is None and data.reader == "indexed" and not data.ticks:
+    log = LogStream(args.log)
+    if log.record is None and log.reader == "indexed" and not log.has_tick_topics():
         raise InputError(str(args.log), None, "an MCAP file, but not an arm-testbed log (no "
                          "arm_testbed.run record, no arm topics)")
-    record = data.record or {}
-    rho = float(record.get("torque_limit", data.run_info.get("torque_limit", math.inf)))
-    ran = data.summary or {}
+    record = log.record or {}
+    if args.verify and args.controller is not None and log.record is not None \
+            and not record.get("controller_plugin"):
+        raise InputError("--controller", None, "the log is not a plug-in run; --verify "
+                         "re-simulates it from the log alone")
+    rho = float(record.get("torque_limit", log.run_info.get("torque_limit", math.inf)))
+    ran = log.summary or {}
     # the settled window the run used (logs written before it existed: the default)
     settled_from = float(ran.get("settled_from_s") or SETTLED_FROM_S)
-    metrics = episode_metrics(data.columns, rho, settled_from)
+    here = pf.fingerprint()
+    platform_differs = pf.differences(log.platform, here) if log.platform else None
+    if args.verify and platform_differs:  # said before the (long) re-simulation starts
+        print(f"arm-testbed: {args.log}: written on another platform ("
+              f"{pf.describe_differences(log.platform, here)}); comparing bit for bit anyway",
+              file=sys.stderr)
+    passage = LogPass(log, rho, settled_from, args.rrd)
+    verdict = None
+    try:
+        if args.verify and log.record is not None:
+            verdict = verify(passage, args.controller, args.controller_params)
+        else:
+            passage.drain()
+            if args.verify:
+                verdict = not_verified("the log has no reproduction record (metadata "
+                                       "arm_testbed.run): nothing to re-simulate from", None)
+        passage.finish()
+    finally:
+        passage.abort()
+    metrics = passage.metrics.result()
     match = None
     compared = [k for k in METRIC_KEYS if k in ran]  # older logs lack the settled metrics
-    if data.summary is not None and all(k in ran for k in METRIC_KEYS if k not in SETTLED_KEYS):
+    if log.summary is not None and all(k in ran for k in METRIC_KEYS if k not in SETTLED_KEYS):
         match = all(_same(metrics[k], ran[k]) for k in compared)
-    out: dict = {k: data.run_info.get(k, ran.get(k)) for k in RUN_KEYS}
+    out: dict = {k: log.run_info.get(k, ran.get(k)) for k in RUN_KEYS}
     out.update(metrics)
     out.update({
         "status": ran.get("status", "incomplete"),
@@ -82,46 +112,55 @@ def main(args) -> int:
         "wall_s": ran.get("wall_s"),
         "realtime_factor": ran.get("realtime_factor"),
         "log": str(args.log),
-        "complete": data.complete,
-        "problems": data.problems,
-        "messages": data.messages,
-        "ticks": data.ticks,
-        "time_span_s": list(data.time_span_s) if data.time_span_s else None,
+        "complete": log.complete,
+        "problems": log.problems,
+        "messages": log.messages,
+        "ticks": log.ticks,
+        "time_span_s": list(log.time_span_s) if log.time_span_s else None,
         "metrics_match_run": match,
-        "rrd": None,
-        "verify": None,
+        "rrd": str(args.rrd) if args.rrd is not None else None,
+        "verify": verdict,
+        # the platform the log was written on (None: a log from before it was recorded) and
+        # the fields in which this machine's differs (arm_testbed/platform_fingerprint.py)
+        "platform": log.platform or None,
+        "platform_differs": platform_differs,
     })
-    if args.rrd is not None:
-        out["rrd"] = str(_write_rrd(args.rrd, data, rho))
-    diff = None
-    if args.verify:
-        if data.record is None:
-            out["verify"] = {"identical": False, "compared_ticks": 0,
-                             "first_difference": {"problem": "the log has no reproduction record"}}
-        else:
-            diff, compared = verify(data, args.controller, args.controller_params)
-            out["verify"] = {"identical": diff is None, "compared_ticks": compared,
-                             "first_difference": diff}
     if args.json:
         print(json.dumps(out))
     else:
-        _print(out, data)
+        _print(out, log)
     code = 0
     err = sys.stderr
-    if not data.complete:
-        print(f"arm-testbed: {args.log}: damaged or incomplete MCAP log ({'; '.join(data.problems)}); "
-              f"read {data.how_much()}", file=err)
+    if not log.complete:
+        print(f"arm-testbed: {args.log}: damaged or incomplete MCAP log ({'; '.join(log.problems)}); "
+              f"read {log.how_much()}", file=err)
         code = 1
-    if match is False and data.complete:
+    if match is False and log.complete:
         bad = [k for k in compared if not _same(metrics[k], ran.get(k))]
         print(f"arm-testbed: {args.log}: metrics recomputed from the log differ from those the run "
               f"printed: {', '.join(bad)}", file=err)
         code = 1
-    if args.verify and out["verify"] and not out["verify"]["identical"]:
-        print(f"arm-testbed: {args.log}: verify FAILED: {_describe_diff(out['verify']['first_difference'])}",
+    if verdict is not None and verdict["outcome"] == "different":
+        print(f"arm-testbed: {args.log}: verify FAILED: {_describe_diff(verdict['first_difference'])}",
               file=err)
-        code = 1
+        code = max(code, EXIT_DIFFERENT)
+    elif verdict is not None and verdict["outcome"] == "not_verified":
+        print(f"arm-testbed: {args.log}: NOT VERIFIED: {verdict['reason']}"
+              + (f" (add {verdict['flag']})" if verdict.get("flag") else ""), file=err)
+        code = max(code, EXIT_NOT_VERIFIED)
     return code
+
+
+#: Exit codes of --verify: identical 0, a difference 1, not verified (nothing compared) 2.
+EXIT_DIFFERENT = 1
+EXIT_NOT_VERIFIED = 2
+
+
+def not_verified(reason: str, flag: str | None) -> dict:
+    """--verify's verdict when nothing could be compared (exit 2): the reason and the flag
+    that would let it compare. ``first_difference.problem`` repeats the reason (older key)."""
+    return {"identical": False, "compared_ticks": 0, "first_difference": {"problem": reason},
+            "outcome": "not_verified", "reason": reason, "flag": flag}
 
 
 def _same(a, b) -> bool:
@@ -139,20 +178,31 @@ def _describe_diff(d: dict | None) -> str:
     where = f"topic {d['topic']} field {d['field']}"
     if d.get("t") is not None:
         where += f" at t = {d['t']!r} s (tick {d['tick']})"
-    return f"first difference: {where}: logged {d.get('logged')}, re-simulated {d.get('resimulated')}"
+    text = f"first difference: {where}: logged {d.get('logged')}, re-simulated {d.get('resimulated')}"
+    if d.get("column") is not None:
+        text += f"; column {d['column']}, relative difference {_g(d.get('rel_diff'))}"
+    if d.get("max_rel_diff") is not None:
+        text += (f"; largest relative difference {_g(d['max_rel_diff'])} (column "
+                 f"{d.get('max_rel_diff_column')}, tick {d.get('max_rel_diff_tick')})")
+    return text
 
 
-def _print(s: dict, data) -> None:
+def _g(v) -> str:
+    return f"{v:.3g}" if isinstance(v, float) else str(v)
+
+
+def _print(s: dict, log) -> None:
     def f(v, spec=".4g"):
         return format(v, spec) if isinstance(v, (int, float)) and v is not None else str(v)
 
     print(f"arm-testbed replay: {s['log']}")
     print(f"  run: {s['scenario']} ({s['backend']}), controller {s['controller']} [{s['kind']}], "
           f"seed {s['seed']}, {f(s['duration_s'], 'g')} s; status {s['status']}")
-    print(f"  read {data.how_much()} ({data.reader} read); "
-          + ("complete" if data.complete else "INCOMPLETE: " + "; ".join(data.problems)))
+    print(f"  read {log.how_much()} ({log.reader} read); "
+          + ("complete" if log.complete else "INCOMPLETE: " + "; ".join(log.problems)))
     print(f"  x_rms {f(s['x_rms'])}   x_final {f(s['x_final'])}   dob_err_rms {f(s['dob_err_rms'])}   "
           f"nn_err_rms {f(s['nn_err_rms'])}")
+    print(f"  {settled_line(s)}")
     print(f"  saturation {f(100 * s['saturation_fraction'], '.1f')} % of ticks, "
           f"u_max {f(s['u_max'], '.3g')}, applied_max {f(s['applied_max'], '.3g')}, "
           f"max |theta| {f(s['theta_norm_max'], '.3g')}; {s['mode_switches']} mode switches")
@@ -161,31 +211,129 @@ def _print(s: dict, data) -> None:
               else "  metrics DIFFER from the run's")
     if s["rrd"]:
         print(f"  rrd: {s['rrd']}")
+    if s["platform_differs"]:
+        print(f"  written on another platform: {', '.join(s['platform_differs'])} differ")
     v = s["verify"]
-    if v is not None:
+    if v is not None and v["outcome"] == "not_verified":
+        print(f"  verify: NOT VERIFIED: {v['reason']}"
+              + (f" (add {v['flag']})" if v.get("flag") else ""))
+    elif v is not None:
         print(f"  verify: {'identical' if v['identical'] else 'DIFFERENT'} "
-              f"({v['compared_ticks']} ticks compared bit for bit)")
+              f"({v['compared_ticks']} ticks compared bit for bit)"
+              + ("" if v["identical"] else f": {_describe_diff(v['first_difference'])}"))
 
 
-# -- --rrd ---------------------------------------------------------------------------------------
-def _write_rrd(path: Path, data, rho: float) -> Path:
-    from arm_testbed.telemetry.outputs import part_path
-    from arm_testbed.telemetry.rerun_log import write_rrd
+# -- one pass over the log ------------------------------------------------------------------------
+class LogPass:
+    """One pass over a log, block by block (bounded memory): the metrics stream and, with
+    ``rrd``, the Rerun recording (written as ``.part``, renamed by :meth:`finish`). The blocks
+    are pulled by :meth:`drain` or, for --verify, row by row by :meth:`take` as the
+    re-simulation produces its own; ``on_event`` sees every mode switch read."""
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = part_path(path)
-    name = Path(data.path).name.removesuffix(".part").removesuffix(".mcap")
-    write_rrd(tmp, data.columns, data.events, geometry=data.geometry or {}, rho=rho,
-              recording_name=name)
-    tmp.replace(path)
-    return path
+    def __init__(self, log, rho: float, settled_from_s: float, rrd: Path | None = None) -> None:
+        self.log = log
+        self.rho = rho
+        self.metrics = MetricsStream(rho, settled_from_s)
+        self.rrd_path = rrd
+        self._rrd = None
+        self._blocks = log.blocks()
+        self._buf: list[dict[str, np.ndarray]] = []  # rows read but not yet taken
+        self._have = 0
+        self.ended = False
+        self.on_event = None
+
+    def _next(self) -> bool:
+        """Read the next block; False at the end of the log."""
+        if self.ended:
+            return False
+        b = next(self._blocks, None)
+        if b is None:
+            self.ended = True
+            return False
+        if b.ticks:
+            self.metrics.update(b.columns)
+            self._buf.append(b.columns)
+            self._have += b.ticks
+        if self.rrd_path is not None:
+            self._rrd_log().write(b.columns, 0, b.ticks, b.events)
+        if self.on_event is not None:
+            for ev in b.events:
+                self.on_event(ev)
+        return True
+
+    def take(self, n: int) -> dict[str, np.ndarray] | None:
+        """The next ``n`` rows (fewer at the end of the log; None when none are left)."""
+        while self._have < n and self._next():
+            pass
+        m = min(n, self._have)
+        if m == 0:
+            self._buf.clear()
+            return None
+        parts, need = [], m
+        while need:
+            blk = self._buf[0]
+            k = len(blk["t"])
+            if k <= need:
+                parts.append(self._buf.pop(0))
+                need -= k
+            else:
+                parts.append({c: v[:need] for c, v in blk.items()})
+                self._buf[0] = {c: v[need:] for c, v in blk.items()}
+                need = 0
+        self._have -= m
+        if len(parts) == 1:
+            return parts[0]
+        return {c: np.concatenate([p[c] for p in parts]) for c in parts[0] if all(c in p for p in parts)}
+
+    def drain(self) -> None:
+        """Read the rest of the log (rows not taken are dropped)."""
+        while self._next():
+            self._buf.clear()
+            self._have = 0
+        self._buf.clear()
+        self._have = 0
+
+    def _rrd_log(self):
+        if self._rrd is None:
+            from arm_testbed.telemetry.outputs import part_path
+            from arm_testbed.telemetry.rerun_log import RerunLog
+
+            self.rrd_path.parent.mkdir(parents=True, exist_ok=True)
+            shape = self.log.shapes.get("x") or (2,)
+            name = Path(self.log.path).name.removesuffix(".part").removesuffix(".mcap")
+            self._rrd = RerunLog(part_path(self.rrd_path), geometry=self.log.geometry or {},
+                                 rho=self.rho, n_states=int(shape[0]) if shape else 1,
+                                 recording_name=name)
+        return self._rrd
+
+    def finish(self) -> None:
+        """Read what is left, end the recording (the run's stop, then close and rename)."""
+        self.drain()
+        if self.rrd_path is not None:
+            from arm_testbed.telemetry.outputs import part_path
+
+            rec = self._rrd_log()
+            stop = self.log.stop_event()
+            rec.write({}, 0, 0, [stop] if stop else [])
+            rec.close()
+            self._rrd = None
+            part_path(self.rrd_path).replace(self.rrd_path)
+
+    def abort(self) -> None:
+        """Close a recording left open by an error (its .part is kept)."""
+        if self._rrd is not None:
+            rec, self._rrd = self._rrd, None
+            rec.close()
 
 
 # -- --verify ------------------------------------------------------------------------------------
-def resimulate(record: dict, plugin_arg: str | None = None, plugin_params: Path | None = None):
+def resimulate(record: dict, plugin_arg: str | None = None, plugin_params: Path | None = None,
+               on_block=None, keep_columns: bool = False):
     """Run the recorded episode again from the record alone (scenario, mode table, MJCF and
     controller texts, overrides, seed, horizon); a plug-in run with the plug-in the user names
-    (``plugin_arg``), with the logged constructor arguments unless ``plugin_params`` is given."""
+    (``plugin_arg``), with the logged constructor arguments unless ``plugin_params`` is given.
+    ``on_block(result, cols)`` gets each block of rows (``run_episode``'s); whole columns are
+    kept only with ``keep_columns``."""
     from arm_testbed.control.params import load_controller
     from arm_testbed.model import scenario
     from arm_testbed.sim.episode import run_episode
@@ -217,7 +365,8 @@ def resimulate(record: dict, plugin_arg: str | None = None, plugin_params: Path 
             spec = plugin_for_verify(record["controller_plugin"], plugin_arg, plugin_params,
                                      sc.physics_dt_s)
             return run_episode(sc, spec, seed=int(record["seed"]),
-                               duration_s=float(record["duration_s"]), keep_columns=True)
+                               duration_s=float(record["duration_s"]), on_block=on_block,
+                               keep_columns=keep_columns)
         ctrl = d / "controller.toml"
         ctrl.write_text(record["controller_toml"], encoding="utf-8")
         params = load_controller(ctrl, sc.system, sc.physics_dt_s)
@@ -225,7 +374,7 @@ def resimulate(record: dict, plugin_arg: str | None = None, plugin_params: Path 
         if overrides:
             params = dataclasses.replace(params, **overrides)
         return run_episode(sc, params, seed=int(record["seed"]), duration_s=float(record["duration_s"]),
-                           keep_columns=True)
+                           on_block=on_block, keep_columns=keep_columns)
 
 
 def plugin_for_verify(logged: dict, plugin_arg: str | None, plugin_params: Path | None,
@@ -236,7 +385,7 @@ def plugin_for_verify(logged: dict, plugin_arg: str | None, plugin_params: Path 
     if plugin_arg is None:
         raise PluginNotGiven(f"a plug-in run ({logged.get('spec')}): re-simulating it imports its "
                              "code, which replay does only when asked: give --controller "
-                             f"{logged.get('spec')} again")
+                             f"{logged.get('spec')} again", f"--controller {logged.get('spec')}")
     spec_text = str(plugin_arg)
     if not plugin.is_plugin_spec(spec_text) and Path(spec_text).is_file() \
             and plugin.is_plugin_toml(Path(spec_text)):
@@ -245,12 +394,19 @@ def plugin_for_verify(logged: dict, plugin_arg: str | None, plugin_params: Path 
     spec = plugin.load_plugin(spec_text, plugin_params, physics_dt_s=physics_dt_s, kwargs=kwargs)
     if logged.get("sha256") and spec.sha256 != logged["sha256"]:
         raise PluginNotGiven(f"{spec.source_path}: SHA-256 {spec.sha256[:16]}… differs from the "
-                             f"logged {str(logged['sha256'])[:16]}… (not the file that ran)")
+                             f"logged {str(logged['sha256'])[:16]}… (not the file that ran)",
+                             f"--controller with the file that ran (SHA-256 "
+                             f"{str(logged['sha256'])[:16]}…)")
     return spec
 
 
 class PluginNotGiven(Exception):
-    """--verify of a plug-in run cannot re-simulate (plug-in not named, or another file)."""
+    """--verify of a plug-in run cannot re-simulate (plug-in not named, or another file);
+    ``flag`` is what to add to the command line."""
+
+    def __init__(self, reason: str, flag: str | None = None) -> None:
+        super().__init__(reason)
+        self.flag = flag
 
 
 def _replace_toml_string(text: str, key: str, old: str, new: str) -> str:
@@ -267,75 +423,179 @@ def _bits_differ(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return ne.any(axis=tuple(range(1, ne.ndim))) if ne.ndim > 1 else ne
 
 
-def verify(data, plugin_arg: str | None = None, plugin_params: Path | None = None
-           ) -> tuple[dict | None, int]:
-    """Compare every logged value with a re-simulation: None when identical, else the first
-    difference (earliest tick; topic, field, time, both values)."""
-    from arm_testbed.telemetry import plugin_signals
-    from arm_testbed.telemetry.mcap_log import COLUMN_FIELDS, MODE_TOPIC
+def _rel_diff(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per row: the largest |a − b| / max(|a|, |b|) over its values (0 where equal, inf where
+    one is NaN and the other is not)."""
+    a = np.asarray(a, dtype=np.float64).reshape(len(a), -1)
+    b = np.asarray(b, dtype=np.float64).reshape(len(b), -1)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        d = np.abs(a - b)
+        scale = np.maximum(np.abs(a), np.abs(b))
+        r = np.where(d == 0, 0.0, d / scale)
+    na, nb = np.isnan(a), np.isnan(b)
+    r = np.where(na & nb, 0.0, np.where(na | nb, np.inf, r))
+    r = np.where(np.isnan(r), np.inf, r)  # inf − inf
+    return r.max(axis=1) if r.shape[1] else np.zeros(len(a))
 
-    record = data.record
-    if plugin_arg is not None and not record.get("controller_plugin"):
-        raise InputError("--controller", None, "the log is not a plug-in run; --verify "
-                         "re-simulates it from the log alone")
+
+class _Comparison:
+    """The logged rows against the re-simulation's, block by block: the first differing tick
+    (earliest; the first column in topic order at that tick), the largest relative difference
+    over every row compared, the mode switches pair by pair."""
+
+    def __init__(self, passage: LogPass, fields: dict[str, tuple[str, str]]) -> None:
+        self.passage = passage
+        self.fields = dict(fields)
+        self.compared = 0
+        self.sim_rows = 0
+        self.first: dict | None = None
+        self.shape: dict | None = None
+        self.max_rel = (0.0, None, None)  # (value, column, tick)
+        self.sim_events: list[dict] | None = None  # the re-simulation's mode switches
+        self.logged_switches = 0
+        self.switch_diff: tuple[int, dict] | None = None  # (pair index, difference)
+        self._early: list[dict] = []  # logged switches read before the re-simulation's are known
+        passage.on_event = self._logged_event
+
+    def _logged_event(self, ev: dict) -> None:
+        if ev["kind"] != "mode_switch":
+            return
+        if self.sim_events is None:
+            self._early.append(ev)
+            return
+        i = self.logged_switches
+        self.logged_switches += 1
+        if self.switch_diff is not None or i >= len(self.sim_events):
+            return
+        se = self.sim_events[i]
+        for key, fld in (("t", "t"), ("from", "from_mode"), ("to", "to_mode")):
+            lv, sv = ev[key], se[key]
+            differ = (np.float64(lv).view(np.uint64) != np.float64(sv).view(np.uint64)) if key == "t" \
+                else lv != sv
+            if differ:
+                from arm_testbed.telemetry.mcap_log import MODE_TOPIC
+
+                self.switch_diff = (i, {"topic": MODE_TOPIC, "field": fld, "t": float(se["t"]),
+                                        "tick": None, "logged": lv, "resimulated": sv})
+                return
+
+    def sim_known(self, events: list[dict]) -> None:
+        if self.sim_events is None:
+            self.sim_events = [e for e in events if e["kind"] == "mode_switch"]
+            early, self._early = self._early, []
+            for ev in early:
+                self._logged_event(ev)
+
+    def on_block(self, result, sim: dict[str, np.ndarray]) -> None:
+        """``run_episode``'s on_block: compare its rows with as many logged rows."""
+        self.sim_known(result.recorder.events)
+        n = len(sim["t"])
+        k0 = self.sim_rows
+        self.sim_rows += n
+        if n == 0:
+            return
+        from arm_testbed.telemetry import plugin_signals
+
+        for c in plugin_signals.signal_columns(sim):
+            self.fields.setdefault(c, (plugin_signals.SIGNALS_TOPIC, plugin_signals.field_name(c)))
+        logged = self.passage.take(n)
+        if logged is None:
+            return
+        m = len(logged["t"])
+        best = None
+        for col, (topic, fld) in self.fields.items():
+            if col not in logged or col not in sim:
+                continue
+            a, b = logged[col][:m], sim[col][:m]
+            if a.shape[1:] != b.shape[1:]:
+                if self.shape is None:
+                    self.shape = {"topic": topic, "field": fld, "t": None, "tick": None,
+                                  "column": col, "logged": f"shape {a.shape}",
+                                  "resimulated": f"shape {b.shape}"}
+                continue
+            rows = np.flatnonzero(_bits_differ(a, b))
+            if not rows.size:
+                continue
+            rel = _rel_diff(a[rows], b[rows])
+            j = int(np.argmax(rel))
+            if rel[j] > self.max_rel[0] or self.max_rel[1] is None:
+                self.max_rel = (float(rel[j]), col, k0 + int(rows[j]))
+            if self.first is None and (best is None or rows[0] < best[0]):
+                best = (int(rows[0]), topic, fld, col, float(rel[0]))
+        if best is not None:
+            r, topic, fld, col, rel0 = best
+            self.first = {"topic": topic, "field": fld, "tick": k0 + r, "t": float(sim["t"][r]),
+                          "logged": _jsonable(logged[col][r]), "resimulated": _jsonable(sim[col][r]),
+                          "column": col, "rel_diff": _finite(rel0)}
+        self.compared += m
+
+
+def _finite(v: float):
+    return v if math.isfinite(v) else repr(v)
+
+
+def verify(passage: LogPass, plugin_arg: str | None = None, plugin_params: Path | None = None
+           ) -> dict:
+    """Re-simulate the logged run and compare every logged value with it bit for bit, block
+    by block as both are produced (bounded memory), reading the whole log through ``passage``.
+    The verdict: ``outcome`` "identical", "different" (``first_difference``: topic, field,
+    tick, t, both values, column, its relative difference and the largest one over the run)
+    or "not_verified" (``reason``, ``flag``)."""
+    from arm_testbed.telemetry.mcap_log import COLUMN_FIELDS
+
+    log = passage.log
+    record = log.record
+    cmp = _Comparison(passage, COLUMN_FIELDS)
     try:
-        result = resimulate(record, plugin_arg, plugin_params)
+        result = resimulate(record, plugin_arg, plugin_params, on_block=cmp.on_block)
     except PluginNotGiven as exc:
-        return {"problem": str(exc)}, 0
-    COLUMN_FIELDS = {**COLUMN_FIELDS, **{  # noqa: N806 - plus a plug-in's signals (issue 14)
-        c: (plugin_signals.SIGNALS_TOPIC, plugin_signals.field_name(c))
-        for c in plugin_signals.signal_columns(result.columns)}}
-    sim = result.columns
-    logged = data.columns
-    n_log = data.ticks
-    n_sim = result.recorder.rows
-    n = min(n_log, n_sim)
+        passage.drain()
+        return not_verified(str(exc), exc.flag)
+    cmp.sim_known(result.recorder.events)
+    passage.drain()  # the rest of a log longer than the re-simulation
+    n_log, n_sim = log.ticks, cmp.sim_rows
+    diff = _first_difference(cmp, log, result, record, min(n_log, n_sim), n_log, n_sim)
+    if diff is not None and cmp.max_rel[1] is not None:
+        diff.update(max_rel_diff=_finite(cmp.max_rel[0]), max_rel_diff_column=cmp.max_rel[1],
+                    max_rel_diff_tick=cmp.max_rel[2])
+    return {"identical": diff is None, "compared_ticks": cmp.compared, "first_difference": diff,
+            "outcome": "identical" if diff is None else "different"}
+
+
+def _first_difference(cmp: _Comparison, log, result, record: dict, n: int, n_log: int,
+                      n_sim: int) -> dict | None:
+    """The difference to report, in order: the rate matrix, a column's shape, the first
+    differing value, the mode switches, their number, the stop, the tick count."""
+    from arm_testbed.telemetry.mcap_log import MODE_TOPIC
+
     gen = np.asarray(record.get("transition_rates", []), dtype=np.float64)
     if gen.shape != result.exogenous.generator.shape or _bits_differ(
             gen.reshape(1, -1), result.exogenous.generator.reshape(1, -1)).any():
         return {"topic": "metadata " + "arm_testbed.run", "field": "transition_rates", "t": None,
                 "tick": None, "logged": gen.tolist(),
-                "resimulated": result.exogenous.generator.tolist()}, 0
-    best = None
-    for col, (topic, fld) in COLUMN_FIELDS.items():
-        if col not in logged or col not in sim:
-            continue
-        a, b = logged[col][:n], sim[col][:n]
-        if a.shape != b.shape:
-            return {"topic": topic, "field": fld, "t": None, "tick": None,
-                    "logged": f"shape {a.shape}", "resimulated": f"shape {b.shape}"}, n
-        rows = np.flatnonzero(_bits_differ(a, b))
-        if rows.size and (best is None or rows[0] < best[0]):
-            best = (int(rows[0]), topic, fld, col)
-    if best is not None:
-        k, topic, fld, col = best
-        return {"topic": topic, "field": fld, "tick": k, "t": float(sim["t"][k]),
-                "logged": _jsonable(logged[col][k]), "resimulated": _jsonable(sim[col][k])}, n
-    # mode switches inside the logged span
+                "resimulated": result.exogenous.generator.tolist()}
+    if cmp.shape is not None:
+        return cmp.shape
+    if cmp.first is not None:
+        return cmp.first
     t_end = n * result.control_dt_s
-    sim_sw = [e for e in result.recorder.events if e["kind"] == "mode_switch" and e["t"] <= t_end + 1e-9]
-    log_sw = [e for e in data.events if e["kind"] == "mode_switch"]
-    for le, se in zip(log_sw, sim_sw, strict=False):
-        for key, fld in (("t", "t"), ("from", "from_mode"), ("to", "to_mode")):
-            lv, sv = le[key], se[key]
-            differ = (np.float64(lv).view(np.uint64) != np.float64(sv).view(np.uint64)) if key == "t" \
-                else lv != sv
-            if differ:
-                return {"topic": MODE_TOPIC, "field": fld, "t": float(se["t"]), "tick": None,
-                        "logged": lv, "resimulated": sv}, n
-    if len(log_sw) > len(sim_sw) or (data.complete and len(log_sw) != len(sim_sw)):
+    sim_sw = sum(1 for e in cmp.sim_events or [] if e["t"] <= t_end + 1e-9)
+    log_sw = cmp.logged_switches
+    if cmp.switch_diff is not None and cmp.switch_diff[0] < min(log_sw, sim_sw):
+        return cmp.switch_diff[1]
+    if log_sw > sim_sw or (log.complete and log_sw != sim_sw):
         return {"topic": MODE_TOPIC, "field": "number of switches", "t": None, "tick": None,
-                "logged": len(log_sw), "resimulated": len(sim_sw)}, n
-    if data.complete:
-        stop = data.stop or {}
+                "logged": log_sw, "resimulated": sim_sw}
+    if log.complete:
+        stop = log.stop or {}
         sim_stop = {"reason": result.stop_reason, "t": result.stop_time_s} if result.stop_reason else {}
         if (stop.get("reason"), stop.get("t")) != (sim_stop.get("reason"), sim_stop.get("t")):
             return {"topic": "metadata arm_testbed.summary", "field": "stop", "t": sim_stop.get("t"),
-                    "tick": None, "logged": stop or None, "resimulated": sim_stop or None}, n
-    if data.complete and n_log != n_sim:
+                    "tick": None, "logged": stop or None, "resimulated": sim_stop or None}
+    if log.complete and n_log != n_sim:
         return {"topic": "(all)", "field": "tick count", "t": None, "tick": None,
-                "logged": n_log, "resimulated": n_sim}, n
-    return None, n
+                "logged": n_log, "resimulated": n_sim}
+    return None
 
 
 def _jsonable(v):

@@ -7,13 +7,13 @@ import json
 import sys
 from pathlib import Path
 
-from arm_testbed import interrupt
+from arm_testbed import interrupt, paths
 from arm_testbed.commands import runner
 from arm_testbed.errors import InputError, OutputError
 from arm_testbed.interrupt import stop_on_signals
 from arm_testbed.sim import budget
 from arm_testbed.sim.episode import run_episode
-from arm_testbed.sim.metrics import SETTLED_FROM_S
+from arm_testbed.sim.metrics import SETTLED_FROM_S, settled_line
 from arm_testbed.synthesis import gainguard
 from arm_testbed.telemetry.outputs import RunOutputs, Telemetry
 
@@ -108,7 +108,7 @@ def run_info(sc, params, seed: int, duration: float, verdict: dict) -> dict:
     """The keys of `run --json` that describe the run (before it runs)."""
     info = {
         "scenario": sc.name,
-        "controller": str(params.path),
+        "controller": paths.portable(params.path),  # no absolute path of this machine
         "kind": params.kind,
         "seed": seed,
         "duration_s": duration,
@@ -120,9 +120,11 @@ def run_info(sc, params, seed: int, duration: float, verdict: dict) -> dict:
         "gains_unverified": verdict["verdict"] == "rejected",
     }
     if params.kind == "plugin":  # additive keys: which code ran (issue 14)
-        info["plugin"] = {"spec": params.spec, "sha256": params.sha256,
-                          "source_path": str(params.source_path) if params.source_path else None,
-                          "params_file": str(params.params_path) if params.params_path else None}
+        from arm_testbed.telemetry.provenance import portable_spec
+
+        info["plugin"] = {"spec": portable_spec(params.spec), "sha256": params.sha256,
+                          "source_path": paths.portable(params.source_path) or None,
+                          "params_file": paths.portable(params.params_path) or None}
     return info
 
 
@@ -154,12 +156,7 @@ def _print_summary(s: dict, result) -> None:
               f"({result.stop_detail})", file=out)
     print(f"  x_rms {s['x_rms']:.4g}   x_final {s['x_final']:.4g}   "
           f"dob_err_rms {s['dob_err_rms']:.4g}   nn_err_rms {s['nn_err_rms']:.4g}", file=out)
-    def g(v) -> str:
-        return "—" if v is None else f"{v:.3g}"
-
-    print(f"  after t = {s['settled_from_s']:g} s: dob_err_rms {g(s['dob_err_rms_settled'])}   "
-          f"nn_err_rms {g(s['nn_err_rms_settled'])}   max |x| {g(s['x_peak_settled'])};   "
-          f"|x| < 0.1 from t = {g(s['settle_time_s'])} s", file=out)
+    print(f"  {settled_line(s)}", file=out)
     print(f"  saturation {100 * s['saturation_fraction']:.1f} % of ticks (rho = "
           f"{s['torque_limit']:g} N·m), u_max {s['u_max']:.3g}, applied_max "
           f"{s['applied_max']:.3g}, max |theta| {s['theta_norm_max']:.3g}", file=out)

@@ -16,9 +16,13 @@ order (:class:`~arm_testbed.sim.montecarlo.Merger`), so the statistics equal the
 bit for bit, whatever the number of workers, their placement or the retries.
 
 Before submitting, every worker's code fingerprint (arm_testbed source hash and version,
-MuJoCo, NumPy, numba, Python) must equal the client's; a worker that joins later checks it in
-the task. A stop (SIGINT/SIGTERM through ``stop``) sets a Dask Event the running units poll
-every half second, collects the partial units for up to a second, cancels the rest.
+MuJoCo, NumPy, numba, Python) and the fields of its platform that can change a result
+(:data:`arm_testbed.platform_fingerprint.RESULT_FIELDS`: machine, libc, python, numpy, numba,
+llvmlite, mujoco) must equal the client's, or the worker is refused; a worker that joins later
+checks both in the task. The CPU model and its ISA features may differ (they are not result
+fields: see arm_testbed/platform_fingerprint.py). A stop (SIGINT/SIGTERM through ``stop``)
+sets a Dask Event the running units poll every half second, collects the partial units for up
+to a second, cancels the rest.
 
 Dask is imported only here, and this module only when a cluster is asked for.
 """
@@ -130,10 +134,10 @@ def _probe():
 
     def probe():
         try:
-            from arm_testbed.sim.montecarlo import code_fingerprint
+            from arm_testbed.sim.montecarlo import code_fingerprint, result_platform
         except Exception as exc:  # noqa: BLE001 - reported to the user, not handled
             return {"error": f"cannot import arm_testbed ({type(exc).__name__}: {exc})"}
-        return code_fingerprint()
+        return {"code": code_fingerprint(), "platform": result_platform()}
 
     return probe
 
@@ -150,12 +154,30 @@ def check_workers(client: distributed.Client, spec: SweepSpec, where: str) -> in
     for addr, fp in sorted(found.items()):
         if isinstance(fp, BaseException):
             fp = {"error": f"{type(fp).__name__}: {fp}"}
-        if fp != expected:
-            why = fp["error"] if "error" in fp else describe(fp)
+        if "error" in fp or fp.get("code") != expected:
+            why = fp["error"] if "error" in fp else describe(fp.get("code") or {})
             raise InputError(where, None, f"worker {addr} refused: {why}; this client has "
                              f"{describe(expected)} (install the same arm-testbed, e.g. "
                              "uv sync --locked at the same commit, where the workers run)")
+        why = platform_mismatch(spec, fp.get("platform") or {})
+        if why:
+            raise InputError(where, None, f"worker {addr} refused: its platform could change "
+                             f"the results ({why}); run the workers on the same machine type, "
+                             "C library and package versions as this client")
     return len(found)
+
+
+def platform_mismatch(spec: SweepSpec, theirs: dict) -> str:
+    """The result-relevant platform fields in which a worker differs from the client
+    (``field worker 'X', client 'Y'; …``), or "" when they match (or the spec has none)."""
+    from arm_testbed import platform_fingerprint as pf
+
+    ours = dict(spec.platform)
+    if not ours:
+        return ""
+    order = [k for k in pf.RESULT_FIELDS if k in ours] + [k for k in ours if k not in pf.RESULT_FIELDS]
+    return "; ".join(f"{k} worker {theirs.get(k, 'unknown')!r}, client {ours[k]!r}"
+                     for k in pf.differences(ours, theirs, fields=order))
 
 
 def unit_key(spec: SweepSpec, b: int) -> str:
@@ -165,11 +187,14 @@ def unit_key(spec: SweepSpec, b: int) -> str:
 
 def _unit_task(spec: SweepSpec, b: int, stop_event: str) -> UnitStats:
     """What a worker runs: unit b, after checking its own code against the client's."""
-    from arm_testbed.sim.montecarlo import code_fingerprint
+    from arm_testbed.sim.montecarlo import code_fingerprint, result_platform
 
     mine = code_fingerprint()
     if mine != dict(spec.code):
         raise WorkerMismatch(f"{describe(mine)}; the client has {describe(dict(spec.code))}")
+    why = platform_mismatch(spec, result_platform())
+    if why:
+        raise WorkerMismatch(f"its platform could change the results: {why}")
     worker = distributed.get_worker()
     state = {"next": 0.0, "set": False}
 

@@ -36,7 +36,13 @@ from arm_testbed.plant import sensing
 from arm_testbed.sim import kernel
 from arm_testbed.sim.metrics import COLUMNS as METRIC_COLUMNS
 from arm_testbed.sim.metrics import SETTLED_FROM_S, MetricsStream
-from arm_testbed.telemetry.recorder import Envelope, Recorder, column_shapes
+from arm_testbed.telemetry.recorder import (
+    Envelope,
+    Recorder,
+    column_shapes,
+    figure_columns,
+    figure_series,
+)
 
 #: Ticks per block when the caller does not say (1 s of simulated time at T_c = 1 ms).
 BLOCK_S = 1.0
@@ -122,11 +128,7 @@ class EpisodeResult:
     def figure_columns(self) -> dict[str, np.ndarray]:
         """Columns for :func:`arm_testbed.commands.figures.draw_run` from the envelope."""
         assert self.envelope is not None
-        t, s = self.envelope.series()
-        x = np.stack([s["x1"], s["x2"]], axis=1) if "x2" in s else s["x1"][:, None]
-        zero = np.zeros_like(t)
-        return {"t": t, "mode": s["mode"], "x": x, "f": s["f_err"], "nn": zero,
-                "d0": s["d0_err"], "d0_hat": zero, "u": s["u"], "sat_u": s["sat_u"]}
+        return figure_columns(self.envelope)
 
 
 def make_plant(sc: Scenario):
@@ -434,7 +436,7 @@ def _python_block(ep: KernelEpisode, controller, k0: int, k1: int, sink, should_
 
 #: The columns the metrics stream and the figure's envelope read.
 SINK_COLUMNS = tuple(dict.fromkeys((*METRIC_COLUMNS, "t", "mode", "x", "f", "nn", "d0", "d0_hat",
-                                    "u", "sat_u")))
+                                    "u", "sat_u", "sigma")))
 
 
 class _BlockSink:
@@ -469,13 +471,7 @@ class _BlockSink:
             cols[f"signals/{n}"] = v[: rec.block_rows].copy()
         if rec.block_rows:
             self.metrics.update(cols)  # view() returns copies: the stream may keep them
-            x = cols["x"]
-            series = {"mode": cols["mode"].astype(np.float64), "x1": x[:, 0],
-                      "f_err": cols["f"] - cols["nn"], "d0_err": cols["d0"] - cols["d0_hat"],
-                      "u": cols["u"], "sat_u": cols["sat_u"]}
-            if x.shape[1] > 1:
-                series["x2"] = x[:, 1]
-            self.envelope.update(k0, cols["t"], series)
+            self.envelope.update(k0, cols["t"], figure_series(cols))
             if self.keep is not None:
                 self.keep.append(cols)  # view() returns copies
         if self.on_block is not None:

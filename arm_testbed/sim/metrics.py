@@ -181,3 +181,13 @@ def episode_metrics(cols: dict[str, np.ndarray], rho: float,
     m = MetricsStream(rho, settled_from_s)
     m.update(cols)
     return m.result()
+
+
+def settled_line(m: dict) -> str:
+    """The settled-window line `run` and `replay` print (no leading spaces)."""
+    def g(v) -> str:
+        return "—" if v is None else f"{v:.3g}"
+
+    return (f"after t = {m['settled_from_s']:g} s: dob_err_rms {g(m['dob_err_rms_settled'])}   "
+            f"nn_err_rms {g(m['nn_err_rms_settled'])}   max |x| {g(m['x_peak_settled'])};   "
+            f"|x| < 0.1 from t = {g(m['settle_time_s'])} s")

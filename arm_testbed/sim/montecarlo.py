@@ -49,6 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
+from arm_testbed import paths
 from arm_testbed.commands.runner import load_setup
 from arm_testbed.errors import InputError
 from arm_testbed.interrupt import ignore_signals_in_worker, worker_should_stop
@@ -126,6 +127,9 @@ class SweepSpec:
     # c_i of the certified ellipsoids ε(P1i, c_i) per mode (synthesis.ellipsoid.levels); None
     # without a certificate (a plug-in). inf: K_i = 0, the feedback never saturates
     certified_levels: tuple[float, ...] | None = None
+    # the client's platform fields that can change a result (platform_fingerprint.RESULT_FIELDS:
+    # machine, libc, python, numpy, numba, llvmlite, mujoco); a worker must match them
+    platform: tuple[tuple[str, str], ...] = ()
 
     @functools.cached_property
     def sha256(self) -> str:
@@ -187,7 +191,15 @@ def make_spec(sc, params, overrides: dict, *, episodes: int, seed: int, duration
         engine=engine, unit_episodes=int(unit_episodes),
         n_grid=(n_ticks + GRID_TICKS - 1) // GRID_TICKS, period_s=params.period_s,
         design_gamma=params.gamma, code=tuple(sorted(code_fingerprint().items())),
-        certified_levels=None if cert is None else tuple(float(c) for c in cert[1]))
+        certified_levels=None if cert is None else tuple(float(c) for c in cert[1]),
+        platform=tuple(sorted(result_platform().items())))
+
+
+def result_platform() -> dict[str, str]:
+    """This process's platform fields that can change a result (platform_fingerprint)."""
+    from arm_testbed import platform_fingerprint as pf
+
+    return pf.result_fields(pf.fingerprint())
 
 
 def _literal(text: str, ref: str, src: str, key: str) -> str:
@@ -311,7 +323,7 @@ def _logged_episode(sc, params, overrides, seed, duration, exo, should_stop, log
     outputs = RunOutputs(log_dir, name, mcap=True, rrd=False)
     tel = Telemetry(outputs, sc=sc, params=params, seed=seed, duration_s=duration,
                     overrides=overrides, run_info={"scenario": sc.name, "seed": seed,
-                                                   "controller": str(params.path),
+                                                   "controller": paths.portable(params.path),
                                                    "kind": params.kind, "sweep_log": name})
     try:
         res = run_episode(sc, params, seed=seed, duration_s=duration, exogenous=exo,

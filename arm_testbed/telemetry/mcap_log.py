@@ -220,6 +220,8 @@ class McapLog:
             if key in record:
                 meta[key] = str(record[key])
         meta["versions"] = json.dumps(record.get("versions", {}))
+        # the platform the numbers were computed on (arm_testbed/platform_fingerprint.py)
+        meta["platform"] = json.dumps(record.get("platform", {}))
         self._w.add_metadata(RUN_METADATA, meta)
         now = time.time_ns() if create_time_ns is None else int(create_time_ns)
         for name, media, text in (

@@ -26,6 +26,7 @@ from mcap.stream_reader import StreamReader
 from mcap_protobuf.decoder import DecoderFactory
 
 from arm_testbed.errors import InputError
+from arm_testbed.telemetry import plugin_signals
 from arm_testbed.telemetry.mcap_log import (
     LOG_TOPIC,
     MODE_TOPIC,
@@ -36,6 +37,7 @@ from arm_testbed.telemetry.mcap_log import (
     SUMMARY_METADATA,
     TICK_TOPICS,
 )
+from arm_testbed.telemetry.plugin_signals import SIGNALS_TOPIC
 
 MAGIC = bytes((137, 77, 67, 65, 80, 48, 13, 10))
 
@@ -80,45 +82,397 @@ class LogData:
         return f"{self.messages} messages, {self.ticks} control ticks, {when}"
 
 
-class _Raw:
-    def __init__(self) -> None:
+@dataclass
+class Block:
+    """One block of a log, as :class:`LogStream` reads it: rows ``k0 .. k0 + ticks − 1`` of the
+    tick columns, the mode switches and /run/log lines that came with them, and the log time
+    (ns) of each row on each tick topic."""
+
+    k0: int
+    columns: dict[str, np.ndarray]
+    events: list[dict]
+    logs: list[tuple[float, int, str]]
+    times: dict[str, np.ndarray]
+
+    @property
+    def ticks(self) -> int:
+        return len(self.columns.get("t", ()))
+
+
+#: Messages a stream (prefix-recovery) read decodes together.
+STREAM_BATCH = 1 << 14
+
+
+class LogStream:
+    """A log read block by block in bounded memory: the header (record, run info, layout,
+    geometry, the run's summary, attachments) when it is opened, then :meth:`blocks`, one
+    :class:`Block` per chunk of the file; memory is one chunk's worth, whatever the log's length.
+
+    The ``mcap`` library's indexed reader (summary, chunk indexes, both file CRCs streamed over
+    the whole file first) is tried; where the summary is missing or anything is damaged, a
+    non-seeking stream read recovers the prefix up to the first damaged record. After
+    :meth:`blocks` is exhausted: ``messages``, ``ticks``, ``topic_counts``, ``time_span_ns``,
+    ``complete`` and ``problems`` describe what was read. InputError (exit 2) when the file is
+    missing or is not MCAP at all."""
+
+    def __init__(self, path: str | Path) -> None:
+        path = Path(path)
+        if not path.exists():
+            raise InputError(str(path), None, "file not found")
+        if not path.is_file():
+            raise InputError(str(path), None, "not a file")
+        with open(path, "rb") as fh:
+            head = fh.read(len(MAGIC))
+        if head != MAGIC:
+            raise InputError(str(path), None, "not an MCAP file (no MCAP magic at the start)")
+        self.path = path
+        self.problems: list[str] = []
+        self.reader = "indexed"
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
-        self.messages: list[tuple[int, int, bytes]] = []  # (channel id, log time, data)
         self.metadata: dict[str, dict[str, str]] = {}
         self.attachments: dict[str, bytes] = {}
-        self.footer = False
         self.expected_messages: int | None = None
+        self._chunk_offsets: list[int] = []
+        try:
+            self._open_indexed()
+        except Exception as exc:  # noqa: BLE001 - any damage: fall back to the prefix
+            self.problems.append(f"no usable summary and index ({_describe(exc)})")
+            self._open_stream()
+        meta = self.metadata.get(RUN_METADATA, {})
+        self.record: dict | None = _json(meta, "record", None)
+        self.run_info: dict = _json(meta, "run", {})
+        self.layout: dict = _json(meta, "layout", {})
+        self.geometry: dict = _json(meta, "geometry", {})
+        # the platform the log was written on (logs before it existed: {})
+        self.platform: dict = _json(meta, "platform", None) or dict(
+            (self.record or {}).get("platform") or {})
+        summ = self.metadata.get(SUMMARY_METADATA)
+        self.summary: dict | None = _json(summ, "summary", None) if summ is not None else None
+        self.stop: dict = _json(summ, "stop", {}) if summ is not None else {}
+        self.shapes = {k: tuple(v) for k, v in self.layout.get("columns", {}).items()}
+        self.messages = 0
+        self.ticks = 0
+        self.topic_counts: dict[str, int] = {ch.topic: 0 for ch in self.channels.values()}
+        self.time_span_ns: tuple[int, int] | None = None
+        self.scenes = 0
+        self.switches = 0  # mode switches read
+        self._done = False
+
+    # -- opening ---------------------------------------------------------------------------------
+    def _open_indexed(self) -> None:
+        with open(self.path, "rb") as fh:
+            _check_file_crcs(fh)
+            r = SeekingReader(fh, validate_crcs=True)
+            summary = r.get_summary()
+            if summary is None:
+                raise ValueError("the file has no summary section")
+            metadata = {m.name: dict(m.metadata) for m in r.iter_metadata()}
+            attachments = {a.name: bytes(a.data) for a in r.iter_attachments()}
+        self.schemas = dict(summary.schemas)
+        self.channels = dict(summary.channels)
+        if summary.statistics is not None:
+            self.expected_messages = summary.statistics.message_count
+        self._chunk_offsets = [ci.chunk_start_offset for ci in
+                               sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)]
+        self.metadata, self.attachments = metadata, attachments
+
+    def _open_stream(self) -> None:
+        """Prefix recovery, first pass: the records outside chunks (metadata, attachments)
+        with the chunks skipped undecoded, so that the header is known before the first block."""
+        self.reader = "stream"
+        self.schemas, self.channels, self.metadata, self.attachments = {}, {}, {}, {}
+        self.expected_messages = None
+        with open(self.path, "rb") as fh:
+            try:
+                for rec in StreamReader(fh, skip_magic=False, emit_chunks=True,
+                                        validate_crcs=False).records:
+                    if isinstance(rec, Metadata):
+                        self.metadata[rec.name] = dict(rec.metadata)
+                    elif isinstance(rec, Attachment):
+                        self.attachments[rec.name] = bytes(rec.data)
+            except Exception:  # noqa: BLE001 - the second pass finds and reports the damage
+                pass
+
+    # -- reading ---------------------------------------------------------------------------------
+    def blocks(self):
+        """The log's blocks in order (a generator; once). Damage that even the stream read
+        cannot step over is an InputError naming the file."""
+        if self._done:
+            return
+        self._done = True
+        asm = _Assembler(self)
+        try:
+            if self.reader == "indexed":
+                try:
+                    for msgs in self._indexed_chunks():
+                        yield from asm.feed(msgs)
+                except Exception as exc:  # noqa: BLE001 - a chunk unreadable after all
+                    self.problems.append(f"no usable summary and index ({_describe(exc)})")
+                    self.reader = "stream"
+                    yield from self._stream_blocks(asm, skip=asm.raw_messages)
+            else:
+                yield from self._stream_blocks(asm, skip=0)
+            asm.finish()
+        except InputError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - damage the prefix reader could not step over
+            raise InputError(str(self.path), None, f"damaged beyond reading: {_describe(exc)}"
+                             + (f" (after: {'; '.join(self.problems)})" if self.problems
+                                else "")) from None
+
+    def _indexed_chunks(self):
+        with open(self.path, "rb") as fh:
+            for off in self._chunk_offsets:
+                fh.seek(off + 1 + 8)
+                yield _chunk_messages(Chunk.read(ReadDataStream(fh)))
+
+    def _stream_blocks(self, asm: _Assembler, skip: int):
+        """Prefix recovery, second pass: every complete, CRC-valid record up to the first
+        damaged one, in batches of STREAM_BATCH messages; the first ``skip`` messages (already
+        read from the index) are passed over."""
+        err = None
+        footer = False
+        batch: list[tuple[int, int, bytes]] = []
+        seen = 0
+        with open(self.path, "rb") as fh:
+            try:
+                for rec in StreamReader(fh, skip_magic=False, validate_crcs=True).records:
+                    if isinstance(rec, Schema):
+                        asm.add_schema(rec)
+                    elif isinstance(rec, Channel):
+                        asm.add_channel(rec)
+                    elif isinstance(rec, Message):
+                        if rec.channel_id not in self.channels:
+                            raise ValueError(f"message on unknown channel {rec.channel_id}")
+                        seen += 1
+                        if seen <= skip:
+                            continue
+                        batch.append((rec.channel_id, rec.log_time, rec.data))
+                        if len(batch) >= STREAM_BATCH:
+                            yield from asm.feed(batch)
+                            batch = []
+                    elif isinstance(rec, Metadata):
+                        self.metadata.setdefault(rec.name, dict(rec.metadata))
+                    elif isinstance(rec, Footer):
+                        footer = True
+            except EndOfFile:
+                err = f"the file ends inside a record at byte {self.path.stat().st_size} (truncated)"
+            except Exception as exc:  # noqa: BLE001 - the damaged point ends the readable prefix
+                err = (f"damaged record near byte {fh.tell()} of {self.path.stat().st_size} "
+                       f"({_describe(exc)}); nothing after it is read")
+        if batch:
+            yield from asm.feed(batch)
+        if not footer and err is None:
+            err = "the file ends without a footer (run did not finish writing it)"
+        if err:
+            self.problems.append(err)
+
+    # -- after reading ---------------------------------------------------------------------------
+    @property
+    def complete(self) -> bool:
+        return not self.problems
+
+    @property
+    def time_span_s(self) -> tuple[float, float] | None:
+        if self.time_span_ns is None:
+            return None
+        return self.time_span_ns[0] / 1e9, self.time_span_ns[1] / 1e9
+
+    def how_much(self) -> str:
+        span = self.time_span_s
+        when = f"t = {span[0]:.3f} .. {span[1]:.3f} s" if span else "no messages"
+        return f"{self.messages} messages, {self.ticks} control ticks, {when}"
+
+    def stop_event(self) -> dict | None:
+        """The run's stop (from its summary) as an event, or None."""
+        if not self.stop.get("reason"):
+            return None
+        return {"t": float(self.stop["t"]), "kind": "stop", "reason": self.stop["reason"],
+                "detail": self.stop.get("detail", "")}
+
+    def has_tick_topics(self) -> bool:
+        return any(ch.topic in TICK_TOPICS for ch in self.channels.values())
+
+
+class _Assembler:
+    """Decodes batches of raw messages into blocks of rows: the tick topics' messages are
+    buffered until every tick topic has the row (so a block never depends on how the file was
+    chunked), the rest become events and log lines."""
+
+    def __init__(self, log: LogStream) -> None:
+        self.log = log
+        self.factory = DecoderFactory()
+        self.pending: dict[str, list] = {t: [] for t in TICK_TOPICS}
+        self.pending_t: dict[str, list[int]] = {t: [] for t in TICK_TOPICS}
+        self.counts: dict[str, int] = dict.fromkeys(TICK_TOPICS, 0)
+        self.decoders: dict[int, object] = {}
+        for cid in log.channels:
+            self._decoder(cid)
+        self.undecodable = 0
+        self.raw_messages = 0
+        self.k = 0
+        self.times_differ = False
+
+    def add_schema(self, rec: Schema) -> None:
+        self.log.schemas[rec.id] = rec
+
+    def add_channel(self, rec: Channel) -> None:
+        self.log.channels[rec.id] = rec
+        self.log.topic_counts.setdefault(rec.topic, 0)
+        self._decoder(rec.id)
+
+    def _decoder(self, cid: int):
+        ch = self.log.channels[cid]
+        schema = self.log.schemas.get(ch.schema_id)
+        try:
+            dec = (self.factory.decoder_for(ch.message_encoding, schema) if schema is not None
+                   else None)
+        except Exception:  # noqa: BLE001 - a damaged schema: that channel cannot be decoded
+            dec = None
+        self.decoders[cid] = dec
+        if ch.topic == SIGNALS_TOPIC and dec is not None and SIGNALS_TOPIC not in self.pending:
+            self.pending[SIGNALS_TOPIC], self.pending_t[SIGNALS_TOPIC] = [], []
+            self.counts[SIGNALS_TOPIC] = 0
+        return dec
+
+    def _live(self) -> bool:
+        """Whether every tick topic has a decodable channel (else no row is ever whole)."""
+        have = {self.log.channels[c].topic for c, d in self.decoders.items() if d is not None}
+        return all(t in have for t in TICK_TOPICS)
+
+    def feed(self, raw: list[tuple[int, int, bytes]]):
+        """Decode a batch (one chunk); yield the block of the rows it completes (if any)."""
+        log = self.log
+        raw = sorted(raw, key=lambda m: m[1])  # stable: file order within a time
+        self.raw_messages += len(raw)
+        events: list[dict] = []
+        lines: list[tuple[float, int, str]] = []
+        counts = log.topic_counts
+        channels = log.channels
+        for cid, t_ns, data in raw:
+            topic = channels[cid].topic
+            counts[topic] = counts.get(topic, 0) + 1
+            dec = self.decoders.get(cid)
+            if dec is None:
+                self.undecodable += 1
+                continue
+            try:
+                msg = dec(data)
+            except Exception:  # noqa: BLE001
+                self.undecodable += 1
+                continue
+            if topic in self.pending:
+                self.pending[topic].append(msg)
+                self.pending_t[topic].append(t_ns)
+                self.counts[topic] += 1
+            elif topic == MODE_TOPIC:
+                if msg.from_mode != 0:
+                    events.append({"t": float(msg.t), "kind": "mode_switch",
+                                   "from": int(msg.from_mode), "to": int(msg.to_mode)})
+            elif topic == LOG_TOPIC:
+                lines.append((float(msg.timestamp.ToNanoseconds()) / 1e9, int(msg.level),
+                              msg.message))
+            elif topic == SCENE_TOPIC:
+                log.scenes += 1
+        if raw:
+            lo, hi = raw[0][1], raw[-1][1]
+            span = log.time_span_ns
+            log.time_span_ns = (lo, hi) if span is None else (min(span[0], lo), max(span[1], hi))
+        log.messages += len(raw)
+        log.switches += len(events)
+        block = self._rows()
+        if block is not None or events or lines:
+            if block is None:
+                block = Block(self.k, {}, [], [], {})
+            block.events, block.logs = events, lines
+            yield block
+
+    def _rows(self) -> Block | None:
+        if not self._live():  # a tick topic that never comes: no whole row (count only)
+            for t in self.pending:
+                self.pending[t].clear()
+                self.pending_t[t].clear()
+            return None
+        n = min(len(self.pending[t]) for t in TICK_TOPICS)
+        if n == 0:
+            return None
+        by_topic = {t: v[:n] for t, v in self.pending.items()}
+        cols = _columns(by_topic, n, self.log.shapes)
+        if SIGNALS_TOPIC in by_topic:
+            cols.update(plugin_signals.read_columns(by_topic[SIGNALS_TOPIC], self.log.shapes, n))
+        times = {t: np.asarray(self.pending_t[t][:n], dtype=np.uint64) for t in TICK_TOPICS}
+        ref = times[TICK_TOPICS[0]]
+        if not self.times_differ and any(not np.array_equal(times[t], ref) for t in TICK_TOPICS[1:]):
+            self.times_differ = True
+            self.first_times_differ = next(t for t in TICK_TOPICS[1:]
+                                           if not np.array_equal(times[t], ref))
+        for t in self.pending:
+            del self.pending[t][:n]
+            del self.pending_t[t][:n]
+        block = Block(self.k, cols, [], [], times)
+        self.k += n
+        self.log.ticks = self.k
+        return block
+
+    def finish(self) -> None:
+        """The problems only the whole read shows (counts, message totals)."""
+        log = self.log
+        probs: list[str] = []
+        if log.record is None:
+            probs.append(f"no reproduction record (metadata {RUN_METADATA!r})")
+        if SUMMARY_METADATA not in log.metadata:
+            probs.append(f"no run summary (metadata {SUMMARY_METADATA!r}): the run did not end "
+                         "normally")
+        if log.expected_messages is not None and log.expected_messages != log.messages:
+            probs.append(f"read {log.messages} messages, the summary says {log.expected_messages}")
+        if self.undecodable:
+            probs.append(f"{self.undecodable} messages could not be decoded")
+        counts = [self.counts[t] for t in TICK_TOPICS]
+        if len(set(counts)) > 1:
+            probs.append("tick topics have different message counts: "
+                         + ", ".join(f"{t} {c}" for t, c in zip(TICK_TOPICS, counts, strict=True)))
+        if self.times_differ:
+            probs.append(f"{self.first_times_differ} log times differ from {TICK_TOPICS[0]}")
+        if log.summary is None and SUMMARY_METADATA in log.metadata:  # found by the stream read
+            meta = log.metadata[SUMMARY_METADATA]
+            log.summary = _json(meta, "summary", None)
+            log.stop = _json(meta, "stop", {})
+        log.problems.extend(probs)
 
 
 def read_log(path: str | Path) -> LogData:
-    """Read a log. InputError (exit 2) when the file is missing or is not MCAP at all."""
-    path = Path(path)
-    if not path.exists():
-        raise InputError(str(path), None, "file not found")
-    if not path.is_file():
-        raise InputError(str(path), None, "not a file")
-    with open(path, "rb") as fh:
-        head = fh.read(len(MAGIC))
-    if head != MAGIC:
-        raise InputError(str(path), None, "not an MCAP file (no MCAP magic at the start)")
-    problems: list[str] = []
-    reader = "indexed"
-    try:
-        raw = _read_indexed(path)
-    except Exception as exc:  # noqa: BLE001 - any damage: fall back to the prefix
-        problems.append(f"no usable summary and index ({_describe(exc)})")
-        reader = "stream"
-        raw, err = _read_stream(path)
-        if err:
-            problems.append(err)
-    try:
-        return _assemble(path, raw, problems, reader)
-    except InputError:
-        raise
-    except Exception as exc:  # noqa: BLE001 - damage the prefix reader could not step over
-        raise InputError(str(path), None, f"damaged beyond reading: {_describe(exc)}"
-                         + (f" (after: {'; '.join(problems)})" if problems else "")) from None
+    """Read a whole log into memory (columns of every tick: short logs, tests). Commands
+    stream instead (:class:`LogStream`). InputError (exit 2) when the file is missing or is
+    not MCAP at all."""
+    log = LogStream(path)
+    parts: list[dict[str, np.ndarray]] = []
+    times: dict[str, list[np.ndarray]] = {t: [] for t in TICK_TOPICS}
+    events: list[dict] = []
+    logs: list[tuple[float, int, str]] = []
+    for b in log.blocks():
+        if b.ticks:
+            parts.append(b.columns)
+            for t in TICK_TOPICS:
+                times[t].append(b.times[t])
+        events += b.events
+        logs += b.logs
+    if (stop := log.stop_event()) is not None:
+        events.append(stop)
+    if parts:
+        columns = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]
+                   if all(k in p for p in parts)}
+    else:
+        columns = _columns({}, 0, log.shapes)
+    return LogData(
+        path=log.path, columns=columns, events=events, logs=logs, record=log.record,
+        run_info=log.run_info, layout=log.layout, geometry=log.geometry, summary=log.summary,
+        stop=log.stop, attachments=log.attachments, messages=log.messages,
+        topic_counts=log.topic_counts, time_span_ns=log.time_span_ns, complete=log.complete,
+        problems=log.problems, reader=log.reader, scenes=log.scenes,
+        log_times={t: (np.concatenate(v) if v else np.zeros(0, dtype=np.uint64))
+                   for t, v in times.items()},
+    )
 
 
 def check_complete(path: str | Path) -> bool:
@@ -179,31 +533,6 @@ def _crc(fh, start: int, stop: int) -> int:
     return crc
 
 
-def _read_indexed(path: Path) -> _Raw:
-    raw = _Raw()
-    with open(path, "rb") as fh:
-        _check_file_crcs(fh)
-        r = SeekingReader(fh, validate_crcs=True)
-        summary = r.get_summary()
-        if summary is None:
-            raise ValueError("the file has no summary section")
-        raw.schemas = dict(summary.schemas)
-        raw.channels = dict(summary.channels)
-        if summary.statistics is not None:
-            raw.expected_messages = summary.statistics.message_count
-        for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
-            fh.seek(ci.chunk_start_offset + 1 + 8)
-            chunk = Chunk.read(ReadDataStream(fh))
-            raw.messages.extend(_chunk_messages(chunk))
-        for m in r.iter_metadata():
-            raw.metadata[m.name] = dict(m.metadata)
-        for a in r.iter_attachments():
-            raw.attachments[a.name] = bytes(a.data)
-        raw.footer = True
-    raw.messages.sort(key=lambda m: m[1])  # stable: file order within a time
-    return raw
-
-
 def _chunk_messages(chunk: Chunk) -> list[tuple[int, int, bytes]]:
     """The messages of one chunk (CRC checked), parsed with struct rather than record objects."""
     if chunk.compression == "lz4":
@@ -237,36 +566,6 @@ def _chunk_messages(chunk: Chunk) -> list[tuple[int, int, bytes]]:
     return out
 
 
-def _read_stream(path: Path) -> tuple[_Raw, str | None]:
-    raw = _Raw()
-    err = None
-    with open(path, "rb") as fh:
-        try:
-            for rec in StreamReader(fh, skip_magic=False, validate_crcs=True).records:
-                if isinstance(rec, Schema):
-                    raw.schemas[rec.id] = rec
-                elif isinstance(rec, Channel):
-                    raw.channels[rec.id] = rec
-                elif isinstance(rec, Message):
-                    if rec.channel_id not in raw.channels:
-                        raise ValueError(f"message on unknown channel {rec.channel_id}")
-                    raw.messages.append((rec.channel_id, rec.log_time, rec.data))
-                elif isinstance(rec, Metadata):
-                    raw.metadata[rec.name] = dict(rec.metadata)
-                elif isinstance(rec, Attachment):
-                    raw.attachments[rec.name] = bytes(rec.data)
-                elif isinstance(rec, Footer):
-                    raw.footer = True
-        except EndOfFile:
-            err = f"the file ends inside a record at byte {path.stat().st_size} (truncated)"
-        except Exception as exc:  # noqa: BLE001 - the damaged point ends the readable prefix
-            err = (f"damaged record near byte {fh.tell()} of {path.stat().st_size} "
-                   f"({_describe(exc)}); nothing after it is read")
-    if not raw.footer and err is None:
-        err = "the file ends without a footer (run did not finish writing it)"
-    return raw, err
-
-
 def _describe(exc: Exception) -> str:
     text = " ".join(str(exc).split())
     if len(text) > 160:
@@ -275,99 +574,13 @@ def _describe(exc: Exception) -> str:
     return f"{name}: {text}" if text else name
 
 
-def _decoders(raw: _Raw) -> dict[int, object]:
-    factory = DecoderFactory()
-    out = {}
-    for cid, ch in raw.channels.items():
-        schema = raw.schemas.get(ch.schema_id)
-        try:
-            out[cid] = (factory.decoder_for(ch.message_encoding, schema) if schema is not None
-                        else None)
-        except Exception:  # noqa: BLE001 - a damaged schema: that channel cannot be decoded
-            out[cid] = None
-    return out
-
-
-def _json(meta: dict[str, str], key: str, default):
+def _json(meta: dict[str, str] | None, key: str, default):
+    if meta is None:
+        return default
     try:
         return json.loads(meta[key])
     except (KeyError, ValueError, TypeError):
         return default
-
-
-def _assemble(path: Path, raw: _Raw, problems: list[str], reader: str) -> LogData:
-    run_meta = raw.metadata.get(RUN_METADATA, {})
-    record = _json(run_meta, "record", None)
-    run_info = _json(run_meta, "run", {})
-    layout = _json(run_meta, "layout", {})
-    geometry = _json(run_meta, "geometry", {})
-    summ_meta = raw.metadata.get(SUMMARY_METADATA)
-    summary = _json(summ_meta, "summary", None) if summ_meta is not None else None
-    stop = _json(summ_meta, "stop", {}) if summ_meta is not None else {}
-    if record is None:
-        problems.append(f"no reproduction record (metadata {RUN_METADATA!r})")
-    if summ_meta is None:
-        problems.append(f"no run summary (metadata {SUMMARY_METADATA!r}): the run did not end normally")
-    if raw.expected_messages is not None and raw.expected_messages != len(raw.messages):
-        problems.append(f"read {len(raw.messages)} messages, the summary says {raw.expected_messages}")
-
-    decoders = _decoders(raw)
-    by_topic: dict[str, list] = {}
-    times: dict[str, list[int]] = {}
-    undecodable = 0
-    for cid, t_ns, data in raw.messages:
-        topic = raw.channels[cid].topic
-        dec = decoders.get(cid)
-        if dec is None:
-            undecodable += 1
-            continue
-        try:
-            msg = dec(data)
-        except Exception:  # noqa: BLE001
-            undecodable += 1
-            continue
-        by_topic.setdefault(topic, []).append(msg)
-        times.setdefault(topic, []).append(t_ns)
-    if undecodable:
-        problems.append(f"{undecodable} messages could not be decoded")
-
-    shapes = {k: tuple(v) for k, v in layout.get("columns", {}).items()}
-    counts = [len(by_topic.get(t, ())) for t in TICK_TOPICS]
-    n = min(counts) if counts else 0
-    if len(set(counts)) > 1:
-        problems.append("tick topics have different message counts: "
-                        + ", ".join(f"{t} {c}" for t, c in zip(TICK_TOPICS, counts, strict=True)))
-    columns = _columns(by_topic, n, shapes)
-    from arm_testbed.telemetry import plugin_signals  # a plug-in's signals() (issue 14)
-
-    columns.update(plugin_signals.read_columns(by_topic.get(plugin_signals.SIGNALS_TOPIC, []),
-                                               shapes, n))
-    log_times = {t: np.asarray(times.get(t, [])[:n], dtype=np.uint64) for t in TICK_TOPICS}
-    ref = log_times[TICK_TOPICS[0]]
-    for t in TICK_TOPICS[1:]:
-        if not np.array_equal(log_times[t], ref):
-            problems.append(f"{t} log times differ from {TICK_TOPICS[0]}")
-            break
-
-    events = [{"t": float(m.t), "kind": "mode_switch", "from": int(m.from_mode), "to": int(m.to_mode)}
-              for m in by_topic.get(MODE_TOPIC, []) if m.from_mode != 0]
-    if stop.get("reason"):
-        events.append({"t": float(stop["t"]), "kind": "stop", "reason": stop["reason"],
-                       "detail": stop.get("detail", "")})
-    logs = [(float(m.timestamp.ToNanoseconds()) / 1e9, int(m.level), m.message)
-            for m in by_topic.get(LOG_TOPIC, [])]
-    all_t = [m[1] for m in raw.messages]
-    span = (min(all_t), max(all_t)) if all_t else None
-    topic_counts = {raw.channels[c].topic: 0 for c in raw.channels}
-    for cid, _, _ in raw.messages:
-        topic_counts[raw.channels[cid].topic] += 1
-    return LogData(
-        path=path, columns=columns, events=events, logs=logs, record=record, run_info=run_info,
-        layout=layout, geometry=geometry, summary=summary, stop=stop, attachments=raw.attachments,
-        messages=len(raw.messages), topic_counts=topic_counts, time_span_ns=span,
-        complete=not problems, problems=problems, reader=reader,
-        scenes=len(by_topic.get(SCENE_TOPIC, [])), log_times=log_times,
-    )
 
 
 def _columns(by_topic: dict[str, list], n: int, shapes: dict[str, tuple]) -> dict[str, np.ndarray]:

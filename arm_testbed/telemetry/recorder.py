@@ -169,3 +169,59 @@ class Envelope:
             return self.t0.copy(), {k: v.copy() for k, v in self.lo.items()}
         t = np.stack([self.t0, self.t1], axis=1).ravel()
         return t, {k: np.stack([self.lo[k], self.hi[k]], axis=1).ravel() for k in self.lo}
+
+
+def figure_series(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The 1-D series of Fig. 8 that an :class:`Envelope` keeps, from a block of columns
+    (the episode's blocks and a log's blocks alike)."""
+    x = cols["x"]
+    series = {"mode": np.asarray(cols["mode"], dtype=np.float64), "x1": x[:, 0],
+              "f_err": cols["f"] - cols["nn"], "d0_err": cols["d0"] - cols["d0_hat"],
+              "u": cols["u"], "sat_u": cols["sat_u"]}
+    if x.shape[1] > 1:
+        series["x2"] = x[:, 1]
+    if "sigma" in cols:  # the mode the controller believed (drawn where it differs)
+        series["sigma"] = np.asarray(cols["sigma"], dtype=np.float64)
+    return series
+
+
+def figure_columns(envelope: Envelope) -> dict[str, np.ndarray]:
+    """Columns for :func:`arm_testbed.commands.figures.draw_run` from an envelope."""
+    t, s = envelope.series()
+    x = np.stack([s["x1"], s["x2"]], axis=1) if "x2" in s else s["x1"][:, None]
+    zero = np.zeros_like(t)
+    out = {"t": t, "mode": s["mode"], "x": x, "f": s["f_err"], "nn": zero,
+           "d0": s["d0_err"], "d0_hat": zero, "u": s["u"], "sat_u": s["sat_u"]}
+    if "sigma" in s:
+        out["sigma"] = s["sigma"]
+    return out
+
+
+class Subsample:
+    """Every ``stride``-th row of a few columns (tick index ≡ 0 mod stride), at most
+    ``max_rows`` rows: the stride doubles (every other kept row dropped) when it would exceed
+    them. Unlike an :class:`Envelope` its rows are samples of the trajectory, as a phase plane
+    needs; memory is O(max_rows) whatever the horizon."""
+
+    def __init__(self, max_rows: int = 2 * ENVELOPE_BUCKETS) -> None:
+        self.max_rows = max_rows
+        self.stride = 1
+        self.k: np.ndarray = np.zeros(0, dtype=np.int64)
+        self.cols: dict[str, np.ndarray] = {}
+
+    def update(self, k0: int, cols: dict[str, np.ndarray]) -> None:
+        """Add rows k0 .. k0 + n − 1 (tick indices) of ``cols``."""
+        n = len(next(iter(cols.values()))) if cols else 0
+        if n == 0:
+            return
+        while (k0 + n - 1) // self.stride >= self.max_rows:
+            self.stride *= 2
+            keep = self.k % self.stride == 0
+            self.k = self.k[keep]
+            self.cols = {name: v[keep] for name, v in self.cols.items()}
+        first = (-k0) % self.stride
+        idx = np.arange(first, n, self.stride)
+        self.k = np.concatenate([self.k, k0 + idx])
+        for name, v in cols.items():
+            part = np.asarray(v)[idx]
+            self.cols[name] = part if name not in self.cols else np.concatenate([self.cols[name], part])
