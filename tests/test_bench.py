@@ -44,6 +44,9 @@ def test_every_row_present(report):
         assert row["measured"] and row["baseline"] and row["target_text"]
     m = report["machine"]
     assert m["cores"] >= 1 and m["cpu"] and m["mujoco"] and m["integrator"].startswith("mjINT_")
+    from arm_testbed.platform_fingerprint import fingerprint
+
+    assert report["platform"] == fingerprint()  # CPU, ISA features, OS, libc, BLAS, versions
 
 
 def test_episode_rows_consistent(report):
@@ -108,6 +111,17 @@ def test_long_run_memory_row_consistent(report):
     assert r["long"]["duration_s"] == report["sizes"]["long_run_s"]
     assert r["ratio"] == pytest.approx(r["peak_rss_mb"] / 500.0)
     assert r["met"] == (r["peak_rss_mb"] <= 500.0)
+
+
+def test_replay_memory_row_consistent(report):
+    r = report["memory_replay"]
+    assert r["long"]["duration_s"] == report["sizes"]["replay_long_s"]
+    assert r["short"]["duration_s"] == report["sizes"]["replay_short_s"]
+    for mode in ("replay", "verify"):
+        assert _finite_positive(r["short"][f"{mode}_peak_mb"])
+        assert r["growth"][mode] == pytest.approx(r["long"][f"{mode}_peak_mb"]
+                                                  / r["short"][f"{mode}_peak_mb"])
+    assert r["ratio"] == max(r["growth"].values()) and r["met"] == (r["ratio"] <= 1.3)
 
 
 def test_memory_row_consistent(report):

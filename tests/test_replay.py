@@ -58,6 +58,29 @@ def test_replay_metrics_equal_the_run(run_log, capsys):
         assert out[key] == summary[key], key
     rc, text, _ = replay(capsys, str(log))
     assert rc == 0 and "metrics identical to the run's" in text and "complete" in text
+    # the settled-window line `run` prints
+    from arm_testbed.sim.metrics import settled_line
+
+    assert f"  {settled_line(summary)}\n" in text and "after t = 10 s:" in text
+
+
+def test_the_log_names_no_absolute_path(run_log):
+    """Files are named relative to the project (or by name and SHA-256 outside it), in the
+    record, the run info, the summary, the attachments and the /run/log lines."""
+    log = read_log(run_log[1])
+    assert log.record["controller_path"] == CONTROLLER
+    assert log.record["scenario_path"] == "scenarios/example2.toml"
+    assert log.run_info["controller"] == CONTROLLER
+    assert log.logs[0][2].startswith("arm-testbed run: scenario example2, controller "
+                                     f"{CONTROLLER} [composite]")
+    texts = [json.dumps(log.record), json.dumps(log.run_info), json.dumps(log.summary),
+             *(t for _, _, t in log.logs), *(a.decode() for a in log.attachments.values())]
+    root = str(paths.ROOT.resolve())
+    assert not [t for t in texts if root in t]
+    # the platform it was written on, next to the versions
+    from arm_testbed.platform_fingerprint import fingerprint
+
+    assert log.record["platform"] == fingerprint()
 
 
 def test_verify_passes_on_an_untouched_log(run_log, capsys):
@@ -67,9 +90,9 @@ def test_verify_passes_on_an_untouched_log(run_log, capsys):
                              "outcome": "identical"}
 
 
-def rewrite(src: Path, dst: Path, alter) -> None:
+def rewrite(src: Path, dst: Path, alter, alter_meta=None) -> None:
     """Copy an MCAP record by record through mcap's Writer, letting ``alter(topic, k, data)``
-    change message k of a topic."""
+    change message k of a topic (and ``alter_meta(name, metadata)`` a metadata record)."""
     schemas, channels, seen = {}, {}, {}
     with open(src, "rb") as fh, open(dst, "wb") as out:
         w = Writer(out, compression=CompressionType.LZ4)
@@ -86,7 +109,8 @@ def rewrite(src: Path, dst: Path, alter) -> None:
                 seen[topic] = k + 1
                 w.add_message(cid, rec.log_time, alter(topic, k, rec.data), rec.publish_time, rec.sequence)
             elif isinstance(rec, Metadata):
-                w.add_metadata(rec.name, rec.metadata)
+                w.add_metadata(rec.name, alter_meta(rec.name, dict(rec.metadata)) if alter_meta
+                               else rec.metadata)
             elif isinstance(rec, Attachment):
                 w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
         w.finish()
@@ -112,10 +136,70 @@ def test_verify_fails_on_one_altered_value(run_log, tmp_path, capsys):
     assert diff["t"] == 1234 * 0.001
     assert "verify FAILED" in err and "/controller/command" in err and "field u" in err
     assert "t = 1.234" in err
+    # its column and size: one ulp of u, relative to |u|; the largest over the run is that one
+    u, r = diff["logged"], diff["resimulated"]
+    assert u == float(np.nextafter(r, np.inf))
+    assert diff["column"] == "u" and diff["rel_diff"] == abs(u - r) / max(abs(u), abs(r)) > 0
+    assert diff["max_rel_diff"] == diff["rel_diff"] and diff["max_rel_diff_column"] == "u"
+    assert diff["max_rel_diff_tick"] == 1234
+    assert out["verify"]["outcome"] == "different" and out["verify"]["compared_ticks"] == 2500
+    assert "column u, relative difference" in err and "largest relative difference" in err
     # the untouched copy still verifies (the rewrite itself changes nothing)
     same = tmp_path / "same.mcap"
     rewrite(run_log[1], same, lambda topic, k, data: data)
     assert replay(capsys, str(same), "--verify")[0] == 0
+
+
+def test_verify_of_a_log_from_another_platform_says_so(run_log, tmp_path, capsys):
+    """The log's platform fingerprint differs from this machine's: one line names what differs,
+    and the comparison is still bit for bit (identical here: exit 0)."""
+    def other_cpu(name, meta):
+        if name == "arm_testbed.run":
+            fp = json.loads(meta["platform"])
+            meta["platform"] = json.dumps({**fp, "cpu_model": "Other CPU 9000",
+                                           "blas_runtime": "OpenBLAS Zen"})
+        return meta
+
+    moved = tmp_path / "moved.mcap"
+    rewrite(run_log[1], moved, lambda topic, k, data: data, other_cpu)
+    rc, out, err = replay(capsys, str(moved), "--verify", "--json")
+    assert rc == 0, err
+    assert out["platform_differs"] == ["cpu_model", "blas_runtime"]
+    assert out["verify"]["outcome"] == "identical" and out["verify"]["compared_ticks"] == 2500
+    line = [ln for ln in err.splitlines() if "another platform" in ln]
+    assert len(line) == 1 and "cpu_model 'Other CPU 9000', here" in line[0]
+    assert "blas_runtime" in line[0] and "comparing bit for bit" in line[0]
+    rc, text, _ = replay(capsys, str(moved))
+    assert rc == 0 and "written on another platform: cpu_model, blas_runtime differ" in text
+    # this machine's own log: no difference
+    rc, out, _ = replay(capsys, str(run_log[1]), "--json")
+    assert out["platform_differs"] == [] and out["platform"]["cpu_model"]
+
+
+def _peak_kb(tmp_path: Path, *argv: str) -> int:
+    """Peak RSS (kB) of `arm-testbed ARGV` in a child process (the bench's child wrapper)."""
+    res = tmp_path / "child.json"
+    subprocess.run([sys.executable, "-m", "arm_testbed.experiments.bench", "--child", str(res),
+                    "--", *argv], cwd=paths.ROOT, check=True, timeout=600,
+                   stdout=subprocess.DEVNULL)
+    child = json.loads(res.read_text())
+    assert child["rc"] == 0, child
+    return child["ru_self_kb"]
+
+
+def test_replay_memory_does_not_grow_with_the_log(tmp_path):
+    """`replay --json --verify` streams the log and compares the re-simulation block by block:
+    its peak RSS for a 40 s log is within 15 % of that for a 4 s log (holding the log's
+    columns, messages and the re-simulation's columns would add ≈ 100 MB)."""
+    peaks = {}
+    for dur in (4, 40):
+        subprocess.run([sys.executable, "-m", "arm_testbed.cli", "run", "--controller", CONTROLLER,
+                        "--duration", str(dur), "--out", str(tmp_path), "--name", f"m{dur}",
+                        "--no-rrd", "--no-figure"], cwd=paths.ROOT, check=True, timeout=300,
+                       stdout=subprocess.DEVNULL)
+        peaks[dur] = _peak_kb(tmp_path, "replay", str(tmp_path / f"m{dur}.mcap"), "--json",
+                              "--verify")
+    assert peaks[40] <= 1.15 * peaks[4], peaks
 
 
 def test_rrd_from_the_mcap_alone(run_log, tmp_path, capsys):

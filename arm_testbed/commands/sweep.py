@@ -87,6 +87,7 @@ def main(args) -> int:
     if res.episodes == 0 and res.summary()["ms_bound"] is None:
         print("sweep: interrupted before any statistics were gathered", file=sys.stderr)
         return stop.exit_code
+    from arm_testbed import platform_fingerprint
     from arm_testbed.experiments import figures  # matplotlib: only when drawing
 
     png = figures.ms_band(res.t_grid, res.ms_mean, res.ms_lo, res.ms_hi, out / f"{name}.png",
@@ -96,7 +97,9 @@ def main(args) -> int:
                "episodes_requested": args.episodes, "gain_verdict": verdict["verdict"],
                "duration_s": duration, "sample_rates": args.sample_rates, **res.summary(),
                "cluster": args.cluster,
-               "wall_s": wall, "png": str(png)}
+               "wall_s": wall, "png": str(png),
+               # CPU, ISA features, OS, libc, BLAS, versions (arm_testbed/platform_fingerprint.py)
+               "platform": platform_fingerprint.fingerprint()}
     if params.kind == "plugin":  # additive: which code ran (issue 14)
         summary["plugin"] = {"spec": params.spec, "sha256": params.sha256}
     if args.json:

@@ -20,6 +20,8 @@ Rows (keys of the JSON object):
 - ``memory``: peak RSS of the large sweep against that of a 10-episode sweep;
 - ``memory_long_run``: peak RSS of ``run --duration 86400 --no-rrd`` (24 h simulated, MCAP
   read back) beside a 10 s run;
+- ``memory_replay``: peak RSS of ``replay LOG --json`` and of ``replay LOG --json --verify``
+  of a 900 s log against those of a 60 s log (the log is streamed block by block);
 - ``cluster_vs_local``: the large sweep on ``--cluster local:2`` (a Dask LocalCluster of two
   single-thread worker processes, started and closed by the command) against the same sweep on
   local threads; their statistics must be equal bit for bit.
@@ -54,7 +56,7 @@ import numpy as np
 
 KEYS = ("episode_vs_physics", "episode_vs_ode", "telemetry_overhead", "montecarlo_vs_rollout",
         "montecarlo_vs_serial", "sweep_thread_scaling", "synth_scaling", "memory",
-        "memory_long_run", "cluster_vs_local")
+        "memory_long_run", "memory_replay", "cluster_vs_local")
 SCENARIO = "example2"
 #: Seed of the sweeps and of the serial episodes (the sweep's episode seeds are spawned from it).
 SEED = 1
@@ -79,6 +81,8 @@ class Sizes:
     scaling_episodes: int = 16  # sweep_thread_scaling: episodes of the 1- and 2-thread sweeps
     scaling_s: float = 10.0
     long_run_s: float = 86400.0  # memory_long_run: `run --no-rrd` horizon (24 h simulated)
+    replay_short_s: float = 60.0  # memory_replay: horizons of the two logs replayed
+    replay_long_s: float = 900.0
 
 
 FULL = Sizes(episode_s=70.0, ode_s=70.0, repeats=3, sweep_episodes=1000, sweep_s=70.0,
@@ -88,7 +92,7 @@ FULL = Sizes(episode_s=70.0, ode_s=70.0, repeats=3, sweep_episodes=1000, sweep_s
 QUICK = Sizes(episode_s=2.0, ode_s=2.0, repeats=1, sweep_episodes=8, sweep_s=2.0,
               memory_small=2, serial_episodes=2, serial_budget_s=10.0, rollout_budget_s=10.0,
               synth_modes=(2, 3), synth_states=(2,), scaling_episodes=4, scaling_s=2.0,
-              long_run_s=30.0)
+              long_run_s=30.0, replay_short_s=3.0, replay_long_s=12.0)
 
 
 def _log(msg: str) -> None:
@@ -532,6 +536,54 @@ class Bench:
                     "deleted",
         }
 
+    def memory_replay(self) -> dict:
+        """Peak RSS of `replay LOG --json` and `replay LOG --json --verify` (child processes)
+        of a replay_long_s log against a replay_short_s one: reading, metrics and the
+        re-simulation are streamed, so memory must not grow with the log's length."""
+        z = self.z
+        rows: dict[str, dict] = {}
+        for tag, dur in (("short", z.replay_short_s), ("long", z.replay_long_s)):
+            out = self.tmp / f"replay_{tag}"
+            out.mkdir(parents=True, exist_ok=True)
+            _log(f"memory_replay: writing a {dur:g} s log")
+            subprocess.run([sys.executable, "-m", "arm_testbed.cli", "run", "--scenario", SCENARIO,
+                            "--duration", f"{dur:g}", "--no-rrd", "--no-figure", "--force",
+                            "--out", str(out), "--name", tag], stdout=subprocess.DEVNULL, check=True)
+            mcap = out / f"{tag}.mcap"
+            row = {"duration_s": dur, "mcap_mb": mcap.stat().st_size / 2**20}
+            for mode, extra in (("replay", []), ("verify", ["--verify"])):
+                res = out / f"{mode}.json"
+                _log(f"memory_replay: `replay --json {' '.join(extra)}` of the {dur:g} s log")
+                subprocess.run([sys.executable, "-m", "arm_testbed.experiments.bench", "--child",
+                                str(res), "--", "replay", str(mcap), "--json", *extra],
+                               stdout=subprocess.DEVNULL, check=False)
+                child = json.loads(res.read_text()) if res.exists() else {"rc": None}
+                if child.get("rc") != 0:
+                    raise RuntimeError(f"replay {' '.join(extra)} of the {dur:g} s log exited "
+                                       f"with {child.get('rc')}")
+                summary = child["summary"] or {}
+                if mode == "verify" and (summary.get("verify") or {}).get("outcome") != "identical":
+                    raise RuntimeError(f"replay --verify of the {dur:g} s log: not identical")
+                row[f"{mode}_peak_mb"] = child["tree_peak_kb"] / 1024
+                row[f"{mode}_wall_s"] = child["wall_total_s"]
+            mcap.unlink(missing_ok=True)
+            rows[tag] = row
+        s, g = rows["short"], rows["long"]
+        growth = {m: _ratio(g[f"{m}_peak_mb"], s[f"{m}_peak_mb"]) for m in ("replay", "verify")}
+        ratio = max(growth.values())
+        return {
+            "short": s, "long": g, "growth": growth, "ratio": ratio, "target": 1.3,
+            "met": ratio <= 1.3,
+            "measured": f"{g['duration_s']:g} s log: replay {g['replay_peak_mb']:.0f} MB, "
+                        f"--verify {g['verify_peak_mb']:.0f} MB",
+            "baseline": f"{s['duration_s']:g} s log: replay {s['replay_peak_mb']:.0f} MB, "
+                        f"--verify {s['verify_peak_mb']:.0f} MB",
+            "target_text": "<= 1.3 (peak RSS long / short, the larger of replay and --verify)",
+            "note": "peak RSS of each replay child process (ru_maxrss or the sampled RSS, the "
+                    "larger); the log is read one chunk at a time, metrics streamed, the "
+                    "re-simulation compared block by block",
+        }
+
     # sweeps on a cluster ---------------------------------------------------------------------------
     def cluster_vs_local(self) -> dict:
         """The large sweep on ``--cluster local:2`` against the local threaded one (the "big"
@@ -822,8 +874,12 @@ def run(keys: list[str] | None = None, quick: bool = False) -> dict:
     """Run the rows in ``keys`` (default: all) and return the JSON object."""
     keys = list(KEYS) if not keys else keys
     sizes = QUICK if quick else FULL
+    from arm_testbed.platform_fingerprint import fingerprint
+
     out: dict[str, Any] = {"machine": machine_info(), "quick": quick,
-                           "sizes": dataclasses.asdict(sizes)}
+                           "sizes": dataclasses.asdict(sizes),
+                           # CPU, ISA features numpy/numba use, OS, libc, BLAS, versions
+                           "platform": fingerprint()}
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="arm-bench-") as tmp:
         bench = Bench(sizes, quick, Path(tmp))
