@@ -2,10 +2,15 @@
 signals, optionally write a Rerun recording from it (``--rrd``) and re-simulate it bit for bit
 (``--verify``).
 
+The log is streamed (one chunk at a time, :class:`~arm_testbed.telemetry.mcap_read.LogStream`):
+metrics, the recording and the re-simulation's comparison are made block by block, so memory
+does not grow with the log's length.
+
 Exit codes: 0 the log is complete (and, with --verify, identical to a re-simulation); 1 the log
 is damaged or incomplete (what was readable is still summarised), or --verify found a
 difference, or the recomputed metrics differ from those the run printed; 2 the file is missing
-or is not MCAP.
+or is not MCAP, or --verify could not compare anything ("not verified": a plug-in run without
+--controller, another plug-in file, a log without its reproduction record).
 """
 
 from __future__ import annotations
@@ -38,9 +43,10 @@ RUN_KEYS = ("scenario", "controller", "kind", "seed", "duration_s", "physics_dt"
 def register(sub) -> None:
     p = sub.add_parser(
         "replay", help="read an MCAP log: metrics, a Rerun recording, bit-identical re-simulation",
-        description="Read a run's MCAP log (also a crashed run's .part file), recompute its "
-        "metrics from the logged signals and print a summary. Exit 1 when the log is damaged or "
-        "incomplete (its readable prefix is still summarised), 2 when it is not MCAP.",
+        description="Read a run's MCAP log (also a crashed run's .part file), block by block, "
+        "recompute its metrics from the logged signals and print a summary. Exit 1 when the log "
+        "is damaged or incomplete (its readable prefix is still summarised) or --verify finds a "
+        "difference, 2 when it is not MCAP or --verify could not compare (not verified).",
     )
     p.add_argument("log", type=Path, metavar="LOG.mcap")
     p.add_argument("--json", action="store_true",
