@@ -124,7 +124,8 @@ def test_a_worker_whose_platform_could_change_results_is_refused():
 
     sc, params = load_setup("example2", None, {})
     spec = make_spec(sc, params, {}, **KW)
-    assert dict(spec.platform) == result_fields(fingerprint()) and set(dict(spec.platform)) == set(RESULT_FIELDS)
+    assert dict(spec.platform) == result_fields(fingerprint())
+    assert set(dict(spec.platform)) == set(RESULT_FIELDS)
     theirs = {**fingerprint(), "cpu_model": "Other CPU", "numba_cpu_features": "+sse2"}
     assert cluster.platform_mismatch(spec, theirs) == ""
     other = dataclasses.replace(spec, platform=tuple(sorted(
