@@ -111,6 +111,14 @@ def test_verify_refuses_a_changed_file(tmp_path, capsys):
                "--name", "a", "--json", "--no-rrd", "--no-figure"])
     capsys.readouterr()
     assert rc == 0
+    # a plug-in outside the project: the log names its file by name and SHA-256, no path
+    log = read_log(tmp_path / "a.mcap")
+    sha = log.record["controller_plugin"]["sha256"]
+    assert log.record["controller_plugin"]["spec"] == "pd.py:PD"
+    assert log.record["controller_plugin"]["source_path"] == f"pd.py (sha256 {sha})"
+    assert log.run_info["plugin"]["spec"] == "pd.py:PD"
+    texts = json.dumps([log.record, log.run_info, log.summary, log.logs])
+    assert str(tmp_path) not in texts and str(tmp_path.resolve()) not in texts
     Path(src).write_text(Path(src).read_text().replace("self.kp, self.kd = kp, kd",
                                                        "self.kp, self.kd = 2 * kp, kd"))
     rc, s, _ = cli_json(capsys, "replay", str(tmp_path / "a.mcap"), "--verify", "--controller",
