@@ -72,6 +72,33 @@ def main(args) -> int:
     if info["gains_unverified"]:
         print(f"arm-testbed: warning: running with gains the checker rejects "
               f"({params.path}); --allow-unverified given, recorded in the log", file=sys.stderr)
+    outputs, png = _claim(args, outputs, sc, params, seed)  # the name is ours until the end
+    try:
+        return _run(args, sc, params, seed, duration, overrides, outputs, png, info, estimate)
+    finally:
+        outputs.release()
+
+
+def _claim(args, outputs: RunOutputs, sc, params, seed: int) -> tuple[RunOutputs, Path | None]:
+    """Claim the run's name in its folder (RunOutputs.claim: exit 2 when another live run
+    holds it, or a target appeared meanwhile); a default name that is taken is drawn again."""
+    for attempt in range(8):
+        png = None if args.no_figure else outputs.dir / f"{outputs.name}.png"
+        if not outputs.targets() and png is None:
+            return outputs, None  # nothing written: nothing to claim
+        try:
+            outputs.claim(also=[png] if png is not None else [])
+            return outputs, png
+        except InputError:
+            if args.name is not None or attempt == 7:
+                raise
+        outputs = RunOutputs(outputs.dir, runner.run_name(sc, params, seed, None),
+                             mcap=outputs.mcap is not None, rrd=outputs.rrd is not None,
+                             force=outputs.force)
+    raise AssertionError("unreachable")
+
+
+def _run(args, sc, params, seed, duration, overrides, outputs, png, info, estimate) -> int:
     telemetry = Telemetry(outputs, sc=sc, params=params, seed=seed, duration_s=duration,
                           overrides=overrides, run_info=info, spawn=args.spawn)
     try:
@@ -79,23 +106,26 @@ def main(args) -> int:
             result = run_episode(sc, params, seed=seed, duration_s=duration,
                                  on_block=telemetry.on_block, on_start=telemetry.start,
                                  should_stop=stop, settled_from_s=args.settled_from)
-        summary = episode_summary(info, result, sc)
-        summary["estimate"] = estimate.as_dict()
-        summary.update(telemetry.close(result, summary))
+        with interrupt.phase("closing the logs"):
+            summary = episode_summary(info, result, sc)
+            summary["estimate"] = estimate.as_dict()
+            summary.update(telemetry.close(result, summary))
     finally:
         telemetry.abort()  # no-op after close; otherwise keeps readable .part files
     summary["png"] = None
     if png is not None and result.recorder.rows > 0:
-        from arm_testbed.commands.figures import draw_run  # matplotlib: only when drawing
+        with interrupt.phase("drawing the figure"):
+            from arm_testbed.commands.figures import draw_run  # matplotlib: only when drawing
 
-        try:  # from the bounded min/max envelope the episode kept (any horizon)
-            summary["png"] = str(draw_run(result.figure_columns(), None, info, png))
-        except OSError as exc:
-            raise OutputError(str(png), f"cannot write the figure: {exc}") from None
-    if args.json:
-        print(json.dumps(summary))
-    else:
-        _print_summary(summary, result)
+            try:  # from the bounded min/max envelope the episode kept (any horizon)
+                summary["png"] = str(draw_run(result.figure_columns(), None, info, png))
+            except OSError as exc:
+                raise OutputError(str(png), f"cannot write the figure: {exc}") from None
+    with interrupt.phase("printing the summary"):
+        if args.json:
+            print(json.dumps(summary))
+        else:
+            _print_summary(summary, result)
     if result.stop_reason == "interrupted":
         print(f"arm-testbed: interrupted by signal {stop.signum} at t = {result.stop_time_s:.3f} s;"
               f" files closed: {', '.join(v for k in ('mcap', 'rrd') if (v := summary.get(k)))}",

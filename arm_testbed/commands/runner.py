@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import secrets
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -155,11 +156,14 @@ def setup_from_args(args) -> tuple[Scenario, ControllerParams, int, float, dict]
 
 
 def run_name(sc: Scenario, params: ControllerParams, seed: int, name: str | None) -> str:
+    """``name``, or the default ``<scenario>_<controller>_seed<N>_<UTC time>_<4 hex>``: the
+    random suffix (not from the run's Generator) keeps runs started in the same second apart;
+    the claim (RunOutputs.claim) settles what a suffix alone cannot."""
     if name:
         return name
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
     stem = params.path.stem if params.path else "controller"
-    return f"{sc.name}_{stem}_seed{seed}_{stamp}"
+    return f"{sc.name}_{stem}_seed{seed}_{stamp}_{secrets.token_hex(2)}"
 
 
 def out_dir(arg: Path | None) -> Path:

@@ -6,6 +6,13 @@ is never a half-written file. The ``.part`` MCAP is a valid MCAP prefix at every
 second of simulated time), which ``replay`` reads after a crash. An existing target is never
 overwritten without ``force``.
 
+Names are claimed: :meth:`RunOutputs.claim` takes an exclusive ``flock`` on ``.<name>.lock``
+in the output folder, held until the run ends (the kernel drops it when a process dies, so a
+killed run never leaves a stale claim). Every process that writes a name holds its lock, so the
+existence checks made under it and the final renames cannot race: a second live run of that
+name is refused (exit 2, nothing written) whatever ``--force`` says, and ``<name>.mcap.part``
+belongs to the one process holding the name.
+
 A write that fails (full disk, file-size limit, I/O error) stops the run with
 :class:`~arm_testbed.errors.OutputError` (one line naming the file, exit 1): the MCAP is cut
 back to its last complete chunk, so the ``.part`` left behind is a valid prefix for ``replay``.
@@ -24,6 +31,7 @@ it writes are those of a synchronous run. A writer's failure is reported by the 
 from __future__ import annotations
 
 import errno
+import fcntl
 import math
 import os
 import queue
@@ -150,19 +158,95 @@ class RunOutputs:
         self.mcap = self.dir / f"{name}.mcap" if mcap else None
         self.rrd = self.dir / f"{name}.rrd" if rrd else None
 
+        self._lock_fd: int | None = None
+        self._also: list[Path] = []
+
     def targets(self) -> list[Path]:
         return [p for p in (self.mcap, self.rrd) if p is not None]
 
+    @property
+    def lock_path(self) -> Path:
+        """The file whose ``flock`` claims the name in its folder (hidden, removed at release)."""
+        return self.dir / f".{self.name}.lock"
+
     def check(self) -> None:
-        """InputError (exit 2, nothing written) when a target exists and ``force`` is off."""
+        """InputError (exit 2, nothing written) when a target exists and ``force`` is off.
+        A check before the run starts; :meth:`claim` repeats it under the name's lock."""
         if self.dir.exists() and not self.dir.is_dir():
             raise InputError(str(self.dir), None, "output path exists and is not a folder")
-        if not self.force:
-            for p in self.targets():
-                if p.exists():
-                    raise InputError(str(p), None, "exists; pass --force to overwrite it")
+        self._check_existing(self.targets())
         if self.targets():
             check_writable(self.dir)
+
+    def _check_existing(self, paths: list[Path]) -> None:
+        if self.force:
+            return
+        for p in paths:
+            if p.exists():
+                raise InputError(str(p), None, "exists; pass --force to overwrite it")
+        for p in self.targets():  # a killed run's readable prefix is not thrown away silently
+            if part_path(p).exists():
+                raise InputError(str(part_path(p)), None, "exists (left by a run that did not "
+                                 "finish; arm-testbed replay reads it); pass --force to "
+                                 "overwrite it")
+
+    def claim(self, also: list[Path] | tuple[Path, ...] = ()) -> None:
+        """Hold the name until :meth:`release` (or the process's end): creates the folder, takes
+        an exclusive non-blocking ``flock`` on :attr:`lock_path`, then checks under it that no
+        target (nor one of ``also``, e.g. the run's PNG) exists unless ``force``. InputError
+        (exit 2, nothing else written) when another live process holds the name."""
+        if self._lock_fd is not None:
+            return
+        self.prepare()
+        path = self.lock_path
+        while True:
+            try:
+                fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+            except OSError as exc:
+                raise OutputError(str(path), f"cannot claim the run's name: {describe(exc)}"
+                                  ) from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = _read_pid(fd)
+                os.close(fd)
+                who = f" (pid {holder})" if holder else ""
+                raise InputError(str(self.dir / self.name), None, f"another run{who} is "
+                                 "writing files of this name now; wait for it or choose "
+                                 "another --name") from None
+            except OSError as exc:
+                os.close(fd)
+                raise OutputError(str(path), f"cannot lock the run's name: {describe(exc)}"
+                                  ) from None
+            try:  # the holder before us may have removed the file it locked: lock the new one
+                st, now = os.fstat(fd), os.stat(path)
+                same = (st.st_dev, st.st_ino) == (now.st_dev, now.st_ino)
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
+            os.close(fd)
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self._lock_fd = fd
+        self._also = [Path(p) for p in also]
+        try:
+            self._check_existing(self.targets() + self._also)
+        except BaseException:
+            self.release()
+            raise
+
+    def release(self) -> None:
+        """Give the name back (idempotent): the lock file is removed while still locked, so a
+        process waiting on it retries on a fresh file."""
+        fd, self._lock_fd = self._lock_fd, None
+        if fd is None:
+            return
+        try:
+            os.unlink(self.lock_path)
+        except OSError:
+            pass
+        os.close(fd)
 
     def prepare(self) -> None:
         try:
@@ -174,6 +258,15 @@ class RunOutputs:
     @staticmethod
     def commit(path: Path) -> None:
         os.replace(part_path(path), path)
+
+
+def _read_pid(fd: int) -> int | None:
+    """The pid a lock file's holder wrote into it (None when unreadable)."""
+    try:
+        text = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
+        return int(text) if text.isdigit() else None
+    except OSError:
+        return None
 
 
 def arm_geometry(sc) -> dict:
