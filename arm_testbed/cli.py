@@ -58,6 +58,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    saved = sys.stdout
+    if not isinstance(saved, _NamedStdout):
+        sys.stdout = _NamedStdout(saved)
+    try:
+        return _signalled_main(argv)
+    finally:
+        sys.stdout = saved
+
+
+def _signalled_main(argv: list[str] | None) -> int:
     try:
         with interrupt.session():  # SIGINT/SIGTERM act in every phase, imports included
             code = _main(argv)
@@ -103,7 +113,9 @@ def _main(argv: list[str] | None) -> int:
         parser.print_help()
         return 0
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        sys.stdout.flush()  # stdout's own failure (a full device) is reported here, named
+        return code
     except InputError as exc:
         print(f"arm-testbed: {exc.one_line()}", file=sys.stderr)
         return exc.exit_code
@@ -115,13 +127,60 @@ def _main(argv: list[str] | None) -> int:
               "memory is short)", file=sys.stderr)
         return 1
     except BrokenPipeError:
+        _drop_stdout()
         return 0
     except OSError as exc:  # a file the command writes or reads (full disk, permissions, ...)
         from arm_testbed.telemetry.outputs import describe
 
         where = exc.filename if exc.filename is not None else "an output file"
+        if where == STDOUT:
+            _drop_stdout()
         print(f"arm-testbed: {where}: {describe(exc)}", file=sys.stderr)
         return 1
+
+
+#: How a failed write to standard output is named in the one-line error.
+STDOUT = "stdout"
+
+
+class _NamedStdout:
+    """``sys.stdout`` whose failed writes say so: an OSError from ``print`` carries no file
+    name, and "an output file: No space left on device" would not tell stdout from a log."""
+
+    def __init__(self, stream) -> None:
+        self._stream = stream
+
+    def write(self, text: str) -> int:
+        try:
+            return self._stream.write(text)
+        except OSError as exc:
+            raise _named(exc) from None
+
+    def flush(self) -> None:
+        try:
+            self._stream.flush()
+        except OSError as exc:
+            raise _named(exc) from None
+
+    def __getattr__(self, name: str):
+        return getattr(self._stream, name)
+
+
+def _named(exc: OSError) -> OSError:
+    if exc.filename is None:
+        exc.filename = STDOUT
+    return exc
+
+
+def _drop_stdout() -> None:
+    """After stdout failed: what is still buffered goes nowhere (the interpreter's own flush
+    at exit would fail again and print a second error)."""
+    stream = getattr(sys.stdout, "_stream", sys.stdout)
+    with contextlib.suppress(Exception):
+        if stream.fileno() == 1:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, 1)
+            os.close(devnull)
 
 if __name__ == "__main__":
     sys.exit(main())

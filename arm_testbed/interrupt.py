@@ -103,9 +103,10 @@ _STATE = _State()
 #: A polled region whose loop has not started polling yet (start-up: building plants, loading
 #: kernels, drawing paths) and does not poll within GRACE_S of a signal is stopped by raising,
 #: as outside the polled regions; a loop that is already polling gets RUNNING_GRACE_S to reach
-#: its next poll (a slow block), then the same.
+#: its next poll (a slow block: a block of 1 s of simulated time takes milliseconds), then the
+#: same. Both leave the command time to exit within a second of the signal.
 GRACE_S = 0.25
-RUNNING_GRACE_S = 2.0
+RUNNING_GRACE_S = 0.5
 
 
 def _unraisable(hook: Any) -> Any:
@@ -220,6 +221,13 @@ def phase(name: str) -> Iterator[None]:
         yield
     finally:
         _STATE.phase = before
+
+
+def enter_phase(name: str) -> None:
+    """Name the phase from here on (a command of consecutive stages); the enclosing
+    :func:`phase` restores its own name's predecessor when it ends."""
+    _STATE.phase = name
+    _announce(name)
 
 
 @contextmanager

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from arm_testbed import interrupt
 from arm_testbed.commands import runner
 from arm_testbed.experiments.ablation import ROW_SETS, ablate, markdown, row_spec
 from arm_testbed.sim.metrics import SETTLED_FROM_S
@@ -43,6 +44,8 @@ def register(sub) -> None:
                    "network vs DOBC, the Example-2 network, a cogging-shaped layout and the "
                    "sigma-leakage (scenario example2_cogging, controllers/README.md)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--force", action="store_true",
+                   help="run even when the estimate says the work will not fit (memory, disk)")
     p.set_defaults(func=main)
 
 
@@ -54,8 +57,10 @@ def main(args) -> int:
     seed = sc.seed if args.seed is None else args.seed
     duration = sc.duration_s if args.duration is None else args.duration
     n_jobs = len(row_spec(args.rows, composite, plugin)) * args.episodes
+    estimate = _estimate(args, sc, given, seed, duration, n_jobs)  # exit 2 if it cannot fit
     t0 = time.perf_counter()
-    with tqdm(total=n_jobs, unit="ep", file=sys.stderr, disable=None, desc="ablate") as bar:
+    with interrupt.phase("episodes"), tqdm(total=n_jobs, unit="ep", file=sys.stderr,
+                                           disable=None, desc="ablate") as bar:
         table = ablate(args.scenario, composite, episodes=args.episodes, seed=seed,
                        duration_s=duration, workers=args.workers, progress=bar.update,
                        plugin=plugin, row_set=args.rows, settled_from_s=args.settled_from)
@@ -64,9 +69,27 @@ def main(args) -> int:
         print(json.dumps({"scenario": sc.name, "seed": seed, "duration_s": duration,
                           "episodes": args.episodes, "row_set": args.rows,
                           "settled_from_s": args.settled_from, "rows": table,
-                          "wall_s": wall}))
+                          "estimate": estimate.as_dict(), "wall_s": wall}))
     else:
         print(f"ablation: {sc.name}, {args.episodes} seeds per row from seed {seed}, "
               f"{duration:g} s each ({wall:.1f} s wall)\n")
         print(markdown(table))
     return 0
+
+
+def _estimate(args, sc, given, seed: int, duration: float, n_jobs: int):
+    """The ablation's needs (sim/budget.py): one episode per worker in flight and a job with
+    its metrics per episode; refused (exit 2) when they cannot fit, unless --force."""
+    import os
+
+    from arm_testbed.sim import budget
+
+    sized = given
+    if given.kind == "plugin":
+        from arm_testbed.control.plugin import settings_params
+
+        sized = settings_params(sc, given.period_s)
+    return budget.for_batch(sc, sized, seed, duration, episodes=n_jobs,
+                            in_flight=args.workers or os.cpu_count() or 1,
+                            per_episode_bytes=budget.JOB_BYTES_PER_EPISODE, force=args.force,
+                            what="ablation")

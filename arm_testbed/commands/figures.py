@@ -86,4 +86,9 @@ def main(args) -> int:
     else:
         print(f"figure: {png}" + ("" if log.complete else f" (partial log: {log.how_much()})"))
         print(f"phase plane: {phase}")
+    if not log.complete:  # the same rule as replay: drawn from what was read, exit 1
+        print(f"arm-testbed: {args.log}: damaged or incomplete MCAP log "
+              f"({'; '.join(log.problems)}); figures drawn from {log.how_much()}",
+              file=sys.stderr)
+        return 1
     return 0

@@ -106,22 +106,20 @@ def main(args) -> int:
         print(json.dumps(out))
     else:
         _print(out, data)
-    code = 0
-    err = sys.stderr
+    problems = []  # every finding in one line (one error, one line)
     if not data.complete:
-        print(f"arm-testbed: {args.log}: damaged or incomplete MCAP log ({'; '.join(data.problems)}); "
-              f"read {data.how_much()}", file=err)
-        code = 1
+        problems.append(f"damaged or incomplete MCAP log ({'; '.join(data.problems)}); "
+                        f"read {data.how_much()}")
     if match is False and data.complete:
         bad = [k for k in compared if not _same(metrics[k], ran.get(k))]
-        print(f"arm-testbed: {args.log}: metrics recomputed from the log differ from those the run "
-              f"printed: {', '.join(bad)}", file=err)
-        code = 1
+        problems.append("metrics recomputed from the log differ from those the run printed: "
+                        + ", ".join(bad))
     if args.verify and out["verify"] and not out["verify"]["identical"]:
-        print(f"arm-testbed: {args.log}: verify FAILED: {_describe_diff(out['verify']['first_difference'])}",
-              file=err)
-        code = 1
-    return code
+        problems.append(f"verify FAILED: {_describe_diff(out['verify']['first_difference'])}")
+    if problems:
+        print(f"arm-testbed: {args.log}: {'; '.join(problems)}", file=sys.stderr)
+        return 1
+    return 0
 
 
 def _same(a, b) -> bool:
@@ -240,13 +238,15 @@ def plugin_for_verify(logged: dict, plugin_arg: str | None, plugin_params: Path 
     spec_text = str(plugin_arg)
     if not plugin.is_plugin_spec(spec_text) and Path(spec_text).is_file() \
             and plugin.is_plugin_toml(Path(spec_text)):
-        spec_text = plugin.load_plugin_toml(Path(spec_text), physics_dt_s=physics_dt_s).spec
+        spec_text = plugin.plugin_toml_class(Path(spec_text))  # read, not imported
     kwargs = None if plugin_params is not None else dict(logged.get("kwargs") or {})
-    spec = plugin.load_plugin(spec_text, plugin_params, physics_dt_s=physics_dt_s, kwargs=kwargs)
-    if logged.get("sha256") and spec.sha256 != logged["sha256"]:
-        raise PluginNotGiven(f"{spec.source_path}: SHA-256 {spec.sha256[:16]}… differs from the "
-                             f"logged {str(logged['sha256'])[:16]}… (not the file that ran)")
-    return spec
+    try:  # the file's bytes are hashed and checked before any of its code runs
+        return plugin.load_plugin(spec_text, plugin_params, physics_dt_s=physics_dt_s,
+                                  kwargs=kwargs, expect_sha=logged.get("sha256") or None)
+    except plugin.PluginChanged as exc:
+        raise PluginNotGiven(f"{exc.source}: SHA-256 {exc.found_sha[:16]}… differs from the "
+                             f"logged {exc.expected_sha[:16]}… (not the file that ran; not "
+                             "imported)") from None
 
 
 class PluginNotGiven(Exception):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from arm_testbed import paths
+from arm_testbed import interrupt, paths
 from arm_testbed.commands import runner
 
 
@@ -26,7 +26,8 @@ def register(sub) -> None:
 def main(args) -> int:
     from arm_testbed.experiments.report import generate  # runs everything; imported only when asked
 
-    out = generate(args.out, quick=args.quick, episodes=args.episodes, workers=args.workers,
-                   log=lambda m: print(m, file=sys.stderr))
+    with interrupt.phase("report"):
+        out = generate(args.out, quick=args.quick, episodes=args.episodes, workers=args.workers,
+                       log=lambda m: print(m, file=sys.stderr))
     print(f"report: {out}")
     return 0

@@ -6,12 +6,14 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
 
 from tqdm import tqdm
 
+from arm_testbed import interrupt
 from arm_testbed.commands import runner
 from arm_testbed.control.params import ControllerParams
 from arm_testbed.errors import InputError
@@ -49,6 +51,8 @@ def register(sub) -> None:
     p.add_argument("--out", type=Path, default=None, help="folder for the PNG (default logs/)")
     p.add_argument("--name", default=None, help="base name of the PNG")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--force", action="store_true",
+                   help="run even when the estimate says the work will not fit (memory, disk)")
     p.set_defaults(func=main)
 
 
@@ -66,20 +70,27 @@ def main(args) -> int:
                          f"one control period ({params.period_s:g} s): no episode would tick")
     name = args.name or f"robustness_{sc.name}_seed{seed}_n{args.episodes}"
     n_jobs = len(cells(labels)) * args.episodes
+    from arm_testbed.sim import budget
+
+    estimate = budget.for_batch(sc, params, seed, duration, episodes=n_jobs,
+                                in_flight=args.workers or os.cpu_count() or 1,
+                                per_episode_bytes=budget.JOB_BYTES_PER_EPISODE,
+                                force=args.force, what="study")  # exit 2 if it cannot fit
     t0 = time.perf_counter()
-    with stop_on_signals() as stop, tqdm(total=n_jobs, unit="ep", file=sys.stderr,
-                                         disable=None, desc="robustness") as bar:
+    with stop_on_signals() as stop, interrupt.phase("episodes"), tqdm(
+            total=n_jobs, unit="ep", file=sys.stderr, disable=None, desc="robustness") as bar:
         res = study(args.scenario, args.controller, episodes=args.episodes, seed=seed,
                     duration_s=duration, workers=args.workers, progress=bar.update, stop=stop)
     wall = time.perf_counter() - t0
-    png = None
-    if res["cells"]:
+    png = None  # an interrupted study draws no figure: it is gone within a second
+    if res["cells"] and not stop():
         png = figure(res, out / f"{name}.png",
                      title=f"{sc.name}: degradation over {args.episodes} seeds, {duration:g} s")
     summary = {"scenario": sc.name, "controller": str(params.path), "seed": seed,
                "duration_s": duration, "episodes": args.episodes,
                "episode_seeds_from": "numpy SeedSequence(seed).spawn(episodes)", **res,
-               "png": str(png) if png else None, "wall_s": wall, "interrupted": stop()}
+               "png": str(png) if png else None, "wall_s": wall, "interrupted": stop(),
+               "estimate": estimate.as_dict()}
     if args.json:
         print(json.dumps(summary))
     else:

@@ -15,7 +15,7 @@ from arm_testbed.errors import ClusterError
 from arm_testbed.interrupt import stop_on_signals
 from arm_testbed.sim.montecarlo import sweep
 from arm_testbed.synthesis import gainguard
-from arm_testbed.telemetry.outputs import check_writable
+from arm_testbed.telemetry.outputs import RunOutputs, check_writable
 
 
 def register(sub) -> None:
@@ -51,24 +51,41 @@ def register(sub) -> None:
                    "the same N gives the same numbers locally and on any cluster")
     p.add_argument("--connect-timeout", type=runner._positive_float, default=10.0, metavar="S",
                    help="seconds to reach the scheduler before giving up (default 10)")
+    p.add_argument("--force", action="store_true",
+                   help="run even when the estimate says the work will not fit (memory, disk)")
     p.set_defaults(func=main)
 
 
 def main(args) -> int:
     sc, params, seed, duration, overrides = runner.setup_from_args(args)
     out = runner.out_dir(args.out)
+    estimate = _estimate(args, sc, params, seed, duration, out)  # exit 2 if it cannot fit
     check_writable(out)  # its figure (and any episode logs) go there: know before the sweep
     with interrupt.phase("gain check"):
         verdict = gainguard.require_verified(sc, params, args.allow_unverified)
     name = args.name or f"sweep_{sc.name}_{params.path.stem}_seed{seed}_n{args.episodes}"
     log = None
+    claimed = [RunOutputs(out, name, mcap=False, rrd=False)]  # the figure's name
     if args.log_episodes:
         from arm_testbed.sim.montecarlo import episode_log_name
-        from arm_testbed.telemetry.outputs import RunOutputs
 
         for e in range(min(args.log_episodes, args.episodes)):  # fail before running
-            RunOutputs(out, episode_log_name(name, e), mcap=True, rrd=False).check()
+            o = RunOutputs(out, episode_log_name(name, e), mcap=True, rrd=False)
+            o.check()
+            claimed.append(o)
         log = (out, name, args.log_episodes)
+    try:  # another live sweep of these names: exit 2 before anything runs
+        for o in claimed:
+            o.claim()
+        return _sweep(args, sc, params, seed, duration, overrides, out, name, verdict, log,
+                      estimate)
+    finally:
+        for o in claimed:
+            o.release()
+
+
+def _sweep(args, sc, params, seed, duration, overrides, out, name, verdict, log,
+           estimate) -> int:
     t0 = time.perf_counter()
     with stop_on_signals() as stop, interrupt.phase("sweep"), tqdm(
             total=args.episodes, unit="ep", file=sys.stderr, disable=None, desc="sweep") as bar:
@@ -84,19 +101,30 @@ def main(args) -> int:
             print(f"sweep: {exc}", file=sys.stderr)
             return exc.exit_code
     wall = time.perf_counter() - t0
+    logs = _episode_logs(out, name, log)
     if res.episodes == 0 and res.summary()["ms_bound"] is None:
-        print("sweep: interrupted before any statistics were gathered", file=sys.stderr)
+        if args.json:
+            print(json.dumps({"scenario": sc.name, "seed": seed, "episodes": 0,
+                              "episodes_requested": args.episodes, "interrupted": True,
+                              "episode_logs": logs, "wall_s": wall}))
+        kept = f"; episode logs kept: {', '.join(logs)}" if logs else ""
+        print(f"sweep: interrupted by signal {stop.signum} before any statistics were gathered"
+              f"{kept}", file=sys.stderr)
         return stop.exit_code
-    from arm_testbed.experiments import figures  # matplotlib: only when drawing
+    png = None  # an interrupted sweep draws no figure: it is gone within a second
+    if not stop():
+        with interrupt.phase("drawing the figure"):
+            from arm_testbed.experiments import figures  # matplotlib: only when drawing
 
-    png = figures.ms_band(res.t_grid, res.ms_mean, res.ms_lo, res.ms_hi, out / f"{name}.png",
-                          title=f"{sc.name}: E‖x(t)‖² over {args.episodes} mode paths")
+            png = figures.ms_band(res.t_grid, res.ms_mean, res.ms_lo, res.ms_hi,
+                                  out / f"{name}.png",
+                                  title=f"{sc.name}: E‖x(t)‖² over {args.episodes} mode paths")
     summary = {"scenario": sc.name, "controller": str(params.path), "seed": seed,
                "episode_seeds_from": "numpy SeedSequence(seed).spawn(episodes)",
                "episodes_requested": args.episodes, "gain_verdict": verdict["verdict"],
                "duration_s": duration, "sample_rates": args.sample_rates, **res.summary(),
-               "cluster": args.cluster,
-               "wall_s": wall, "png": str(png)}
+               "cluster": args.cluster, "episode_logs": logs, "estimate": estimate.as_dict(),
+               "wall_s": wall, "png": str(png) if png else None}
     if params.kind == "plugin":  # additive: which code ran (issue 14)
         summary["plugin"] = {"spec": params.spec, "sha256": params.sha256}
     if args.json:
@@ -123,10 +151,51 @@ def main(args) -> int:
         print(f"  failures: {summary['failures']}   figure: {png}")
     if stop():
         print(f"sweep: interrupted by signal {stop.signum}: {res.episodes} of {args.episodes} "
-              f"episodes finished; E‖x‖² covers t ≤ {_fmt(summary['ms_covers_until_s'])} s",
+              f"episodes finished; E‖x‖² covers t ≤ {_fmt(summary['ms_covers_until_s'])} s "
+              f"({summary['ms_episodes_at_start']} episodes at t = 0, "
+              f"{summary['ms_episodes_at_end']} at its end; the others were stopped part-way)",
               file=sys.stderr)
         return stop.exit_code
     return 0
+
+
+def _estimate(args, sc, params, seed: int, duration: float, out: Path):
+    """The sweep's needs (sim/budget.py): its episodes in flight, per-episode scalars, E‖x‖²
+    grid sums and episode logs; refused (exit 2) when they cannot fit, unless --force."""
+    import os
+
+    from arm_testbed.sim import budget
+    from arm_testbed.sim.montecarlo import GRID_TICKS
+
+    sized = params
+    if params.kind == "plugin":
+        from arm_testbed.control.plugin import settings_params
+
+        sized = settings_params(sc, params.period_s)
+    batched = sc.backend == "mujoco" and params.kind != "plugin"
+    workers = args.workers or os.cpu_count() or 1
+    ticks = budget.ticks_of(duration, sized.period_s)
+    return budget.for_batch(sc, sized, seed, duration, episodes=args.episodes,
+                            in_flight=2 * workers if batched else workers,
+                            per_episode_bytes=budget.SWEEP_BYTES_PER_EPISODE,
+                            grid_points=-(-ticks // GRID_TICKS), keep_columns=not batched,
+                            log_episodes=args.log_episodes or 0, out_dir=out, force=args.force,
+                            what="sweep")
+
+
+def _episode_logs(out: Path, name: str, log: tuple | None) -> list[str]:
+    """The episode logs the sweep wrote: complete ones, or the readable ``.part`` of one it
+    was stopped in."""
+    if log is None:
+        return []
+    from arm_testbed.sim.montecarlo import episode_log_name
+    from arm_testbed.telemetry.outputs import part_path
+
+    found = []
+    for e in range(log[2]):
+        p = out / f"{episode_log_name(name, e)}.mcap"
+        found += [str(q) for q in (p, part_path(p)) if q.exists()]
+    return found
 
 
 def _fmt(v) -> str:

@@ -15,6 +15,12 @@ Constructor arguments come from the ``[params]`` table of an optional TOML file
 Every instance is built fresh per episode from a :class:`PluginSpec` (picklable data: the spec,
 the file's SHA-256, the arguments), so worker processes rebuild it by importing the same file,
 and a file that changed while a run was going is refused.
+
+Where a hash is expected (a worker rebuilding a spec, ``replay --verify`` against the log's
+record), the file's bytes are read once, hashed, and the module is executed from those same
+bytes (``compile`` + ``exec`` into a fresh module): a file that differs is refused
+(:class:`PluginChanged`) before any of its code runs, and there is no window between the check
+and the load.
 """
 
 from __future__ import annotations
@@ -56,6 +62,14 @@ def is_plugin_toml(path: Path) -> bool:
         return isinstance(tomllib.loads(Path(path).read_text(encoding="utf-8")).get("plugin"), dict)
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
         return False  # the built-in reader reports what is wrong with it
+
+
+class PluginChanged(InputError):
+    """The plug-in's file is not the expected one (its SHA-256 differs); nothing was imported."""
+
+    def __init__(self, source: str, found_sha: str, expected_sha: str, problem: str) -> None:
+        self.found_sha, self.expected_sha = found_sha, expected_sha
+        super().__init__(source, None, problem)
 
 
 @dataclass(frozen=True)
@@ -116,10 +130,12 @@ class PluginSpec:
 
 
 def load_plugin(spec: str, params_file: Path | None = None, *, physics_dt_s: float | None = None,
-                kwargs: dict | None = None) -> PluginSpec:
+                kwargs: dict | None = None, expect_sha: str | None = None) -> PluginSpec:
     """Load and check a plug-in: importable, has the class, the class builds with the
     ``[params]`` arguments, has ``reset``/``step`` and a valid ``period_s``. Any problem is an
-    :class:`InputError` (one line, exit 2) naming the file."""
+    :class:`InputError` (one line, exit 2) naming the file. ``expect_sha``: the SHA-256 the
+    file must have (checked on the bytes that are then executed: :class:`PluginChanged`
+    before any import)."""
     spec = str(spec)
     m = _SPEC.match(spec)
     if m is None or not is_plugin_spec(spec):
@@ -131,7 +147,7 @@ def load_plugin(spec: str, params_file: Path | None = None, *, physics_dt_s: flo
         if not p.is_file():
             raise InputError(target, None, "controller file not found")
         target = str(p.resolve())
-    cls, source, sha = _load_class(spec, target, class_name)
+    cls, source, sha = _load_class(spec, target, class_name, expect_sha=expect_sha)
     params_text = ""
     if kwargs is None:
         kwargs, params_text = ({}, "") if params_file is None else read_params(params_file)
@@ -143,9 +159,8 @@ def load_plugin(spec: str, params_file: Path | None = None, *, physics_dt_s: flo
                       probe.params_path, params_text)
 
 
-def load_plugin_toml(path: Path, params_file: Path | None = None, *,
-                     physics_dt_s: float | None = None) -> PluginSpec:
-    """A plug-in TOML: ``[plugin] class = "package.module:ClassName"`` and its ``[params]``."""
+def plugin_toml_class(path: Path) -> str:
+    """The ``[plugin] class`` a plug-in TOML names (checked; nothing imported)."""
     path = Path(path)
     data = _read_toml(path)
     table = data.get("plugin")
@@ -158,6 +173,14 @@ def load_plugin_toml(path: Path, params_file: Path | None = None, *,
             or not is_plugin_spec(spec):
         raise InputError(str(path), "plugin.class", "must be \"package.module:ClassName\" (a file "
                          "path is not imported from a data file; give it with --controller)")
+    return spec
+
+
+def load_plugin_toml(path: Path, params_file: Path | None = None, *,
+                     physics_dt_s: float | None = None) -> PluginSpec:
+    """A plug-in TOML: ``[plugin] class = "package.module:ClassName"`` and its ``[params]``."""
+    path = Path(path)
+    spec = plugin_toml_class(path)
     if params_file is not None:
         return load_plugin(spec, params_file, physics_dt_s=physics_dt_s)
     kwargs, text = read_params(path)
@@ -235,9 +258,8 @@ def from_blob(blob: bytes, folder: Path, physics_dt_s: float | None = None) -> P
         spec_text = f"{path}:{d['class']}"
     else:
         spec_text = f"{d['target']}:{d['class']}"
-    out = load_plugin(spec_text, physics_dt_s=physics_dt_s, kwargs=d["kwargs"])
-    if d["sha256"] and out.sha256 != d["sha256"]:
-        raise InputError(str(out.source_path), None, "SHA-256 differs from the client's plug-in")
+    out = load_plugin(spec_text, physics_dt_s=physics_dt_s, kwargs=d["kwargs"],
+                      expect_sha=d["sha256"] or None)  # checked before its code runs
     return PluginSpec(d["spec"], out.target, out.class_name, out.source_path, out.sha256,
                       out.period_s, out.kwargs,
                       Path(d["params_path"]) if d["params_path"] else None, d["params_text"])
@@ -293,29 +315,72 @@ def _load_class(spec: str, target: str, class_name: str, expect_sha: str | None 
     if target.endswith(".py"):
         source = Path(target)
         try:
-            sha = _sha256(source)
+            data = source.read_bytes()  # hashed, then executed: the same bytes
         except OSError as exc:
             raise InputError(target, None, f"cannot read the controller file ({exc})") from None
-        if expect_sha is not None and sha != expect_sha:
-            raise InputError(target, None, "the controller file changed since the run started "
-                             "(SHA-256 differs)")
+        sha = hashlib.sha256(data).hexdigest()
+        _require_sha(target, sha, expect_sha)
         key = (target, class_name, sha)
         if key not in _CLASSES:
-            module = _import_file(source, sha)
+            module = _import_file(source, sha, data)
             _CLASSES[key] = _class_of(module, class_name, target)
         return _CLASSES[key], source, sha
-    try:
-        module = importlib.import_module(target)
-    except Exception as exc:  # noqa: BLE001 - any import failure is the user's file: one line
-        raise InputError(target, None, f"cannot import module ({_describe(exc)})") from None
+    module = sys.modules.get(target)
+    if module is None and expect_sha:
+        module = _import_module_checked(target, expect_sha)
+    if module is None:
+        try:
+            module = importlib.import_module(target)
+        except Exception as exc:  # noqa: BLE001 - any import failure is the user's file: one line
+            raise InputError(target, None, f"cannot import module ({_describe(exc)})") from None
     src = getattr(module, "__file__", None)
     source = Path(src).resolve() if src else None
     sha = _sha256(source) if source and source.is_file() else ""
+    if sha:
+        _require_sha(str(source), sha, expect_sha)
     cls = _class_of(module, class_name, str(source or target))
     return cls, source, sha
 
 
-def _import_file(path: Path, sha: str):
+def _require_sha(where: str, sha: str, expect_sha: str | None) -> None:
+    if expect_sha and sha != expect_sha:
+        raise PluginChanged(where, sha, expect_sha, f"SHA-256 {sha[:16]}… differs from the "
+                            f"expected {expect_sha[:16]}… (the controller file changed since it "
+                            "was loaded or recorded); not imported")
+
+
+def _import_module_checked(target: str, expect_sha: str):
+    """``package.module`` executed from the bytes whose SHA-256 was checked (None when its
+    source is not a plain .py file: then it is imported as usual and its file hashed)."""
+    try:
+        found = importlib.util.find_spec(target)  # may import the parent packages
+    except Exception as exc:  # noqa: BLE001 - the user's package: one line
+        raise InputError(target, None, f"cannot import module ({_describe(exc)})") from None
+    if found is None:
+        raise InputError(target, None, "cannot import module (no such module)")
+    origin = found.origin
+    if not found.has_location or not origin or not origin.endswith(".py"):
+        return None
+    try:
+        data = Path(origin).read_bytes()
+    except OSError:
+        return None
+    _require_sha(str(Path(origin).resolve()), hashlib.sha256(data).hexdigest(), expect_sha)
+    module = importlib.util.module_from_spec(found)
+    sys.modules[target] = module
+    try:
+        exec(compile(data, origin, "exec", dont_inherit=True), module.__dict__)  # noqa: S102
+    except Exception as exc:  # noqa: BLE001 - the user's module failed: one line
+        del sys.modules[target]
+        raise InputError(origin, None, f"cannot import ({_describe(exc)})") from None
+    parent, _, child = target.rpartition(".")
+    if parent and parent in sys.modules:
+        setattr(sys.modules[parent], child, module)
+    return module
+
+
+def _import_file(path: Path, sha: str, data: bytes):
+    """The file as a fresh module, executed from ``data`` (the bytes that were hashed)."""
     name = f"arm_testbed_plugin_{path.stem}_{sha[:12]}"
     if name in sys.modules:
         return sys.modules[name]
@@ -325,7 +390,7 @@ def _import_file(path: Path, sha: str):
     module = importlib.util.module_from_spec(spec)
     sys.modules[name] = module  # dataclasses and pickling look the module up by name
     try:
-        spec.loader.exec_module(module)
+        exec(compile(data, str(path), "exec", dont_inherit=True), module.__dict__)  # noqa: S102
     except Exception as exc:  # noqa: BLE001 - the user's file failed to import: one line
         del sys.modules[name]
         raise InputError(str(path), None, f"cannot import ({_describe(exc)})") from None

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +24,7 @@ from arm_testbed.commands.runner import load_setup
 from arm_testbed.sim.episode import run_episode
 from arm_testbed.sim.metrics import SETTLED_FROM_S
 from arm_testbed.sim.montecarlo import episode_seeds
+from arm_testbed.sim.workers import in_order, process_pool
 
 TABLE_KEYS = ("x_rms", "x_final", "dob_err_rms", "nn_err_rms", "saturation_fraction",
               "dob_err_rms_settled", "nn_err_rms_settled", "x_peak_settled", "settle_time_s")
@@ -164,11 +164,11 @@ def ablate(scenario_arg: str, controller: Path | None, *, episodes: int, seed: i
             results.append(_job(j))
             if progress:
                 progress(1)
-    else:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+    else:  # a signal raises here (Interrupted) and the workers are killed, not waited for
+        with process_pool(workers) as pool:
             futures = [pool.submit(_job, j) for j in jobs]
             results = []
-            for f in futures:
+            for f in in_order(futures):
                 results.append(f.result())
                 if progress:
                     progress(1)

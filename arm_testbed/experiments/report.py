@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from arm_testbed import paths
+from arm_testbed import interrupt, paths
 from arm_testbed.commands.runner import load_setup
 from arm_testbed.experiments import figures
 from arm_testbed.experiments.ablation import ablate, markdown
@@ -56,6 +56,13 @@ def _certificate(sc, params) -> dict:
     }
 
 
+def _stage(log, text: str) -> None:
+    """Say which stage the report is in (stderr) and name it as the phase: a signal's message
+    says where it stopped."""
+    log(text)
+    interrupt.enter_phase(text.removeprefix("report: "))
+
+
 def generate(out_md: Path, *, quick: bool = False, episodes: int = 20, workers: int | None = None,
              log=print) -> Path:
     fig_dir = out_md.parent / "figures"
@@ -76,7 +83,7 @@ def generate(out_md: Path, *, quick: bool = False, episodes: int = 20, workers: 
     w("")
 
     # -- gains -------------------------------------------------------------------------
-    log("report: gain verdicts")
+    _stage(log, "report: gain verdicts")
     w("## Gains: printed vs synthesized, and what the checker finds")
     w("")
     w("| file | scenario | K_1; K_2; K_3 | L | checker verdict | certified γ | reason |")
@@ -96,7 +103,7 @@ def generate(out_md: Path, *, quick: bool = False, episodes: int = 20, workers: 
 
     # -- example 2 ---------------------------------------------------------------------
     c2 = claims["example2"]
-    log("report: example 2 runs")
+    _stage(log, "report: example 2 runs")
     w("## Example 2: the single-link arm in MuJoCo (Fig. 8)")
     w("")
     designs = [("designed (`example2_design.toml`, the default)", "example2_design.toml"),
@@ -165,7 +172,7 @@ def generate(out_md: Path, *, quick: bool = False, episodes: int = 20, workers: 
 
     # -- example 1 ---------------------------------------------------------------------
     c1 = claims["example1"]
-    log("report: example 1 runs")
+    _stage(log, "report: example 1 runs")
     w("## Example 1: the numerical 3-mode system (ODE backend, Figs. 2–7)")
     w("")
     sc1, _ = load_setup("example1", None)
@@ -200,7 +207,7 @@ def generate(out_md: Path, *, quick: bool = False, episodes: int = 20, workers: 
 
     # -- Monte Carlo ---------------------------------------------------------------------
     n = 4 if quick else episodes
-    log(f"report: sweep of {n} episodes")
+    _stage(log, f"report: sweep of {n} episodes")
     sw = sweep("example2", None, {}, episodes=n, seed=1, duration_s=dur2 or 70.0,
                workers=workers)
     s = sw.summary()
@@ -222,7 +229,7 @@ def generate(out_md: Path, *, quick: bool = False, episodes: int = 20, workers: 
 
     # -- ablation --------------------------------------------------------------------------
     na = 2 if quick else 8
-    log(f"report: ablation, {na} seeds per row")
+    _stage(log, f"report: ablation, {na} seeds per row")
     table = ablate("example2", None, episodes=na, seed=1, duration_s=dur2 or 70.0,
                    workers=workers)
     w(f"## Ablation (Example 2, {na} seeds per row, same seeds for every row)")

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from functools import lru_cache
 from multiprocessing import get_context
@@ -38,13 +37,14 @@ import numpy as np
 
 from arm_testbed.commands.runner import load_setup, resolve_controller
 from arm_testbed.control.params import ControllerParams
-from arm_testbed.interrupt import ignore_signals_in_worker, worker_should_stop
+from arm_testbed.interrupt import worker_should_stop
 from arm_testbed.model import scenario
 from arm_testbed.model.mode_observation import ModeObservationConfig
 from arm_testbed.model.scenario import Scenario
 from arm_testbed.sim import metrics
 from arm_testbed.sim.episode import run_episode
 from arm_testbed.sim.montecarlo import episode_seeds
+from arm_testbed.sim.workers import in_order, kill, process_pool
 
 
 def _enc(sc: Scenario, v: float) -> Scenario:
@@ -243,17 +243,15 @@ def study(scenario_arg: str, controller: Path | None, *, episodes: int, seed: in
         event = get_context().Event()
         if hasattr(stop, "attach"):
             stop.attach(event)
-        with ProcessPoolExecutor(max_workers=workers, initializer=ignore_signals_in_worker,
-                                 initargs=(event,)) as pool:
+        with process_pool(workers, event) as pool:
             futures = [pool.submit(_job, j) for j in jobs]
-            for f in futures:  # in order: a deterministic reduction
-                if stop():
-                    event.set()
-                    break
+            for f in in_order(futures, stop):  # in order: a deterministic reduction
                 results.append(f.result())
                 if progress:
                     progress(1)
-            pool.shutdown(cancel_futures=True)
+            if stop():  # the workers are killed, not waited for (their cells are incomplete)
+                event.set()
+                kill(pool)
     keys = _settled_keys()
     table = []
     for i, c in enumerate(spec):

@@ -56,6 +56,8 @@ class BatchStats:
     # (E,) bool: x_kᵀ P1_{r_k} x_k > c_{r_k} at some tick it ran (the certified ellipsoid
     # ε(P1i, c_i) of arm_testbed.synthesis.ellipsoid); all False without a certificate
     left_certified: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    # (E,) bool: the episode ran to its end or to a fault (not stopped part-way, not skipped)
+    finished: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     ticks_run: int = 0
     interrupted: bool = False
     arm_steps: int = 0
@@ -100,7 +102,12 @@ def run_batch(sc: Scenario, params: ControllerParams, exos: list[Exogenous], dur
     C2 = np.ascontiguousarray(system.stacked("C2"), dtype=np.float64)
     t_last = (n_ticks - 1) * Tc
     final_from = t_last - FINAL_WINDOW_S + 1e-12
-    stop = should_stop or (lambda: False)
+    asked = should_stop or (lambda: False)
+    abandoned = []  # set when this thread leaves early (a signal raised here): threads stop too
+
+    def stop() -> bool:
+        return bool(abandoned) or asked()
+
     rho = system.torque_limit
     cert = ellipsoid.certificate(params, rho)
 
@@ -121,24 +128,30 @@ def run_batch(sc: Scenario, params: ControllerParams, exos: list[Exogenous], dur
     st = BatchStats(np.zeros(n_grid), np.zeros(n_grid), np.zeros(n_grid, dtype=np.int64),
                     np.full(E, np.nan), np.zeros(E), np.zeros(E), np.zeros(E),
                     np.zeros(E, dtype=bool), [None] * E, np.full(E, np.nan),
-                    left_certified=np.zeros(E, dtype=bool))
+                    left_certified=np.zeros(E, dtype=bool), finished=np.zeros(E, dtype=bool))
     traces: list[dict] = []
     with ThreadPoolExecutor(max_workers=nthread) as pool:
         window = 2 * nthread  # episodes in flight; results are reduced in episode order
         futures = {}
         nxt = 0
-        for e in range(E):
-            while nxt < E and nxt < e + window:
-                futures[nxt] = pool.submit(one, nxt)
-                nxt += 1
-            res = futures.pop(e).result()
-            if res is None or res.interrupted:
-                st.interrupted = True
-            if res is None:
-                continue
-            _reduce(st, e, res, zero[e], spt)
-            if trace and res.trace is not None:
-                traces.append(res.trace)
+        try:
+            for e in range(E):
+                while nxt < E and nxt < e + window:
+                    futures[nxt] = pool.submit(one, nxt)
+                    nxt += 1
+                res = futures.pop(e).result()
+                if res is None or res.interrupted:
+                    st.interrupted = True
+                if res is None:
+                    continue
+                st.finished[e] = not res.interrupted
+                _reduce(st, e, res, zero[e], spt)
+                if trace and res.trace is not None:
+                    traces.append(res.trace)
+        except BaseException:  # the running episodes stop at their next block, not at the end
+            abandoned.append(True)
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
     if trace and traces:
         st.trace = {k: np.stack([tr[k] for tr in traces]) for k in TRACE}
     return st

@@ -205,3 +205,67 @@ def require_feasible(e: Estimate, period_s: float, *, force: bool, source: str, 
         raise InputError(source, key, f"a {e.duration_s:g} s run is refused: {e.refused} "
                          f"(estimate: {summary_line(e)}); shorten it, {hint}or pass --force")
 
+
+
+#: What a many-episode command keeps per episode besides the episodes in flight (bytes, with
+#: room): a sweep its per-episode scalars (x_final, saturation, L2 gain, certificate flag) and
+#: seed; ablate and robustness a job tuple, a future and a dict of metrics per episode.
+SWEEP_BYTES_PER_EPISODE = 256
+JOB_BYTES_PER_EPISODE = 4096
+
+
+@dataclass(frozen=True)
+class BatchEstimate:
+    """What ``sweep``, ``ablate`` or ``robustness`` will need: ``episodes`` episodes of
+    ``per_episode.ticks`` ticks, ``in_flight`` at a time."""
+
+    episodes: int
+    in_flight: int
+    ticks_total: int
+    per_episode: Estimate  # one episode (its logs when it is logged)
+    log_bytes: int  # the episode logs written (--log-episodes)
+    memory_bytes: int
+    disk_free_bytes: int | None
+    memory_available_bytes: int | None
+    refused: str | None = None
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def for_batch(sc, params, seed: int, duration_s: float, *, episodes: int, in_flight: int,
+              per_episode_bytes: int, grid_points: int = 0, keep_columns: bool = False,
+              log_episodes: int = 0, out_dir: Path | None = None, force: bool,
+              what: str) -> BatchEstimate:
+    """The estimate of a many-episode command (``what``: "sweep", "ablation", "study"),
+    refused (InputError naming ``--episodes``, exit 2) when it cannot fit in memory or its logs
+    on the disk, unless ``force``. Memory: the episodes in flight (each as one run's estimate,
+    every row with ``keep_columns``), ``per_episode_bytes`` per episode for the results kept,
+    and the E‖x‖² grid sums (``grid_points`` floats, a few copies per episode in flight)."""
+    system = sc.system
+    generator = (system.true_rates if system.true_rates is not None
+                 else markov.complete(system.rates, np.random.default_rng(seed)))
+    one = estimate(sc, params, duration_s, generator, mcap=log_episodes > 0, rrd=False,
+                   out_dir=out_dir, keep_columns=keep_columns)
+    n_logs = min(log_episodes, episodes)
+    log_b = n_logs * (one.mcap_bytes or 0)
+    k = max(1, int(in_flight))
+    mem = int(k * one.memory_bytes + episodes * per_episode_bytes
+              + grid_points * 8 * 3 * (2 + 2 * k))
+    free = disk_free(out_dir) if n_logs and out_dir is not None else None
+    avail = memory_available()
+    sizes = load_sizes()
+    refused = None
+    if free is not None and log_b > free:
+        refused = f"its {n_logs} episode logs need ~{human(log_b)} but {human(free)} is free"
+    elif avail is not None and mem > sizes.fraction_of_available * avail:
+        refused = f"it needs ~{human(mem)} of memory but {human(avail)} is available"
+    e = BatchEstimate(episodes=int(episodes), in_flight=k, ticks_total=int(episodes) * one.ticks,
+                      per_episode=one, log_bytes=log_b, memory_bytes=mem, disk_free_bytes=free,
+                      memory_available_bytes=avail, refused=refused)
+    if e.refused and not force:
+        raise InputError("command line", "--episodes", f"a {what} of {episodes} episodes of "
+                         f"{duration_s:g} s is refused: {e.refused} (estimate: "
+                         f"{e.ticks_total} ticks, memory ~{human(mem)}); run fewer or shorter "
+                         "episodes, or pass --force")
+    return e

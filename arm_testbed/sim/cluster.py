@@ -25,8 +25,11 @@ Dask is imported only here, and this module only when a cluster is asked for.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
+import signal
+import threading
 import time
 from dataclasses import dataclass
 
@@ -42,9 +45,10 @@ JOBQUEUE = {"slurm": "SLURMCluster", "pbs": "PBSCluster"}
 #: How often the client looks for finished units and for a stop (s).
 POLL_S = 0.1
 #: How often a running unit asks the scheduler whether the sweep was stopped (s).
-STOP_POLL_S = 0.5
-#: After a stop: how long the partial statistics of running units are waited for (s).
-GRACE_S = 1.0
+STOP_POLL_S = 0.2
+#: After a stop: how long the partial statistics of running units are waited for (s); with
+#: the workers of a local cluster killed right after, the command is gone within a second.
+GRACE_S = 0.6
 #: Without --cluster-started workers (an existing scheduler): how long to wait for one (s).
 WORKER_WAIT_S = 10.0
 
@@ -223,7 +227,26 @@ def run_units(spec: SweepSpec, *, address: str | None = None, client=None, progr
         return merger
     finally:
         if client is None:
-            conn.close()
+            if stop() and conn.cluster is not None and parse_target(address)[0] == "local":
+                _kill_workers(conn.cluster)  # told to stop: not waited for
+                threading.Thread(target=_close_quietly, args=(conn,), daemon=True).start()
+            else:
+                conn.close()
+
+
+def _kill_workers(cluster) -> None:
+    """SIGKILL the worker processes of a LocalCluster this command started (their units were
+    told to stop; what they had is in, or lost with them)."""
+    for nanny in list(getattr(cluster, "workers", {}).values()):
+        pid = getattr(getattr(getattr(nanny, "process", None), "process", None), "pid", None)
+        if pid:
+            with contextlib.suppress(OSError):
+                os.kill(pid, signal.SIGKILL)
+
+
+def _close_quietly(conn: Connection) -> None:
+    with contextlib.suppress(Exception):
+        conn.close()
 
 
 def _submit_and_collect(client, spec: SweepSpec, merger: Merger, progress, stop) -> None:

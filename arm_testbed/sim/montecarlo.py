@@ -42,16 +42,16 @@ import tempfile
 import threading
 import tomllib
 from collections import OrderedDict
-from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from arm_testbed import interrupt
 from arm_testbed.commands.runner import load_setup
 from arm_testbed.errors import InputError
-from arm_testbed.interrupt import ignore_signals_in_worker, worker_should_stop
+from arm_testbed.interrupt import worker_should_stop
 from arm_testbed.sim.episode import draw_exogenous, run_episode
 from arm_testbed.sim.metrics import FINAL_WINDOW_S
 
@@ -410,14 +410,18 @@ def _batched_unit(sc, params, spec: SweepSpec, b: int, stop, nthread: int) -> Un
     l2 = [float("nan")] * m
     with np.errstate(invalid="ignore", divide="ignore"):
         g = np.sqrt(r.l2_num[m:] / r.l2_den[m:])
-    l2[:n_l2] = [float("nan") if f else float(v) for v, f in zip(g, r.failed[m:], strict=True)]
+    l2[:n_l2] = [float("nan") if f or not ok else float(v)
+                 for v, f, ok in zip(g, r.failed[m:], r.finished[m:], strict=True)]
     fails = [{"episode": i, "seed": seeds[j], "reason": r.stop_reason[j],
               "t": float(r.stop_time[j])} for j, i in enumerate(idx) if r.failed[j]]
-    cut = r.interrupted
-    return UnitStats(r.sum_x2, r.sum_x4, r.count, [] if cut else r.x_final[:m].tolist(),
-                     [] if cut else r.saturation[:m].tolist(), [] if cut else l2, fails,
-                     done=0 if cut else m, interrupted=cut, arm_steps=r.arm_steps, batch=b,
-                     left_certified=[] if cut else r.left_certified[:m].tolist())
+    # a stopped unit: the per-episode numbers of the episodes that finished (the E‖x‖² sums
+    # hold every episode up to where it ran: the summary says how many at each end)
+    fin = r.finished[:m]
+    return UnitStats(r.sum_x2, r.sum_x4, r.count, r.x_final[:m][fin].tolist(),
+                     r.saturation[:m][fin].tolist(), [v for v, ok in zip(l2, fin, strict=True)
+                                                      if ok], fails,
+                     done=int(fin.sum()), interrupted=r.interrupted, arm_steps=r.arm_steps,
+                     batch=b, left_certified=r.left_certified[:m][fin].tolist())
 
 
 @dataclass
@@ -439,6 +443,7 @@ class SweepResult:
     unit_episodes: int = 0
     left_certified: np.ndarray | None = None  # (episodes,) bool; None without a certificate
     certified_levels: tuple[float, ...] | None = None
+    ms_count: np.ndarray | None = None  # episodes in E‖x(t)‖² at each grid point
 
     def summary(self) -> dict:
         def p95(a: np.ndarray) -> float | None:
@@ -446,8 +451,15 @@ class SweepResult:
             return float(np.percentile(a, 95)) if a.size else None
 
         xf = self.x_final[np.isfinite(self.x_final)]
+        covered = np.isfinite(self.ms_mean)
+        counts = self.ms_count if self.ms_count is not None else np.zeros(0, dtype=np.int64)
         return {
             "episodes": self.episodes,
+            # E‖x(t)‖² averages the episodes that ran through t: all of them at t = 0 (those
+            # stopped part-way by a signal too), the ones that got there at its last point
+            "ms_episodes_at_start": int(counts[0]) if counts.size else 0,
+            "ms_episodes_at_end": (int(counts[covered][-1]) if counts.size and covered.any()
+                                   else 0),
             "ms_bound": (float(np.nanmax(self.ms_mean)) if np.isfinite(self.ms_mean).any()
                          else None),
             # the batched engine stops all episodes together: E‖x‖² then covers t ≤ this
@@ -544,7 +556,7 @@ class Merger:
                            unit_episodes=spec.unit_episodes,
                            left_certified=(None if spec.certified_levels is None else
                                            np.array(self.left_certified, dtype=bool)),
-                           certified_levels=spec.certified_levels)
+                           certified_levels=spec.certified_levels, ms_count=count.copy())
 
 
 def merge(spec: SweepSpec, units: list[UnitStats], interrupted: bool = False) -> SweepResult:
@@ -589,12 +601,32 @@ def sweep(scenario_arg: str, controller, overrides: dict, *, episodes: int, seed
                      unit_episodes=unit_episodes)
     workers = workers or os.cpu_count() or 1
     stop = stop or (lambda: False)
+    if log is not None:  # logged episodes first (the single-episode path, exactly as `run`):
+        with interrupt.phase("episode logs"):  # a stopped sweep keeps the logs it began
+            for e in range(min(log[2], episodes)):
+                if stop():
+                    break
+                s = episode_seed(seed, e)
+                exo = draw_exogenous(sc, s, duration_s, sample_rates=sample_rates)
+                _logged_episode(sc, params, overrides, s, duration_s, exo, stop,
+                                (log[0], episode_log_name(log[1], e)))
+    if stop():
+        return Merger(spec).result(interrupted=True)
+    with interrupt.phase("sweep episodes"):
+        merger = _run_units(sc, params, spec, workers, stop, progress, cluster, client,
+                            connect_timeout_s, jobs)
+    return merger.result(interrupted=stop())
+
+
+def _run_units(sc, params, spec: SweepSpec, workers: int, stop, progress, cluster, client,
+               connect_timeout_s: float, jobs: int | None) -> Merger:
+    """The sweep's work units: on Dask, in this process, or on worker processes."""
     if cluster is not None or client is not None:
         from arm_testbed.sim import cluster as dask_cluster
 
         merger = dask_cluster.run_units(spec, address=cluster, client=client, progress=progress,
                                         stop=stop, connect_timeout_s=connect_timeout_s, jobs=jobs)
-    elif engine == "batched" or workers == 1 or spec.n_units == 1:
+    elif spec.engine == "batched" or workers == 1 or spec.n_units == 1:
         merger = Merger(spec)
         for b in range(spec.n_units):
             u = run_unit_on(sc, params, spec, b, stop, nthread=workers)
@@ -605,32 +637,30 @@ def sweep(scenario_arg: str, controller, overrides: dict, *, episodes: int, seed
                 break
     else:
         merger = _process_pool(spec, workers, stop, progress)
-    if log is not None:  # logged episodes: the single-episode path, exactly as `run`
-        for e in range(min(log[2], episodes)):
-            if stop():
-                break
-            s = episode_seed(seed, e)
-            exo = draw_exogenous(sc, s, duration_s, sample_rates=sample_rates)
-            _logged_episode(sc, params, overrides, s, duration_s, exo, stop,
-                            (log[0], episode_log_name(log[1], e)))
-    return merger.result(interrupted=stop())
+    return merger
 
 
 def _process_pool(spec: SweepSpec, workers: int, stop, progress) -> Merger:
-    """The episodes engine's units on worker processes, collected in batch order."""
+    """The episodes engine's units on worker processes, collected in batch order. A stop keeps
+    the units that had finished and kills the workers (the running units are not waited for)."""
+    from arm_testbed.sim.workers import in_order, kill, process_pool
+
     event = multiprocessing.get_context().Event()
     if hasattr(stop, "attach"):
         stop.attach(event)
     units = Merger(spec)
-    with ProcessPoolExecutor(max_workers=min(workers, spec.n_units),
-                             initializer=ignore_signals_in_worker, initargs=(event,)) as pool:
+    with process_pool(min(workers, spec.n_units), event) as pool:
         futures = [pool.submit(run_unit, spec, b) for b in range(spec.n_units)]
-        for f in futures:  # in order: deterministic reduction
-            if stop():
-                event.set()
+        for f in in_order(futures, stop):  # in order: deterministic reduction
             u = f.result()
             units.add(u)
             if progress:
                 progress(u.done)
-        pool.shutdown(cancel_futures=True)
+        if stop():
+            event.set()
+            for f in futures:  # finished after the one the stop found running: kept too
+                if f.done() and not f.cancelled() and f.exception() is None \
+                        and f.result().batch not in units.batches:
+                    units.add(f.result())
+            kill(pool)
     return units
