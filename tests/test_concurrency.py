@@ -123,10 +123,12 @@ def _phases_env() -> dict:
 
 
 class Running:
-    """A CLI process whose stderr is read as it comes (the phase lines)."""
+    """A CLI process whose stderr is read as it comes (the phase lines); killed with its
+    descendants at the test's end if still there (the ``running`` fixture)."""
 
     def __init__(self, argv: list[str]) -> None:
         self.proc = _popen(argv, env=_phases_env())
+        _STARTED.append(self)
         self.lines: queue.Queue = queue.Queue()
         self.seen: list[str] = []
         self._reader = threading.Thread(target=self._pump, daemon=True)
@@ -170,6 +172,27 @@ class Running:
             if line:
                 self.seen.append(line)
         return self.proc.returncode, elapsed, self.proc.stdout.read(), "".join(self.seen)
+
+
+_STARTED: list[Running] = []
+
+
+@pytest.fixture(autouse=True)
+def _no_process_outlives_its_test():
+    yield
+    while _STARTED:
+        r = _STARTED.pop()
+        if r.proc.poll() is None:
+            try:
+                kids = psutil.Process(r.proc.pid).children(recursive=True)
+            except psutil.NoSuchProcess:
+                kids = []
+            for k in [*kids, psutil.Process(r.proc.pid)]:
+                try:
+                    k.kill()
+                except psutil.NoSuchProcess:
+                    pass
+            r.proc.wait(10)
 
 
 def _alive(p: psutil.Process) -> bool:
@@ -327,7 +350,7 @@ def test_interrupted_sweep_statistics_describe_the_episodes_they_cover():
     from arm_testbed.sim.montecarlo import sweep
 
     seen = set()
-    for k in (6, 10, 14, 18):
+    for k in (5, 7, 12, 16):
         def stop(k=k, calls=[0]) -> bool:  # noqa: B006 - a fresh counter per k
             calls[0] += 1
             return calls[0] > k
@@ -387,8 +410,8 @@ def test_verify_of_a_header_damaged_log_is_one_line(short_log, tmp_path, capsys)
     capsys.readouterr()
     rc = main(["replay", str(bad), "--verify"])
     err = capsys.readouterr().err
-    assert rc in (1, 2) and len(err.strip().splitlines()) == 1, err
-    assert "Traceback" not in err
+    assert rc == 1 and len(err.strip().splitlines()) == 1, err  # was two lines
+    assert "damaged or incomplete" in err and "verify FAILED" in err and "Traceback" not in err
 
 
 def test_a_full_stdout_is_named(tmp_path):
