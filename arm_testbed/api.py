@@ -98,7 +98,7 @@ def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,
     duration = sc.duration_s if duration_s is None else float(duration_s)
     verdict = gainguard.require_verified(sc, params, allow_unverified)
     info = run_info(sc, params, seed, duration, verdict)
-    telemetry = None
+    telemetry = outputs = None
     writes = out is not None and (mcap or rrd)
     estimate = _estimate(sc, params, seed, duration, mcap=writes and mcap, rrd=writes and rrd,
                          out_dir=Path(out) if out is not None else None, force=force,
@@ -107,9 +107,11 @@ def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,
         outputs = RunOutputs(Path(out), runner.run_name(sc, params, seed, name), mcap=mcap,
                              rrd=rrd, force=force)
         outputs.check()
-        telemetry = Telemetry(outputs, sc=sc, params=params, seed=seed, duration_s=duration,
-                              run_info=info)
+        outputs.claim()  # the name is this call's until it returns (RunOutputs.claim)
     try:
+        if outputs is not None:
+            telemetry = Telemetry(outputs, sc=sc, params=params, seed=seed, duration_s=duration,
+                                  run_info=info)
         result = run_episode(sc, params, seed=seed, duration_s=duration,
                              on_block=telemetry.on_block if telemetry else None,
                              should_stop=should_stop, keep_columns=keep_columns)
@@ -120,6 +122,8 @@ def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,
     finally:
         if telemetry is not None:
             telemetry.abort()
+        if outputs is not None:
+            outputs.release()
     summary["png"] = None
     return Result(
         metrics={k: summary[k] for k in METRIC_KEYS}, summary=summary,

@@ -266,6 +266,7 @@ class MarkovArmEnv(gymnasium.Env):
         outputs = RunOutputs(self.record_dir, name, mcap=True, rrd=self.record_rrd,
                              force=self.record_force)
         outputs.check()
+        outputs.claim()  # released when the recording is finished (_finish_recording)
         spec = self._agent_spec()
         self._run_info = {
             "scenario": sc.name, "controller": spec.spec, "kind": "gymnasium", "seed": ep_seed,
@@ -296,6 +297,7 @@ class MarkovArmEnv(gymnasium.Env):
             summary.update(tel.close(self.result, summary))
         finally:
             tel.abort()
+            tel.outputs.release()
         self.last_recording = summary
 
 
