@@ -553,7 +553,7 @@ class Bench:
         if proc.returncode != 0 or child["rc"] != 0:
             raise RuntimeError(f"sweep --cluster local:2 exited with {child['rc']}")
         a, b = local["summary"], child["summary"]
-        skip = {"wall_s", "png", "cluster"}
+        skip = {"wall_s", "png", "cluster", "estimate"}  # estimate: free memory and disk now
         differ = sorted(k for k in set(a) | set(b) if k not in skip and a.get(k) != b.get(k))
         ratio = _ratio(b["wall_s"], a["wall_s"])
         return {
