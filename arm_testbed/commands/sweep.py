@@ -148,7 +148,8 @@ def _sweep(args, sc, params, seed, duration, overrides, out, name, verdict, log,
             left = "n/a" if left is None else f"{100 * left:.1f} %"
             print(f"  left the certified set x'P1i x <= c_i (c = [{lv}]) at some tick: {left} "
                   "of the episodes from x(0)")
-        print(f"  failures: {summary['failures']}   figure: {png}")
+        print(f"  failures: {summary['failures']}   figure: "
+              f"{png or 'none (interrupted: drawn only for a finished sweep)'}")
     if stop():
         print(f"sweep: interrupted by signal {stop.signum}: {res.episodes} of {args.episodes} "
               f"episodes finished; E‖x‖² covers t ≤ {_fmt(summary['ms_covers_until_s'])} s "
