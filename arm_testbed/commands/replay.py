@@ -135,25 +135,26 @@ def main(args) -> int:
         print(json.dumps(out))
     else:
         _print(out, log)
+    problems = []  # every finding in one line (one error, one line)
     code = 0
-    err = sys.stderr
     if not log.complete:
-        print(f"arm-testbed: {args.log}: damaged or incomplete MCAP log ({'; '.join(log.problems)}); "
-              f"read {log.how_much()}", file=err)
+        problems.append(f"damaged or incomplete MCAP log ({'; '.join(log.problems)}); "
+                        f"read {log.how_much()}")
         code = 1
     if match is False and log.complete:
         bad = [k for k in compared if not _same(metrics[k], ran.get(k))]
-        print(f"arm-testbed: {args.log}: metrics recomputed from the log differ from those the run "
-              f"printed: {', '.join(bad)}", file=err)
+        problems.append("metrics recomputed from the log differ from those the run printed: "
+                        + ", ".join(bad))
         code = 1
     if verdict is not None and verdict["outcome"] == "different":
-        print(f"arm-testbed: {args.log}: verify FAILED: {_describe_diff(verdict['first_difference'])}",
-              file=err)
+        problems.append(f"verify FAILED: {_describe_diff(verdict['first_difference'])}")
         code = max(code, EXIT_DIFFERENT)
     elif verdict is not None and verdict["outcome"] == "not_verified":
-        print(f"arm-testbed: {args.log}: NOT VERIFIED: {verdict['reason']}"
-              + (f" (add {verdict['flag']})" if verdict.get("flag") else ""), file=err)
+        problems.append(f"NOT VERIFIED: {verdict['reason']}"
+                        + (f" (add {verdict['flag']})" if verdict.get("flag") else ""))
         code = max(code, EXIT_NOT_VERIFIED)
+    if problems:
+        print(f"arm-testbed: {args.log}: {'; '.join(problems)}", file=sys.stderr)
     return code
 
 
@@ -395,15 +396,16 @@ def plugin_for_verify(logged: dict, plugin_arg: str | None, plugin_params: Path 
     spec_text = str(plugin_arg)
     if not plugin.is_plugin_spec(spec_text) and Path(spec_text).is_file() \
             and plugin.is_plugin_toml(Path(spec_text)):
-        spec_text = plugin.load_plugin_toml(Path(spec_text), physics_dt_s=physics_dt_s).spec
+        spec_text = plugin.plugin_toml_class(Path(spec_text))  # read, not imported
     kwargs = None if plugin_params is not None else dict(logged.get("kwargs") or {})
-    spec = plugin.load_plugin(spec_text, plugin_params, physics_dt_s=physics_dt_s, kwargs=kwargs)
-    if logged.get("sha256") and spec.sha256 != logged["sha256"]:
-        raise PluginNotGiven(f"{spec.source_path}: SHA-256 {spec.sha256[:16]}… differs from the "
-                             f"logged {str(logged['sha256'])[:16]}… (not the file that ran)",
-                             f"--controller with the file that ran (SHA-256 "
-                             f"{str(logged['sha256'])[:16]}…)")
-    return spec
+    try:  # the file's bytes are hashed and checked before any of its code runs
+        return plugin.load_plugin(spec_text, plugin_params, physics_dt_s=physics_dt_s,
+                                  kwargs=kwargs, expect_sha=logged.get("sha256") or None)
+    except plugin.PluginChanged as exc:
+        raise PluginNotGiven(f"{exc.source}: SHA-256 {exc.found_sha[:16]}… differs from the "
+                             f"logged {exc.expected_sha[:16]}… (not the file that ran; not "
+                             "imported)", f"--controller with the file that ran (SHA-256 "
+                             f"{exc.expected_sha[:16]}…)") from None
 
 
 class PluginNotGiven(Exception):
