@@ -283,7 +283,7 @@ def test_verify_refuses_a_changed_plugin_before_importing_it(tmp_path, capsys):
     rc = main(["replay", str(tmp_path / "e.mcap"), "--verify", "--controller", spec, "--json"])
     cap = capsys.readouterr()
     problem = json.loads(cap.out)["verify"]["first_difference"]["problem"]
-    assert rc == 1 and "differs from the logged" in problem and "not imported" in problem
+    assert rc == 2 and "differs from the logged" in problem and "not imported" in problem
     assert len(cap.err.strip().splitlines()) == 1, cap.err
     assert not marker.exists()  # the edited file's code never ran
 
@@ -410,8 +410,9 @@ def test_verify_of_a_header_damaged_log_is_one_line(short_log, tmp_path, capsys)
     capsys.readouterr()
     rc = main(["replay", str(bad), "--verify"])
     err = capsys.readouterr().err
-    assert rc == 1 and len(err.strip().splitlines()) == 1, err  # was two lines
-    assert "damaged or incomplete" in err and "verify FAILED" in err and "Traceback" not in err
+    # nothing could be re-simulated: "not verified" (exit 2), beside the damage, in one line
+    assert rc == 2 and len(err.strip().splitlines()) == 1, err  # was two lines
+    assert "damaged or incomplete" in err and "NOT VERIFIED" in err and "Traceback" not in err
 
 
 def test_a_full_stdout_is_named(tmp_path):
