@@ -116,6 +116,10 @@ def register(sub) -> None:
                    "TOML file")
     p.add_argument("--saturation-condition", choices=("polytopic", "sector"), default=None,
                    help="with --contain-x0/--contain: polytopic (free H_i; default) or sector")
+    p.add_argument("--contain-observer-decay", type=float, default=None, metavar="A",
+                   help="with --contain-x0/--contain: the observer decay region (1/s) the "
+                   "containment stage keeps with the first stage's L (default: the first "
+                   "stage's, e.g. the --maximize-decay rate)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=main)
 

@@ -1,7 +1,8 @@
 """`synth --contain-x0 / --contain FILE`: the request, the design and its JSON keys.
 
 The design itself is :func:`arm_testbed.synthesis.certified_design.design` (Theorem 4 kept,
-K_i re-designed with the first stage's L fixed); this module reads the request, builds the set
+K_i re-designed with the first stage's L fixed, the two certificates with their own Lyapunov
+matrices); this module reads the request, builds the set
 data from the scenario and the law the file will carry, and turns the outcome into the
 synthesis result that ``synth`` writes (or refuses to write: a set that does not contain every
 requested state is a failure, exit 1, nothing written).
@@ -26,6 +27,7 @@ class Request:
     points: np.ndarray  # rows z = (x, ω(0)) to contain
     source: str  # "x0" or the file's path
     condition: str
+    observer_decay: float | None = None  # the decay region kept (1/s); None: the first stage's
 
 
 def read_states(path: Path, n: int) -> np.ndarray:
@@ -49,11 +51,15 @@ def request(args, sc, st) -> Request | None:
     x0 = bool(getattr(args, "contain_x0", False))
     f = getattr(args, "contain", None)
     cond = getattr(args, "saturation_condition", None)
+    ao = getattr(args, "contain_observer_decay", None)
     if not x0 and f is None:
-        if cond is not None:
-            raise InputError(CLI, "--saturation-condition",
-                             "needs --contain-x0 or --contain FILE")
+        for val, key in ((cond, "--saturation-condition"), (ao, "--contain-observer-decay")):
+            if val is not None:
+                raise InputError(CLI, key, "needs --contain-x0 or --contain FILE")
         return None
+    if ao is not None and not (np.isfinite(ao) and ao >= 0):
+        raise InputError(CLI, "--contain-observer-decay", f"must be a finite number >= 0, "
+                         f"got {ao}")
     if x0 and f is not None:
         raise InputError(CLI, "--contain", "give --contain-x0 or --contain FILE, not both")
     if st.theorem != 4:
@@ -65,14 +71,16 @@ def request(args, sc, st) -> Request | None:
     sy = sc.system
     xs = sy.x0[None, :] if x0 else read_states(f, sy.n)
     pts = np.hstack([xs, np.repeat(sy.omega0[None, :], len(xs), axis=0)])
-    return Request(pts, "x0" if x0 else str(f), cond or "polytopic")
+    return Request(pts, "x0" if x0 else str(f), cond or "polytopic", ao)
 
 
 def flags(req: Request | None) -> str:
     if req is None:
         return ""
     head = " --contain-x0" if req.source == "x0" else f" --contain {req.source}"
-    return head + f" --saturation-condition {req.condition}"
+    tail = ("" if req.observer_decay is None
+            else f" --contain-observer-decay {req.observer_decay:g}")
+    return head + f" --saturation-condition {req.condition}" + tail
 
 
 def _law(st):
@@ -96,9 +104,12 @@ def design(sc, st, first, req: Request):
     sy = sc.system
     spec = invariant_set.spec_of(sy, sc.disturbances, first.L, st.observer_input,
                                  req.condition)
-    r, sr = certified_design.design(
-        sy, spec, _law(st), req.points, gamma=st.gamma, mu_i=st.mu_i,
-        alpha_x=st.closed_loop_decay, alpha_o=st.observer_decay, max_gain=st.max_gain,
+    ao = (max(st.observer_decay, first.observer_decay) if req.observer_decay is None
+          else req.observer_decay)
+    ax = max(st.closed_loop_decay, first.closed_loop_decay)
+    r, sr, _ = certified_design.design(
+        sy, spec, _law(st), req.points, K_first=first.K, P1_first=np.linalg.inv(first.X1),
+        gamma=st.gamma, mu_i=st.mu_i, alpha_x=ax, alpha_o=ao, max_gain=st.max_gain,
         max_observer_gain=st.max_observer_gain, eps=st.eps, solver=st.solver)
     r.decay_bracket = first.decay_bracket
     inside = sr.ok and sr.beta is not None and sr.beta >= 1.0

@@ -116,12 +116,38 @@ def block_left(x: np.ndarray, mode: np.ndarray, base: int, P1: np.ndarray,
     return False
 
 
+def certified_set_X(params) -> np.ndarray | None:
+    """X (m×m) of the saturation-aware set ε(X⁻¹, 1) in z = (x, e_ω) that ``synth
+    --contain-x0/--contain`` wrote to the file's [provenance.certified_set] (certified = true),
+    else None (arm_testbed.synthesis.invariant_set)."""
+    prov = getattr(params, "provenance", None) or {}
+    cs = prov.get("certified_set") if isinstance(prov, dict) else None
+    if not isinstance(cs, dict) or cs.get("certified") is not True or cs.get("X") is None:
+        return None
+    X = np.asarray(cs["X"], dtype=np.float64)
+    return X if X.ndim == 2 and X.shape[0] == X.shape[1] else None
+
+
 def certificate(params, rho: float) -> tuple[np.ndarray, np.ndarray] | None:
     """(P1 (s, n, n), levels c_i (s,)) of a controller's certified ellipsoids, ρ in N·m; None
-    for a controller without one (a plug-in: no P1i, no K_i of the synthesis)."""
+    for a controller without one (a plug-in: no P1i, no K_i of the synthesis).
+
+    A file that carries the saturation-aware set (:func:`certified_set_X`) gives its
+    projection onto x instead, P_x = (X_xx)⁻¹ with level 1 in every mode (one set for all
+    modes). A sweep records x only, not e_ω: x ∉ {xᵀP_x x ≤ 1} implies z ∉ ε(X⁻¹, 1), so
+    leaving the projection is a certain exit from the set (a violation of the certificate when
+    z(0) was inside), while staying in it is necessary, not sufficient, for staying in the set:
+    the fraction is a lower bound on the fraction that left the set."""
     P1, K = getattr(params, "P1", None), getattr(params, "K", None)
     if P1 is None or K is None or getattr(params, "kind", None) == "plugin":
         return None
+    X = certified_set_X(params)
+    n = np.asarray(K).shape[1]
+    if X is not None and X.shape[0] >= n:
+        Px = np.linalg.inv(0.5 * (X[:n, :n] + X[:n, :n].T))
+        s = np.asarray(K).shape[0]
+        return (np.ascontiguousarray(np.stack([Px] * s), dtype=np.float64),
+                np.ones(s, dtype=np.float64))
     P1 = np.ascontiguousarray(P1, dtype=np.float64)
     return P1, levels(K, P1, rho)
 

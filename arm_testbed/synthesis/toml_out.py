@@ -231,4 +231,7 @@ def write_controller(path: Path, result: SynthesisResult, sc: Scenario, command:
         "K_i = R1i X1i^-1, L = P2^-1 R2; every LMI block re-checked in numpy (see provenance).\n"
         "Regenerate rather than edit: the numbers belong together."
     )
+    if result.certified_set is not None and command:
+        header += ("\nTwo certificates for these gains: Theorem 4 (provenance) and the "
+                   "certified set\n(provenance.certified_set). Regenerate with:\n  " + command)
     return write_atomic(path, dumps(controller_document(result, sc, command, law), header), sc)
