@@ -114,15 +114,116 @@ def test_synth_contain_file_bad_field(tmp_path):
     assert cli("synth", "--contain-x0", "--contain", str(f)).returncode == 2
 
 
-def test_synth_contain_x0_reports_infeasible_and_writes_nothing(tmp_path):
-    """At rho = 2 with Theorem 4 (gamma = 1) kept, no common-X1 design contains x(0): exit 1,
-    the JSON says so, nothing is written."""
+CERTIFIED = ROOT / "controllers" / "example2_certified.toml"
+DESIGN_FLAGS = ["--max-gain", "10", "--max-observer-gain", "100", "--maximize-decay", "observer",
+                "--observer-input", "applied", "--adaptive-law", "theorem2",
+                "--adaptation-gain", "1"]
+
+
+def test_synth_contain_x0_with_the_full_observer_region_reports_beta_and_writes_nothing(tmp_path):
+    """With the design's whole observer decay region (0.854 1/s, the bisection's limit) kept
+    by Theorem 4 and leakage 2, no searched gains contain x(0): exit 1, the largest beta in
+    the JSON, nothing written."""
     out = tmp_path / "c.toml"
-    res = cli("synth", "--max-gain", "10", "--max-observer-gain", "100", "--observer-input",
-              "applied", "--adaptive-law", "theorem2", "--leakage", "2", "--contain-x0",
-              "--out", str(out), "--json")
+    res = cli("synth", *DESIGN_FLAGS, "--leakage", "2", "--contain-x0", "--out", str(out),
+              "--json")
     assert res.returncode == 1
     d = json.loads(res.stdout)
     assert d["certified"] is False and d["x0_in_certified_set"] is False
-    assert "compensation_bound_Nm" in d and "certified_set" in d
-    assert not out.exists()
+    assert 0.415 < d["certified_set"]["beta"] < 1.0  # better than the design's gains' 0.415
+    assert "compensation_bound_Nm" in d and not out.exists()
+
+
+def test_certified_file_regenerates_from_its_header(tmp_path):
+    """The shipped file's header command (with --out changed) gives the same gains."""
+    head = [ln[4:] for ln in CERTIFIED.read_text().splitlines() if ln.startswith("#   ")]
+    assert len(head) == 1 and head[0].startswith("arm-testbed synth ")
+    args = head[0].split()[2:]
+    k = args.index("--out")
+    args[k + 1] = str(tmp_path / "c.toml")
+    res = cli("synth", *args, "--json")
+    assert res.returncode == 0, res.stderr
+    d = json.loads(res.stdout)
+    assert d["certified"] and d["x0_in_certified_set"] and d["certified_set"]["beta"] > 1.0
+    ship = load_controller(CERTIFIED, scenario_system())
+    assert np.allclose(d["K"], ship.K, rtol=1e-5, atol=1e-6)
+    assert np.allclose(d["L"], ship.L)
+
+
+def scenario_system():
+    from arm_testbed.model import scenario
+
+    return scenario.load("example2").system
+
+
+def test_certified_file_holds_both_certificates():
+    """check-gains on example2_certified.toml: Theorem 4 at gamma = 1 and the certified set
+    containing z(0), re-derived by the checker (gains fixed, H_i and X free); the file's own
+    provenance carries the observer decay region's re-checked blocks."""
+    res = cli("check-gains", str(CERTIFIED), "--json")
+    assert res.returncode == 0, res.stderr
+    d = json.loads(res.stdout)
+    assert d["theorem4_at_claimed_gamma"]["feasible"] and d["theorem4_at_claimed_gamma"][
+        "gamma"] == 1.0
+    assert d["x0_in_certified_set"] is True and d["certified_set"]["certified"]
+    assert d["certified_set"]["beta"] > 1.0 and d["certificate"].startswith("almost sure")
+    p = load_controller(CERTIFIED, scenario_system())
+    prov = p.provenance
+    assert prov["decay"]["observer_decay"] == 0.8 and prov["gamma"] == 1.0
+    region = [k for k in prov["margins"] if k.startswith("observer decay region")]
+    assert len(region) == 3 and all(prov["margins"][k] > 0 for k in region)
+    assert all(v > 0 for v in prov["margins"].values())
+    assert all(np.linalg.norm(k) <= 10 * (1 + 1e-6) for k in p.K)
+    cs = prov["certified_set"]
+    assert cs["contains_all"] and cs["certified"] and cs["beta"] > 1.0
+
+
+def test_certificate_of_a_file_with_the_set_is_its_x_projection():
+    from arm_testbed.synthesis import ellipsoid
+
+    sy = scenario_system()
+    p = load_controller(CERTIFIED, sy)
+    P, lv = ellipsoid.certificate(p, sy.torque_limit)
+    X = np.array(p.provenance["certified_set"]["X"])
+    assert P.shape == (3, 2, 2) and np.all(lv == 1.0)
+    assert np.allclose(P[0], np.linalg.inv(X[:2, :2])) and np.all(P[0] == P[2])
+    z0 = invariant_set.initial_point(sy)
+    assert z0 @ np.linalg.solve(X, z0) <= 1.0  # z(0) in the set, so x(0) in the projection
+    assert ellipsoid.inside(sy.x0, 0, P, lv)
+    assert not ellipsoid.inside(2.0 * sy.x0 + [0.0, 1.0], 0, P, lv)
+    # a file without the set keeps the linear-region ellipsoids
+    q = load_controller(DESIGN, sy)
+    P2, lv2 = ellipsoid.certificate(q, sy.torque_limit)
+    assert np.allclose(P2, q.P1) and np.all(lv2 < 1.0)
+
+
+def test_sweep_from_x0_and_from_inside_the_set_never_leaves(tmp_path):
+    """Short sweeps with the certified file: from the scenario's x(0), and from a scenario
+    whose [initial] state is 0.6 z(0) rotated into x2 (inside the set): no episode leaves the
+    set's x-projection."""
+    from arm_testbed import api
+
+    sy = scenario_system()
+    p = load_controller(CERTIFIED, sy)
+    X = np.array(p.provenance["certified_set"]["X"])
+    a = api.sweep("example2", CERTIFIED, episodes=4, duration_s=2.0, workers=1)
+    assert a["left_certified_fraction"] == 0.0
+    z = np.array([0.3, -0.3, 0.3, 0.1])
+    assert z @ np.linalg.solve(X, z) < 1.0
+    text = (ROOT / "scenarios" / "example2.toml").read_text()
+    text += f"\n[initial]\nx = [{z[0]}, {z[1]}]\nomega = [{z[2]}, {z[3]}]\n"
+    sc = write(tmp_path, "inside.toml", text)
+    b = api.sweep(str(sc), CERTIFIED, episodes=4, duration_s=2.0, workers=1)
+    assert b["left_certified_fraction"] == 0.0
+
+
+def test_adversarial_boundary_starts_stay_in_the_set():
+    """Boundary starts with searched mode paths (tiny budget): V(z) = z'X^-1 z starts at 1
+    and never exceeds it beyond round-off on the MuJoCo arm at 1 kHz."""
+    from arm_testbed.experiments.certified_set import adversarial
+
+    out = adversarial(CERTIFIED, starts=1, paths_per_start=2, refine=1, duration_s=1.0, seed=3)
+    assert out["episodes"] == 3 and len(out["rows"]) == 1
+    r = out["rows"][0]
+    assert abs(r["V0"] - 1.0) < 1e-9 and np.linalg.norm(r["z0"][2:]) <= 0.5 + 1e-12
+    assert out["max_V"] <= 1.0 + 1e-9 and out["left_fraction"] == 0.0

@@ -58,6 +58,24 @@ def certificate_from_record(record: dict | None):
         return None, None
 
 
+def certified_set_from_record(record: dict | None):
+    """X of the saturation-aware certified set ([provenance.certified_set], certified = true)
+    of the controller file the log carries, or None. Data only: parsed as TOML."""
+    import tomllib
+
+    import numpy as np
+
+    try:
+        doc = tomllib.loads((record or {}).get("controller_toml", ""))
+        cs = doc.get("provenance", {}).get("certified_set", {})
+        if cs.get("certified") is not True or "X" not in cs:
+            return None
+        X = np.asarray(cs["X"], dtype=float)
+        return X if X.ndim == 2 and X.shape[0] == X.shape[1] else None
+    except (tomllib.TOMLDecodeError, AttributeError, TypeError, ValueError):
+        return None
+
+
 def draw_phase(cols, record: dict | None, run_info: dict, path: Path) -> Path:
     from arm_testbed.experiments import figures
 
@@ -65,7 +83,8 @@ def draw_phase(cols, record: dict | None, run_info: dict, path: Path) -> Path:
     rho = float(rec.get("torque_limit", run_info.get("torque_limit", 1.0)))
     K, P1 = certificate_from_record(rec)
     name = Path(rec.get("controller_path", run_info.get("controller", ""))).name
-    return figures.phase_plane(cols, K, P1, rho, path, title=f"phase plane — {name}")
+    return figures.phase_plane(cols, K, P1, rho, path, title=f"phase plane — {name}",
+                               certified_set=certified_set_from_record(rec))
 
 
 def main(args) -> int:

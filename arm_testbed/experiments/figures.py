@@ -134,16 +134,38 @@ def example1_figures(runs: dict[str, dict[str, np.ndarray]], out: Path, prefix: 
 
 
 def phase_plane(cols: dict[str, np.ndarray], K: np.ndarray | None, P1: np.ndarray | None,
-                rho: float, path: Path, title: str = "", arm: bool = True) -> Path:
+                rho: float, path: Path, title: str = "", arm: bool = True,
+                certified_set: np.ndarray | None = None) -> Path:
     """x1–x2 phase plane: the trajectory (coloured by mode) and the certified ellipsoids
-    ε(P1i, c_i), c_i = ρ² / (K_i P1i⁻¹ K_iᵀ) (arm_testbed.synthesis.ellipsoid), one per mode."""
+    ε(P1i, c_i), c_i = ρ² / (K_i P1i⁻¹ K_iᵀ) (arm_testbed.synthesis.ellipsoid), one per mode.
+
+    With ``certified_set`` (X, m×m, the saturation-aware set zᵀX⁻¹z ≤ 1 in z = (x, e_ω) of
+    arm_testbed.synthesis.invariant_set) the set's x-projection xᵀ(X_xx)⁻¹x ≤ 1 is drawn
+    instead (solid), and the share of ticks with V(z) > 1 is printed when the columns carry
+    ω and ω̂ (else the share outside the projection)."""
     from arm_testbed.synthesis import ellipsoid
 
     x, mode = cols["x"], np.asarray(cols["mode"], dtype=int) - 1  # the log's mode is 1-based
     fig, ax = plt.subplots(figsize=(7, 6))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     modes = sorted(set(int(m) for m in np.unique(mode))) if mode.size else []
-    if K is not None and P1 is not None:
+    n = x.shape[1] if x.ndim == 2 else 0
+    if certified_set is not None and n and certified_set.shape[0] >= n:
+        X = 0.5 * (certified_set + certified_set.T)
+        Px = np.linalg.inv(X[:n, :n])
+        b = ellipsoid.boundary(Px, 1.0)
+        ax.plot(b[:, 0], b[:, 1], ls="-", lw=1.8, color="k",
+                label="certified set (x-projection of z'X⁻¹z ≤ 1), every mode")
+        if "omega" in cols and "omega_hat" in cols and x.size:
+            z = np.hstack([x, np.asarray(cols["omega"]) - np.asarray(cols["omega_hat"])])
+            v = np.einsum("ka,ab,kb->k", z, np.linalg.inv(X), z)
+            what = f"V(z) > 1 (outside the set): {100 * float(np.mean(v > 1.0)):.1f} % of ticks"
+        else:
+            v = np.einsum("ka,ab,kb->k", x, Px, x) if x.size else np.zeros(0)
+            what = (f"outside the set's x-projection: {100 * float(np.mean(v > 1.0)):.1f} % "
+                    "of ticks")
+        ax.text(0.02, 0.02, what, transform=ax.transAxes, fontsize=9)
+    elif K is not None and P1 is not None:
         lv = ellipsoid.levels(K, P1, rho)
         for i in range(len(K)):
             if np.isfinite(lv[i]):
@@ -166,7 +188,8 @@ def phase_plane(cols: dict[str, np.ndarray], K: np.ndarray | None, P1: np.ndarra
     ax.set_ylabel("x2 [rad/s]" if arm else "x2")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper right")
-    ax.set_title(title or "phase plane with the certified ellipsoids")
+    ax.set_title(title or ("phase plane with the certified set" if certified_set is not None
+                           else "phase plane with the certified ellipsoids"))
     fig.tight_layout()
     return _save(fig, path)
 

@@ -19,6 +19,7 @@ from arm_testbed.sim.episode import run_episode
 from arm_testbed.sim.metrics import episode_metrics
 from arm_testbed.sim.montecarlo import sweep
 from arm_testbed.synthesis import gainguard
+from arm_testbed.synthesis.ellipsoid import certified_set_X
 from arm_testbed.telemetry import provenance
 
 
@@ -111,9 +112,12 @@ def generate(out_md: Path, *, quick: bool = False, episodes: int = 20, workers: 
         certs2[f] = _certificate(sc, params)
         figures.fig8(res.columns, sc.system.torque_limit, fig_dir / f"example2_{Path(f).stem}.png",
                      title=f"Example 2 — {f}, seed {res.seed}")
+        cset = certified_set_X(params)
         figures.phase_plane(res.columns, params.K, params.P1, sc.system.torque_limit,
                             fig_dir / f"example2_{Path(f).stem}_phase.png",
-                            title=f"Example 2 — {f}: phase plane, certified ellipsoids")
+                            title=f"Example 2 — {f}: phase plane, " + (
+                                "certified set" if cset is not None else "certified ellipsoids"),
+                            certified_set=cset)
     first = runs2["example2_design.toml"]
     x0_2 = sc.system.x0  # Example 2's x(0), for the sweep's certificate line (sc is reused below)
     sf = mets2["example2_design.toml"]["settled_from_s"]
