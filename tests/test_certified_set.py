@@ -227,3 +227,21 @@ def test_adversarial_boundary_starts_stay_in_the_set():
     r = out["rows"][0]
     assert abs(r["V0"] - 1.0) < 1e-9 and np.linalg.norm(r["z0"][2:]) <= 0.5 + 1e-12
     assert out["max_V"] <= 1.0 + 1e-9 and out["left_fraction"] == 0.0
+
+
+def test_phase_plane_draws_the_certified_set(tmp_path):
+    """A short run with the certified file: the phase plane draws the set's x-projection and
+    counts the ticks with V(z) > 1 from the logged omega and omega_hat (none here)."""
+    from arm_testbed.commands.runner import load_setup
+    from arm_testbed.experiments import figures
+    from arm_testbed.sim.episode import run_episode
+    from arm_testbed.synthesis.ellipsoid import certified_set_X
+
+    sc, p = load_setup("example2", CERTIFIED)
+    res = run_episode(sc, p, duration_s=0.5, keep_columns=True)
+    X = certified_set_X(p)
+    z = np.hstack([res.columns["x"], res.columns["omega"] - res.columns["omega_hat"]])
+    assert np.einsum("ka,ab,kb->k", z, np.linalg.inv(X), z).max() <= 1.0
+    out = figures.phase_plane(res.columns, p.K, p.P1, sc.system.torque_limit,
+                              tmp_path / "p_phase.png", certified_set=X)
+    assert out.exists() and out.stat().st_size > 10_000
