@@ -93,6 +93,7 @@ def test_check_gains_json_keys():
 
 @pytest.mark.parametrize("args, key", [
     (["--saturation-condition", "sector"], "--saturation-condition"),
+    (["--contain-observer-decay", "0.5"], "--contain-observer-decay"),
     (["--contain-x0", "--theorem", "2"], "--contain-x0"),
     (["--contain-x0", "--minimize-gamma", "--max-gain", "10"], "--minimize-gamma"),
     (["--contain", "no_such_states.toml"], "no_such_states.toml"),
