@@ -1,8 +1,10 @@
 """`arm-testbed <command>`: the command-line contract.
 
-Each command lives in its own module exposing ``register(subparsers)``, which adds its parser
-and sets ``func`` (taking the parsed args, returning an exit code). Bad input becomes one line
-on stderr and exit code 2, never a traceback.
+Each command's flags live in a light module of arm_testbed.flags exposing
+``register(subparsers)``, which adds its parser and sets ``func`` (taking the parsed args,
+returning an exit code); ``func`` imports the command's body (arm_testbed.commands.<name>) only
+when the command runs, so that building the parser imports nothing heavy. Bad input becomes
+one line on stderr and exit code 2, never a traceback.
 """
 
 from __future__ import annotations
@@ -17,23 +19,29 @@ import sys
 from arm_testbed import __version__, interrupt
 from arm_testbed.errors import InputError, OutputError, SynthesisError
 
-#: Modules that register commands, in the order `--help` lists them.
+#: Modules that register commands' flags, in the order `--help` lists them.
 COMMAND_MODULES = (
-    "arm_testbed.commands.run",
-    "arm_testbed.commands.synth",
-    "arm_testbed.commands.check_gains",
-    "arm_testbed.commands.replay",
-    "arm_testbed.commands.view",
-    "arm_testbed.commands.figures",
-    "arm_testbed.commands.sweep",
-    "arm_testbed.commands.ablate",
-    "arm_testbed.commands.robustness",
-    "arm_testbed.commands.report",
-    "arm_testbed.commands.bench",
+    "arm_testbed.flags.run",
+    "arm_testbed.flags.synth",
+    "arm_testbed.flags.check_gains",
+    "arm_testbed.flags.replay",
+    "arm_testbed.flags.view",
+    "arm_testbed.flags.figures",
+    "arm_testbed.flags.sweep",
+    "arm_testbed.flags.ablate",
+    "arm_testbed.flags.robustness",
+    "arm_testbed.flags.report",
+    "arm_testbed.flags.bench",
 )
 
 
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs) -> None:
+        from arm_testbed.flags.common import HelpFormatter
+
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
+
     def error(self, message: str) -> None:  # one line, exit 2
         self.exit(2, f"{self.prog}: error: {message}\n")
 
@@ -47,13 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"arm-testbed {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="<command>", parser_class=_Parser)
     for name in COMMAND_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name == name:
-                continue  # command not built yet
-            raise
-        module.register(sub)
+        importlib.import_module(name).register(sub)
     return parser
 
 
@@ -91,10 +93,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _main(argv: list[str] | None) -> int:
-    from arm_testbed.telemetry.rerun_log import import_rerun_quietly
-
-    import_rerun_quietly()  # before any command imports it: its file sink's errors are ours
-    parser = _parser()
+    parser = _parser()  # imports no command's body (rerun: only where a .rrd is written or viewed)
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help, --version, usage errors (exit 2)

@@ -1,1 +1,1 @@
-"""One module per CLI command, each with register(subparsers)."""
+"""One module per CLI command, each with main(args); their flags are in arm_testbed.flags."""

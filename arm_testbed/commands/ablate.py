@@ -5,45 +5,11 @@ from __future__ import annotations
 import json
 import sys
 import time
-from pathlib import Path
 
 from tqdm import tqdm
 
 from arm_testbed.commands import runner
-from arm_testbed.experiments.ablation import ROW_SETS, ablate, markdown, row_spec
-from arm_testbed.sim.metrics import SETTLED_FROM_S
-
-
-def register(sub) -> None:
-    p = sub.add_parser(
-        "ablate", help="ablation table: composite vs DOBC vs NN vs state feedback vs paper gains vs ADRC "
-        "and sliding mode (and a plug-in)",
-        description="Run every ablation row on the same seeds and print a markdown table.",
-    )
-    p.add_argument("--scenario", default="example2", help="scenario name or path")
-    p.add_argument("--controller", type=runner._controller_arg, default=None,
-                   metavar="FILE|SPEC",
-                   help="the composite design to ablate (default: the scenario's), or a plug-in "
-                   "(file.py:ClassName, package.module:ClassName, plug-in TOML): then a row of "
-                   "its own beside the scenario's composite law, its parts and the baselines")
-    p.add_argument("--controller-params", type=Path, default=None, metavar="FILE",
-                   help="TOML whose [params] table gives the plug-in's constructor arguments")
-    p.add_argument("--episodes", type=runner.positive_int, default=4, metavar="N",
-                   help="seeds per row (default 4)")
-    p.add_argument("--duration", type=runner._positive_float, default=None, metavar="S")
-    p.add_argument("--seed", type=runner._seed, default=None, metavar="N")
-    p.add_argument("--workers", type=runner.positive_int, default=None)
-    p.add_argument("--settled-from", type=runner._positive_float, default=SETTLED_FROM_S,
-                   metavar="S", help=f"start of the settled window, s (default {SETTLED_FROM_S:g})")
-    p.add_argument("--rows", choices=tuple(ROW_SETS), default="components",
-                   help="components: the design vs its parts and the printed gains (default); "
-                   "adaptive-law: the designed gains with the law without leakage and the "
-                   "sigma-law over mu and Q (the measurement in controllers/README.md); network: the "
-                   "designed composite vs DOBC alone vs no leakage; network-layout: the scenario's "
-                   "network vs DOBC, the Example-2 network, a cogging-shaped layout and the "
-                   "sigma-leakage (scenario example2_cogging, controllers/README.md)")
-    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    p.set_defaults(func=main)
+from arm_testbed.experiments.ablation import ablate, markdown, row_spec
 
 
 def main(args) -> int:

@@ -4,35 +4,8 @@ from __future__ import annotations
 
 import json
 import sys
-from pathlib import Path
 
 from arm_testbed.errors import InputError
-
-
-def register(sub) -> None:
-    from arm_testbed.experiments.bench import KEYS
-
-    p = sub.add_parser(
-        "bench", help="benchmarks: episode, Monte Carlo, synthesis and memory, as ratios to "
-        "baselines measured in the same run",
-        description="Measure the rows of the benchmark table (" + ", ".join(KEYS) + "), each "
-        "against a baseline measured in the same run, and print a markdown table (or, with "
-        "--json, one JSON object). The full run takes about 10-15 min on 2 cores; --quick "
-        "shrinks every size for a smoke test.",
-    )
-    p.add_argument("--quick", action="store_true",
-                   help="tiny sizes (2 s episodes, 8-episode sweep, small synthesis grid)")
-    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    p.add_argument("--only", default=None, metavar="KEY[,KEY]",
-                   help="run only these rows (" + ", ".join(KEYS) + ")")
-    p.add_argument("--out", type=Path, default=None, metavar="FILE.json",
-                   help="also save the JSON object to FILE.json")
-    p.add_argument("--profile", action="store_true",
-                   help="instead of the benchmarks, profile one episode with full telemetry "
-                   "(pyinstrument if installed, else cProfile) and print the top of it")
-    p.add_argument("--profile-duration", type=float, default=10.0, metavar="S",
-                   help="horizon of the profiled episode (default 10 s)")
-    p.set_defaults(func=main)
 
 
 def _keys(text: str | None) -> list[str] | None:

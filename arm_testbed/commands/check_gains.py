@@ -9,17 +9,12 @@ Exit code 0 when the file's claim is certified, 1 when it is not (verdict ``weak
 from __future__ import annotations
 
 import json
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from arm_testbed.commands.synth import (
     CLI,
-    HELP_EPSILON,
-    HELP_LAMBDA,
-    HELP_Q,
-    SOLVER_NAMES,
     _mu_list,
     _positive,
 )
@@ -29,31 +24,6 @@ from arm_testbed.model.config import Table
 
 if TYPE_CHECKING:  # cvxpy is imported only when the command runs
     from arm_testbed.synthesis import checker
-
-
-def register(sub) -> None:
-    p = sub.add_parser(
-        "check-gains", help="check a controller file's gains (Hurwitz, Theorem 4/2 LMIs)",
-        description="Report the eigenvalues of A_i + B_i K_i and W_i + L B_i V_i per mode, "
-        "whether the LMIs of Theorem 4 and Theorem 2 can be met with the file's gains fixed, "
-        "and the smallest certified gamma. Exit 0: the file's claim is certified; 1: it is "
-        "not; 2: bad input.",
-    )
-    p.add_argument("file", type=Path, metavar="FILE", help="controller file (TOML)")
-    p.add_argument("--scenario", default=None, metavar="NAME|PATH",
-                   help="system to check against (default: the file's [controller] scenario, "
-                   "else example2)")
-    p.add_argument("--mu", type=float, nargs="+", default=None, metavar="MU",
-                   help="mu_i (default: the scenario's [synthesis] mu, else 1)")
-    p.add_argument("--lambda", dest="lam", type=float, default=None, metavar="LAM",
-                   help=f"Theorem 2: lambda (default {HELP_LAMBDA:g})")
-    p.add_argument("--q", type=float, default=None, metavar="Q",
-                   help=f"Theorem 2: decay rate q, 1/s (default {HELP_Q:g})")
-    p.add_argument("--epsilon", type=float, default=None, metavar="EPS",
-                   help=f"strictness margin (default {HELP_EPSILON:g})")
-    p.add_argument("--solver", choices=SOLVER_NAMES, default="clarabel")
-    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    p.set_defaults(func=main)
 
 
 def main(args) -> int:

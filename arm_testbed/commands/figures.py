@@ -7,20 +7,6 @@ import sys
 from pathlib import Path
 
 
-def register(sub) -> None:
-    p = sub.add_parser(
-        "figures", help="PNG panels reproducing Fig. 8 of the paper from an MCAP log",
-        description="Read a run's MCAP log and draw (a) mode r(t), (b) f − θ̂ᵀξ, (c) d0 − d̂0, "
-        "(d) x1, x2 and (e) u vs sat(u) with ±ρ; and <name>_phase.png, the x1-x2 phase plane "
-        "with the certified ellipsoids of the run's controller file (P1i = X1i^-1, K_i).",
-    )
-    p.add_argument("log", type=Path, metavar="RUN.mcap")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="folder for the PNG (default: next to the log)")
-    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    p.set_defaults(func=main)
-
-
 def draw_run(cols, record: dict | None, run_info: dict, path: Path) -> Path:
     """Fig. 8 for a run's columns; ρ and labels from the run's record."""
     from arm_testbed.experiments import figures  # matplotlib: imported only when drawing

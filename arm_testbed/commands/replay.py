@@ -29,32 +29,6 @@ RUN_KEYS = ("scenario", "controller", "kind", "seed", "duration_s", "physics_dt"
             "backend", "torque_limit")
 
 
-def register(sub) -> None:
-    p = sub.add_parser(
-        "replay", help="read an MCAP log: metrics, a Rerun recording, bit-identical re-simulation",
-        description="Read a run's MCAP log (also a crashed run's .part file), recompute its "
-        "metrics from the logged signals and print a summary. Exit 1 when the log is damaged or "
-        "incomplete (its readable prefix is still summarised), 2 when it is not MCAP.",
-    )
-    p.add_argument("log", type=Path, metavar="LOG.mcap")
-    p.add_argument("--json", action="store_true",
-                   help="print one JSON object (the metric keys of `run --json`)")
-    p.add_argument("--rrd", type=Path, default=None, metavar="OUT",
-                   help="write a Rerun recording of the log (same blueprint as `run`)")
-    p.add_argument("--verify", action="store_true",
-                   help="re-simulate from the recorded scenario, controller and seed and compare "
-                   "every logged value bit for bit")
-    p.add_argument("--force", action="store_true", help="overwrite an existing --rrd file")
-    p.add_argument("--controller", default=None, metavar="SPEC",
-                   help="with --verify of a plug-in run: the plug-in again (file.py:ClassName, "
-                   "package.module:ClassName or its plug-in TOML); a log never makes replay import "
-                   "code. Its file's SHA-256 must match the logged one")
-    p.add_argument("--controller-params", type=Path, default=None, metavar="FILE",
-                   help="with --verify of a plug-in run: constructor arguments ([params]) instead "
-                   "of the logged ones")
-    p.set_defaults(func=main)
-
-
 def main(args) -> int:
     from arm_testbed.telemetry.mcap_read import read_log
 

@@ -8,7 +8,6 @@ import json
 import math
 import sys
 import time
-from pathlib import Path
 
 from tqdm import tqdm
 
@@ -22,34 +21,6 @@ from arm_testbed.interrupt import stop_on_signals
 #: seeds of 30 s; the plug-ins' episodes run their Python step every tick) takes ≈ 10 min on 2
 #: busy cores.
 DEFAULT_DURATION_S = 30.0
-
-
-def register(sub) -> None:
-    p = sub.add_parser(
-        "robustness", help="degradation under sensors, delays, motor lag, friction, mode errors",
-        description="Run the composite law, DOBC (the same gains, no network) and, on the MuJoCo "
-        "arm, the linear-ADRC and sliding-mode baselines (controllers/adrc.toml, smc.toml) under "
-        "each physical imperfection alone "
-        "(encoder resolution, sensor noise, measurement delay, computation delay, actuator lag, "
-        "Coulomb friction, mode-detection delay, mode-observation error) at three levels from "
-        "ideal to harsh, on the same seeds per cell; print a table (or --json) and write a PNG "
-        "of the degradation curves.",
-    )
-    p.add_argument("--scenario", default="example2", help="scenario name or path (the ideal "
-                   "level of every imperfection is this scenario as it is)")
-    p.add_argument("--controller", type=Path, default=None,
-                   help="the composite design, a controller TOML (default: the scenario's); DOBC "
-                   "is its dobc kind")
-    p.add_argument("--episodes", type=runner.positive_int, default=4, metavar="N",
-                   help="seeds per cell (default 4)")
-    p.add_argument("--duration", type=runner._positive_float, default=None, metavar="S",
-                   help=f"horizon per episode (default {DEFAULT_DURATION_S:g} s)")
-    p.add_argument("--seed", type=runner._seed, default=None, metavar="N")
-    p.add_argument("--workers", type=runner.positive_int, default=None)
-    p.add_argument("--out", type=Path, default=None, help="folder for the PNG (default logs/)")
-    p.add_argument("--name", default=None, help="base name of the PNG")
-    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    p.set_defaults(func=main)
 
 
 def main(args) -> int:

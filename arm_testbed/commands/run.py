@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import sys
-from pathlib import Path
 
 from arm_testbed import interrupt
 from arm_testbed.commands import runner
@@ -13,39 +12,10 @@ from arm_testbed.errors import InputError, OutputError
 from arm_testbed.interrupt import stop_on_signals
 from arm_testbed.sim import budget
 from arm_testbed.sim.episode import run_episode
-from arm_testbed.sim.metrics import SETTLED_FROM_S
 from arm_testbed.synthesis import gainguard
 from arm_testbed.telemetry.outputs import RunOutputs, Telemetry
 
 EXIT_NUMERICAL_FAULT = 3
-
-
-def register(sub) -> None:
-    p = sub.add_parser(
-        "run", help="run one closed-loop episode (default: the paper's Example 2 on the MuJoCo arm)",
-        description="Run one episode of a scenario with a controller file; write logs into "
-        "--out (MCAP + Rerun) and print a summary.",
-    )
-    runner.add_scenario_args(p)
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="folder for the run's files (default: logs/)")
-    p.add_argument("--name", default=None, help="base name of the run's files")
-    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    p.add_argument("--no-mcap", action="store_true", help="do not write <name>.mcap")
-    p.add_argument("--no-rrd", action="store_true", help="do not write <name>.rrd")
-    p.add_argument("--spawn", action="store_true",
-                   help="stream live to a spawned Rerun viewer (besides the .rrd unless --no-rrd)")
-    p.add_argument("--force", action="store_true",
-                   help="overwrite existing log files of that name, and run even when the "
-                   "estimate says the logs or the record will not fit (disk, memory)")
-    p.add_argument("--no-figure", action="store_true", help="do not draw <name>.png (Fig. 8)")
-    p.add_argument("--settled-from", type=runner._positive_float, default=SETTLED_FROM_S,
-                   metavar="S", help="start of the settled window of the *_settled metrics, s "
-                   f"(default {SETTLED_FROM_S:g}; replay uses the run's value)")
-    p.add_argument("--allow-unverified", action="store_true",
-                   help="run even when the gain checker rejects the controller's gains "
-                   "(the run's log says so)")
-    p.set_defaults(func=main)
 
 
 def main(args) -> int:

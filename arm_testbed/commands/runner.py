@@ -9,70 +9,18 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from arm_testbed import paths
-from arm_testbed.control.params import KINDS, OBSERVER_INPUTS, ControllerParams, load_controller
+from arm_testbed.control.params import ControllerParams, load_controller
 from arm_testbed.errors import InputError
+from arm_testbed.flags.common import (  # noqa: F401  (the flags' types, by their old names)
+    add_controller_args,
+    add_scenario_args,
+    positive_int,
+)
+from arm_testbed.flags.common import controller_arg as _controller_arg  # noqa: F401
+from arm_testbed.flags.common import positive_float as _positive_float  # noqa: F401
+from arm_testbed.flags.common import seed as _seed  # noqa: F401
 from arm_testbed.model import scenario
 from arm_testbed.model.scenario import Scenario
-
-
-def add_scenario_args(p, *, duration: bool = True) -> None:
-    p.add_argument("--scenario", default="example2",
-                   help="shipped scenario name (example2, example1) or a scenario TOML path")
-    add_controller_args(p)
-    if duration:
-        p.add_argument("--duration", type=_positive_float, default=None, metavar="S",
-                       help="horizon in seconds (default: the scenario's)")
-    p.add_argument("--seed", type=_seed, default=None, metavar="N",
-                   help="seed of the run's random Generator (default: the scenario's)")
-    p.add_argument("--kind", choices=KINDS, default=None,
-                   help="override the controller kind (baselines for ablation)")
-    p.add_argument("--observer-input", choices=OBSERVER_INPUTS, default=None,
-                   help="feed the observer the command u (paper) or the applied sat(u)")
-    p.add_argument("--paper-sign", action="store_true",
-                   help="use the paper's printed (wrong) adaptive-law sign, for comparison")
-
-
-def add_controller_args(p, default_help: str = "the scenario's") -> None:
-    p.add_argument("--controller", type=_controller_arg, default=None, metavar="FILE|SPEC",
-                   help=f"controller: a gain/parameter TOML (default: {default_help}), or a "
-                   "plug-in: path/to/file.py:ClassName or package.module:ClassName (a class with "
-                   "period_s, reset(x0, mode), step(t, x, mode) -> torque N·m; README 'Writing a "
-                   "controller')")
-    p.add_argument("--controller-params", type=Path, default=None, metavar="FILE",
-                   help="TOML whose [params] table gives the plug-in's constructor keyword "
-                   "arguments")
-
-
-def _controller_arg(text: str) -> str | Path:
-    from arm_testbed.control.plugin import is_plugin_spec
-
-    return text if is_plugin_spec(text) else Path(text)
-
-
-def _positive_float(text: str) -> float:
-    import argparse
-    import math
-
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(v) or v <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text!r}")
-    return v
-
-
-def _seed(text: str) -> int:
-    import argparse
-
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"seed must be a non-negative integer, got {text!r}"
-                                         ) from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"seed must be a non-negative integer, got {text!r}")
-    return v
 
 
 def overrides_from_args(args) -> dict:
@@ -169,13 +117,3 @@ def out_dir(arg: Path | None) -> Path:
     return d
 
 
-def positive_int(text: str) -> int:
-    import argparse
-
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
-    return v

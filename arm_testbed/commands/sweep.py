@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import sys
 import time
-from pathlib import Path
 
 from tqdm import tqdm
 
@@ -16,42 +15,6 @@ from arm_testbed.interrupt import stop_on_signals
 from arm_testbed.sim.montecarlo import sweep
 from arm_testbed.synthesis import gainguard
 from arm_testbed.telemetry.outputs import check_writable
-
-
-def register(sub) -> None:
-    p = sub.add_parser(
-        "sweep", help="Monte Carlo over mode paths: E‖x(t)‖² band, x_final, saturation, L2 gain",
-        description="Run N episodes over independent mode paths (and, with --sample-rates, "
-        "random completions of the unknown rates) and report streamed statistics.",
-    )
-    runner.add_scenario_args(p)
-    p.add_argument("--episodes", type=runner.positive_int, default=100, metavar="N")
-    p.add_argument("--sample-rates", action="store_true",
-                   help="draw a fresh completion of the unknown transition rates per episode")
-    p.add_argument("--workers", type=runner.positive_int, default=None,
-                   help="threads for mujoco.rollout (MuJoCo backend) or worker processes "
-                   "(ODE backend); default: all cores")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="folder for the E‖x‖² figure (default: logs/)")
-    p.add_argument("--name", default=None, help="base name of the figure")
-    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    p.add_argument("--log-episodes", type=runner.positive_int, default=None, metavar="K",
-                   help="also write the MCAP log of the first K episodes into --out")
-    p.add_argument("--allow-unverified", action="store_true",
-                   help="sweep even when the gain checker rejects the controller's gains")
-    p.add_argument("--cluster", nargs="?", const="", default=None, metavar="ADDR",
-                   help="run the work units on Dask: local:N (N worker processes on "
-                   "127.0.0.1), tcp://HOST:PORT (a running scheduler; without ADDR: "
-                   "$DASK_SCHEDULER_ADDRESS), slurm or pbs (dask-jobqueue, the 'jobqueue' "
-                   "extra); the statistics equal the local sweep's bit for bit")
-    p.add_argument("--jobs", type=runner.positive_int, default=None, metavar="N",
-                   help="with --cluster slurm/pbs: batch jobs to request (default 1)")
-    p.add_argument("--unit-episodes", type=runner.positive_int, default=None, metavar="N",
-                   help="episodes per work unit (default 50 on MuJoCo, 4 on the ODE backend); "
-                   "the same N gives the same numbers locally and on any cluster")
-    p.add_argument("--connect-timeout", type=runner._positive_float, default=10.0, metavar="S",
-                   help="seconds to reach the scheduler before giving up (default 10)")
-    p.set_defaults(func=main)
 
 
 def main(args) -> int:

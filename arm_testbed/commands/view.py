@@ -8,7 +8,6 @@ An MCAP log opens too (Rerun imports MCAP), but Rerun draws neither the arm nor 
 from __future__ import annotations
 
 import json
-import re
 import shlex
 import signal
 import subprocess
@@ -19,37 +18,6 @@ from pathlib import Path
 from arm_testbed.errors import InputError
 
 VIEWABLE = (".rrd", ".rbl", ".mcap")
-
-
-def register(sub) -> None:
-    p = sub.add_parser("view", help="open a .rrd recording (or an .mcap log) in the Rerun viewer",
-                       description="Open a run's Rerun recording in the Rerun viewer that ships "
-                       "with rerun-sdk. Needs a display; --dry-run prints the command instead; "
-                       "--screenshot writes a PNG without one (Xvfb and Mesa's lavapipe, Debian "
-                       "packages xvfb mesa-vulkan-drivers libvulkan1).")
-    p.add_argument("file", type=Path, metavar="FILE.rrd")
-    p.add_argument("--dry-run", action="store_true", help="print the viewer command, do not run it")
-    p.add_argument("--screenshot", type=Path, metavar="OUT.png",
-                   help="do not open a window: load FILE in a viewer on a virtual display (Xvfb; "
-                   "$DISPLAY if set), wait until it has loaded, put the time cursor at the end and "
-                   "write a PNG of the whole viewer")
-    p.add_argument("--headless", action="store_true",
-                   help="with --screenshot: use `rerun --headless` (no X server needed) instead of Xvfb")
-    p.add_argument("--window-size", type=_window_size, default=None, metavar="WxH",
-                   help="with --screenshot: the viewer's size in logical points (default 1600x1000)")
-    p.add_argument("--json", action="store_true",
-                   help="with --screenshot: print one JSON object (png, route, views with their "
-                   "reports, viewer errors)")
-    p.set_defaults(func=main)
-
-
-def _window_size(text: str) -> tuple[int, int]:
-    import argparse
-
-    m = re.fullmatch(r"(\d{2,5})x(\d{2,5})", text.strip())
-    if not m:
-        raise argparse.ArgumentTypeError(f"{text!r} is not WIDTHxHEIGHT (e.g. 1600x1000)")
-    return int(m.group(1)), int(m.group(2))
 
 
 def viewer_command(path: Path) -> list[str]:

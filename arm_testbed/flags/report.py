@@ -1,0 +1,28 @@
+"""Flags of `arm-testbed report` (the body: arm_testbed.commands.report)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from arm_testbed import paths
+from arm_testbed.flags import common
+
+
+def register(sub) -> None:
+    p = common.add_parser(
+        sub, "report", help="regenerate docs/reproduction.md: the paper's claims vs this testbed",
+        description="Run every design of both examples, the checker, a sweep and the ablation, "
+        "and write the reproduction report with its figures. An existing report is replaced "
+        "only with --force.",
+    )
+    p.add_argument("--out", type=Path, default=paths.ROOT / "docs" / "reproduction.md",
+                   metavar="FILE.md",
+                   help="the report to write; its figures go to figures/ beside it "
+                   "(default: docs/reproduction.md)")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite an existing report (the shipped docs/reproduction.md too)")
+    p.add_argument("--quick", action="store_true", help="short horizons (a smoke test)")
+    p.add_argument("--episodes", type=common.positive_int, default=20, metavar="N",
+                   help="Monte Carlo episodes (default 20)")
+    p.add_argument("--workers", type=common.positive_int, default=None, metavar="N",
+                   help="threads running the episodes (default: all cores)")
