@@ -21,3 +21,17 @@ def resolve(path: str | Path, relative_to: Path | None = None) -> Path:
     if relative_to is not None and (relative_to / p).exists():
         return relative_to / p
     return ROOT / p
+
+
+def check_new(path: str | Path, force: bool, how: str = "pass --force to overwrite it") -> Path:
+    """``path``, after refusing (one-line InputError, exit 2, nothing written) to write onto an
+    existing file without ``--force``: no command overwrites a file, a shipped one least of
+    all, unless asked to."""
+    from arm_testbed.errors import InputError
+
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(str(p), None, "is a folder; a file name is needed here")
+    if p.exists() and not force:
+        raise InputError(str(p), None, f"exists; {how}")
+    return p

@@ -109,3 +109,37 @@ def test_json_of_a_command_still_runs_its_body(tmp_path, capsys):
                str(tmp_path), "--json"])
     assert rc == 0
     assert json.loads(capsys.readouterr().out)["duration_s"] == 0.05
+
+
+@pytest.mark.parametrize("argv, target", [
+    (["figures", "{d}/r.mcap", "--out", "{d}"], "r.png"),
+    (["figures", "{d}/r.mcap", "--out", "{d}"], "r_phase.png"),
+    (["sweep", "--episodes", "2", "--duration", "0.2", "--out", "{d}", "--name", "s"], "s.png"),
+    (["robustness", "--episodes", "1", "--duration", "0.2", "--out", "{d}", "--name", "b"],
+     "b.png"),
+    (["report", "--quick", "--out", "{d}/rep.md"], "rep.md"),
+    (["bench", "--quick", "--only", "memory", "--out", "{d}/b.json"], "b.json"),
+    (["view", "{d}/r.rrd", "--screenshot", "{d}/shot.png"], "shot.png"),
+], ids=["figures", "figures-phase", "sweep", "robustness", "report", "bench", "view"])
+def test_no_command_writes_onto_an_existing_file_without_force(tmp_path, capsys, argv, target):
+    """One line naming the file and --force, exit 2, the file as it was, nothing else written."""
+    for name in ("r.mcap", "r.rrd"):
+        (tmp_path / name).write_bytes(b"")
+    (tmp_path / target).write_bytes(b"mine")
+    before = set(tmp_path.iterdir())
+    rc = main([a.format(d=tmp_path) for a in argv])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1, err
+    assert str(tmp_path / target) in err and "--force" in err, err
+    assert (tmp_path / target).read_bytes() == b"mine"
+    assert set(tmp_path.iterdir()) == before
+
+
+def test_rerun_and_matplotlib_are_imported_only_for_what_needs_them(tmp_path):
+    code = ("import sys, contextlib, io\nfrom arm_testbed.cli import main\n"
+            "with contextlib.redirect_stdout(io.StringIO()):\n"
+            f"    rc = main(['run', '--duration', '0.05', '--out', {str(tmp_path)!r}, '--no-rrd',"
+            " '--no-figure'])\n"
+            "print(rc, 'rerun' in sys.modules, 'matplotlib' in sys.modules)\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert p.stdout.split() == ["0", "False", "False"], p.stderr

@@ -27,6 +27,10 @@ def main(args) -> int:
     keys = _keys(args.only)
     if args.out is not None and args.out.exists() and args.out.is_dir():
         raise InputError(str(args.out), None, "is a folder; --out takes a file name")
+    if args.out is not None:
+        from arm_testbed import paths
+
+        paths.check_new(args.out, args.force)
     if args.profile:
         if not (args.profile_duration > 0):
             raise InputError("command line", "--profile-duration", "must be > 0")

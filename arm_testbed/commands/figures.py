@@ -55,15 +55,18 @@ def draw_phase(cols, record: dict | None, run_info: dict, path: Path) -> Path:
 
 
 def main(args) -> int:
+    from arm_testbed import paths
     from arm_testbed.telemetry.mcap_read import read_log
 
+    out = args.out or args.log.parent
+    stem = args.log.name.removesuffix(".part").removesuffix(".mcap")
+    for target in (out / f"{stem}.png", out / f"{stem}_phase.png"):  # before reading the log
+        paths.check_new(target, args.force, "pass --force to redraw it, or --out DIR")
     log = read_log(args.log)
     if log.ticks == 0:
         print(f"arm-testbed: {args.log}: no control ticks could be read ({log.how_much()})",
               file=sys.stderr)
         return 1
-    out = args.out or args.log.parent
-    stem = args.log.name.removesuffix(".part").removesuffix(".mcap")
     png = draw_run(log.columns, log.record, log.run_info, out / f"{stem}.png")
     phase = draw_phase(log.columns, log.record, log.run_info, out / f"{stem}_phase.png")
     if args.json:

@@ -6,6 +6,9 @@ import sys
 
 
 def main(args) -> int:
+    from arm_testbed import paths
+
+    paths.check_new(args.out, args.force, "pass --force to regenerate it, or --out FILE.md")
     from arm_testbed.experiments.report import generate  # runs everything; imported only when asked
 
     out = generate(args.out, quick=args.quick, episodes=args.episodes, workers=args.workers,

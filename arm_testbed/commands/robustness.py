@@ -11,6 +11,7 @@ import time
 
 from tqdm import tqdm
 
+from arm_testbed import paths
 from arm_testbed.commands import runner
 from arm_testbed.control.params import ControllerParams
 from arm_testbed.errors import InputError
@@ -36,6 +37,7 @@ def main(args) -> int:
         raise InputError("command line", "--duration", f"horizon {duration:g} s is shorter than "
                          f"one control period ({params.period_s:g} s): no episode would tick")
     name = args.name or f"robustness_{sc.name}_seed{seed}_n{args.episodes}"
+    paths.check_new(out / f"{name}.png", args.force, "pass --force to overwrite it, or --name")
     n_jobs = len(cells(labels)) * args.episodes
     t0 = time.perf_counter()
     with stop_on_signals() as stop, tqdm(total=n_jobs, unit="ep", file=sys.stderr,

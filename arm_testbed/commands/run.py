@@ -144,5 +144,5 @@ def _print_summary(s: dict, result) -> None:
     if s.get("rrd"):
         print(f"  Rerun:     {s['rrd']}   (arm-testbed view FILE)", file=out)
     if s.get("png"):
-        print(f"  figure:    {s['png']}   (Fig. 8 panels; `arm-testbed figures LOG.mcap` redraws)",
+        print(f"  figure:    {s['png']}   (Fig. 8 panels; `arm-testbed figures LOG.mcap --force` redraws it)",
               file=out)

@@ -8,7 +8,7 @@ import time
 
 from tqdm import tqdm
 
-from arm_testbed import interrupt
+from arm_testbed import interrupt, paths
 from arm_testbed.commands import runner
 from arm_testbed.errors import ClusterError
 from arm_testbed.interrupt import stop_on_signals
@@ -24,13 +24,15 @@ def main(args) -> int:
     with interrupt.phase("gain check"):
         verdict = gainguard.require_verified(sc, params, args.allow_unverified)
     name = args.name or f"sweep_{sc.name}_{params.path.stem}_seed{seed}_n{args.episodes}"
+    paths.check_new(out / f"{name}.png", args.force, "pass --force to overwrite it, or --name")
     log = None
     if args.log_episodes:
         from arm_testbed.sim.montecarlo import episode_log_name
         from arm_testbed.telemetry.outputs import RunOutputs
 
         for e in range(min(args.log_episodes, args.episodes)):  # fail before running
-            RunOutputs(out, episode_log_name(name, e), mcap=True, rrd=False).check()
+            RunOutputs(out, episode_log_name(name, e), mcap=True, rrd=False,
+                       force=args.force).check()
         log = (out, name, args.log_episodes)
     t0 = time.perf_counter()
     with stop_on_signals() as stop, interrupt.phase("sweep"), tqdm(

@@ -216,7 +216,11 @@ def law_settings(st: Settings) -> dict[str, Any]:
 def main(args) -> int:
     sc = scenario.load(args.scenario)
     st = settings(args, sc)
-    out = args.out if args.out is not None else paths.CONTROLLERS / f"{sc.name}_thm{st.theorem}.toml"
+    # never onto a shipped controller by default: logs/, and an existing file only with --force
+    out = args.out if args.out is not None else paths.LOGS / f"{sc.name}_thm{st.theorem}.toml"
+    paths.check_new(out, args.force, "pass --force to overwrite it, or --out to write elsewhere")
+    if args.out is None:
+        out.parent.mkdir(parents=True, exist_ok=True)
     from arm_testbed.synthesis.toml_out import write_controller
 
     r = run_synthesis(sc, st)

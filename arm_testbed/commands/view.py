@@ -82,6 +82,9 @@ def _screenshot(args) -> int:
         raise InputError(str(out), None, "--screenshot must name a .png file")
     if not out.parent.exists():
         raise InputError(str(out), None, f"folder {out.parent} does not exist")
+    from arm_testbed import paths
+
+    paths.check_new(out, args.force)
     missing = rv.missing_packages(windowed=not args.headless)
     if missing:
         raise InputError("--screenshot", None, rv.install_hint(missing))

@@ -227,6 +227,7 @@ def write_controller(path: Path, result: SynthesisResult, sc: Scenario, command:
     header = (
         f"Synthesized by `arm-testbed synth` (Theorem {thm}) for scenario {sc.name}.\n"
         "K_i = R1i X1i^-1, L = P2^-1 R2; every LMI block re-checked in numpy (see provenance).\n"
-        "Regenerate rather than edit: the numbers belong together."
+        "Regenerate rather than edit (the numbers belong together):"
+        + (f"\n{command} --force" if command else "")
     )
     return write_atomic(path, dumps(controller_document(result, sc, command, law), header), sc)
