@@ -198,6 +198,9 @@ class Viewer:
         self._connect()
 
     def _connect(self) -> None:
+        from arm_testbed.telemetry.rerun_log import import_rerun_quietly
+
+        import_rerun_quietly()
         from rerun.experimental import ViewerClient
 
         deadline = time.monotonic() + self.start_timeout_s
