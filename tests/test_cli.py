@@ -98,6 +98,7 @@ def test_parser_constants_agree_with_the_modules_that_use_them():
     assert common.SETTLED_FROM_S == metrics.SETTLED_FROM_S
     assert common.KINDS == params.KINDS
     assert common.OBSERVER_INPUTS == params.OBSERVER_INPUTS
+    assert common.LAWS == params.LAWS
     assert ablate_flags.ROW_SETS == tuple(ablation.ROW_SETS)
     assert bench_flags.KEYS == bench.KEYS
     assert rob_flags.DEFAULT_DURATION_S == rob_cmd.DEFAULT_DURATION_S

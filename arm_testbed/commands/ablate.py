@@ -9,7 +9,14 @@ import time
 from tqdm import tqdm
 
 from arm_testbed.commands import runner
-from arm_testbed.experiments.ablation import ablate, markdown, row_spec
+from arm_testbed.experiments.ablation import (
+    ablate,
+    markdown,
+    rerun_notes,
+    row_spec,
+    short_run_note,
+)
+from arm_testbed.sim.montecarlo import episode_seeds
 
 
 def main(args) -> int:
@@ -26,13 +33,20 @@ def main(args) -> int:
                        duration_s=duration, workers=args.workers, progress=bar.update,
                        plugin=plugin, row_set=args.rows, settled_from_s=args.settled_from)
     wall = time.perf_counter() - t0
+    seeds = episode_seeds(seed, args.episodes)
+    short = short_run_note(duration, args.settled_from)
     if args.json:
         print(json.dumps({"scenario": sc.name, "seed": seed, "duration_s": duration,
                           "episodes": args.episodes, "row_set": args.rows,
-                          "settled_from_s": args.settled_from, "rows": table,
+                          "settled_from_s": args.settled_from, "episode_seeds": seeds,
+                          "episode_seeds_from": "numpy SeedSequence(seed).spawn(episodes)",
+                          "settled_window_too_short": short is not None, "rows": table,
                           "wall_s": wall}))
     else:
-        print(f"ablation: {sc.name}, {args.episodes} seeds per row from seed {seed}, "
-              f"{duration:g} s each ({wall:.1f} s wall)\n")
-        print(markdown(table))
+        print(f"ablation: {sc.name}, {args.episodes} episodes per row on the same seeds, drawn "
+              f"from --seed {seed}; {duration:g} s each ({wall:.1f} s wall)\n")
+        print(markdown(table, args.settled_from))
+        print()
+        for line in ([short] if short else []) + rerun_notes(table, seeds):
+            print(line)
     return 0

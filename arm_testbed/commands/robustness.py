@@ -15,8 +15,16 @@ from arm_testbed import paths
 from arm_testbed.commands import runner
 from arm_testbed.control.params import ControllerParams
 from arm_testbed.errors import InputError
-from arm_testbed.experiments.robustness import cells, controllers_for, figure, markdown, study
+from arm_testbed.experiments.robustness import (
+    cells,
+    controllers_for,
+    figure,
+    markdown,
+    rerun_notes,
+    study,
+)
 from arm_testbed.interrupt import stop_on_signals
+from arm_testbed.sim.metrics import SETTLED_FROM_S
 
 #: Default horizon (s): x_final averages the last 5 s; the whole default study (100 cells × 4
 #: seeds of 30 s; the plug-ins' episodes run their Python step every tick) takes ≈ 10 min on 2
@@ -38,6 +46,11 @@ def main(args) -> int:
                          f"one control period ({params.period_s:g} s): no episode would tick")
     name = args.name or f"robustness_{sc.name}_seed{seed}_n{args.episodes}"
     paths.check_new(out / f"{name}.png", args.force, "pass --force to overwrite it, or --name")
+    short = duration <= SETTLED_FROM_S
+    if short:  # one line, before the study runs
+        print(f"arm-testbed robustness: warning: the {duration:g} s horizon ends before the "
+              f"settled window (t ≥ {SETTLED_FROM_S:g} s): the observer and network error "
+              "columns are left out; use --duration > 10 for them", file=sys.stderr)
     n_jobs = len(cells(labels)) * args.episodes
     t0 = time.perf_counter()
     with stop_on_signals() as stop, tqdm(total=n_jobs, unit="ep", file=sys.stderr,
@@ -51,7 +64,8 @@ def main(args) -> int:
                      title=f"{sc.name}: degradation over {args.episodes} seeds, {duration:g} s")
     summary = {"scenario": sc.name, "controller": str(params.path), "seed": seed,
                "duration_s": duration, "episodes": args.episodes,
-               "episode_seeds_from": "numpy SeedSequence(seed).spawn(episodes)", **res,
+               "episode_seeds_from": "numpy SeedSequence(seed).spawn(episodes)",
+               "episode_seeds": res["seeds"], "settled_window_too_short": short, **res,
                "png": str(png) if png else None, "wall_s": wall, "interrupted": stop()}
     if args.json:
         print(json.dumps(summary))
@@ -59,6 +73,11 @@ def main(args) -> int:
         print(f"robustness: {sc.name}, {args.episodes} seeds per cell from seed {seed}, "
               f"{duration:g} s each ({wall:.1f} s wall)\n")
         print(markdown(res))
+        if short:
+            print(f"(no observer/network error columns: the {duration:g} s horizon ends before "
+                  f"the settled window starts at {SETTLED_FROM_S:g} s)")
+        for line in rerun_notes(res, args.scenario, args.controller, duration):
+            print(line)
         print("\nfirst degraded level (x_final > 2x ideal, or a failure):")
         for ctrl, per in res["breaks_first"].items():
             print(f"  {ctrl}: " + ", ".join(f"{k} {'—' if v is None else f'{v:g}'}"

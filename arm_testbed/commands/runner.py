@@ -29,6 +29,10 @@ def overrides_from_args(args) -> dict:
         out["kind"] = args.kind
     if getattr(args, "observer_input", None):
         out["observer_input"] = args.observer_input
+    if getattr(args, "adaptive_law", None):
+        out["adaptive_law"] = args.adaptive_law
+    if getattr(args, "leakage", None) is not None:
+        out["mu"] = float(args.leakage)
     if getattr(args, "paper_sign", False):
         out["paper_sign"] = True
     return out

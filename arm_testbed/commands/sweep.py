@@ -64,6 +64,9 @@ def main(args) -> int:
                "wall_s": wall, "png": str(png)}
     if params.kind == "plugin":  # additive: which code ran (issue 14)
         summary["plugin"] = {"spec": params.spec, "sha256": params.sha256}
+    per_episode = _per_episode(args, res, seed, duration, params, overrides)
+    summary["episode_seeds"] = [e["seed"] for e in per_episode]
+    summary["per_episode"] = per_episode
     if args.json:
         print(json.dumps(summary))
     else:
@@ -86,12 +89,53 @@ def main(args) -> int:
             print(f"  left the certified set x'P1i x <= c_i (c = [{lv}]) at some tick: {left} "
                   "of the episodes from x(0)")
         print(f"  failures: {summary['failures']}   figure: {png}")
+        for line in _rerun_notes(per_episode, args.sample_rates):
+            print(f"  {line}")
     if stop():
         print(f"sweep: interrupted by signal {stop.signum}: {res.episodes} of {args.episodes} "
               f"episodes finished; E‖x‖² covers t ≤ {_fmt(summary['ms_covers_until_s'])} s",
               file=sys.stderr)
         return stop.exit_code
     return 0
+
+
+#: Seeds listed in the text summary (all of them are in --json, episode_seeds).
+SHOWN_SEEDS = 10
+
+
+def _per_episode(args, res, seed: int, duration: float, params, overrides: dict) -> list[dict]:
+    """Each finished episode: its seed (as `run --seed` takes it), x_final (mean ‖x‖ over the
+    last 5 s; None for a failure) and the `run` line that reruns it alone."""
+    from arm_testbed.experiments.episode_lines import run_line
+    from arm_testbed.sim.montecarlo import episode_seeds
+
+    failed = {f["episode"] for f in res.failures}
+    controller = params if params.kind == "plugin" else args.controller
+    out = []
+    for e, s in enumerate(episode_seeds(seed, args.episodes)[:res.episodes]):
+        xf = float(res.x_final[e]) if e < len(res.x_final) else float("nan")
+        out.append({"row": f"episode {e}", "seed": s, "failed": e in failed,
+                    "x_final": xf if xf == xf else None,
+                    "run": None if args.sample_rates else
+                    run_line(args.scenario, controller, overrides, s, duration,
+                             controller_params=getattr(args, "controller_params", None))})
+    return out
+
+
+def _rerun_notes(per_episode: list[dict], sample_rates: bool) -> list[str]:
+    from arm_testbed.experiments.episode_lines import describe, extremes
+
+    seeds = [str(e["seed"]) for e in per_episode]
+    more = f", … ({len(seeds)} in --json: episode_seeds)" if len(seeds) > SHOWN_SEEDS else ""
+    out = ["episode seeds (`run --seed S`): " + ", ".join(seeds[:SHOWN_SEEDS]) + more]
+    if sample_rates:
+        out.append("with --sample-rates each episode draws its own rates: `run` has no flag "
+                   "for that, so no run line")
+        return out
+    ends = extremes(per_episode)
+    if ends:
+        out += [describe("worst episode", ends[0]), describe("best episode", ends[1])]
+    return out
 
 
 def _fmt(v) -> str:

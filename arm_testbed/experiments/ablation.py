@@ -22,6 +22,7 @@ import numpy as np
 
 from arm_testbed import paths
 from arm_testbed.commands.runner import load_setup
+from arm_testbed.experiments.episode_lines import describe, extremes, run_line
 from arm_testbed.sim.episode import run_episode
 from arm_testbed.sim.metrics import SETTLED_FROM_S
 from arm_testbed.sim.montecarlo import episode_seeds
@@ -178,7 +179,13 @@ def ablate(scenario_arg: str, controller: Path | None, *, episodes: int, seed: i
         ok = [m for m in chunk if not m["failed"]]
         name = getattr(c, "spec", None) or (str(c) if c else None)
         row = {"row": label, "controller": name, "overrides": o,
-               "episodes": episodes, "failures": len(chunk) - len(ok)}
+               "episodes": episodes, "failures": len(chunk) - len(ok),
+               # each episode: its seed (as `run --seed` takes it), metrics and run line
+               "per_episode": [{"row": label, "seed": s, "failed": m["failed"],
+                                **{k: m[k] for k in TABLE_KEYS},
+                                "run": run_line(scenario_arg, c, o, s, duration_s,
+                                                settled_from_s)}
+                               for s, m in zip(seeds, chunk, strict=True)]}
         for k in TABLE_KEYS:
             vals = np.array([np.nan if m[k] is None else m[k] for m in ok], dtype=float)
             vals = vals[np.isfinite(vals)]
@@ -198,10 +205,31 @@ def _cell(r: dict, k: str) -> str:
     return f"{r[k]:.2g} ± {r[k + '_std']:.1g} ({r[k + '_min']:.2g}–{r[k + '_max']:.2g})"
 
 
-def markdown(table: list[dict]) -> str:
+def rerun_notes(table: list[dict], seeds: list[int]) -> list[str]:
+    """The lines under the table: the episodes' seeds, and how to rerun its worst and best
+    episode (by x_final) with `arm-testbed run`."""
+    out = ["episode seeds (`run --seed S`, the same in every row): "
+           + ", ".join(str(s) for s in seeds)]
+    ends = extremes([e for r in table for e in r["per_episode"]])
+    if ends:
+        out += [describe("worst episode", ends[0]), describe("best episode", ends[1])]
+    return out
+
+
+def short_run_note(duration_s: float, settled_from_s: float) -> str | None:
+    """Why the settled columns are blank: the horizon ends before the settled window starts."""
+    if duration_s > settled_from_s:
+        return None
+    return (f"— in the t ≥ {settled_from_s:g} s columns: the {duration_s:g} s horizon ends "
+            f"before the settled window starts at {settled_from_s:g} s (run longer, or lower "
+            "--settled-from)")
+
+
+def markdown(table: list[dict], settled_from_s: float = SETTLED_FROM_S) -> str:
     """Mean ± std (min–max) over the seeds; errors and peaks over the settled window."""
-    head = ("| controller | x_final | observer err RMS, t ≥ 10 s | network err RMS, t ≥ 10 s "
-            "| max ‖x‖, t ≥ 10 s | settle time ‖x‖ < 0.1 (s) | saturation | failures |")
+    w = f"t ≥ {settled_from_s:g} s"
+    head = (f"| controller | x_final | observer err RMS, {w} | network err RMS, {w} "
+            f"| max ‖x‖, {w} | settle time ‖x‖ < 0.1 (s) | saturation | failures |")
     lines = [head, "|---|---|---|---|---|---|---|---|"]
     for r in table:
         cells = [r["row"], *(_cell(r, k) for k in SHOWN_KEYS), f"{r['failures']}/{r['episodes']}"]

@@ -267,6 +267,8 @@ def study(scenario_arg: str, controller: Path | None, *, episodes: int, seed: in
                "failure_rate": len(failed) / episodes, "stop_reasons": sorted(set(failed))}
         for k in keys:
             row[k] = _stats([m[k] for m in ok])
+        row["per_episode"] = [{"seed": sd, "failed": m["stop_reason"] is not None,
+                               "x_final": m.get("x_final")} for sd, m in zip(seeds, chunk, strict=True)]
         table.append(row)
     return {"seeds": seeds, "metrics": list(keys), "cells": table,
             "complete": len(table) == len(spec),
@@ -309,6 +311,33 @@ def _fmt(s: dict | None, pct: bool = False) -> str:
     if pct:
         return f"{100 * s['mean']:.1f} %"
     return f"{s['mean']:.3g} ± {s['std']:.2g}"
+
+
+def rerun_notes(res: dict, scenario_arg: str, controller: Path | None, duration_s: float
+                ) -> list[str]:
+    """The episodes' seeds and `run` lines for the worst and best episode (x_final) of the
+    ideal cells: a cell with an imperfection changes the scenario in memory, which no `run`
+    flag does."""
+    from arm_testbed.experiments.episode_lines import describe, extremes, run_line
+
+    spec = {label: (c, o) for label, c, o in controllers_for(scenario_arg, controller)}
+    ideal = []
+    for r in res["cells"]:
+        if r["imperfection"] != "ideal":
+            continue
+        c, o = spec[r["controller"]]
+        ideal += [{**e, "row": f"{r['controller']}, ideal",
+                   "run": run_line(scenario_arg, c, o, e["seed"], duration_s)}
+                  for e in r["per_episode"]]
+    out = ["episode seeds (`run --seed S`, the same in every cell): "
+           + ", ".join(str(s) for s in res["seeds"])]
+    ends = extremes(ideal)
+    if ends:
+        out += [describe("worst ideal-cell episode", ends[0]),
+                describe("best ideal-cell episode", ends[1]),
+                "(a cell with an imperfection applies it to the scenario in memory: rerun it "
+                "with the study, or put the imperfection into a scenario file)"]
+    return out
 
 
 def markdown(res: dict) -> str:

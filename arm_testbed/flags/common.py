@@ -18,6 +18,8 @@ SETTLED_FROM_S = 10.0
 KINDS = ("composite", "dobc", "nn", "state_feedback")
 #: What the observer is fed (control.params.OBSERVER_INPUTS).
 OBSERVER_INPUTS = ("command", "applied")
+#: Adaptive laws (control.params.LAWS).
+LAWS = ("theorem4", "theorem2")
 
 
 class HelpFormatter(argparse.HelpFormatter):
@@ -87,6 +89,16 @@ def positive_float(text: str) -> float:
     return v
 
 
+def non_negative_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(v) or v < 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
+    return v
+
+
 def seed(text: str) -> int:
     try:
         v = int(text)
@@ -129,6 +141,12 @@ def add_scenario_args(p: argparse.ArgumentParser, *, duration: bool = True) -> N
     p.add_argument("--observer-input", choices=OBSERVER_INPUTS, default=None,
                    help="feed the observer the command u (paper) or the applied sat(u) "
                    "(default: the controller file's)")
+    p.add_argument("--adaptive-law", choices=LAWS, default=None,
+                   help="override the adaptive law: theorem4 (no leakage) or theorem2 "
+                   "(sigma-modified; default: the controller file's)")
+    p.add_argument("--leakage", type=non_negative_float, default=None, metavar="MU",
+                   help="override the sigma-modification leakage mu (0: none; default: the "
+                   "controller file's)")
     p.add_argument("--paper-sign", action="store_true",
                    help="use the paper's printed (wrong) adaptive-law sign, for comparison")
 
