@@ -101,6 +101,9 @@ def _main(argv: list[str] | None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
+    # No command draws with MuJoCo's OpenGL (the Gymnasium env's rgb_array rendering is not a
+    # command): without a MUJOCO_GL of the user's, skip loading GLFW with mujoco (~0.1 s).
+    os.environ.setdefault("MUJOCO_GL", "disable")
     try:
         return int(args.func(args) or 0)
     except InputError as exc:

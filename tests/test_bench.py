@@ -171,3 +171,22 @@ def test_cluster_row_consistent(report):
     assert r["episodes"] == report["sizes"]["sweep_episodes"]
     assert r["ratio"] == pytest.approx(r["cluster_wall_s"] / r["local_wall_s"])
     assert r["local_wall_s"] == report["montecarlo_vs_rollout"]["sweep_wall_s"]  # one local sweep
+
+
+def test_quick_rows_are_not_judged_against_full_size_targets(report):
+    text = bench.markdown(report)
+    assert report["targets_judged"] is False
+    assert "targets are for the full sizes" in text and "**no**" not in text
+
+
+def test_startup_rows_consistent(report):
+    h = report["cli_help_s"]
+    assert h["ratio"] == pytest.approx(max(h["help_s"], h["run_help_s"]) / 0.3)
+    assert h["met"] == (max(h["help_s"], h["run_help_s"]) <= 0.3)
+    s = report["startup_s"]
+    assert s["startup_s"] == pytest.approx(s["process_s"] - s["episode_wall_s"])
+    assert s["met"] == (s["process_s"] <= 1.0)
+    m = report["main_job_vs_episode"]
+    assert set(m["files"]) == {"mcap", "rrd", "png"}
+    assert m["ratio"] == pytest.approx(m["process_s"] / m["episode_wall_s"])
+    assert m["met"] == (m["ratio"] <= 1.5)

@@ -20,6 +20,13 @@ Rows (keys of the JSON object):
 - ``memory``: peak RSS of the large sweep against that of a 10-episode sweep;
 - ``memory_long_run``: peak RSS of ``run --duration 86400 --no-rrd`` (24 h simulated, MCAP
   read back) beside a 10 s run;
+- ``cli_help_s``: ``arm-testbed --help`` and ``arm-testbed run --help`` in a fresh process,
+  against a bare interpreter start (target 0.3 s);
+- ``startup_s``: ``run --duration 0.01 --no-rrd --no-mcap --no-figure`` in a fresh process with a
+  warm compile cache: its process time, and that minus the episode's wall time (target: the
+  process in 1.0 s);
+- ``main_job_vs_episode``: the main job, ``arm-testbed run`` with its MCAP, RRD and PNG written,
+  its process time against its episode's ``wall_s`` (target 1.5);
 - ``cluster_vs_local``: the large sweep on ``--cluster local:2`` (a Dask LocalCluster of two
   single-thread worker processes, started and closed by the command) against the same sweep on
   local threads; their statistics must be equal bit for bit.
@@ -52,9 +59,8 @@ from typing import Any
 
 import numpy as np
 
-KEYS = ("episode_vs_physics", "episode_vs_ode", "telemetry_overhead", "montecarlo_vs_rollout",
-        "montecarlo_vs_serial", "sweep_thread_scaling", "synth_scaling", "memory",
-        "memory_long_run", "cluster_vs_local")
+from arm_testbed.flags.bench import KEYS  # noqa: E402  (the rows, in the table's order)
+
 SCENARIO = "example2"
 #: Seed of the sweeps and of the serial episodes (the sweep's episode seeds are spawned from it).
 SEED = 1
@@ -532,6 +538,78 @@ class Bench:
                     "deleted",
         }
 
+    # start-up --------------------------------------------------------------------------------------
+    def _process(self, argv: list[str]) -> tuple[float, dict | None]:
+        """Wall time of ``arm-testbed ARGV`` in a fresh process, and its --json object."""
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-m", "arm_testbed.cli", *argv],
+                              capture_output=True, text=True, check=False)
+        wall = time.perf_counter() - t0
+        if proc.returncode != 0:
+            raise RuntimeError(f"arm-testbed {' '.join(argv)} exited {proc.returncode}: "
+                               f"{proc.stderr.strip()[-300:]}")
+        try:
+            return wall, json.loads(proc.stdout)
+        except json.JSONDecodeError:
+            return wall, None
+
+    def cli_help_s(self) -> dict:
+        """`arm-testbed --help` and `arm-testbed run --help`, best of a few fresh processes."""
+        n = 3 if self.quick else 7
+
+        def best(argv: list[str]) -> float:
+            return min(self._process(argv)[0] for _ in range(n))
+
+        t0 = time.perf_counter()
+        bare = min(_timed_python() for _ in range(n))
+        _log(f"cli_help_s: bare interpreter {bare:.3f} s ({time.perf_counter() - t0:.1f} s)")
+        top, run = best(["--help"]), best(["run", "--help"])
+        worst = max(top, run)
+        return {
+            "help_s": top, "run_help_s": run, "bare_python_s": bare, "target_s": 0.3,
+            "ratio": _ratio(worst, 0.3), "target": 1.0, "met": worst <= 0.3,
+            "measured": f"--help {top:.3f} s, run --help {run:.3f} s",
+            "baseline": f"bare interpreter {bare:.3f} s",
+            "target_text": "<= 0.3 s (ratio: the slower / 0.3 s)",
+        }
+
+    def startup_s(self) -> dict:
+        """A 0.01 s run without files in a fresh process (warm compile cache): the process time
+        and the start-up, process time minus the episode's wall time."""
+        argv = ["run", "--scenario", SCENARIO, "--duration", "0.01", "--no-rrd", "--no-mcap",
+                "--no-figure", "--json", "--out", str(self.tmp)]
+        self._process(argv)  # warms the compile cache and the page cache
+        samples = [self._process(argv) for _ in range(2 if self.quick else 5)]
+        wall, js = min(samples, key=lambda w: w[0])
+        startup = wall - float(js["wall_s"])
+        return {
+            "process_s": wall, "episode_wall_s": js["wall_s"], "startup_s": startup,
+            "samples_s": [w for w, _ in samples], "target_s": 1.0,
+            "ratio": _ratio(wall, 1.0), "target": 1.0, "met": wall <= 1.0,
+            "measured": f"process {wall:.2f} s (start-up {startup:.2f} s)",
+            "baseline": f"episode {js['wall_s']:.3f} s",
+            "target_text": "process <= 1.0 s with a warm compile cache (ratio: process / 1 s)",
+        }
+
+    def main_job_vs_episode(self) -> dict:
+        """The main job as a user runs it (MCAP, RRD and PNG written): its process time against
+        its episode's wall time."""
+        dur = self.z.episode_s
+        out = self.tmp / "main_job"
+        argv = ["run", "--scenario", SCENARIO, "--duration", f"{dur:g}", "--json", "--force",
+                "--out", str(out), "--name", "main"]
+        samples = [self._process(argv) for _ in range(1 if self.quick else 2)]
+        wall, js = min(samples, key=lambda w: w[0])
+        ratio = _ratio(wall, float(js["wall_s"]))
+        return {
+            "process_s": wall, "episode_wall_s": js["wall_s"], "duration_s": dur,
+            "files": [k for k in ("mcap", "rrd", "png") if js.get(k)],
+            "ratio": ratio, "target": 1.5, "met": ratio <= 1.5,
+            "measured": f"process {wall:.2f} s ({dur:g} s run, MCAP + RRD + PNG)",
+            "baseline": f"episode wall {js['wall_s']:.2f} s",
+            "target_text": "process <= 1.5x the episode's wall_s",
+        }
+
     # sweeps on a cluster ---------------------------------------------------------------------------
     def cluster_vs_local(self) -> dict:
         """The large sweep on ``--cluster local:2`` against the local threaded one (the "big"
@@ -823,7 +901,9 @@ def run(keys: list[str] | None = None, quick: bool = False) -> dict:
     keys = list(KEYS) if not keys else keys
     sizes = QUICK if quick else FULL
     out: dict[str, Any] = {"machine": machine_info(), "quick": quick,
-                           "sizes": dataclasses.asdict(sizes)}
+                           "sizes": dataclasses.asdict(sizes),
+                           # quick sizes: "met" is computed, but the targets are for full sizes
+                           "targets_judged": not quick}
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="arm-bench-") as tmp:
         bench = Bench(sizes, quick, Path(tmp))
@@ -841,6 +921,13 @@ def run(keys: list[str] | None = None, quick: bool = False) -> dict:
     return out
 
 
+def _timed_python() -> float:
+    """Wall time of a bare ``python -c pass`` (the interpreter's own start-up)."""
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", "pass"], check=False)
+    return time.perf_counter() - t0
+
+
 def _fmt_ratio(row: dict) -> str:
     r = row.get("ratio")
     return "n/a" if r is None else f"{r:.3g}"
@@ -851,9 +938,20 @@ def markdown(result: dict) -> str:
     lines = [f"Machine: {m['cpu']}, {m['cores']} cores ({m['cores_usable']} usable), Python "
              f"{m['python']}, MuJoCo {m['mujoco']} ({m['integrator']}, dt = "
              f"{m['physics_dt_s']:g} s){' — QUICK sizes' if result.get('quick') else ''}; "
-             f"bench wall {result.get('bench_wall_s', 0):.0f} s", "",
-             "| key | measured | baseline | ratio | target | met |",
-             "|---|---|---|---|---|---|"]
+             f"bench wall {result.get('bench_wall_s', 0):.0f} s", ""]
+    quick = bool(result.get("quick"))
+    if quick:
+        lines += ["QUICK sizes: a smoke test. The targets are for the full sizes, so the quick "
+                  "rows are not judged (met: —); tiny runs are noise-bound (e.g. telemetry can "
+                  "look cheaper than none).", ""]
+    lines += ["| key | measured | baseline | ratio | target | met |",
+              "|---|---|---|---|---|---|"]
+
+    def met(row: dict) -> str:
+        if quick:
+            return "—"
+        return "yes" if row["met"] else "**no**"
+
     for key in KEYS:
         row = result.get(key)
         if row is None:
@@ -862,7 +960,7 @@ def markdown(result: dict) -> str:
             lines.append(f"| `{key}` | error: {row['error']} | | | | no |")
             continue
         lines.append(f"| `{key}` | {row['measured']} | {row['baseline']} | {_fmt_ratio(row)} | "
-                     f"{row['target_text']} | {'yes' if row['met'] else '**no**'} |")
+                     f"{row['target_text']} | {met(row)} |")
     syn = result.get("synth_scaling")
     if syn and "cells" in syn:
         lines += ["", "Theorem 4 end to end (build + solve + check), seconds; worst LMI margin "
