@@ -1,9 +1,10 @@
 """The Markov-switched arm as a Gymnasium environment: ``arm_testbed/MarkovArm-v0``.
 
     import gymnasium as gym
-    import arm_testbed.gym_env  # registers the id (so does `import arm_testbed` after gymnasium)
 
-    env = gym.make("arm_testbed/MarkovArm-v0", scenario="example2")
+    # the module:id form imports the module that registers the id, in any process (subprocess
+    # vector envs under forkserver or spawn too)
+    env = gym.make("arm_testbed.gym_env:arm_testbed/MarkovArm-v0", scenario="example2")
     obs, info = env.reset(seed=1)            # the same mode path as `arm-testbed run --seed 1`
     obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
 
@@ -12,14 +13,24 @@
   own stages (:class:`arm_testbed.sim.episode.KernelEpisode`: ``sense_tick`` / ``act_tick``,
   as a Python controller's episode runs them), disturbances, uncertainty, sensing, actuation
   and mode switches included. MuJoCo scenarios only.
-- **Observation** ``[x1 (rad), x2 (rad/s), mode]`` (float64): the state as the sensing stage
-  measures it and the 0-based mode as the mode-observation stage reports it (what a plug-in's
-  ``step`` gets); ``[x1, x2]`` with ``observe_mode=False``. After the last period (truncation)
-  the state is MuJoCo's.
+- **Observation** ``[x1 (rad), x2 (rad/s), mode_index]`` (``dtype``, default float64): the
+  state as the sensing stage measures it and the mode as the mode-observation stage reports it
+  (what a plug-in's ``step`` gets), as a 0-based index 0 … s−1 (a Box coordinate, as RL code
+  indexes it; ``run``, the figures and the viewers number the modes 1 … s: mode = index + 1,
+  ``info["mode_number"]``); ``[x1, x2]`` with ``observe_mode=False``. After the last period
+  (truncation) the state is MuJoCo's. ``info["mode_index"]`` repeats the index (``info["mode"]``
+  is the same, kept for older code).
 - **Action** ``Box(−ρ, ρ, (1,))``: the commanded torque in N·m (ρ = the scenario's torque
-  limit); MuJoCo's actuator saturates it at ±ρ as in every episode.
-- **Reward** ``−(‖x_{k+1}‖² + c·u_k²)·T_c`` with ``c = u_weight`` (default 0.01 rad²/(N·m)²):
-  the return is a Riemann sum of −∫(‖x‖² + c u²) dt.
+  limit); MuJoCo's actuator saturates it at ±ρ as in every episode. With
+  ``normalize_action=True``: ``Box(−1, 1, (1,))``, the torque is ρ·a.
+- **Reward** ``−reward_scale·(‖x_{k+1}‖² + c·u_k²)·T_c`` with ``c = u_weight`` (default 0.01
+  rad²/(N·m)²) and ``reward_scale`` 1 by default: the return is then a Riemann sum of
+  −∫(‖x‖² + c u²) dt (≈ −3 over 5 s on Example 2; PPO's value loss is ~1e-6 at that scale:
+  ``reward_scale=100`` makes it ≈ −300).
+- **For RL libraries**: ``arm_testbed/MarkovArmNormalized-v0`` is the same env with float32
+  spaces, ``normalize_action=True`` and ``reward_scale=100``: Gymnasium's ``check_env`` passes
+  it and warns only that the state is unbounded (it is: ±∞ until the divergence bound ends the
+  episode); ``dtype="float32"`` alone gives float32 spaces.
 - **Episode**: truncated after the scenario's horizon (``duration_s`` overrides it);
   terminated when ‖x‖ exceeds the scenario's divergence bound, the state is not finite, or
   MuJoCo warns (``info["stop_reason"]``).
@@ -31,7 +42,7 @@
   replay``/``figures``/``view`` read them (there is no plug-in to re-simulate: no --verify).
 - **Rendering**: ``render_mode="rgb_array"`` renders MuJoCo's scene offscreen (``mujoco.Renderer``);
   headless machines need an OpenGL backend: ``MUJOCO_GL=osmesa`` with ``libosmesa6`` installed
-  (EGL is not available everywhere).
+  or ``MUJOCO_GL=egl`` (with a GPU driver's EGL, or Mesa's).
 """
 
 from __future__ import annotations
@@ -59,6 +70,13 @@ from arm_testbed.sim.episode import (
 )
 
 ENV_ID = "arm_testbed/MarkovArm-v0"
+#: The same env for RL libraries: float32 spaces, actions in [−1, 1] (torque ρ·a), reward × 100.
+NORMALIZED_ID = "arm_testbed/MarkovArmNormalized-v0"
+NORMALIZED_KWARGS = {"dtype": "float32", "normalize_action": True, "reward_scale": 100.0}
+#: ``gym.make`` ids that import this module first, so they resolve in any process (a subprocess
+#: vector env's workers under forkserver or spawn, which never ran the parent's imports).
+ENV_ID_ANY_PROCESS = f"arm_testbed.gym_env:{ENV_ID}"
+NORMALIZED_ID_ANY_PROCESS = f"arm_testbed.gym_env:{NORMALIZED_ID}"
 
 
 class MarkovArmEnv(gymnasium.Env):
@@ -71,7 +89,9 @@ class MarkovArmEnv(gymnasium.Env):
                  control_period_s: float | None = None,
                  record_dir: str | Path | None = None, record_name: str = "gym",
                  record_rrd: bool = False, record_force: bool = False,
-                 render_mode: str | None = None, width: int = 480, height: int = 360) -> None:
+                 render_mode: str | None = None, width: int = 480, height: int = 360,
+                 dtype: str | type = np.float64, normalize_action: bool = False,
+                 reward_scale: float = 1.0) -> None:
         self.sc = _scenario.load(scenario)
         sc = self.sc
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -80,6 +100,13 @@ class MarkovArmEnv(gymnasium.Env):
         self.observe_mode = bool(observe_mode)
         self.u_weight = float(u_weight)
         self.rho = float(sc.system.torque_limit)
+        self.dtype = np.dtype(dtype)
+        if self.dtype not in (np.float32, np.float64):
+            raise ValueError(f"dtype must be float32 or float64, got {self.dtype}")
+        self.normalize_action = bool(normalize_action)
+        self.reward_scale = float(reward_scale)
+        if not (math.isfinite(self.reward_scale) and self.reward_scale > 0):
+            raise ValueError(f"reward_scale must be a finite number > 0, got {reward_scale}")
         params = runner.resolve_controller(sc, None)  # the episode's settings (kernel bundles)
         if control_period_s is None:  # the scenario's controller period (1 ms on Example 2)
             control_period_s = params.period_s
@@ -94,8 +121,10 @@ class MarkovArmEnv(gymnasium.Env):
         s = sc.system.s
         hi = np.array([np.inf, np.inf] + ([s - 1.0] if self.observe_mode else []))
         lo = np.array([-np.inf, -np.inf] + ([0.0] if self.observe_mode else []))
-        self.observation_space = spaces.Box(lo, hi, dtype=np.float64)
-        self.action_space = spaces.Box(-self.rho, self.rho, shape=(1,), dtype=np.float64)
+        self.observation_space = spaces.Box(lo.astype(self.dtype), hi.astype(self.dtype),
+                                            dtype=self.dtype)
+        bound = 1.0 if self.normalize_action else self.rho  # normalised: torque = ρ·a
+        self.action_space = spaces.Box(-bound, bound, shape=(1,), dtype=self.dtype)
         if sc.backend != "mujoco":
             raise ValueError("the Gymnasium environment steps the MuJoCo arm (backend = "
                              f"\"mujoco\"); {sc.name} runs the {sc.backend} backend")
@@ -146,6 +175,8 @@ class MarkovArmEnv(gymnasium.Env):
         if self._done:
             raise RuntimeError("step() after the episode ended: call reset()")
         u = float(np.asarray(action, dtype=np.float64).reshape(-1)[0])
+        if self.normalize_action:
+            u *= self.rho
         if not math.isfinite(u):
             raise ValueError(f"action must be a finite torque (N·m), got {u}")
         ep, k, Tc = self.ep, self._k, self.period_s
@@ -173,6 +204,8 @@ class MarkovArmEnv(gymnasium.Env):
         terminated = stop is not None
         truncated = not terminated and k >= self.n_ticks
         reward = -(sq + self.u_weight * u * u) * Tc if math.isfinite(sq) else -math.inf
+        if self.reward_scale != 1.0:
+            reward *= self.reward_scale
         if terminated or truncated:
             self._done = True
             self._flush(k - self._blk)
@@ -240,11 +273,11 @@ class MarkovArmEnv(gymnasium.Env):
     def _observation(self) -> np.ndarray:
         head = [float(self._x[0]), float(self._x[1])]
         return np.array(head + ([float(self._mode)] if self.observe_mode else []),
-                        dtype=np.float64)
+                        dtype=self.dtype)
 
     def _info(self, applied: float, stop) -> dict:
         info = {"t": self._k * self.period_s, "seed": self.episode_seed, "sat_u": applied,
-                "mode": self._mode}
+                "mode": self._mode, "mode_index": self._mode, "mode_number": self._mode + 1}
         if stop is not None:
             info["stop_reason"], info["stop_detail"] = stop
         return info
@@ -300,10 +333,14 @@ class MarkovArmEnv(gymnasium.Env):
 
 
 def register() -> None:
-    """Register ``arm_testbed/MarkovArm-v0`` with Gymnasium (idempotent)."""
+    """Register ``arm_testbed/MarkovArm-v0`` and ``arm_testbed/MarkovArmNormalized-v0`` with
+    Gymnasium (idempotent)."""
     if ENV_ID not in gymnasium.registry:
         gymnasium.register(id=ENV_ID, entry_point="arm_testbed.gym_env:MarkovArmEnv",
                            disable_env_checker=False)
+    if NORMALIZED_ID not in gymnasium.registry:
+        gymnasium.register(id=NORMALIZED_ID, entry_point="arm_testbed.gym_env:MarkovArmEnv",
+                           kwargs=dict(NORMALIZED_KWARGS), disable_env_checker=False)
 
 
 register()

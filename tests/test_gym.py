@@ -132,3 +132,54 @@ def test_rgb_array(tmp_path):
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
                        env=env, timeout=300)
     assert p.returncode == 0 and "ok" in p.stdout, p.stderr[-2000:]
+
+
+def test_normalized_variant_for_rl_libraries():
+    """float32 spaces, actions in [-1, 1] scaled to ±ρ, reward × reward_scale; check_env's only
+    remarks are the unbounded state."""
+    from arm_testbed.gym_env import NORMALIZED_ID
+
+    env = gym.make(NORMALIZED_ID, duration_s=0.2)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped, skip_render_check=True)
+    remarks = [str(w.message) for w in caught]
+    assert all("infinity" in m for m in remarks), remarks
+    assert env.observation_space.dtype == np.float32 and env.action_space.dtype == np.float32
+    assert env.action_space.low[0] == -1.0 and env.action_space.high[0] == 1.0
+    plain = MarkovArmEnv(duration_s=0.05)
+    norm = MarkovArmEnv(duration_s=0.05, dtype="float32", normalize_action=True,
+                        reward_scale=100.0)
+    rho = plain.rho
+    plain.reset(seed=4)
+    obs, _ = norm.reset(seed=4)
+    assert obs.dtype == np.float32
+    for a in (0.5, -1.0, 0.25):
+        o1, r1, *_, i1 = plain.step(np.array([a * rho]))
+        o2, r2, *_, i2 = norm.step(np.array([a], dtype=np.float32))
+        assert i1["sat_u"] == i2["sat_u"]  # the same torque reached the arm
+        assert np.array_equal(o1.astype(np.float32), o2)
+        assert r2 == pytest.approx(100.0 * r1, rel=1e-12)
+    assert i2["mode_index"] == o2[2] and i2["mode_number"] == i2["mode_index"] + 1
+
+
+@pytest.mark.parametrize("context", ["forkserver", "spawn"])
+def test_subprocess_vector_env_resolves_the_id_in_its_workers(context):
+    """Gymnasium's AsyncVectorEnv (what stable-baselines3's SubprocVecEnv does): the workers
+    start fresh (forkserver, spawn), never ran this process's imports, and still make the env
+    from the module:id form."""
+    import functools
+
+    from arm_testbed.gym_env import ENV_ID_ANY_PROCESS, NORMALIZED_ID_ANY_PROCESS
+
+    for env_id in (ENV_ID_ANY_PROCESS, NORMALIZED_ID_ANY_PROCESS):
+        fns = [functools.partial(gym.make, env_id, duration_s=0.05) for _ in range(2)]
+        envs = gym.vector.AsyncVectorEnv(fns, context=context)
+        try:
+            obs, _ = envs.reset(seed=[1, 2])
+            assert obs.shape == (2, 3)
+            for _ in range(3):
+                obs, rew, term, trunc, _ = envs.step(np.full((2, 1), 0.5, dtype=obs.dtype))
+            assert rew.shape == (2,) and not term.any()
+        finally:
+            envs.close()
