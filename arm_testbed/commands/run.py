@@ -44,6 +44,8 @@ def main(args) -> int:
               f"({params.path}); --allow-unverified given, recorded in the log", file=sys.stderr)
     telemetry = Telemetry(outputs, sc=sc, params=params, seed=seed, duration_s=duration,
                           overrides=overrides, run_info=info, spawn=args.spawn)
+    if png is not None:  # matplotlib loads on a thread while the episode's kernel (nogil) runs
+        _preload_figures()
     try:
         with stop_on_signals() as stop, interrupt.phase("episode"):
             result = run_episode(sc, params, seed=seed, duration_s=duration,
@@ -72,6 +74,21 @@ def main(args) -> int:
               file=sys.stderr)
         return stop.exit_code
     return EXIT_NUMERICAL_FAULT if result.stop_reason is not None else 0
+
+
+def _preload_figures() -> None:
+    """Import the figure module (matplotlib, ~0.5 s) on a daemon thread: the episode's kernel
+    releases the GIL, so the import overlaps it instead of following it. The drawing imports it
+    again (waiting on the import lock if it is still loading; an error surfaces there)."""
+    import threading
+
+    def load() -> None:
+        try:
+            import arm_testbed.experiments.figures  # noqa: F401
+        except Exception:  # noqa: BLE001 - reported when the figure is drawn
+            pass
+
+    threading.Thread(target=load, name="arm-testbed-figure-import", daemon=True).start()
 
 
 def run_info(sc, params, seed: int, duration: float, verdict: dict) -> dict:
