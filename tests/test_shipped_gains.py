@@ -76,3 +76,13 @@ def test_plain_synth_writes_under_logs_not_over_a_shipped_file(tmp_path, monkeyp
     assert main(["synth", "--max-gain", "10", "--out", str(shipped)]) == 2
     assert "--force" in capsys.readouterr().err
     assert shipped.read_bytes() == before
+
+
+@pytest.mark.parametrize("name", ["example2_cogging_design.toml", "example2_cogging_shaped.toml"])
+def test_derived_files_carry_the_designs_gains(name):
+    """The cogging controllers are example2_design.toml's gains with another network (their
+    headers say so): regenerating the design regenerates their gains."""
+    path = paths.CONTROLLERS / name
+    assert "example2_design.toml" in path.read_text().split("[controller]")[0]
+    design = tomllib.loads((paths.CONTROLLERS / "example2_design.toml").read_text())["gains"]
+    assert tomllib.loads(path.read_text())["gains"] == design
