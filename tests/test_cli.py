@@ -144,3 +144,10 @@ def test_rerun_and_matplotlib_are_imported_only_for_what_needs_them(tmp_path):
             "print(rc, 'rerun' in sys.modules, 'matplotlib' in sys.modules)\n")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert p.stdout.split() == ["0", "False", "False"], p.stderr
+
+
+def test_a_short_run_says_why_its_settled_metrics_are_blank(tmp_path, capsys):
+    assert main(["run", "--duration", "0.05", "--no-rrd", "--no-mcap", "--no-figure", "--out",
+                 str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "ends before the settled window starts at t = 10 s" in out

@@ -147,6 +147,9 @@ def _print_summary(s: dict, result) -> None:
     print(f"  after t = {s['settled_from_s']:g} s: dob_err_rms {g(s['dob_err_rms_settled'])}   "
           f"nn_err_rms {g(s['nn_err_rms_settled'])}   max |x| {g(s['x_peak_settled'])};   "
           f"|x| < 0.1 from t = {g(s['settle_time_s'])} s", file=out)
+    if s["duration_s"] <= s["settled_from_s"]:  # why the settled metrics are blank
+        print(f"  (— : the {s['duration_s']:g} s horizon ends before the settled window starts at "
+              f"t = {s['settled_from_s']:g} s; run longer or lower --settled-from)", file=out)
     print(f"  saturation {100 * s['saturation_fraction']:.1f} % of ticks (rho = "
           f"{s['torque_limit']:g} N·m), u_max {s['u_max']:.3g}, applied_max "
           f"{s['applied_max']:.3g}, max |theta| {s['theta_norm_max']:.3g}", file=out)
