@@ -7,7 +7,8 @@ J. Franklin Inst. 356 (2019) 6926-6945, on a physical single-link arm stepped in
 Python API (arm_testbed/api.py): ``load_scenario``, ``load_controller``, ``simulate``, ``sweep``,
 ``Result``; the controller protocol ``Controller`` (arm_testbed/control/protocol.py). The
 Gymnasium environment ``arm_testbed/MarkovArm-v0`` is registered by ``import
-arm_testbed.gym_env`` (or by importing arm_testbed after gymnasium).
+arm_testbed.gym_env`` (or by importing arm_testbed after gymnasium); the id
+``"arm_testbed.gym_env:arm_testbed/MarkovArm-v0"`` makes ``gym.make`` import it, in any process.
 """
 
 import sys
