@@ -45,3 +45,15 @@ def _suppress():
     import contextlib
 
     return contextlib.suppress(ValueError, OSError)
+def check_new(path: str | Path, force: bool, how: str = "pass --force to overwrite it") -> Path:
+    """``path``, after refusing (one-line InputError, exit 2, nothing written) to write onto an
+    existing file without ``--force``: no command overwrites a file, a shipped one least of
+    all, unless asked to."""
+    from arm_testbed.errors import InputError
+
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(str(p), None, "is a folder; a file name is needed here")
+    if p.exists() and not force:
+        raise InputError(str(p), None, f"exists; {how}")
+    return p

@@ -5,48 +5,19 @@ from __future__ import annotations
 import json
 import sys
 import time
-from pathlib import Path
 
 from tqdm import tqdm
 
 from arm_testbed import interrupt
 from arm_testbed.commands import runner
-from arm_testbed.experiments.ablation import ROW_SETS, ablate, markdown, row_spec
-from arm_testbed.sim.metrics import SETTLED_FROM_S
-
-
-def register(sub) -> None:
-    p = sub.add_parser(
-        "ablate", help="ablation table: composite vs DOBC vs NN vs state feedback vs paper gains vs ADRC "
-        "and sliding mode (and a plug-in)",
-        description="Run every ablation row on the same seeds and print a markdown table.",
-    )
-    p.add_argument("--scenario", default="example2", help="scenario name or path")
-    p.add_argument("--controller", type=runner._controller_arg, default=None,
-                   metavar="FILE|SPEC",
-                   help="the composite design to ablate (default: the scenario's), or a plug-in "
-                   "(file.py:ClassName, package.module:ClassName, plug-in TOML): then a row of "
-                   "its own beside the scenario's composite law, its parts and the baselines")
-    p.add_argument("--controller-params", type=Path, default=None, metavar="FILE",
-                   help="TOML whose [params] table gives the plug-in's constructor arguments")
-    p.add_argument("--episodes", type=runner.positive_int, default=4, metavar="N",
-                   help="seeds per row (default 4)")
-    p.add_argument("--duration", type=runner._positive_float, default=None, metavar="S")
-    p.add_argument("--seed", type=runner._seed, default=None, metavar="N")
-    p.add_argument("--workers", type=runner.positive_int, default=None)
-    p.add_argument("--settled-from", type=runner._positive_float, default=SETTLED_FROM_S,
-                   metavar="S", help=f"start of the settled window, s (default {SETTLED_FROM_S:g})")
-    p.add_argument("--rows", choices=tuple(ROW_SETS), default="components",
-                   help="components: the design vs its parts and the printed gains (default); "
-                   "adaptive-law: the designed gains with the law without leakage and the "
-                   "sigma-law over mu and Q (the measurement in controllers/README.md); network: the "
-                   "designed composite vs DOBC alone vs no leakage; network-layout: the scenario's "
-                   "network vs DOBC, the Example-2 network, a cogging-shaped layout and the "
-                   "sigma-leakage (scenario example2_cogging, controllers/README.md)")
-    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    p.add_argument("--force", action="store_true",
-                   help="run even when the estimate says the work will not fit (memory, disk)")
-    p.set_defaults(func=main)
+from arm_testbed.experiments.ablation import (
+    ablate,
+    markdown,
+    rerun_notes,
+    row_spec,
+    short_run_note,
+)
+from arm_testbed.sim.montecarlo import episode_seeds
 
 
 def main(args) -> int:
@@ -65,15 +36,22 @@ def main(args) -> int:
                        duration_s=duration, workers=args.workers, progress=bar.update,
                        plugin=plugin, row_set=args.rows, settled_from_s=args.settled_from)
     wall = time.perf_counter() - t0
+    seeds = episode_seeds(seed, args.episodes)
+    short = short_run_note(duration, args.settled_from)
     if args.json:
         print(json.dumps({"scenario": sc.name, "seed": seed, "duration_s": duration,
                           "episodes": args.episodes, "row_set": args.rows,
-                          "settled_from_s": args.settled_from, "rows": table,
+                          "settled_from_s": args.settled_from, "episode_seeds": seeds,
+                          "episode_seeds_from": "numpy SeedSequence(seed).spawn(episodes)",
+                          "settled_window_too_short": short is not None, "rows": table,
                           "estimate": estimate.as_dict(), "wall_s": wall}))
     else:
-        print(f"ablation: {sc.name}, {args.episodes} seeds per row from seed {seed}, "
-              f"{duration:g} s each ({wall:.1f} s wall)\n")
-        print(markdown(table))
+        print(f"ablation: {sc.name}, {args.episodes} episodes per row on the same seeds, drawn "
+              f"from --seed {seed}; {duration:g} s each ({wall:.1f} s wall)\n")
+        print(markdown(table, args.settled_from))
+        print()
+        for line in ([short] if short else []) + rerun_notes(table, seeds):
+            print(line)
     return 0
 
 

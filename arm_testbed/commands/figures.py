@@ -7,20 +7,6 @@ import sys
 from pathlib import Path
 
 
-def register(sub) -> None:
-    p = sub.add_parser(
-        "figures", help="PNG panels reproducing Fig. 8 of the paper from an MCAP log",
-        description="Read a run's MCAP log and draw (a) mode r(t), (b) f − θ̂ᵀξ, (c) d0 − d̂0, "
-        "(d) x1, x2 and (e) u vs sat(u) with ±ρ; and <name>_phase.png, the x1-x2 phase plane "
-        "with the certified ellipsoids of the run's controller file (P1i = X1i^-1, K_i).",
-    )
-    p.add_argument("log", type=Path, metavar="RUN.mcap")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="folder for the PNG (default: next to the log)")
-    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    p.set_defaults(func=main)
-
-
 def draw_run(cols, record: dict | None, run_info: dict, path: Path) -> Path:
     """Fig. 8 for a run's columns; ρ and labels from the run's record."""
     from arm_testbed.experiments import figures  # matplotlib: imported only when drawing
@@ -88,9 +74,14 @@ def draw_phase(cols, record: dict | None, run_info: dict, path: Path) -> Path:
 
 
 def main(args) -> int:
+    from arm_testbed import paths
     from arm_testbed.telemetry.mcap_read import LogStream
     from arm_testbed.telemetry.recorder import Envelope, Subsample, figure_columns, figure_series
 
+    out = args.out or args.log.parent
+    stem = args.log.name.removesuffix(".part").removesuffix(".mcap")
+    for target in (out / f"{stem}.png", out / f"{stem}_phase.png"):  # before reading the log
+        paths.check_new(target, args.force, "pass --force to redraw it, or --out DIR")
     log = LogStream(args.log)
     # streamed: Fig. 8 from the bounded min/max envelope `run` draws from, the phase plane
     # from a bounded subsample of the trajectory; memory does not grow with the log
@@ -98,13 +89,12 @@ def main(args) -> int:
     for b in log.blocks():
         if b.ticks:
             envelope.update(b.k0, b.columns["t"], figure_series(b.columns))
-            phase.update(b.k0, {"x": b.columns["x"], "mode": b.columns["mode"]})
+            phase.update(b.k0, {k: b.columns[k] for k in ("x", "mode", "omega", "omega_hat")
+                                if k in b.columns})  # ω, ω̂: the certified set's V(z)
     if log.ticks == 0:
         print(f"arm-testbed: {args.log}: no control ticks could be read ({log.how_much()})",
               file=sys.stderr)
         return 1
-    out = args.out or args.log.parent
-    stem = args.log.name.removesuffix(".part").removesuffix(".mcap")
     png = draw_run(figure_columns(envelope), log.record, log.run_info, out / f"{stem}.png")
     phase = draw_phase(phase.cols, log.record, log.run_info, out / f"{stem}_phase.png")
     if args.json:

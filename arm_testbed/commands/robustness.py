@@ -9,51 +9,28 @@ import math
 import os
 import sys
 import time
-from pathlib import Path
 
 from tqdm import tqdm
 
-from arm_testbed import interrupt
+from arm_testbed import interrupt, paths
 from arm_testbed.commands import runner
 from arm_testbed.control.params import ControllerParams
 from arm_testbed.errors import InputError
-from arm_testbed.experiments.robustness import cells, controllers_for, figure, markdown, study
+from arm_testbed.experiments.robustness import (
+    cells,
+    controllers_for,
+    figure,
+    markdown,
+    rerun_notes,
+    study,
+)
 from arm_testbed.interrupt import stop_on_signals
+from arm_testbed.sim.metrics import SETTLED_FROM_S
 
 #: Default horizon (s): x_final averages the last 5 s; the whole default study (100 cells × 4
 #: seeds of 30 s; the plug-ins' episodes run their Python step every tick) takes ≈ 10 min on 2
 #: busy cores.
 DEFAULT_DURATION_S = 30.0
-
-
-def register(sub) -> None:
-    p = sub.add_parser(
-        "robustness", help="degradation under sensors, delays, motor lag, friction, mode errors",
-        description="Run the composite law, DOBC (the same gains, no network) and, on the MuJoCo "
-        "arm, the linear-ADRC and sliding-mode baselines (controllers/adrc.toml, smc.toml) under "
-        "each physical imperfection alone "
-        "(encoder resolution, sensor noise, measurement delay, computation delay, actuator lag, "
-        "Coulomb friction, mode-detection delay, mode-observation error) at three levels from "
-        "ideal to harsh, on the same seeds per cell; print a table (or --json) and write a PNG "
-        "of the degradation curves.",
-    )
-    p.add_argument("--scenario", default="example2", help="scenario name or path (the ideal "
-                   "level of every imperfection is this scenario as it is)")
-    p.add_argument("--controller", type=Path, default=None,
-                   help="the composite design, a controller TOML (default: the scenario's); DOBC "
-                   "is its dobc kind")
-    p.add_argument("--episodes", type=runner.positive_int, default=4, metavar="N",
-                   help="seeds per cell (default 4)")
-    p.add_argument("--duration", type=runner._positive_float, default=None, metavar="S",
-                   help=f"horizon per episode (default {DEFAULT_DURATION_S:g} s)")
-    p.add_argument("--seed", type=runner._seed, default=None, metavar="N")
-    p.add_argument("--workers", type=runner.positive_int, default=None)
-    p.add_argument("--out", type=Path, default=None, help="folder for the PNG (default logs/)")
-    p.add_argument("--name", default=None, help="base name of the PNG")
-    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    p.add_argument("--force", action="store_true",
-                   help="run even when the estimate says the work will not fit (memory, disk)")
-    p.set_defaults(func=main)
 
 
 def main(args) -> int:
@@ -69,6 +46,12 @@ def main(args) -> int:
         raise InputError("command line", "--duration", f"horizon {duration:g} s is shorter than "
                          f"one control period ({params.period_s:g} s): no episode would tick")
     name = args.name or f"robustness_{sc.name}_seed{seed}_n{args.episodes}"
+    paths.check_new(out / f"{name}.png", args.force, "pass --force to overwrite it, or --name")
+    short = duration <= SETTLED_FROM_S
+    if short:  # one line, before the study runs
+        print(f"arm-testbed robustness: warning: the {duration:g} s horizon ends before the "
+              f"settled window (t ≥ {SETTLED_FROM_S:g} s): the observer and network error "
+              "columns are left out; use --duration > 10 for them", file=sys.stderr)
     n_jobs = len(cells(labels)) * args.episodes
     from arm_testbed.sim import budget
 
@@ -88,7 +71,8 @@ def main(args) -> int:
                      title=f"{sc.name}: degradation over {args.episodes} seeds, {duration:g} s")
     summary = {"scenario": sc.name, "controller": str(params.path), "seed": seed,
                "duration_s": duration, "episodes": args.episodes,
-               "episode_seeds_from": "numpy SeedSequence(seed).spawn(episodes)", **res,
+               "episode_seeds_from": "numpy SeedSequence(seed).spawn(episodes)",
+               "episode_seeds": res["seeds"], "settled_window_too_short": short, **res,
                "png": str(png) if png else None, "wall_s": wall, "interrupted": stop(),
                "estimate": estimate.as_dict()}
     if args.json:
@@ -97,6 +81,11 @@ def main(args) -> int:
         print(f"robustness: {sc.name}, {args.episodes} seeds per cell from seed {seed}, "
               f"{duration:g} s each ({wall:.1f} s wall)\n")
         print(markdown(res))
+        if short:
+            print(f"(no observer/network error columns: the {duration:g} s horizon ends before "
+                  f"the settled window starts at {SETTLED_FROM_S:g} s)")
+        for line in rerun_notes(res, args.scenario, args.controller, duration):
+            print(line)
         print("\nfirst degraded level (x_final > 2x ideal, or a failure):")
         for ctrl, per in res["breaks_first"].items():
             print(f"  {ctrl}: " + ", ".join(f"{k} {'—' if v is None else f'{v:g}'}"

@@ -13,39 +13,11 @@ from arm_testbed.errors import InputError, OutputError
 from arm_testbed.interrupt import stop_on_signals
 from arm_testbed.sim import budget
 from arm_testbed.sim.episode import run_episode
-from arm_testbed.sim.metrics import SETTLED_FROM_S, settled_line
+from arm_testbed.sim.metrics import settled_line
 from arm_testbed.synthesis import gainguard
 from arm_testbed.telemetry.outputs import RunOutputs, Telemetry
 
 EXIT_NUMERICAL_FAULT = 3
-
-
-def register(sub) -> None:
-    p = sub.add_parser(
-        "run", help="run one closed-loop episode (default: the paper's Example 2 on the MuJoCo arm)",
-        description="Run one episode of a scenario with a controller file; write logs into "
-        "--out (MCAP + Rerun) and print a summary.",
-    )
-    runner.add_scenario_args(p)
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="folder for the run's files (default: logs/)")
-    p.add_argument("--name", default=None, help="base name of the run's files")
-    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    p.add_argument("--no-mcap", action="store_true", help="do not write <name>.mcap")
-    p.add_argument("--no-rrd", action="store_true", help="do not write <name>.rrd")
-    p.add_argument("--spawn", action="store_true",
-                   help="stream live to a spawned Rerun viewer (besides the .rrd unless --no-rrd)")
-    p.add_argument("--force", action="store_true",
-                   help="overwrite existing log files of that name, and run even when the "
-                   "estimate says the logs or the record will not fit (disk, memory)")
-    p.add_argument("--no-figure", action="store_true", help="do not draw <name>.png (Fig. 8)")
-    p.add_argument("--settled-from", type=runner._positive_float, default=SETTLED_FROM_S,
-                   metavar="S", help="start of the settled window of the *_settled metrics, s "
-                   f"(default {SETTLED_FROM_S:g}; replay uses the run's value)")
-    p.add_argument("--allow-unverified", action="store_true",
-                   help="run even when the gain checker rejects the controller's gains "
-                   "(the run's log says so)")
-    p.set_defaults(func=main)
 
 
 def main(args) -> int:
@@ -101,6 +73,8 @@ def _claim(args, outputs: RunOutputs, sc, params, seed: int) -> tuple[RunOutputs
 def _run(args, sc, params, seed, duration, overrides, outputs, png, info, estimate) -> int:
     telemetry = Telemetry(outputs, sc=sc, params=params, seed=seed, duration_s=duration,
                           overrides=overrides, run_info=info, spawn=args.spawn)
+    if png is not None:  # matplotlib loads on a thread while the episode's kernel (nogil) runs
+        _preload_figures()
     try:
         with stop_on_signals() as stop, interrupt.phase("episode"):
             result = run_episode(sc, params, seed=seed, duration_s=duration,
@@ -132,6 +106,21 @@ def _run(args, sc, params, seed, duration, overrides, outputs, png, info, estima
               file=sys.stderr)
         return stop.exit_code
     return EXIT_NUMERICAL_FAULT if result.stop_reason is not None else 0
+
+
+def _preload_figures() -> None:
+    """Import the figure module (matplotlib, ~0.5 s) on a daemon thread: the episode's kernel
+    releases the GIL, so the import overlaps it instead of following it. The drawing imports it
+    again (waiting on the import lock if it is still loading; an error surfaces there)."""
+    import threading
+
+    def load() -> None:
+        try:
+            import arm_testbed.experiments.figures  # noqa: F401
+        except Exception:  # noqa: BLE001 - reported when the figure is drawn
+            pass
+
+    threading.Thread(target=load, name="arm-testbed-figure-import", daemon=True).start()
 
 
 def run_info(sc, params, seed: int, duration: float, verdict: dict) -> dict:
@@ -187,6 +176,9 @@ def _print_summary(s: dict, result) -> None:
     print(f"  x_rms {s['x_rms']:.4g}   x_final {s['x_final']:.4g}   "
           f"dob_err_rms {s['dob_err_rms']:.4g}   nn_err_rms {s['nn_err_rms']:.4g}", file=out)
     print(f"  {settled_line(s)}", file=out)
+    if s["duration_s"] <= s["settled_from_s"]:  # why the settled metrics are blank
+        print(f"  (— : the {s['duration_s']:g} s horizon ends before the settled window starts at "
+              f"t = {s['settled_from_s']:g} s; run longer or lower --settled-from)", file=out)
     print(f"  saturation {100 * s['saturation_fraction']:.1f} % of ticks (rho = "
           f"{s['torque_limit']:g} N·m), u_max {s['u_max']:.3g}, applied_max "
           f"{s['applied_max']:.3g}, max |theta| {s['theta_norm_max']:.3g}", file=out)
@@ -201,5 +193,5 @@ def _print_summary(s: dict, result) -> None:
     if s.get("rrd"):
         print(f"  Rerun:     {s['rrd']}   (arm-testbed view FILE)", file=out)
     if s.get("png"):
-        print(f"  figure:    {s['png']}   (Fig. 8 panels; `arm-testbed figures LOG.mcap` redraws)",
+        print(f"  figure:    {s['png']}   (Fig. 8 panels; `arm-testbed figures LOG.mcap --force` redraws it)",
               file=out)

@@ -9,51 +9,13 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from arm_testbed import interrupt
+from arm_testbed import interrupt, paths
 from arm_testbed.commands import runner
 from arm_testbed.errors import ClusterError
 from arm_testbed.interrupt import stop_on_signals
 from arm_testbed.sim.montecarlo import sweep
 from arm_testbed.synthesis import gainguard
 from arm_testbed.telemetry.outputs import RunOutputs, check_writable
-
-
-def register(sub) -> None:
-    p = sub.add_parser(
-        "sweep", help="Monte Carlo over mode paths: E‖x(t)‖² band, x_final, saturation, L2 gain",
-        description="Run N episodes over independent mode paths (and, with --sample-rates, "
-        "random completions of the unknown rates) and report streamed statistics.",
-    )
-    runner.add_scenario_args(p)
-    p.add_argument("--episodes", type=runner.positive_int, default=100, metavar="N")
-    p.add_argument("--sample-rates", action="store_true",
-                   help="draw a fresh completion of the unknown transition rates per episode")
-    p.add_argument("--workers", type=runner.positive_int, default=None,
-                   help="threads for mujoco.rollout (MuJoCo backend) or worker processes "
-                   "(ODE backend); default: all cores")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="folder for the E‖x‖² figure (default: logs/)")
-    p.add_argument("--name", default=None, help="base name of the figure")
-    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    p.add_argument("--log-episodes", type=runner.positive_int, default=None, metavar="K",
-                   help="also write the MCAP log of the first K episodes into --out")
-    p.add_argument("--allow-unverified", action="store_true",
-                   help="sweep even when the gain checker rejects the controller's gains")
-    p.add_argument("--cluster", nargs="?", const="", default=None, metavar="ADDR",
-                   help="run the work units on Dask: local:N (N worker processes on "
-                   "127.0.0.1), tcp://HOST:PORT (a running scheduler; without ADDR: "
-                   "$DASK_SCHEDULER_ADDRESS), slurm or pbs (dask-jobqueue, the 'jobqueue' "
-                   "extra); the statistics equal the local sweep's bit for bit")
-    p.add_argument("--jobs", type=runner.positive_int, default=None, metavar="N",
-                   help="with --cluster slurm/pbs: batch jobs to request (default 1)")
-    p.add_argument("--unit-episodes", type=runner.positive_int, default=None, metavar="N",
-                   help="episodes per work unit (default 50 on MuJoCo, 4 on the ODE backend); "
-                   "the same N gives the same numbers locally and on any cluster")
-    p.add_argument("--connect-timeout", type=runner._positive_float, default=10.0, metavar="S",
-                   help="seconds to reach the scheduler before giving up (default 10)")
-    p.add_argument("--force", action="store_true",
-                   help="run even when the estimate says the work will not fit (memory, disk)")
-    p.set_defaults(func=main)
 
 
 def main(args) -> int:
@@ -64,13 +26,15 @@ def main(args) -> int:
     with interrupt.phase("gain check"):
         verdict = gainguard.require_verified(sc, params, args.allow_unverified)
     name = args.name or f"sweep_{sc.name}_{params.path.stem}_seed{seed}_n{args.episodes}"
+    paths.check_new(out / f"{name}.png", args.force, "pass --force to overwrite it, or --name")
     log = None
     claimed = [RunOutputs(out, name, mcap=False, rrd=False)]  # the figure's name
     if args.log_episodes:
         from arm_testbed.sim.montecarlo import episode_log_name
 
         for e in range(min(args.log_episodes, args.episodes)):  # fail before running
-            o = RunOutputs(out, episode_log_name(name, e), mcap=True, rrd=False)
+            o = RunOutputs(out, episode_log_name(name, e), mcap=True, rrd=False,
+                           force=args.force)
             o.check()
             claimed.append(o)
         log = (out, name, args.log_episodes)
@@ -131,6 +95,9 @@ def _sweep(args, sc, params, seed, duration, overrides, out, name, verdict, log,
                "platform": platform_fingerprint.fingerprint()}
     if params.kind == "plugin":  # additive: which code ran (issue 14)
         summary["plugin"] = {"spec": params.spec, "sha256": params.sha256}
+    per_episode = _per_episode(args, res, seed, duration, params, overrides)
+    summary["episode_seeds"] = [e["seed"] for e in per_episode]
+    summary["per_episode"] = per_episode
     if args.json:
         print(json.dumps(summary))
     else:
@@ -154,6 +121,8 @@ def _sweep(args, sc, params, seed, duration, overrides, out, name, verdict, log,
                   "of the episodes from x(0)")
         print(f"  failures: {summary['failures']}   figure: "
               f"{png or 'none (interrupted: drawn only for a finished sweep)'}")
+        for line in _rerun_notes(per_episode, args.sample_rates):
+            print(f"  {line}")
     if stop():
         print(f"sweep: interrupted by signal {stop.signum}: {res.episodes} of {args.episodes} "
               f"episodes finished; E‖x‖² covers t ≤ {_fmt(summary['ms_covers_until_s'])} s "
@@ -201,6 +170,43 @@ def _episode_logs(out: Path, name: str, log: tuple | None) -> list[str]:
         p = out / f"{episode_log_name(name, e)}.mcap"
         found += [str(q) for q in (p, part_path(p)) if q.exists()]
     return found
+#: Seeds listed in the text summary (all of them are in --json, episode_seeds).
+SHOWN_SEEDS = 10
+
+
+def _per_episode(args, res, seed: int, duration: float, params, overrides: dict) -> list[dict]:
+    """Each finished episode: its seed (as `run --seed` takes it), x_final (mean ‖x‖ over the
+    last 5 s; None for a failure) and the `run` line that reruns it alone."""
+    from arm_testbed.experiments.episode_lines import run_line
+    from arm_testbed.sim.montecarlo import episode_seeds
+
+    failed = {f["episode"] for f in res.failures}
+    controller = params if params.kind == "plugin" else args.controller
+    out = []
+    for e, s in enumerate(episode_seeds(seed, args.episodes)[:res.episodes]):
+        xf = float(res.x_final[e]) if e < len(res.x_final) else float("nan")
+        out.append({"row": f"episode {e}", "seed": s, "failed": e in failed,
+                    "x_final": xf if xf == xf else None,
+                    "run": None if args.sample_rates else
+                    run_line(args.scenario, controller, overrides, s, duration,
+                             controller_params=getattr(args, "controller_params", None))})
+    return out
+
+
+def _rerun_notes(per_episode: list[dict], sample_rates: bool) -> list[str]:
+    from arm_testbed.experiments.episode_lines import describe, extremes
+
+    seeds = [str(e["seed"]) for e in per_episode]
+    more = f", … ({len(seeds)} in --json: episode_seeds)" if len(seeds) > SHOWN_SEEDS else ""
+    out = ["episode seeds (`run --seed S`): " + ", ".join(seeds[:SHOWN_SEEDS]) + more]
+    if sample_rates:
+        out.append("with --sample-rates each episode draws its own rates: `run` has no flag "
+                   "for that, so no run line")
+        return out
+    ends = extremes(per_episode)
+    if ends:
+        out += [describe("worst episode", ends[0]), describe("best episode", ends[1])]
+    return out
 
 
 def _fmt(v) -> str:

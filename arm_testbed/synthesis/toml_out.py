@@ -229,7 +229,8 @@ def write_controller(path: Path, result: SynthesisResult, sc: Scenario, command:
     header = (
         f"Synthesized by `arm-testbed synth` (Theorem {thm}) for scenario {sc.name}.\n"
         "K_i = R1i X1i^-1, L = P2^-1 R2; every LMI block re-checked in numpy (see provenance).\n"
-        "Regenerate rather than edit: the numbers belong together."
+        "Regenerate rather than edit (the numbers belong together):"
+        + (f"\n{command} --force" if command else "")
     )
     if result.certified_set is not None and command:
         header += ("\nTwo certificates for these gains: Theorem 4 (provenance) and the "
