@@ -47,11 +47,6 @@ def main(args) -> int:
                          f"one control period ({params.period_s:g} s): no episode would tick")
     name = args.name or f"robustness_{sc.name}_seed{seed}_n{args.episodes}"
     paths.check_new(out / f"{name}.png", args.force, "pass --force to overwrite it, or --name")
-    short = duration <= SETTLED_FROM_S
-    if short:  # one line, before the study runs
-        print(f"arm-testbed robustness: warning: the {duration:g} s horizon ends before the "
-              f"settled window (t ≥ {SETTLED_FROM_S:g} s): the observer and network error "
-              "columns are left out; use --duration > 10 for them", file=sys.stderr)
     n_jobs = len(cells(labels)) * args.episodes
     from arm_testbed.sim import budget
 
@@ -59,6 +54,11 @@ def main(args) -> int:
                                 in_flight=args.workers or os.cpu_count() or 1,
                                 per_episode_bytes=budget.JOB_BYTES_PER_EPISODE,
                                 force=args.force, what="study")  # exit 2 if it cannot fit
+    short = duration <= SETTLED_FROM_S
+    if short:  # one line, once the study is accepted, before it runs
+        print(f"arm-testbed robustness: warning: the {duration:g} s horizon ends before the "
+              f"settled window (t ≥ {SETTLED_FROM_S:g} s): the observer and network error "
+              "columns are left out; use --duration > 10 for them", file=sys.stderr)
     t0 = time.perf_counter()
     with stop_on_signals() as stop, interrupt.phase("episodes"), tqdm(
             total=n_jobs, unit="ep", file=sys.stderr, disable=None, desc="robustness") as bar:
