@@ -161,6 +161,8 @@ def sweep(scenario: Scenario | str | Path = "example2", controller=None, *, epis
            "episode_seeds_from": "numpy SeedSequence(seed).spawn(episodes)",
            "episodes_requested": episodes, "gain_verdict": verdict["verdict"],
            "duration_s": duration, "sample_rates": sample_rates, **res.summary(),
+           # each finished episode's seed, as `arm-testbed run --seed` takes it
+           "episode_seeds": montecarlo.episode_seeds(seed, episodes)[: res.episodes],
            "wall_s": time.perf_counter() - t0}
     if params.kind == "plugin":
         out["plugin"] = {"spec": params.spec, "sha256": params.sha256}

@@ -163,7 +163,9 @@ class Running:
             if self.proc.poll() is None:
                 self.proc.kill()
         elapsed = time.monotonic() - sent
-        _, alive = psutil.wait_procs(kids, timeout=0.5)
+        # the command is gone within `elapsed`; multiprocessing's resource tracker exits on its
+        # own when its pipe from the dead parent closes, which took > 0.5 s on 2 loaded cores
+        _, alive = psutil.wait_procs(kids, timeout=2.0)
         alive = [k for k in alive if _alive(k)]
         assert not alive, [(k.pid, k.cmdline()) for k in alive]
         self._reader.join(10)

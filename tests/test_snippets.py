@@ -4,7 +4,8 @@ A block's language says what is done with it: ``python`` runs as a script, an un
 ``sh`` / ``bash`` block runs line by line in bash (each line must exit 0), ``toml`` and ``json``
 must parse; other languages (``yaml`` cluster configs) are shown, not run. Each runs in a fresh
 folder that holds the project's data folders (examples/, scenarios/, controllers/, models/,
-docs/) and an empty logs/, with this environment's ``arm-testbed`` first on PATH; a leading
+docs/) and an empty logs/ (``ARM_TESTBED_ROOT`` names it, so ``logs/`` is its own), with this
+environment's ``arm-testbed`` first on PATH; a leading
 ``uv run [--locked]`` is dropped (the environment is already this one).
 
 An HTML comment on the line before a block adjusts it, and says why:
@@ -105,10 +106,11 @@ def _sandbox(tmp_path: Path) -> Path:
     return tmp_path
 
 
-def _env() -> dict[str, str]:
+def _env(root: Path) -> dict[str, str]:
     env = dict(os.environ)
     env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
     env["PYTHONPATH"] = str(ROOT)
+    env["ARM_TESTBED_ROOT"] = str(root)  # the project's data folders: the sandbox's (its logs/)
     env.pop("DISPLAY", None)
     env.pop("WAYLAND_DISPLAY", None)
     return env
@@ -147,14 +149,14 @@ def test_snippet_runs_as_written(s: Snippet, tmp_path):
     if s.lang == "python":
         script = where / "snippet.py"
         script.write_text(s.text + "\n", encoding="utf-8")
-        r = subprocess.run([sys.executable, str(script)], cwd=where, env=_env(),
+        r = subprocess.run([sys.executable, str(script)], cwd=where, env=_env(where),
                            capture_output=True, text=True, timeout=600)
         assert r.returncode == 0, f"{s.id}\n{r.stderr[-3000:]}"
     elif s.lang in SHELL:
         lines = _shell_lines(s)
         assert lines, f"{s.id}: a shell block with no command"
         for cmd in lines:
-            r = subprocess.run(["bash", "-o", "pipefail", "-c", cmd], cwd=where, env=_env(),
+            r = subprocess.run(["bash", "-o", "pipefail", "-c", cmd], cwd=where, env=_env(where),
                                capture_output=True, text=True, timeout=600, stdin=subprocess.DEVNULL)
             assert r.returncode == 0, f"{s.id}: {cmd}\n{r.stderr[-3000:]}"
     elif s.lang == "toml":

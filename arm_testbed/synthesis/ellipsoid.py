@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from arm_testbed.model.portable_linalg import solve
+from arm_testbed.model.portable_linalg import inv, solve
 
 
 def levels(K: np.ndarray, P1: np.ndarray, rho: float) -> np.ndarray:
@@ -144,7 +144,7 @@ def certificate(params, rho: float) -> tuple[np.ndarray, np.ndarray] | None:
     X = certified_set_X(params)
     n = np.asarray(K).shape[1]
     if X is not None and X.shape[0] >= n:
-        Px = np.linalg.inv(0.5 * (X[:n, :n] + X[:n, :n].T))
+        Px = inv(0.5 * (X[:n, :n] + X[:n, :n].T))
         s = np.asarray(K).shape[0]
         return (np.ascontiguousarray(np.stack([Px] * s), dtype=np.float64),
                 np.ones(s, dtype=np.float64))

@@ -174,17 +174,18 @@ class RunOutputs:
         A check before the run starts; :meth:`claim` repeats it under the name's lock."""
         if self.dir.exists() and not self.dir.is_dir():
             raise InputError(str(self.dir), None, "output path exists and is not a folder")
-        self._check_existing(self.targets())
+        # a .part here may be a live run's (its claim decides, under the lock): not checked yet
+        self._check_existing(self.targets(), parts=False)
         if self.targets():
             check_writable(self.dir)
 
-    def _check_existing(self, paths: list[Path]) -> None:
+    def _check_existing(self, paths: list[Path], parts: bool = True) -> None:
         if self.force:
             return
         for p in paths:
             if p.exists():
                 raise InputError(str(p), None, "exists; pass --force to overwrite it")
-        for p in self.targets():  # a killed run's readable prefix is not thrown away silently
+        for p in self.targets() if parts else ():  # a killed run's prefix is not lost silently
             if part_path(p).exists():
                 raise InputError(str(part_path(p)), None, "exists (left by a run that did not "
                                  "finish; arm-testbed replay reads it); pass --force to "
