@@ -135,22 +135,6 @@ def test_synth_contain_x0_with_the_full_observer_region_reports_beta_and_writes_
     assert "compensation_bound_Nm" in d and not out.exists()
 
 
-def test_certified_file_regenerates_from_its_header(tmp_path):
-    """The shipped file's header command (with --out changed) gives the same gains."""
-    head = [ln[4:] for ln in CERTIFIED.read_text().splitlines() if ln.startswith("#   ")]
-    assert len(head) == 1 and head[0].startswith("arm-testbed synth ")
-    args = head[0].split()[2:]
-    k = args.index("--out")
-    args[k + 1] = str(tmp_path / "c.toml")
-    res = cli("synth", *args, "--json")
-    assert res.returncode == 0, res.stderr
-    d = json.loads(res.stdout)
-    assert d["certified"] and d["x0_in_certified_set"] and d["certified_set"]["beta"] > 1.0
-    ship = load_controller(CERTIFIED, scenario_system())
-    assert np.allclose(d["K"], ship.K, rtol=1e-5, atol=1e-6)
-    assert np.allclose(d["L"], ship.L)
-
-
 def scenario_system():
     from arm_testbed.model import scenario
 

@@ -125,13 +125,13 @@ def _shell_lines(s: Snippet) -> list[str]:
             joined.append(cur)
             cur = ""
     short = _option(s, r"short (\S+)")
-    skip_text = _option(s, r'not-here "([^"]+)"')
+    not_here = [m.group(1) for mk in s.marker if (m := re.match(r'not-here "([^"]+)"', mk))]
     out = []
     for line in joined:
         cmd = line.split("  #")[0].split(" # ")[0].strip()
         if not cmd or cmd.startswith("#"):
             continue
-        if skip_text and skip_text.group(1) in cmd:
+        if any(text in cmd for text in not_here):
             continue
         cmd = re.sub(r"^uv run (--locked )?", "", cmd)
         words = shlex.split(cmd)

@@ -232,7 +232,7 @@ def write_controller(path: Path, result: SynthesisResult, sc: Scenario, command:
         "Regenerate rather than edit (the numbers belong together):"
         + (f"\n{command} --force" if command else "")
     )
-    if result.certified_set is not None and command:
+    if result.certified_set is not None:
         header += ("\nTwo certificates for these gains: Theorem 4 (provenance) and the "
-                   "certified set\n(provenance.certified_set). Regenerate with:\n  " + command)
+                   "certified set\n(provenance.certified_set).")
     return write_atomic(path, dumps(controller_document(result, sc, command, law), header), sc)
