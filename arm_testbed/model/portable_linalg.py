@@ -7,7 +7,7 @@ observer, exosystem and law matrices differed in their last bits from one machin
 and with them every logged column downstream. The matrices the testbed carries are 2×2 to 6×6
 and are built once per setup, so plain Python loops cost nothing measurable and fix the order:
 each sum runs over its index from 0 upwards, each product and quotient is one rounding. The two
-loops that do the work (:func:`_mul`, :func:`_solve`) are compiled with numba, which neither
+loops that do the work (:func:`_mul`, :func:`_solve_into`) are compiled with numba, which neither
 reassociates nor contracts ``a * b + c`` into an FMA without ``fastmath``; the tests compare
 them bit for bit with the same loops run by CPython. Linear combinations are numpy's
 elementwise ``*`` and ``+``, each one correctly rounded whatever SIMD width carries it.

@@ -42,8 +42,27 @@ from arm_testbed.telemetry.plugin_signals import SIGNALS_TOPIC
 MAGIC = bytes((137, 77, 67, 65, 80, 48, 13, 10))
 
 
+class _ReadExtent:
+    """How much of a log was read (``messages``, ``ticks``, ``time_span_ns`` of the class that
+    uses it), in seconds and in the words the one-line errors use."""
+
+    messages: int
+    time_span_ns: tuple[int, int] | None
+
+    @property
+    def time_span_s(self) -> tuple[float, float] | None:
+        if self.time_span_ns is None:
+            return None
+        return self.time_span_ns[0] / 1e9, self.time_span_ns[1] / 1e9
+
+    def how_much(self) -> str:
+        span = self.time_span_s
+        when = f"t = {span[0]:.3f} .. {span[1]:.3f} s" if span else "no messages"
+        return f"{self.messages} messages, {self.ticks} control ticks, {when}"
+
+
 @dataclass
-class LogData:
+class LogData(_ReadExtent):
     """What could be read from a log. ``complete`` is False when anything is missing."""
 
     path: Path
@@ -70,16 +89,6 @@ class LogData:
     def ticks(self) -> int:
         return len(self.columns.get("t", ()))
 
-    @property
-    def time_span_s(self) -> tuple[float, float] | None:
-        if self.time_span_ns is None:
-            return None
-        return self.time_span_ns[0] / 1e9, self.time_span_ns[1] / 1e9
-
-    def how_much(self) -> str:
-        span = self.time_span_s
-        when = f"t = {span[0]:.3f} .. {span[1]:.3f} s" if span else "no messages"
-        return f"{self.messages} messages, {self.ticks} control ticks, {when}"
 
 
 @dataclass
@@ -103,7 +112,7 @@ class Block:
 STREAM_BATCH = 1 << 14
 
 
-class LogStream:
+class LogStream(_ReadExtent):
     """A log read block by block in bounded memory: the header (record, run info, layout,
     geometry, the run's summary, attachments) when it is opened, then :meth:`blocks`, one
     :class:`Block` per chunk of the file; memory is one chunk's worth, whatever the log's length.
@@ -273,16 +282,6 @@ class LogStream:
     def complete(self) -> bool:
         return not self.problems
 
-    @property
-    def time_span_s(self) -> tuple[float, float] | None:
-        if self.time_span_ns is None:
-            return None
-        return self.time_span_ns[0] / 1e9, self.time_span_ns[1] / 1e9
-
-    def how_much(self) -> str:
-        span = self.time_span_s
-        when = f"t = {span[0]:.3f} .. {span[1]:.3f} s" if span else "no messages"
-        return f"{self.messages} messages, {self.ticks} control ticks, {when}"
 
     def stop_event(self) -> dict | None:
         """The run's stop (from its summary) as an event, or None."""
