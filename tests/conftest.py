@@ -153,3 +153,14 @@ def controller_file(path: Path, *, K, L, X1=None, kind="composite", law="theorem
               "[rbf]", f"grid = {_toml_value(grid)}", f"width = {width!r}"]
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+@pytest.fixture(scope="module")
+def short_log(tmp_path_factory):
+    """A complete 3 s MCAP log of the main job's scenario (no .rrd, no figure)."""
+    from arm_testbed.cli import main
+
+    d = tmp_path_factory.mktemp("short")
+    assert main(["run", "--duration", "3", "--out", str(d), "--name", "r", "--no-rrd",
+                 "--no-figure"]) == 0
+    return d / "r.mcap"

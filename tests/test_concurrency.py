@@ -383,14 +383,6 @@ def test_run_signalled_after_its_episode_names_that_phase(tmp_path):
 
 
 # -- 6. the smaller ones -------------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def short_log(tmp_path_factory):
-    d = tmp_path_factory.mktemp("short")
-    assert main(["run", "--duration", "3", "--out", str(d), "--name", "r", "--no-rrd",
-                 "--no-figure"]) == 0
-    return d / "r.mcap"
-
-
 def test_figures_of_an_incomplete_log_says_so_and_exits_1(short_log, tmp_path, capsys):
     cut = tmp_path / "cut.mcap"
     blob = short_log.read_bytes()

@@ -150,14 +150,6 @@ def test_sigkill_prefix_is_readable_by_replay(tmp_path, capsys):
     assert rc == 1 and out["ticks"] >= 1000 and not out["complete"]
 
 
-@pytest.fixture(scope="module")
-def short_log(tmp_path_factory):
-    d = tmp_path_factory.mktemp("short")
-    assert main(["run", "--duration", "3", "--out", str(d), "--name", "r", "--no-rrd",
-                 "--no-figure"]) == 0
-    return d / "r.mcap"
-
-
 def test_truncated_at_20_offsets_never_crashes(short_log, tmp_path, capsys):
     blob = short_log.read_bytes()
     rng = np.random.default_rng(8)
