@@ -353,12 +353,34 @@ def test_sigint_on_local_cluster_exits_130_and_closes_it(tmp_path):
             proc.kill()
     assert proc.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err, err
-    if out:  # the running units had begun their ticks: their partial sums came back
-        s = json.loads(out)
-        assert s["interrupted"] is True and s["cluster"] == "local:2"
+    s = json.loads(out)
+    assert s["interrupted"] is True and s["cluster"] == "local:2"
+    if "ms_covers_until_s" in s:  # the running units had begun their ticks: partial sums
         assert 0 < s["ms_covers_until_s"] < 6000
+    else:  # stopped before a unit's first block came back: the one-object "no statistics" form
+        assert s["episodes"] == 0 and s["episodes_requested"] == 4
     time.sleep(1.0)
     assert all(_dead(w.pid) for w in workers)  # the cluster is gone
+
+
+def _distributed_log_level() -> int:
+    import logging
+
+    return logging.getLogger("distributed.batched").getEffectiveLevel()
+
+
+def test_local_cluster_workers_log_errors_only():
+    """A worker whose scheduler went away on a stop logs "Batched Comm Closed" with its
+    traceback at INFO: the started workers' distributed loggers are at ERROR, so a stopped
+    sweep's stderr is its own one line (the nanny's silence_logs alone leaves them at INFO)."""
+    import logging
+
+    conn = cluster.connect("local:1")
+    try:
+        assert conn.client.submit(_distributed_log_level, pure=False).result(timeout=60) \
+            >= logging.ERROR
+    finally:
+        conn.close()
 
 
 def test_ode_backend_units_on_an_in_process_cluster_equal_the_local_sweep():

@@ -70,7 +70,8 @@ def _sweep(args, sc, params, seed, duration, overrides, out, name, verdict, log,
         if args.json:
             print(json.dumps({"scenario": sc.name, "seed": seed, "episodes": 0,
                               "episodes_requested": args.episodes, "interrupted": True,
-                              "episode_logs": logs, "wall_s": wall}))
+                              "cluster": args.cluster, "episode_logs": logs,
+                              "wall_s": wall}))
         kept = f"; episode logs kept: {', '.join(logs)}" if logs else ""
         print(f"sweep: interrupted by signal {stop.signum} before any statistics were gathered"
               f"{kept}", file=sys.stderr)

@@ -45,6 +45,8 @@ from arm_testbed.sim.montecarlo import Merger, SweepSpec, UnitStats, check_porta
 
 #: The environment variable Dask itself reads for the scheduler's address.
 ENV_ADDRESS = "DASK_SCHEDULER_ADDRESS"
+#: Dask's own variable for the level of the ``distributed`` loggers, read at import.
+WORKER_LOG_LEVEL_ENV = "DASK_LOGGING__DISTRIBUTED"
 JOBQUEUE = {"slurm": "SLURMCluster", "pbs": "PBSCluster"}
 #: How often the client looks for finished units and for a stop (s).
 POLL_S = 0.1
@@ -101,6 +103,10 @@ def connect(arg: str | None, *, connect_timeout_s: float = 10.0, jobs: int | Non
     """A client on the target of ``--cluster``, starting the cluster when it is ours to start."""
     kind, what = parse_target(arg)
     if kind == "local":
+        # The worker processes configure their logging from the environment when they import
+        # distributed (the nanny's silence_logs quiets only its own logger there): without this
+        # a worker whose scheduler went away on a stop logs a CommClosedError traceback at INFO.
+        os.environ.setdefault(WORKER_LOG_LEVEL_ENV, "error")
         cluster = distributed.LocalCluster(
             n_workers=int(what), threads_per_worker=1, processes=True, host="127.0.0.1",
             dashboard_address="127.0.0.1:0", scheduler_port=0, silence_logs=logging.ERROR)
