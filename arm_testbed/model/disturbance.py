@@ -1,6 +1,10 @@
 """Exogenous signals of eqs. (1), (2), (6): d1(t), d2(t), the uncertainty F(t) with ‖F‖ ≤ 1,
-and the unknown nonlinearity f(x). Each is a named preset with parameters, read from a
-scenario's [disturbance] table. All evaluate vectorised over time or episodes.
+the load torque at the joint (unknown to the design model), and the unknown nonlinearity
+f(x). Each is a named preset with parameters, read from a scenario's [disturbance] table.
+
+The deterministic kinds (:data:`DETERMINISTIC_KINDS`) are functions of time, evaluated
+vectorised. The stochastic kinds (:data:`STOCHASTIC_KINDS`) are processes sampled at the
+control ticks from the episode's Generator, block by block (arm_testbed/model/stochastic.py).
 """
 
 from __future__ import annotations
@@ -13,7 +17,11 @@ from numba import njit
 
 from arm_testbed.model.config import Table
 
-SIGNAL_KINDS = ("zero", "constant", "sine", "decaying_sine", "step", "pulse")
+DETERMINISTIC_KINDS = ("zero", "constant", "sine", "decaying_sine", "step", "pulse")
+#: Processes drawn per episode (model/stochastic.py); their codes follow the deterministic ones.
+STOCHASTIC_KINDS = ("white_noise", "colored_noise", "random_walk", "random_steps",
+                    "random_pulses")
+SIGNAL_KINDS = DETERMINISTIC_KINDS + STOCHASTIC_KINDS
 
 
 @njit(cache=True)
@@ -44,9 +52,16 @@ def signal_values(code: int, amplitude: float, freq_rad_s: float, phase_rad: flo
 class Signal:
     """A scalar signal of time t (s).
 
-    kinds: ``zero``; ``constant`` (value); ``sine`` (amplitude, freq_rad_s, phase_rad);
-    ``decaying_sine`` (amplitude · e^(−decay_per_s·t) · sin(freq_rad_s·t), an L2 signal);
-    ``step`` (amplitude from t_on_s on); ``pulse`` (amplitude on [t_on_s, t_off_s), L2).
+    Deterministic kinds: ``zero``; ``constant`` (value); ``sine`` (amplitude, freq_rad_s,
+    phase_rad); ``decaying_sine`` (amplitude · e^(−decay_per_s·t) · sin(freq_rad_s·t), an L2
+    signal); ``step`` (amplitude from t_on_s on); ``pulse`` (amplitude on [t_on_s, t_off_s), L2).
+
+    Stochastic kinds (sampled at the control ticks t_k = k T_c, model/stochastic.py), with
+    their scale in ``amplitude``: ``white_noise`` (std, each draw held ``hold_s``, default one
+    control period); ``colored_noise`` (first-order Gauss–Markov: std, time_constant_s);
+    ``random_walk`` (amplitude = std_per_sqrt_s, optional ``walk_bound``, reflecting);
+    ``random_steps`` (Poisson arrivals at rate_per_s, each a new level uniform in
+    [−amplitude, amplitude]); ``random_pulses`` (the same arrivals, each a pulse of width_s).
     """
 
     kind: str = "zero"
@@ -56,11 +71,29 @@ class Signal:
     decay_per_s: float = 0.0
     t_on_s: float = 0.0
     t_off_s: float = 0.0
+    hold_s: float = 0.0  # white_noise: 0 = one control period
+    time_constant_s: float = 0.0  # colored_noise
+    walk_bound: float = 0.0  # random_walk: |value| <= walk_bound (reflected); 0: unbounded
+    rate_per_s: float = 0.0  # random_steps, random_pulses
+    width_s: float = 0.0  # random_pulses
+
+    @property
+    def code(self) -> int:
+        return SIGNAL_KINDS.index(self.kind)
+
+    @property
+    def stochastic(self) -> bool:
+        """True for a process drawn from the episode's Generator (not a function of t)."""
+        return self.kind in STOCHASTIC_KINDS
 
     def __call__(self, t: float | np.ndarray) -> float | np.ndarray:
         """The signal at t (s): a float for a scalar t, else an array of t's shape. Evaluated
         sample by sample with the C library's scalar ``exp``/``sin`` (compiled), never with
-        numpy's vectorised ufuncs, whose SIMD kernels differ between CPUs."""
+        numpy's vectorised ufuncs, whose SIMD kernels differ between CPUs. A stochastic kind
+        has no value at a time alone: it is drawn per episode (model/stochastic.py)."""
+        if self.stochastic:
+            raise TypeError(f"a {self.kind} signal is drawn per episode, not evaluated at t "
+                            "(arm_testbed.model.stochastic)")
         ta = np.asarray(t, dtype=np.float64)  # (ascontiguousarray would make a scalar 1-d)
         out = np.empty(ta.size)
         signal_values(SIGNAL_KINDS.index(self.kind), self.amplitude, self.freq_rad_s,
@@ -70,8 +103,14 @@ class Signal:
 
     @property
     def bound(self) -> float:
-        """sup_t |signal(t)|."""
-        return 0.0 if self.kind == "zero" else abs(self.amplitude)
+        """sup_t |signal(t)| (inf for the unbounded noises and an unbounded random walk)."""
+        if self.kind == "zero" or self.amplitude == 0.0:
+            return 0.0
+        if self.kind in ("white_noise", "colored_noise"):
+            return math.inf
+        if self.kind == "random_walk":
+            return self.walk_bound if self.walk_bound > 0 else math.inf
+        return abs(self.amplitude)
 
 
 def read_signal(parent: Table, name: str, default: dict | None = None, *, bound: float | None = None
@@ -81,6 +120,9 @@ def read_signal(parent: Table, name: str, default: dict | None = None, *, bound:
     parent._used.add(name)
     if isinstance(raw, str):
         raw = {"kind": raw}
+    if not isinstance(raw, dict):
+        raise parent.error(name, f"must be a table {{ kind = ... }} or a kind's name, got "
+                           f"{type(raw).__name__}")
     t = Table(raw, parent.source, parent.key(name))
     kind = t.str("kind", choices=SIGNAL_KINDS)
     sig = Signal(kind=kind)
@@ -100,10 +142,38 @@ def read_signal(parent: Table, name: str, default: dict | None = None, *, bound:
         if off <= on:
             raise t.error("t_off_s", f"must be after t_on_s = {on}")
         sig = Signal(kind=kind, amplitude=t.float("amplitude"), t_on_s=on, t_off_s=off)
+    elif kind in STOCHASTIC_KINDS:
+        sig = _read_stochastic(t, kind)
     t.done()
     if bound is not None and sig.bound > bound:
-        raise t.error("amplitude", f"|{name}| must stay <= {bound} (eq. 6: FᵀF <= I), got {sig.bound}")
+        if math.isinf(sig.bound):
+            key = "bound" if kind == "random_walk" else "kind"
+            raise t.error(key, f"a {kind} is unbounded, but |{name}| must stay <= {bound} "
+                          "(eq. 6: FᵀF <= I): use random_walk with bound <= 1, random_steps "
+                          "or random_pulses")
+        key = "bound" if kind == "random_walk" else "amplitude"
+        raise t.error(key, f"|{name}| must stay <= {bound} (eq. 6: FᵀF <= I), got {sig.bound}")
     return sig
+
+
+def _read_stochastic(t: Table, kind: str) -> Signal:
+    """The parameters of a stochastic kind (model/stochastic.py defines the processes)."""
+    if kind == "white_noise":
+        return Signal(kind=kind, amplitude=t.float("std", nonnegative=True),
+                      hold_s=t.float("hold_s", 0.0, positive=True) if t.has("hold_s") else 0.0)
+    if kind == "colored_noise":
+        return Signal(kind=kind, amplitude=t.float("std", nonnegative=True),
+                      time_constant_s=t.float("time_constant_s", positive=True))
+    if kind == "random_walk":
+        std = t.float("std_per_sqrt_s", nonnegative=True)
+        b = t.optional_float("bound", positive=True)
+        return Signal(kind=kind, amplitude=std, walk_bound=0.0 if b is None else b)
+    rate = t.float("rate_per_s", positive=True)
+    amp = t.float("amplitude", nonnegative=True)
+    if kind == "random_steps":
+        return Signal(kind=kind, amplitude=amp, rate_per_s=rate)
+    return Signal(kind=kind, amplitude=amp, rate_per_s=rate,
+                  width_s=t.float("width_s", positive=True))
 
 
 #: The nonlinearities f(x) a scenario can name, and their codes in the compiled loops. The
@@ -215,6 +285,14 @@ class Disturbances:
     d2: Signal
     F: Signal
     f: Nonlinearity
+    #: Load torque at the joint (N·m), applied with the matched torque through MuJoCo's
+    #: ``qfrc_applied``; in no design model and seen by no controller.
+    load: Signal = Signal()
+
+    @property
+    def load_posed(self) -> bool:
+        """True when the scenario poses a load torque (its column and topic are logged)."""
+        return self.load.kind != "zero"
 
 
 def read_disturbances(t: Table, *, d1_is_gravity: bool) -> Disturbances:
@@ -227,5 +305,6 @@ def read_disturbances(t: Table, *, d1_is_gravity: bool) -> Disturbances:
     d2 = read_signal(t, "d2")
     F = read_signal(t, "F", bound=1.0)
     f = read_nonlinearity(t, "f")
+    load = read_signal(t, "load")
     t.done()
-    return Disturbances(d1=d1, d2=d2, F=F, f=f)
+    return Disturbances(d1=d1, d2=d2, F=F, f=f, load=load)

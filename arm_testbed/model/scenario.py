@@ -16,7 +16,7 @@ import numpy as np
 from arm_testbed import paths
 from arm_testbed.errors import InputError
 from arm_testbed.model.config import Table, load_toml
-from arm_testbed.model.disturbance import Disturbances, read_disturbances
+from arm_testbed.model.disturbance import Disturbances, read_disturbances, read_signal
 from arm_testbed.model.mode_observation import (
     DELAY_DISTRIBUTIONS,
     EXACT,
@@ -205,7 +205,17 @@ def read_sensing(t: Table) -> sensing.SensingConfig:
     from_encoder = t.bool("velocity_from_encoder", False)
     tau = t.float("vel_filter_tau_s", 0.0, nonnegative=True)
     delay = _delay_ticks(t, "delay_ticks")
+    pos_sig = read_signal(t, "pos_noise") if t.has("pos_noise") else None
+    vel_sig = read_signal(t, "vel_noise") if t.has("vel_noise") else None
     t.done()
+    if pos_sig is not None and pos_std > 0:
+        raise t.error("pos_noise", "give the angle's noise once: pos_noise or pos_noise_std_rad")
+    if vel_sig is not None and vel_std > 0:
+        raise t.error("vel_noise", "give the velocity's noise once: vel_noise or "
+                      "vel_noise_std_rad_s")
+    if vel_sig is not None and from_encoder:
+        raise t.error("vel_noise", "a tachometer's noise; with velocity_from_encoder the "
+                      "velocity's noise is the differentiated angle's (remove it)")
     if from_encoder and vel_std > 0:
         raise t.error("vel_noise_std_rad_s", "a tachometer's noise; with velocity_from_encoder "
                       "the velocity's noise is the differentiated angle's (set it to 0)")
@@ -215,7 +225,7 @@ def read_sensing(t: Table) -> sensing.SensingConfig:
     return sensing.SensingConfig(counts_per_rev=counts, pos_noise_std_rad=pos_std,
                                  vel_noise_std_rad_s=vel_std,
                                  velocity_from_encoder=from_encoder, vel_filter_tau_s=tau,
-                                 delay_ticks=delay)
+                                 delay_ticks=delay, pos_noise=pos_sig, vel_noise=vel_sig)
 
 
 def read_actuation(t: Table, physics_dt_s: float) -> actuation.ActuationConfig:

@@ -10,7 +10,11 @@ compiled DOP853 has its own loops, and the right-hand side here sums in a fixed 
 
 It is the backend of Example 1 (not an arm) and, for the arm, an independent cross-check and
 performance baseline of the MuJoCo plant (same analytic model as eq. 51, realizable ΔA only).
-Saturation sat(u) = sign(u) min(|u|, ρ) is applied here, at the plant's input.
+Saturation sat(u) = sign(u) min(|u|, ρ) is applied here, at the plant's input. The load
+torque of ``[disturbance] load`` enters with the matched torque, B_i (sat(u) + d0 + f + d_load).
+Deterministic signals are evaluated at the integrator's times; stochastic ones
+(model/stochastic.py) are drawn per block of ticks (:meth:`OdePlant.prepare_block`, from the
+episode's Generator) and held over each control period, as on the MuJoCo arm.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from scipy.integrate import ode
 from arm_testbed.model import markov
 from arm_testbed.model.portable_linalg import matmul
 from arm_testbed.model.scenario import Scenario
+from arm_testbed.model.stochastic import BlockDraws
 from arm_testbed.plant.analytic import realizable_rows
 
 RTOL = 1e-9
@@ -50,6 +55,25 @@ class OdePlant:
         self.t = 0.0
         self.y = np.concatenate([self.system.x0, self.system.omega0]).astype(float)
         self._mode = int(path.modes[0])
+        d = self.dist
+        slots = {k: v for k, v in (("F", d.F), ("d2", d.d2), ("load", d.load)) if v.stochastic}
+        self._draws = BlockDraws(slots, self.period, 0)
+        self._block: tuple[int, dict[str, np.ndarray]] = (0, {})
+        self._held: dict[str, float] = {}
+
+    def prepare_block(self, rng: np.random.Generator, k0: int, k1: int) -> None:
+        """Draw the stochastic signals of ticks k0 .. k1 − 1 (nothing when there are none)."""
+        if self._draws.stochastic:
+            self._block = (k0, self._draws.block(rng, k0, k1)[1])
+
+    def _hold(self) -> None:
+        """The stochastic signals' values over the control period that starts now (tick k)."""
+        k0, vals = self._block
+        self._held = {slot: float(v[self.k - k0]) for slot, v in vals.items()}
+
+    def _signal(self, slot: str, t: float) -> float:
+        held = self._held.get(slot)
+        return held if held is not None else float(getattr(self.dist, slot)(t))
 
     @property
     def x(self) -> np.ndarray:
@@ -77,20 +101,25 @@ class OdePlant:
         A, B, E, MN = self.A[i], self.B[i], self.E[i], self.MN[i]
         W, G, V = self.W[i], self.G[i], self.V[i]
         n, dist = self.n, self.dist
+        loaded = dist.load_posed
 
         def rhs(t: float, y: np.ndarray) -> np.ndarray:
             x, w = y[:n], y[n:]
-            F = float(dist.F(t))
+            F = self._signal("F", t)
             d0 = float(matmul(V[None, :], w)[0])
-            dx = matmul(A, x) + F * matmul(MN, x) + B * (applied + d0 + float(dist.f(x))) \
-                + E * self._d1(t, x)
-            dw = matmul(W, w) + G * float(dist.d2(t))
+            torque = applied + d0 + float(dist.f(x))
+            if loaded:
+                torque = torque + self._signal("load", t)
+            dx = matmul(A, x) + F * matmul(MN, x) + B * torque + E * self._d1(t, x)
+            dw = matmul(W, w) + G * self._signal("d2", t)
             return np.concatenate([dx, dw])
 
         return rhs
 
     def advance(self, u: float) -> float:
         applied = min(max(u, -self.rho), self.rho)
+        if self._draws.stochastic:
+            self._hold()
         self.k += 1
         t_end = self.k * self.period
         times = self.path.times
@@ -111,7 +140,14 @@ class OdePlant:
         return None
 
     def exogenous_at(self, t: float, x: np.ndarray) -> tuple[float, float, float]:
-        return self._d1(t, x), float(self.dist.d2(t)), float(self.dist.F(t))
+        """(d1, d2, F) at tick time t, the start of the next :meth:`advance`."""
+        if self._draws.stochastic:
+            self._hold()
+        return self._d1(t, x), self._signal("d2", t), self._signal("F", t)
+
+    def load_at(self, t: float) -> float:
+        """The load torque at tick time t (N·m; after :meth:`exogenous_at`)."""
+        return self._signal("load", t) if self.dist.load_posed else 0.0
 
     def pose_at_tick(self) -> tuple[np.ndarray, np.ndarray]:
         """The arm's pose from x1 (hinge about y); zeros for a non-arm system."""

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from arm_testbed.model.disturbance import Signal
+
 #: Layout of the flat parameter array handed to :func:`measure`.
 FIELDS = (
     "counts_per_rev",  # encoder resolution; 0: no quantisation
@@ -41,14 +43,20 @@ class SensingConfig:
     velocity_from_encoder: bool = False
     vel_filter_tau_s: float = 0.0
     delay_ticks: int = 0
+    #: Noise as a signal of model/disturbance.py (``pos_noise = { kind = ... }``), added in the
+    #: place of ``std · noise`` (its values are passed as the tick's noise with a unit scale).
+    pos_noise: Signal | None = None
+    vel_noise: Signal | None = None
 
     @property
     def needs_noise(self) -> bool:
-        """True when the chain draws from the episode's Generator."""
+        """True when the chain draws its two Gaussian columns from the episode's Generator."""
         return self.pos_noise_std_rad > 0 or self.vel_noise_std_rad_s > 0
 
     def params(self, period_s: float) -> np.ndarray:
-        return np.array([self.counts_per_rev, self.pos_noise_std_rad, self.vel_noise_std_rad_s,
+        pos = 1.0 if self.pos_noise is not None else self.pos_noise_std_rad
+        vel = 1.0 if self.vel_noise is not None else self.vel_noise_std_rad_s
+        return np.array([self.counts_per_rev, pos, vel,
                          float(self.velocity_from_encoder), self.vel_filter_tau_s,
                          self.delay_ticks, period_s], dtype=np.float64)
 

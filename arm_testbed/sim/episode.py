@@ -14,8 +14,9 @@ A Python controller (``controller=``, any object satisfying
 Every random draw comes from one ``numpy.random.Generator`` seeded with the episode's seed, in a
 fixed order: (1) the completion of the unknown rates, when the scenario gives none, (2) the
 mode path, (3) the believed-mode schedule (``mode_observation``), (4) per block, the
-measurement noise (only when the sensing stage has noise). The same seed therefore gives
-bit-identical logs.
+measurement noise and the stochastic signals, one standard-normal row per tick (the column
+order is arm_testbed/model/stochastic.py's; nothing is drawn for deterministic ones). The same
+seed therefore gives bit-identical logs.
 """
 
 from __future__ import annotations
@@ -161,7 +162,7 @@ class KernelEpisode:
                  n_ticks: int, block_ticks: int, *, data=None, x0=None, omega0=None,
                  builtin: bool = True, law: CompositeController | None = None,
                  inputs=None) -> None:
-        from arm_testbed.plant.matched import MatchedInputs
+        from arm_testbed.plant.matched import EpisodeSignals, MatchedInputs
         from arm_testbed.plant.mj_ctypes import silence_warnings
 
         system = sc.system
@@ -172,6 +173,7 @@ class KernelEpisode:
         self.spt = int(round(Tc / sc.physics_dt_s))
         self.data = physics.data if data is None else data
         self.inputs = inputs or MatchedInputs(sc, Tc)
+        self.signals = EpisodeSignals(sc, self.inputs)
         law = law or CompositeController(params, system)
         self.law_obj = law
         self.rng = exo.rng()
@@ -239,11 +241,9 @@ class KernelEpisode:
 
     # -- per block -------------------------------------------------------------------------------
     def prepare_block(self, k0: int, k1: int) -> None:
-        """This block's exogenous samples: F, d2 and (when the sensors are noisy) the noise."""
-        F, d2 = self.inputs.signals(k0, k1)
-        if self.needs_noise:
-            self.noise[: k1 - k0] = self.rng.standard_normal((k1 - k0, sensing.NOISE_PER_TICK))
-        self.blk = (F, d2, self.noise)
+        """This block's exogenous samples: F, d2, the noise, the load torque."""
+        F, d2, load = self.signals.block(self.rng, k0, k1, self.noise)
+        self.blk = (F, d2, self.noise, load)
         self.rec.block_start = k0
 
     def run_block(self, k0: int, k1: int) -> tuple[int, int]:

@@ -11,7 +11,9 @@ two segment schedules (start tick, 0-based mode: O(switches) memory):
 4. the controller: the compiled composite law (control/kernel.py) fed (y_k, σ_k), or a Python
    controller's ``step`` between :func:`tick_sense` and :func:`tick_act`;
 5. the command sent, ``actuation.delayed_command``;
-6. the plant's matched inputs at x_k, r_k (plant/matched_kernel.py, eqs. 2 and 51);
+6. the plant's matched inputs at x_k, r_k (plant/matched_kernel.py, eqs. 2 and 51), plus the
+   load torque d_load(t_k) (unknown to every controller; added only when non-zero, so a run
+   without a load applies the same bits);
 7. ``d.ctrl``, ``d.qfrc_applied`` written, ``mj_step2``, then ``mj_step`` × (steps − 1) with r_k's
    model (a mode switch is another model pointer for the same MjData: the sizes are equal);
 8. the row recorded; MuJoCo's warning counters (``d.warning[i].number``) read.
@@ -25,7 +27,7 @@ Argument bundles (tuples of arrays, built by :class:`arm_testbed.sim.episode.Ker
 per-mode ``mjModel*`` addresses, ``views`` the MjData arrays, ``sched`` the two schedules and
 their cursors, ``sense`` the measurement and actuation stages' arrays, ``law`` and ``plant``
 the per-mode matrices (``plant`` ends with f(x)'s parameter vector), ``st`` the episode's
-state, ``blk`` this block's exogenous samples,
+state, ``blk`` this block's exogenous samples (F, d2, the sensing noise, the load torque),
 ``cols`` = (the block buffer, one row-major float64 array (block ticks, width), and ``co`` the
 offset of each column in :func:`arm_testbed.telemetry.recorder.column_shapes` order): a tick
 writes one contiguous row.
@@ -57,8 +59,8 @@ N_FP = 5
 # column order of the block buffer (telemetry/recorder.py column_shapes): offsets in ``co``
 (C_T, C_MODE, C_X, C_OMEGA, C_OMEGA_HAT, C_D0, C_D0_HAT, C_F, C_NN, C_U, C_SAT_U, C_D3,
  C_THETA_NORM, C_THETA, C_V, C_Z, C_D1, C_D2, C_FF, C_POS, C_QUAT, C_Y, C_SIGMA,
- C_UCMD) = range(24)
-N_COLS = 24
+ C_UCMD, C_DLOAD) = range(25)
+N_COLS = 25
 # st layout (one array per quantity, so that no tick slices an array: a slice is a new
 # reference, and numba's reference counting of it costs more than the arithmetic)
 (S_X, S_Y, S_OMEGA, S_OMEGA_NEXT, S_V, S_THETA, S_V_NEXT, S_THETA_NEXT, S_MODE, S_SIGMA,
@@ -135,7 +137,7 @@ def tick_act(k, j, ip, fp, mptr, views, sched, sense, plant, st, blk, cols):
     Vd, h, phi, gam, C1, C2, fpar = plant
     (x, y, omega, omega_next, v, theta, v_next, theta_next, mode1, sig1, omega_hat, y1, u1, d0h1,
      nn1, tn1, tau1, d01, f1, ucmd1) = st
-    F_blk, d2_blk = blk[0], blk[1]
+    F_blk, d2_blk, load_blk = blk[0], blk[1], blk[3]
     mode = mode1[0]
     u = u1[0]
     ucmd = delayed_command(k, u, ip[I_DELAY], sense[2])  # 5
@@ -143,7 +145,11 @@ def tick_act(k, j, ip, fp, mptr, views, sched, sense, plant, st, blk, cols):
     inputs_tick(omega, x, mode1, F_blk[j], d2_blk[j], Vd, h, phi, gam, ip[I_FCODE], fpar,
                 tau1, d01, f1, omega_next)  # 6
     ctrl[0] = ucmd  # 7
-    qfrc[0] = tau1[0]
+    load = load_blk[j]
+    q = tau1[0]
+    if load != 0.0:
+        q += load
+    qfrc[0] = q
     m, d = mptr[mode], ip[I_DATA]
     mj_step2(m, d)
     for _ in range(ip[I_SPT] - 1):
@@ -177,6 +183,7 @@ def tick_act(k, j, ip, fp, mptr, views, sched, sense, plant, st, blk, cols):
     buf[j, co[C_D1]] = math.sin(x[0, 0])
     buf[j, co[C_D2]] = d2_blk[j]
     buf[j, co[C_FF]] = F_blk[j]
+    buf[j, co[C_DLOAD]] = load
     for a in range(r):  # 8: the states move on to t_{k+1}
         omega[0, a] = omega_next[0, a]
         v[0, a] = v_next[0, a]

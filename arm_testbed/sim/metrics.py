@@ -33,13 +33,14 @@ METRIC_KEYS = (
     "applied_max", "theta_norm_max", "mode_switches", *SETTLED_KEYS,
 )
 #: Columns the metrics read.
-COLUMNS = ("t", "x", "mode", "d0", "d0_hat", "f", "nn", "u", "sat_u", "theta_norm")
+COLUMNS = ("t", "x", "mode", "d0", "d0_hat", "f", "nn", "u", "sat_u", "theta_norm", "d_load")
 
 
 class MetricsStream:
     """x_rms: RMS of ‖x‖; x_final: mean ‖x‖ over the last 5 s; dob_err_rms: RMS of d0 − d̂0;
     nn_err_rms: RMS of f − θ̂ᵀξ; saturation_fraction: ticks with |u| > ρ (N·m); u_max: max |u|;
-    applied_max: max |sat(u)| as applied (≤ ρ); theta_norm_max: max ‖θ̂‖; mode_switches.
+    applied_max: max |sat(u)| as applied (≤ ρ); theta_norm_max: max ‖θ̂‖; mode_switches;
+    d_load_rms: RMS of the load torque at the joint (N·m, 0 without one).
 
     Settled window (rows with t ≥ ``settled_from_s``, default 10 s, the part of the run the
     paper's Fig. 8 shows after the transient): dob_err_rms_settled, nn_err_rms_settled (RMS over
@@ -64,7 +65,7 @@ class MetricsStream:
         self.rows = 0
         self._pending: list[dict[str, np.ndarray]] = []
         self._pending_rows = 0
-        self._sums = {"x2": 0.0, "dob2": 0.0, "nn2": 0.0}
+        self._sums = {"x2": 0.0, "dob2": 0.0, "nn2": 0.0, "load2": 0.0}
         self._sat = 0
         self._max = {"u": 0.0, "sat_u": 0.0, "theta_norm": -math.inf}
         self._switches = 0
@@ -76,7 +77,9 @@ class MetricsStream:
         n = len(cols["t"])
         if n == 0:
             return
-        self._pending.append({k: np.asarray(cols[k]) for k in COLUMNS})
+        # d_load: zeros for columns without it (a log of a run that posed no load)
+        self._pending.append({k: np.asarray(cols[k]) if k in cols else np.zeros(n)
+                              for k in COLUMNS})
         self._pending_rows += n
         while self._pending_rows >= GROUP - self.rows % GROUP:
             self._reduce(GROUP - self.rows % GROUP)
@@ -106,6 +109,7 @@ class MetricsStream:
         self._sums["x2"] += float(np.sum(np.square(xn)))
         self._sums["dob2"] += float(np.sum(np.square(c["d0"] - c["d0_hat"])))
         self._sums["nn2"] += float(np.sum(np.square(c["f"] - c["nn"])))
+        self._sums["load2"] += float(np.sum(np.square(c["d_load"])))
         self._sat += int(np.count_nonzero(np.abs(c["u"]) > self.rho))
         self._max["u"] = max(self._max["u"], float(np.max(np.abs(c["u"]))))
         self._max["sat_u"] = max(self._max["sat_u"], float(np.max(np.abs(c["sat_u"]))))
@@ -152,7 +156,7 @@ class MetricsStream:
         if self.rows == 0:
             out = {k: (0 if k == "mode_switches" else float("nan")) for k in METRIC_KEYS}
             out.update({k: None for k in SETTLED_KEYS}, settled_from_s=self.settled_from_s,
-                       settled_window_too_short=True)
+                       settled_window_too_short=True, d_load_rms=float("nan"))
             return out
         t = np.concatenate(self._tail_t)
         xn = np.concatenate(self._tail_x)
@@ -178,6 +182,9 @@ class MetricsStream:
             "nn_err_peak_settled": self._settled["nn_peak"] if ns else None,
             # the *_settled values are None: the episode ended before settled_from_s
             "settled_window_too_short": ns == 0,
+            # RMS of the load torque at the joint (N·m; 0 without one): not in METRIC_KEYS,
+            # which replay compares with older logs
+            "d_load_rms": math.sqrt(self._sums["load2"] / n),
         }
 
 

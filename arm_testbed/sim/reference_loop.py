@@ -38,11 +38,13 @@ def run_reference_loop(sc: Scenario, params: ControllerParams, plant, exo, seed:
     buf, offsets = rec.buffer, rec.offsets
     t0 = time.perf_counter()
     stopped = False
+    rng = exo.rng()  # the stochastic signals' draws (model/stochastic.py), block by block
     for k0 in range(0, n_ticks, B):
         if should_stop is not None and should_stop():
             _stop(result, "interrupted", k0 * Tc, "stopped by signal")
             break
         rec.block_start = k0
+        plant.prepare_block(rng, k0, min(k0 + B, n_ticks))
         j = 0
         for k in range(k0, min(k0 + B, n_ticks)):
             j = k - k0
@@ -67,6 +69,7 @@ def run_reference_loop(sc: Scenario, params: ControllerParams, plant, exo, seed:
                 stopped = True
                 break
             d1, d2, F = plant.exogenous_at(t, x)
+            d_load = plant.load_at(t)
             pos, quat = plant.pose_at_tick()
             applied = plant.advance(u)
             omega_hat = out.omega_hat[0]
@@ -78,7 +81,7 @@ def run_reference_loop(sc: Scenario, params: ControllerParams, plant, exo, seed:
                                 ("z", matmul(C1[mode], x) + matmul(C2[mode], omega - omega_hat)),
                                 ("d1", d1), ("d2", d2), ("F", F), ("payload_pos", pos),
                                 ("link_quat", quat), ("y", x), ("sigma", mode + 1),
-                                ("u_applied_cmd", u)):
+                                ("u_applied_cmd", u), ("d_load", d_load)):
                 o, w = offsets[name]
                 buf[j, o:o + w] = np.ravel(value)
             j += 1

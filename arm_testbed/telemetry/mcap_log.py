@@ -14,6 +14,8 @@ topic                    schema (protobuf)            content, per control tick 
 ``/controller/network``  ``arm_testbed.Network``      θ̂ᵀξ(x), ‖θ̂‖, θ̂
 ``/controller/command``  ``arm_testbed.Command``      u, sat(u), d3 = sat(u) − u_sent, u_sent (u delayed)
 ``/disturbance``         ``arm_testbed.Disturbance``  ω, d0, d1, d2, F(t), f(x)
+``/disturbance/load``    ``arm_testbed.DisturbanceLo  the load torque d_load at the joint (only in
+                         ad``                         runs whose scenario poses one)
 ``/arm/mode``            ``arm_testbed.ModeSwitch``   the initial mode at t = 0, then each switch
 ``/arm/scene``           ``foxglove.SceneUpdate``     link and payload (its size shows the mode),
                                                       the pivot's axle; at t = 0 and at each switch
@@ -95,6 +97,10 @@ SIGNAL_TOPICS: tuple[tuple[str, str, tuple[tuple[str, str, str], ...]], ...] = (
         ("omega", "omega", "doubles"), ("d0", "d0", "double"), ("d1", "d1", "double"),
         ("d2", "d2", "double"), ("F_t", "F", "double"), ("f_x", "f", "double"))),
 )
+#: The load torque's topic, in SIGNAL_TOPICS' form: written when the log's columns hold
+#: ``d_load`` (a run that poses a load; the others' logs are as they were without it).
+LOAD_TOPIC: tuple[str, str, tuple[tuple[str, str, str], ...]] = (
+    "/disturbance/load", "DisturbanceLoad", (("d_load", "d_load", "double"),))
 POSE_TOPIC = "/arm/pose"  # foxglove.FrameTransform world -> payload
 MODE_TOPIC = "/arm/mode"
 SCENE_TOPIC = "/arm/scene"
@@ -111,6 +117,7 @@ COLUMN_FIELDS: dict[str, tuple[str, str]] = {
 }
 COLUMN_FIELDS["payload_pos"] = (POSE_TOPIC, "translation")
 COLUMN_FIELDS["link_quat"] = (POSE_TOPIC, "rotation")
+COLUMN_FIELDS["d_load"] = (LOAD_TOPIC[0], "d_load")
 TICK_TOPICS = tuple(t for t, _, _ in SIGNAL_TOPICS) + (POSE_TOPIC,)
 
 _MODE_SWITCH = ("ModeSwitch", (("t", "double"), ("from_mode", "fixed32"), ("to_mode", "fixed32")))
@@ -122,7 +129,8 @@ def _build_classes() -> dict[str, type]:
     kinds = {"double": (F.TYPE_DOUBLE, F.LABEL_OPTIONAL), "fixed32": (F.TYPE_FIXED32, F.LABEL_OPTIONAL),
              "doubles": (F.TYPE_DOUBLE, F.LABEL_REPEATED)}
     fdp = descriptor_pb2.FileDescriptorProto(name=PROTO_FILE, package=PACKAGE, syntax="proto3")
-    specs = [(name, [(f, k) for f, _, k in fields]) for _, name, fields in SIGNAL_TOPICS]
+    specs = [(name, [(f, k) for f, _, k in fields])
+             for _, name, fields in (*SIGNAL_TOPICS, LOAD_TOPIC)]
     specs.append((_MODE_SWITCH[0], list(_MODE_SWITCH[1])))
     for name, fields in specs:
         msg = fdp.message_type.add(name=name)
@@ -199,6 +207,8 @@ class McapLog:
         self._register(MODE_TOPIC, MESSAGE_CLASSES[_MODE_SWITCH[0]])
         self._register(SCENE_TOPIC, SceneUpdate)
         self._register(LOG_TOPIC, Log)
+        if "d_load" in shapes:
+            self._register(LOAD_TOPIC[0], MESSAGE_CLASSES[LOAD_TOPIC[1]])
         # a plug-in's signals() (issue 14): a topic of its own, with a schema for its keys
         # (registered at the first block that has them: the file may be opened before the run)
         self._signal_cols: list[str] = []
@@ -259,9 +269,13 @@ class McapLog:
         the signal topics, the pose, then a plug-in's signals; rebuilt when that topic appears."""
         from arm_testbed.telemetry.plugin_signals import SIGNALS_TOPIC
 
-        topics = [*TICK_TOPICS, *([SIGNALS_TOPIC] if self._signal_cols else [])]
+        load = LOAD_TOPIC[0] in self._channels
+        topics = [*TICK_TOPICS, *([LOAD_TOPIC[0]] if load else []),
+                  *([SIGNALS_TOPIC] if self._signal_cols else [])]
         if self._encoder is None or self._encoder[2] != len(topics):
             fields = [f for _, _, f in SIGNAL_TOPICS]
+            if load:
+                fields.append(LOAD_TOPIC[2])
             if self._signal_cols:
                 fields.append(self._signal_fields)
             used = {col for fs in fields for _, col, _ in fs} | {"payload_pos", "link_quat"}

@@ -28,6 +28,7 @@ from mcap_protobuf.decoder import DecoderFactory
 from arm_testbed.errors import InputError
 from arm_testbed.telemetry import plugin_signals
 from arm_testbed.telemetry.mcap_log import (
+    LOAD_TOPIC,
     LOG_TOPIC,
     MODE_TOPIC,
     POSE_TOPIC,
@@ -330,9 +331,10 @@ class _Assembler:
         except Exception:  # noqa: BLE001 - a damaged schema: that channel cannot be decoded
             dec = None
         self.decoders[cid] = dec
-        if ch.topic == SIGNALS_TOPIC and dec is not None and SIGNALS_TOPIC not in self.pending:
-            self.pending[SIGNALS_TOPIC], self.pending_t[SIGNALS_TOPIC] = [], []
-            self.counts[SIGNALS_TOPIC] = 0
+        optional = (SIGNALS_TOPIC, LOAD_TOPIC[0])
+        if ch.topic in optional and dec is not None and ch.topic not in self.pending:
+            self.pending[ch.topic], self.pending_t[ch.topic] = [], []
+            self.counts[ch.topic] = 0
         return dec
 
     def _live(self) -> bool:
@@ -400,6 +402,9 @@ class _Assembler:
         cols = _columns(by_topic, n, self.log.shapes)
         if SIGNALS_TOPIC in by_topic:
             cols.update(plugin_signals.read_columns(by_topic[SIGNALS_TOPIC], self.log.shapes, n))
+        if LOAD_TOPIC[0] in by_topic:
+            cols["d_load"] = np.array([m.d_load for m in by_topic[LOAD_TOPIC[0]]],
+                                      dtype=np.float64)
         times = {t: np.asarray(self.pending_t[t][:n], dtype=np.uint64) for t in TICK_TOPICS}
         ref = times[TICK_TOPICS[0]]
         if not self.times_differ and any(not np.array_equal(times[t], ref) for t in TICK_TOPICS[1:]):

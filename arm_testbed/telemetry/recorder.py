@@ -41,6 +41,7 @@ def column_shapes(n: int, r: int, n_basis: int, p: int) -> dict[str, tuple[int, 
         "y": (n,),  # measured state the controller saw (sensors through plant/sensing.py)
         "sigma": (),  # 1-based mode the controller believed σ(t_k)
         "u_applied_cmd": (),  # command sent to the actuator at t_k (u delayed by the actuation)
+        "d_load": (),  # load torque at the joint (N·m), unknown to the controller; 0 without one
     }
 
 

@@ -10,8 +10,8 @@ Entities:
   ``signals/x/x1``, ``signals/x/x2``, ``signals/mode`` (mode r, believed sigma), ``signals/d0``
   (d0, d0_hat), ``signals/f`` (f(x), theta_hat^T xi(x)), ``signals/u/u`` (u, sat(u)) with
   ``signals/u/rho`` (+rho, -rho: two points per block), ``signals/theta_norm``, ``signals/theta``
-  (one series per weight), ``signals/d3``, ``signals/disturbance`` (d1, d2, F(t)), ``signals/z``,
-  ``signals/omega``, ``signals/omega_hat``.
+  (one series per weight), ``signals/d3``, ``signals/disturbance`` (d1, d2, F(t)), ``signals/load``
+  (the load torque d_load), ``signals/z``, ``signals/omega``, ``signals/omega_hat``.
 - ``events``: a text log of mode switches and the stop reason.
 
 Every name the viewer draws is ASCII (``VIEW_NAMES``, ``SERIES_NAMES``; see ``blueprint``). The
@@ -162,6 +162,7 @@ SERIES_NAMES = {
     "signals/theta_norm": ["|theta_hat|"],
     "signals/d3": ["d3 = sat(u) - u"],
     "signals/disturbance": ["d1", "d2", "F(t)"],
+    "signals/load": ["d_load (load torque)"],
 }
 
 
@@ -242,6 +243,7 @@ class RerunLog:
             "signals/theta_norm": [(44, 160, 44)],
             "signals/d3": [(148, 103, 189)],
             "signals/disturbance": [(31, 119, 180), (255, 127, 14), (44, 160, 44)],
+            "signals/load": [(214, 39, 40)],
         }
         lines = {path: (SERIES_NAMES[path], c) for path, c in colours.items()}
         for i in range(self._n_states):
@@ -283,6 +285,8 @@ class RerunLog:
         scalars("signals/theta_norm", cols["theta_norm"][a:b])
         scalars("signals/d3", cols["d3"][a:b])
         scalars("signals/disturbance", np.stack((cols["d1"][a:b], cols["d2"][a:b], cols["F"][a:b]), axis=1))
+        if "d_load" in cols:  # the load torque at the joint (0 where the scenario poses none)
+            scalars("signals/load", cols["d_load"][a:b])
         for name in ("theta", "z", "omega", "omega_hat"):
             v = cols[name][a:b]
             if v.ndim == 2 and v.shape[1]:
