@@ -25,9 +25,11 @@ import scipy.linalg
 from arm_testbed import paths
 from arm_testbed.model import portable_linalg as pl
 from arm_testbed.model.disturbance import (
+    DETERMINISTIC_KINDS,
     N_PARAMS,
     NONLINEARITIES,
     SIGNAL_KINDS,
+    STOCHASTIC_KINDS,
     Nonlinearity,
     Signal,
 )
@@ -69,7 +71,69 @@ def _scalar(sig: Signal, t: float) -> float:
 
 
 def test_every_signal_kind_is_covered():
-    assert {s.kind for s in _signals()} == set(SIGNAL_KINDS)
+    assert {s.kind for s in _signals()} == set(DETERMINISTIC_KINDS)
+    assert {s.kind for s in _stochastic()} == set(STOCHASTIC_KINDS)
+    assert set(DETERMINISTIC_KINDS) | set(STOCHASTIC_KINDS) == set(SIGNAL_KINDS)
+
+
+def _stochastic() -> list[Signal]:
+    return [Signal("white_noise", amplitude=0.3, hold_s=0.004),
+            Signal("colored_noise", amplitude=0.5, time_constant_s=0.05),
+            Signal("random_walk", amplitude=2.0, walk_bound=0.1),
+            Signal("random_steps", amplitude=0.7, rate_per_s=20.0),
+            Signal("random_pulses", amplitude=0.4, rate_per_s=30.0, width_s=0.01)]
+
+
+def _stochastic_scalar(sig: Signal, T: float, z: np.ndarray) -> list[float]:
+    """The processes of arm_testbed/model/stochastic.py, tick by tick in CPython's math."""
+    a = sig.amplitude
+
+    def u(v: float) -> float:
+        return 0.5 * math.erfc(-v / math.sqrt(2.0))
+
+    out, v, left = [], 0.0, 0
+    p = -math.expm1(-sig.rate_per_s * T)
+    for k in range(z.shape[0]):
+        if sig.kind == "white_noise":
+            if k % max(1, round(sig.hold_s / T)) == 0:
+                v = a * float(z[k, 0])
+            out.append(v)
+        elif sig.kind == "colored_noise":
+            c = math.exp(-T / sig.time_constant_s)
+            v = a * float(z[k, 0]) if k == 0 else c * v + a * math.sqrt(1.0 - c * c) * float(z[k, 0])
+            out.append(v)
+        elif sig.kind == "random_walk":
+            b = sig.walk_bound
+            if k:
+                v = v + a * math.sqrt(T) * float(z[k, 0])
+                v = 2 * b - v if v > b else (-2 * b - v if v < -b else v)
+                v = min(max(v, -b), b)
+            out.append(v)
+        else:
+            if k and u(float(z[k, 0])) < p:
+                v = a * (2.0 * u(float(z[k, 1])) - 1.0)
+                left = max(1, round(sig.width_s / T))
+            if sig.kind == "random_steps":
+                out.append(v)
+            else:
+                out.append(v if left > 0 else 0.0)
+                left -= 1
+    return out
+
+
+@pytest.mark.parametrize("sig", _stochastic(), ids=lambda s: s.kind)
+def test_stochastic_signal_equals_scalar_math_bit_for_bit(sig):
+    """Each stochastic kind, compiled and drawn block by block, is its definition evaluated tick
+    by tick with CPython's math on the same draws (blocks of 333 ticks: the state carries)."""
+    from arm_testbed.model.stochastic import sample
+
+    T, n = 0.001, 3000
+    got = sample(sig, T, n, np.random.default_rng(5), block_ticks=333)
+    z = np.random.default_rng(5).standard_normal((n, 2 if "random_" in sig.kind and
+                                                  sig.kind != "random_walk" else 1))
+    want = np.array(_stochastic_scalar(sig, T, z))
+    assert got.tobytes() == want.tobytes()
+    assert np.count_nonzero(np.diff(got)) > 10  # the process moves
 
 
 @pytest.mark.parametrize("sig", _signals(), ids=lambda s: s.kind)

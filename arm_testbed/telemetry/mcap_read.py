@@ -402,9 +402,9 @@ class _Assembler:
         cols = _columns(by_topic, n, self.log.shapes)
         if SIGNALS_TOPIC in by_topic:
             cols.update(plugin_signals.read_columns(by_topic[SIGNALS_TOPIC], self.log.shapes, n))
-        if LOAD_TOPIC[0] in by_topic:
-            cols["d_load"] = np.array([m.d_load for m in by_topic[LOAD_TOPIC[0]]],
-                                      dtype=np.float64)
+        # the load torque: its topic, or zero (a run whose scenario posed no load logs none)
+        cols["d_load"] = (np.array([m.d_load for m in by_topic[LOAD_TOPIC[0]]], dtype=np.float64)
+                          if LOAD_TOPIC[0] in by_topic else np.zeros(n))
         times = {t: np.asarray(self.pending_t[t][:n], dtype=np.uint64) for t in TICK_TOPICS}
         ref = times[TICK_TOPICS[0]]
         if not self.times_differ and any(not np.array_equal(times[t], ref) for t in TICK_TOPICS[1:]):
