@@ -289,3 +289,89 @@ def test_bad_sensor_noise_signal(tmp_path, capsys):
                "--no-rrd", "--no-figure"])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and "sensing.pos_noise" in err and len(err.splitlines()) == 1, err
+
+
+# -- disturbance plug-ins -------------------------------------------------------------------------
+PLUGINS = ROOT / "tests/load_plugins.py"
+
+
+def test_disturbance_plugin_applies_its_torque_and_is_recorded(tmp_path):
+    """`run --disturbance file.py:Class`: the torque (on the true state, once per tick) is
+    d_load, the plant moves otherwise, the spec and SHA-256 are in the JSON and the log; the
+    same seed repeats the run bit for bit."""
+    import hashlib
+
+    from arm_testbed.plant.disturbance_plugin import load_disturbance
+    from arm_testbed.telemetry.mcap_read import read_log
+
+    params = tmp_path / "p.toml"
+    params.write_text("[params]\nc = 0.3\noffset_std = 0.1\n")
+    rc, out = _cli(["run", "--duration", "1", "--seed", "5", "--out", str(tmp_path), "--name",
+                    "d", "--no-rrd", "--no-figure", "--json", "--disturbance",
+                    f"{PLUGINS}:Viscous", "--disturbance-params", str(params)])
+    assert rc == 0
+    s = json.loads(out)
+    sha = hashlib.sha256(PLUGINS.read_bytes()).hexdigest()
+    assert s["disturbance"]["sha256"] == sha and s["disturbance"]["kwargs"] == {
+        "c": 0.3, "offset_std": 0.1}
+    log = read_log(tmp_path / "d.mcap")
+    assert log.run_info["disturbance"]["sha256"] == sha
+    d = log.columns["d_load"]
+    offset = float(np.random.default_rng(5).normal(0.0, 0.1))
+    want = -0.3 * log.columns["x"][:, 1] + offset
+    assert d.tobytes() == want.tobytes()
+    assert s["d_load_rms"] == pytest.approx(float(np.sqrt(np.mean(d ** 2))))
+    sc = scenario.load("example2")
+    params_ = load_controller(sc.controller_path, sc.system, sc.physics_dt_s)
+    spec = load_disturbance(f"{PLUGINS}:Viscous", params)
+    a = run_episode(sc, params_, seed=5, duration_s=1.0, keep_columns=True, disturbance=spec)
+    b = run_episode(sc, params_, seed=5, duration_s=1.0, keep_columns=True)
+    assert a.columns["d_load"].tobytes() == d.tobytes()
+    assert a.columns["x"].tobytes() == log.columns["x"].tobytes()
+    assert np.max(np.abs(a.columns["x"] - b.columns["x"])) > 1e-4
+    # replay --verify says plainly that it does not re-create a plug-in disturbance
+    rc, out = _cli(["replay", str(tmp_path / "d.mcap"), "--verify", "--json"])
+    assert json.loads(out)["verify"]["outcome"] == "not_verified"
+
+
+def test_disturbance_object_in_the_api(tmp_path):
+    """An object with reset/torque passed to run_episode: called once per tick."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("load_plugins_api", PLUGINS)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    obj = mod.Viscous(0.1, 0.0)
+    sc = scenario.load("example2")
+    params = load_controller(sc.controller_path, sc.system, sc.physics_dt_s)
+    res = run_episode(sc, params, seed=1, duration_s=0.5, keep_columns=True, disturbance=obj)
+    assert obj.calls == 500 and res.stop_reason is None
+    assert np.count_nonzero(res.columns["d_load"]) > 0
+
+
+@pytest.mark.parametrize("cls", ["NanAt", "RaisesAt"])
+def test_a_failing_disturbance_stops_with_disturbance_error(tmp_path, cls):
+    """NaN or an exception: stop reason disturbance_error at that tick, exit 3, the log
+    complete with the rows before it."""
+    from arm_testbed.telemetry.mcap_read import read_log
+
+    rc, out = _cli(["run", "--duration", "1", "--out", str(tmp_path), "--name", "f",
+                    "--no-rrd", "--no-figure", "--json", "--disturbance", f"{PLUGINS}:{cls}"])
+    s = json.loads(out)
+    assert rc == 3 and s["status"] == "disturbance_error"
+    assert s["stop_time_s"] == pytest.approx(0.5)
+    log = read_log(tmp_path / "f.mcap")
+    assert log.complete and log.stop["reason"] == "disturbance_error"
+    assert len(log.columns["t"]) == 500 and np.all(log.columns["d_load"] == 0.1)
+
+
+def test_bad_disturbance_plugins_exit_2(tmp_path, capsys):
+    for args, phrase in ((["--disturbance", f"{PLUGINS}:NoTorque"], "torque"),
+                         (["--disturbance", f"{PLUGINS}:Missing"], "Missing"),
+                         (["--disturbance", "no/such/file.py:X"], "not found"),
+                         (["--disturbance-params", str(PLUGINS)], "--disturbance")):
+        rc = main(["run", "--duration", "0.1", "--out", str(tmp_path / "o"), "--no-rrd",
+                   "--no-figure", *args])
+        err = capsys.readouterr().err.strip()
+        assert rc == 2 and len(err.splitlines()) == 1 and phrase in err, (args, err)
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())

@@ -526,6 +526,12 @@ def verify(passage: LogPass, plugin_arg: str | None = None, plugin_params: Path 
 
     log = passage.log
     record = log.record
+    dist = (log.run_info or {}).get("disturbance")
+    if dist:  # a disturbance plug-in's run (plant/disturbance_plugin.py): not re-created here
+        passage.drain()
+        return not_verified(f"the run had the disturbance plug-in {dist.get('spec')} (SHA-256 "
+                            f"{str(dist.get('sha256'))[:16]}…), which --verify does not "
+                            "re-create", None)
     cmp = _Comparison(passage, COLUMN_FIELDS)
     try:
         result = resimulate(record, plugin_arg, plugin_params, on_block=cmp.on_block)

@@ -41,14 +41,30 @@ def main(args) -> int:
     with interrupt.phase("gain check"):
         verdict = gainguard.require_verified(sc, params, args.allow_unverified)
     info = run_info(sc, params, seed, duration, verdict)
+    disturbance = _disturbance(args)
+    if disturbance is not None:  # additive key: which code ran (plant/disturbance_plugin.py)
+        info["disturbance"] = disturbance.record()
     if info["gains_unverified"]:
         print(f"arm-testbed: warning: running with gains the checker rejects "
               f"({params.path}); --allow-unverified given, recorded in the log", file=sys.stderr)
     outputs, png = _claim(args, outputs, sc, params, seed)  # the name is ours until the end
     try:
-        return _run(args, sc, params, seed, duration, overrides, outputs, png, info, estimate)
+        return _run(args, sc, params, seed, duration, overrides, outputs, png, info, estimate,
+                    disturbance)
     finally:
         outputs.release()
+
+
+def _disturbance(args):
+    """The ``--disturbance`` plug-in, loaded (imported) because the user named it; or None."""
+    spec = getattr(args, "disturbance", None)
+    if spec is None:
+        if getattr(args, "disturbance_params", None) is not None:
+            raise InputError("--disturbance-params", None, "needs --disturbance")
+        return None
+    from arm_testbed.plant.disturbance_plugin import load_disturbance
+
+    return load_disturbance(spec, args.disturbance_params)
 
 
 def _claim(args, outputs: RunOutputs, sc, params, seed: int) -> tuple[RunOutputs, Path | None]:
@@ -70,7 +86,8 @@ def _claim(args, outputs: RunOutputs, sc, params, seed: int) -> tuple[RunOutputs
     raise AssertionError("unreachable")
 
 
-def _run(args, sc, params, seed, duration, overrides, outputs, png, info, estimate) -> int:
+def _run(args, sc, params, seed, duration, overrides, outputs, png, info, estimate,
+         disturbance=None) -> int:
     telemetry = Telemetry(outputs, sc=sc, params=params, seed=seed, duration_s=duration,
                           overrides=overrides, run_info=info, spawn=args.spawn)
     if png is not None:  # matplotlib loads on a thread while the episode's kernel (nogil) runs
@@ -79,7 +96,8 @@ def _run(args, sc, params, seed, duration, overrides, outputs, png, info, estima
         with stop_on_signals() as stop, interrupt.phase("episode"):
             result = run_episode(sc, params, seed=seed, duration_s=duration,
                                  on_block=telemetry.on_block, on_start=telemetry.start,
-                                 should_stop=stop, settled_from_s=args.settled_from)
+                                 should_stop=stop, settled_from_s=args.settled_from,
+                                 disturbance=disturbance)
         with interrupt.phase("closing the logs"):
             summary = episode_summary(info, result, sc)
             summary["estimate"] = estimate.as_dict()

@@ -117,6 +117,7 @@ class EpisodeResult:
     envelope: Envelope | None = None  # bounded copy of the figure's signals
     signal_names: tuple[str, ...] = ()  # a Python controller's signals() (columns signals/NAME)
     kept: dict[str, np.ndarray] | None = None
+    disturbance: dict | None = None  # a disturbance plug-in's record (spec, SHA-256), if any
 
     @property
     def columns(self) -> dict[str, np.ndarray]:
@@ -312,6 +313,7 @@ def run_episode(
     keep_columns: bool = False,
     block_s: float = BLOCK_S,
     settled_from_s: float = SETTLED_FROM_S,
+    disturbance=None,
 ) -> EpisodeResult:
     """Run one episode; returns its result with streamed ``metrics`` and the figure's envelope.
 
@@ -329,6 +331,8 @@ def run_episode(
     ``keep_columns=True`` keeps every row in ``result.columns`` (memory grows with the
     horizon: short runs only).
     ``settled_from_s``: start of the settled window of the ``*_settled`` metrics (s).
+    ``disturbance``: a disturbance plug-in (plant/disturbance_plugin.py: a DisturbanceSpec or
+    an object with ``reset``/``torque``), ticked by sim/disturbance_loop.py.
     """
     seed = sc.seed if seed is None else seed
     duration = sc.duration_s if duration_s is None else duration_s
@@ -346,8 +350,9 @@ def run_episode(
     from arm_testbed.plant.mujoco_arm import ArmPhysics
 
     if not isinstance(plant, ArmPhysics):
-        if controller is not None:
-            raise InputError(str(sc.path), "backend", "a Python controller needs the MuJoCo arm")
+        if controller is not None or disturbance is not None:
+            raise InputError(str(sc.path), "backend", "a Python controller or disturbance "
+                             "needs the MuJoCo arm")
         from arm_testbed.sim.reference_loop import run_reference_loop
 
         return run_reference_loop(sc, params, plant, exo, seed, duration, n_ticks, spt, B,
@@ -359,6 +364,14 @@ def run_episode(
     _switch_events(rec, exo.path)
     sink = _BlockSink(result, sc.system.torque_limit, keep_columns, on_block, on_tick,
                       settled_from_s)
+    dist = None
+    if disturbance is not None:  # plant/disturbance_plugin.py, a fresh instance per episode
+        from arm_testbed.plant.disturbance_plugin import DisturbanceSpec, from_instance
+
+        spec = disturbance if isinstance(disturbance, DisturbanceSpec) else from_instance(
+            disturbance)
+        dist = spec.make()
+        result.disturbance = spec.record()
     if on_start is not None:
         on_start(result)
     if n_ticks and controller is None:
@@ -368,13 +381,23 @@ def run_episode(
         controller.reset(ep.x0.copy(), int(ep.sig[1][0]))
     t0 = time.perf_counter()
     k = 0
+    if dist is not None:
+        from arm_testbed.sim.disturbance_loop import disturbance_block, reset_disturbance
+
+        failed = reset_disturbance(dist, seed, ep.x0, int(ep.seg[1][0]))
+        if failed is not None:
+            _stop(result, failed[0], 0.0, failed[1])
+            k = n_ticks
     while k < n_ticks:
         if should_stop is not None and should_stop():
             _stop(result, "interrupted", k * Tc, "stopped by signal")
             break
         k1 = min(k + B, n_ticks)
         ep.prepare_block(k, k1)
-        if controller is None:
+        if dist is not None:
+            rows, code, detail = disturbance_block(ep, controller, dist, k, k1, sink,
+                                                   should_stop)
+        elif controller is None:
             rows, code = ep.run_block(k, k1)
             detail = None
         else:

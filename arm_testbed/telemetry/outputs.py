@@ -348,7 +348,7 @@ class Telemetry:
         from arm_testbed.telemetry.recorder import UNLOGGED_COLUMNS
 
         shapes = {k: v for k, v in result.recorder.shapes.items() if k not in UNLOGGED_COLUMNS}
-        if not self.sc.disturbances.load_posed:  # no /disturbance/load topic: logs as before
+        if not (self.sc.disturbances.load_posed or result.disturbance):  # logs as before
             shapes.pop("d_load", None)
         shapes.update({k: () for k in (cols or {}) if k.startswith("signals/")})  # plug-in (#14)
         if out.mcap is not None or out.rrd is not None:
