@@ -79,14 +79,16 @@ def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,
              seed: int | None = None, duration_s: float | None = None,
              controller_params: str | Path | None = None, out: str | Path | None = None,
              name: str | None = None, mcap: bool = True, rrd: bool = True, force: bool = False,
-             allow_unverified: bool = False, should_stop=None, keep_columns: bool = True
-             ) -> Result:
+             allow_unverified: bool = False, should_stop=None, keep_columns: bool = True,
+             disturbance=None, disturbance_params: str | Path | None = None) -> Result:
     """Run one episode, as ``arm-testbed run`` does (same seed → the same mode path and the same
     numbers). ``seed`` and ``duration_s`` (s) default to the scenario's. With ``out`` a folder,
     ``<name>.mcap`` / ``<name>.rrd`` are written there (``mcap``/``rrd`` switch each off);
     ``should_stop()`` returning True stops at the next block (status "interrupted").
     ``keep_columns=False`` keeps memory bounded for long horizons (``Result.columns`` is then
-    empty; the metrics and the files are complete)."""
+    empty; the metrics and the files are complete). ``disturbance``: a disturbance plug-in
+    (``"file.py:Class"`` / ``"module:Class"`` with ``disturbance_params``, or an object with
+    ``reset(seed, x0, mode)`` and ``torque(t, x, mode)``; plant/disturbance_plugin.py)."""
     from arm_testbed.commands.run import episode_summary, run_info
     from arm_testbed.sim.episode import run_episode
     from arm_testbed.synthesis import gainguard
@@ -98,6 +100,12 @@ def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,
     duration = sc.duration_s if duration_s is None else float(duration_s)
     verdict = gainguard.require_verified(sc, params, allow_unverified)
     info = run_info(sc, params, seed, duration, verdict)
+    if disturbance is not None:
+        from arm_testbed.plant import disturbance_plugin as dp
+
+        disturbance = (dp.load_disturbance(disturbance, disturbance_params)
+                       if isinstance(disturbance, str) else dp.from_instance(disturbance))
+        info["disturbance"] = disturbance.record()
     telemetry = outputs = None
     writes = out is not None and (mcap or rrd)
     estimate = _estimate(sc, params, seed, duration, mcap=writes and mcap, rrd=writes and rrd,
@@ -114,7 +122,8 @@ def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,
                                   run_info=info)
         result = run_episode(sc, params, seed=seed, duration_s=duration,
                              on_block=telemetry.on_block if telemetry else None,
-                             should_stop=should_stop, keep_columns=keep_columns)
+                             should_stop=should_stop, keep_columns=keep_columns,
+                             disturbance=disturbance)
         summary = episode_summary(info, result, sc)
         summary["estimate"] = estimate.as_dict()
         files = telemetry.close(result, summary) if telemetry else {"mcap": None, "rrd": None}

@@ -347,6 +347,11 @@ def test_disturbance_object_in_the_api(tmp_path):
     res = run_episode(sc, params, seed=1, duration_s=0.5, keep_columns=True, disturbance=obj)
     assert obj.calls == 500 and res.stop_reason is None
     assert np.count_nonzero(res.columns["d_load"]) > 0
+    import arm_testbed as at
+
+    r = at.simulate("example2", seed=1, duration_s=0.5, disturbance=obj)
+    assert r.columns["d_load"].tobytes() == res.columns["d_load"].tobytes()
+    assert r.summary["disturbance"]["class"] == "Viscous" and obj.calls == 500
 
 
 @pytest.mark.parametrize("cls", ["NanAt", "RaisesAt"])
