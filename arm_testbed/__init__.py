@@ -13,9 +13,8 @@ arm_testbed.gym_env`` (or by importing arm_testbed after gymnasium); the id
 
 import sys
 
-__version__ = "0.1.0"
-
 from arm_testbed import compile_cache as _compile_cache
+from arm_testbed.version import __version__
 
 _compile_cache.configure()  # before any module imports numba
 

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from arm_testbed.commands import runner
+from arm_testbed.harness.setup import Setup, law_of, resolve_controller, run_name
 from arm_testbed.model import scenario as _scenario
 from arm_testbed.model.scenario import Scenario
 from arm_testbed.sim.metrics import METRIC_KEYS
@@ -68,11 +68,34 @@ def load_scenario(name_or_path: str | Path = "example2") -> Scenario:
 
 def load_controller(scenario: Scenario | str | Path, controller=None, *,
                     controller_params: str | Path | None = None):
-    """The controller as the episode takes it: ``ControllerParams`` for the built-in law, a
-    :class:`~arm_testbed.control.plugin.PluginSpec` for a plug-in (checked: importable, has the
-    class, builds with the ``[params]`` arguments, ``period_s`` a multiple of the physics step)."""
+    """The controller as the episode takes it.
+
+    Parameters
+    ----------
+    scenario : Scenario, str or Path
+        A loaded scenario, a shipped scenario's name or a scenario TOML path.
+    controller : None, str, Path or object
+        See the module docstring.
+    controller_params : str or Path, optional
+        A plug-in's ``[params]`` TOML.
+
+    Returns
+    -------
+    ControllerParams or PluginSpec
+        ``ControllerParams`` for the built-in law, a
+        :class:`~arm_testbed.control.plugin.PluginSpec` for a plug-in (checked: importable, has
+        the class, builds with the ``[params]`` arguments, ``period_s`` a multiple of the
+        physics step).
+    """
     sc = _as_scenario(scenario)
-    return runner.resolve_controller(sc, controller, None, _path(controller_params))
+    return resolve_controller(sc, controller, None, _path(controller_params))
+
+
+def _setup(scenario, controller, controller_params, seed, duration_s) -> Setup:
+    sc = _as_scenario(scenario)
+    return Setup(sc, law_of(load_controller(sc, controller, controller_params=controller_params)),
+                 sc.seed if seed is None else int(seed),
+                 sc.duration_s if duration_s is None else float(duration_s))
 
 
 def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,
@@ -81,56 +104,73 @@ def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,
              name: str | None = None, mcap: bool = True, rrd: bool = True, force: bool = False,
              allow_unverified: bool = False, should_stop=None, keep_columns: bool = True
              ) -> Result:
-    """Run one episode, as ``arm-testbed run`` does (same seed → the same mode path and the same
-    numbers). ``seed`` and ``duration_s`` (s) default to the scenario's. With ``out`` a folder,
-    ``<name>.mcap`` / ``<name>.rrd`` are written there (``mcap``/``rrd`` switch each off);
-    ``should_stop()`` returning True stops at the next block (status "interrupted").
-    ``keep_columns=False`` keeps memory bounded for long horizons (``Result.columns`` is then
-    empty; the metrics and the files are complete)."""
-    from arm_testbed.commands.run import episode_summary, run_info
-    from arm_testbed.sim.episode import run_episode
-    from arm_testbed.synthesis import gainguard
-    from arm_testbed.telemetry.outputs import RunOutputs, Telemetry
+    """Run one episode, as ``arm-testbed run`` does (same seed → the same mode path and the
+    same numbers).
 
-    sc = _as_scenario(scenario)
-    params = load_controller(sc, controller, controller_params=controller_params)
-    seed = sc.seed if seed is None else int(seed)
-    duration = sc.duration_s if duration_s is None else float(duration_s)
-    verdict = gainguard.require_verified(sc, params, allow_unverified)
-    info = run_info(sc, params, seed, duration, verdict)
-    telemetry = outputs = None
+    Parameters
+    ----------
+    scenario : Scenario, str or Path
+        A loaded scenario (in-memory changes included), a shipped name or a TOML path.
+    controller : None, str, Path or object
+        See the module docstring.
+    seed : int, optional
+        Default the scenario's.
+    duration_s : float, optional
+        Horizon (s); default the scenario's.
+    controller_params : str or Path, optional
+        A plug-in's ``[params]`` TOML.
+    out : str or Path, optional
+        A folder: ``<name>.mcap`` / ``<name>.rrd`` are written there.
+    name : str, optional
+        The files' name (default ``<scenario>_<controller>_seed<N>_<UTC time>_<4 hex>``).
+    mcap, rrd : bool
+        Switch each file off.
+    force : bool
+        Overwrite existing files; run past the size estimate.
+    allow_unverified : bool
+        Run gains the checker rejects (recorded in the log).
+    should_stop : callable, optional
+        Returning True stops at the next block (status "interrupted").
+    keep_columns : bool
+        False keeps memory bounded for long horizons (``Result.columns`` is then empty; the
+        metrics and the files are complete).
+
+    Returns
+    -------
+    Result
+    """
+    from arm_testbed.harness.run import RunOptions, check_gains, run_one, size_estimate
+    from arm_testbed.harness.run_info import RunInfo
+    from arm_testbed.telemetry.outputs import RunOutputs
+
+    setup = _setup(scenario, controller, controller_params, seed, duration_s)
+    info = RunInfo.of(setup, check_gains(setup, allow_unverified))
+    outputs = None
     writes = out is not None and (mcap or rrd)
-    estimate = _estimate(sc, params, seed, duration, mcap=writes and mcap, rrd=writes and rrd,
-                         out_dir=Path(out) if out is not None else None, force=force,
-                         keep_columns=keep_columns)  # InputError when it cannot fit
+    estimate = size_estimate(setup, mcap=writes and mcap, rrd=writes and rrd,
+                             out_dir=Path(out) if out is not None else None, force=force,
+                             keep_columns=keep_columns)  # InputError when it cannot fit
     if writes:
-        outputs = RunOutputs(Path(out), runner.run_name(sc, params, seed, name), mcap=mcap,
-                             rrd=rrd, force=force)
+        outputs = RunOutputs(Path(out), run_name(setup.scenario, setup.params, setup.seed, name),
+                             mcap=mcap, rrd=rrd, force=force)
         outputs.check()
         outputs.claim()  # the name is this call's until it returns (RunOutputs.claim)
     try:
-        if outputs is not None:
-            telemetry = Telemetry(outputs, sc=sc, params=params, seed=seed, duration_s=duration,
-                                  run_info=info)
-        result = run_episode(sc, params, seed=seed, duration_s=duration,
-                             on_block=telemetry.on_block if telemetry else None,
-                             should_stop=should_stop, keep_columns=keep_columns)
-        summary = episode_summary(info, result, sc)
-        summary["estimate"] = estimate.as_dict()
-        files = telemetry.close(result, summary) if telemetry else {"mcap": None, "rrd": None}
-        summary.update(files)
+        report = run_one(setup, outputs, RunOptions(should_stop=should_stop,
+                                                    keep_columns=keep_columns,
+                                                    open_at_start=False,
+                                                    estimate=estimate.as_dict()), info)
     finally:
-        if telemetry is not None:
-            telemetry.abort()
         if outputs is not None:
             outputs.release()
+    result, summary = report.result, report.summary
     summary["png"] = None
     return Result(
         metrics={k: summary[k] for k in METRIC_KEYS}, summary=summary,
         columns=dict(result.kept) if result.kept is not None else {},
         status=summary["status"], stop_time_s=result.stop_time_s, stop_detail=result.stop_detail,
-        mcap=Path(files["mcap"]) if files.get("mcap") else None,
-        rrd=Path(files["rrd"]) if files.get("rrd") else None,
+        mcap=Path(summary["mcap"]) if summary.get("mcap") else None,
+        rrd=Path(summary["rrd"]) if summary.get("rrd") else None,
         events=list(result.recorder.events))
 
 
@@ -145,51 +185,24 @@ def sweep(scenario: Scenario | str | Path = "example2", controller=None, *, epis
     (lists: E‖x‖² and its 95 % band on the decimated grid). Episode seeds:
     ``numpy.random.SeedSequence(seed).spawn(episodes)``. The built-in law runs batched; a plug-in
     runs episode by episode (``workers`` processes; a ready object in this process only)."""
+    from arm_testbed.harness.run import check_gains
+    from arm_testbed.harness.sweep import sweep as run_sweep
+    from arm_testbed.harness.sweep import sweep_summary
     from arm_testbed.sim import montecarlo
-    from arm_testbed.synthesis import gainguard
 
-    sc = _as_scenario(scenario)
-    params = load_controller(sc, controller, controller_params=controller_params)
-    seed = sc.seed if seed is None else int(seed)
-    duration = sc.duration_s if duration_s is None else float(duration_s)
-    verdict = gainguard.require_verified(sc, params, allow_unverified)
-    ctrl = params if params.kind == "plugin" else (params.path or controller)
+    setup = _setup(scenario, controller, controller_params, seed, duration_s)
+    verdict = check_gains(setup, allow_unverified)
     t0 = time.perf_counter()
-    res = montecarlo.sweep(str(sc.path), ctrl, {}, episodes=episodes, seed=seed,
-                           duration_s=duration, sample_rates=sample_rates, workers=workers)
-    out = {"scenario": sc.name, "controller": str(params.path), "seed": seed,
-           "episode_seeds_from": "numpy SeedSequence(seed).spawn(episodes)",
-           "episodes_requested": episodes, "gain_verdict": verdict["verdict"],
-           "duration_s": duration, "sample_rates": sample_rates, **res.summary(),
-           # each finished episode's seed, as `arm-testbed run --seed` takes it
-           "episode_seeds": montecarlo.episode_seeds(seed, episodes)[: res.episodes],
-           "wall_s": time.perf_counter() - t0}
-    if params.kind == "plugin":
-        out["plugin"] = {"spec": params.spec, "sha256": params.sha256}
+    res = run_sweep(setup, episodes=episodes, sample_rates=sample_rates, workers=workers)
+    out = sweep_summary(setup, res, verdict=verdict, episodes_requested=episodes,
+                        sample_rates=sample_rates, extra={
+                            # each finished episode's seed, as `arm-testbed run --seed` takes it
+                            "episode_seeds": montecarlo.episode_seeds(setup.seed,
+                                                                      episodes)[: res.episodes],
+                            "wall_s": time.perf_counter() - t0})
     out.update({"t_grid": res.t_grid.tolist(), "ms_mean": res.ms_mean.tolist(),
                 "ms_lo": res.ms_lo.tolist(), "ms_hi": res.ms_hi.tolist()})
     return out
-
-
-def _estimate(sc, params, seed: int, duration: float, *, mcap: bool, rrd: bool, out_dir,
-              force: bool, keep_columns: bool):
-    """`run`'s size estimate (disk, memory; arm_testbed/sim/budget.py), refused as `run` does."""
-    from arm_testbed.model import markov
-    from arm_testbed.sim import budget
-
-    sized = params
-    if params.kind == "plugin":  # runs under the scenario's controller settings
-        from arm_testbed.control.plugin import settings_params
-
-        sized = settings_params(sc, params.period_s)
-    system = sc.system
-    generator = system.true_rates if system.true_rates is not None else markov.complete(
-        system.rates, np.random.default_rng(seed))
-    e = budget.estimate(sc, sized, duration, generator, mcap=mcap, rrd=rrd, out_dir=out_dir,
-                        keep_columns=keep_columns)
-    budget.require_feasible(e, sized.period_s, force=force, source="simulate()",
-                            key="duration_s")
-    return e
 
 
 def _as_scenario(sc) -> Scenario:

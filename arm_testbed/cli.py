@@ -16,8 +16,9 @@ import importlib
 import os
 import sys
 
-from arm_testbed import __version__, interrupt
+from arm_testbed import interrupt
 from arm_testbed.errors import InputError, OutputError, SynthesisError
+from arm_testbed.version import __version__
 
 #: Modules that register commands' flags, in the order `--help` lists them.
 COMMAND_MODULES = (

@@ -55,20 +55,15 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from arm_testbed.commands import runner
 from arm_testbed.control.plugin import PluginSpec
+from arm_testbed.harness.run import close_telemetry, open_telemetry
+from arm_testbed.harness.run_info import NOT_APPLICABLE, RunInfo
+from arm_testbed.harness.setup import BuiltinLaw, Setup, resolve_controller
 from arm_testbed.model import scenario as _scenario
 from arm_testbed.model.portable_linalg import row_squared_norms
 from arm_testbed.sim import kernel
-from arm_testbed.sim.episode import (
-    EpisodeResult,
-    KernelEpisode,
-    _BlockSink,  # the episode's per-block bookkeeping (metrics, envelope, telemetry)
-    _stop,
-    _switch_events,
-    draw_exogenous,
-    make_plant,
-)
+from arm_testbed.sim.blocks import INTERRUPTED, BlockSink, EpisodeResult, record_stop, switch_events
+from arm_testbed.sim.episode import KernelEpisode, draw_exogenous, make_plant
 
 ENV_ID = "arm_testbed/MarkovArm-v0"
 #: The same env for RL libraries: float32 spaces, actions in [−1, 1] (torque ρ·a), reward × 100.
@@ -108,7 +103,7 @@ class MarkovArmEnv(gymnasium.Env):
         self.reward_scale = float(reward_scale)
         if not (math.isfinite(self.reward_scale) and self.reward_scale > 0):
             raise ValueError(f"reward_scale must be a finite number > 0, got {reward_scale}")
-        params = runner.resolve_controller(sc, None)  # the episode's settings (kernel bundles)
+        params = resolve_controller(sc, None)  # the episode's settings (kernel bundles)
         if control_period_s is None:  # the scenario's controller period (1 ms on Example 2)
             control_period_s = params.period_s
         self.params = dataclasses.replace(params, period_s=float(control_period_s))
@@ -158,9 +153,9 @@ class MarkovArmEnv(gymnasium.Env):
         self.ep.warmup()
         self.result = EpisodeResult(sc.name, ep_seed, self.duration_s, sc.physics_dt_s,
                                     self.period_s, self.exo, self.ep.rec, 0.0)
-        _switch_events(self.ep.rec, self.exo.path)
+        switch_events(self.ep.rec, self.exo.path)
         self._start_recording(ep_seed)
-        self.sink = _BlockSink(self.result, sc.system.torque_limit, False,
+        self.sink = BlockSink(self.result, sc.system.torque_limit, False,
                                self._telemetry.on_block if self._telemetry else None, None)
         self._k = 0
         self._blk = 0
@@ -211,7 +206,7 @@ class MarkovArmEnv(gymnasium.Env):
             self._done = True
             self._flush(k - self._blk)
             if stop is not None:
-                _stop(self.result, *stop)
+                record_stop(self.result, *stop)
             self._finish_recording()
         info = self._info(applied, None if stop is None else (stop[0], stop[2]))
         return self._observation(), float(reward), terminated, truncated, info
@@ -292,9 +287,8 @@ class MarkovArmEnv(gymnasium.Env):
         self._telemetry = None
         if self.record_dir is None:
             return
-        from arm_testbed.telemetry.outputs import RunOutputs, Telemetry
+        from arm_testbed.telemetry.outputs import RunOutputs
 
-        sc, sysm = self.sc, self.sc.system
         name = f"{self.record_name}_ep{self._episodes:04d}"
         self._episodes += 1
         outputs = RunOutputs(self.record_dir, name, mcap=True, rrd=self.record_rrd,
@@ -302,13 +296,10 @@ class MarkovArmEnv(gymnasium.Env):
         outputs.check()
         outputs.claim()  # released when the recording is finished (_finish_recording)
         spec = self._agent_spec()
-        self._run_info = {
-            "scenario": sc.name, "controller": spec.spec, "kind": "gymnasium", "seed": ep_seed,
-            "duration_s": self.duration_s, "physics_dt": sc.physics_dt_s,
-            "control_dt": self.period_s, "backend": sc.backend, "torque_limit": sysm.torque_limit,
-            "gain_verdict": "not_applicable", "gains_unverified": False}
-        self._telemetry = Telemetry(outputs, sc=sc, params=spec, seed=ep_seed,
-                                    duration_s=self.duration_s, run_info=self._run_info)
+        setup = Setup(self.sc, BuiltinLaw(self.params), ep_seed, self.duration_s)
+        self._run_info = RunInfo.of(setup, {"verdict": NOT_APPLICABLE}, controller=spec.spec,
+                                    kind="gymnasium")
+        self._telemetry = open_telemetry(setup, outputs, self._run_info, params=spec)
 
     def _finish_recording(self) -> None:
         tel = self._telemetry
@@ -318,19 +309,15 @@ class MarkovArmEnv(gymnasium.Env):
         if not self._done:  # reset/close before the end: what was stepped, as interrupted
             self._done = True
             self._flush(self._k - self._blk)
-            _stop(self.result, "interrupted", self._k * self.period_s,
+            record_stop(self.result, INTERRUPTED, self._k * self.period_s,
                   "episode not finished (reset or close)")
         self.sink.finish()
         self.sink = None
         if tel is None:
             return
-        from arm_testbed.commands.run import episode_summary
-
         try:
-            summary = episode_summary(self._run_info, self.result, self.sc)
-            summary.update(tel.close(self.result, summary))
+            summary = close_telemetry(tel, self._run_info, self.result, self.sc)
         finally:
-            tel.abort()
             tel.outputs.release()
         self.last_recording = summary
 

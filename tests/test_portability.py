@@ -38,7 +38,8 @@ PKG = paths.ROOT / "arm_testbed"
 #: Modules whose numbers reach a log, a metric or a sweep statistic.
 RESULT_PATH = sorted(
     [*(PKG / "model").glob("*.py"), *(PKG / "plant").glob("*.py"), *(PKG / "control").glob("*.py"),
-     *(PKG / "sim").glob("*.py"), PKG / "synthesis" / "ellipsoid.py", PKG / "gym_env.py",
+     *(PKG / "sim").glob("*.py"), *(PKG / "harness").glob("*.py"),
+     PKG / "synthesis" / "ellipsoid.py", PKG / "gym_env.py",
      *(PKG / "telemetry").glob("*.py")])
 #: Not on a result path: an independent numpy reference of the compiled RBF basis (tests only).
 REFERENCE_ONLY = {PKG / "control" / "rbf.py"}

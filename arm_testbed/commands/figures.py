@@ -6,18 +6,15 @@ import json
 import sys
 from pathlib import Path
 
+from arm_testbed.harness.run_info import LoggedRun
+
 
 def draw_run(cols, record: dict | None, run_info: dict, path: Path) -> Path:
     """Fig. 8 for a run's columns; ρ and labels from the run's record."""
     from arm_testbed.experiments import figures  # matplotlib: imported only when drawing
 
-    rec = record or {}
-    rho = float(rec.get("torque_limit", run_info.get("torque_limit", 1.0)))
-    arm = bool(rec.get("mode_table_toml", "")) or run_info.get("backend") == "mujoco"
-    title = (f"{rec.get('scenario_name', run_info.get('scenario', ''))} — "
-             f"{Path(rec.get('controller_path', run_info.get('controller', ''))).name}, "
-             f"seed {rec.get('seed', run_info.get('seed', ''))}")
-    return figures.fig8(cols, rho, path, title=title, arm=arm)
+    ran = LoggedRun.read(record, run_info)
+    return figures.fig8(cols, ran.rho(1.0), path, title=ran.title, arm=ran.arm)
 
 
 def certificate_from_record(record: dict | None):
@@ -66,10 +63,10 @@ def draw_phase(cols, record: dict | None, run_info: dict, path: Path) -> Path:
     from arm_testbed.experiments import figures
 
     rec = record or {}
-    rho = float(rec.get("torque_limit", run_info.get("torque_limit", 1.0)))
+    ran = LoggedRun.read(record, run_info)
     K, P1 = certificate_from_record(rec)
-    name = Path(rec.get("controller_path", run_info.get("controller", ""))).name
-    return figures.phase_plane(cols, K, P1, rho, path, title=f"phase plane — {name}",
+    name = Path(ran.controller).name
+    return figures.phase_plane(cols, K, P1, ran.rho(1.0), path, title=f"phase plane — {name}",
                                certified_set=certified_set_from_record(rec))
 
 

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from arm_testbed.errors import InputError
+from arm_testbed.harness.run_info import LoggedRun
 from arm_testbed.sim.metrics import (
     METRIC_KEYS,
     SETTLED_FROM_S,
@@ -55,7 +56,7 @@ def main(args) -> int:
             and not record.get("controller_plugin"):
         raise InputError("--controller", None, "the log is not a plug-in run; --verify "
                          "re-simulates it from the log alone")
-    rho = float(record.get("torque_limit", log.run_info.get("torque_limit", math.inf)))
+    rho = LoggedRun.read(record, log.run_info).rho(math.inf)
     ran = log.summary or {}
     # the settled window the run used (logs written before it existed: the default)
     settled_from = float(ran.get("settled_from_s") or SETTLED_FROM_S)

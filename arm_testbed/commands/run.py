@@ -2,51 +2,47 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import sys
 from pathlib import Path
 
-from arm_testbed import interrupt, paths
+from arm_testbed import interrupt
 from arm_testbed.commands import runner
 from arm_testbed.errors import InputError, OutputError
+from arm_testbed.harness.run import RunOptions, check_gains, run_one
+from arm_testbed.harness.run import episode_summary as episode_summary  # noqa: PLC0414
+from arm_testbed.harness.run_info import RunInfo
 from arm_testbed.interrupt import stop_on_signals
 from arm_testbed.sim import budget
-from arm_testbed.sim.episode import run_episode
 from arm_testbed.sim.metrics import settled_line
-from arm_testbed.synthesis import gainguard
-from arm_testbed.telemetry.outputs import RunOutputs, Telemetry
+from arm_testbed.telemetry.outputs import RunOutputs
 
 EXIT_NUMERICAL_FAULT = 3
 
 
 def main(args) -> int:
-    sc, params, seed, duration, overrides = runner.setup_from_args(args)
+    setup = runner.setup_from_args(args)
+    sc, params, seed, duration = setup.scenario, setup.params, setup.seed, setup.duration_s
     out_dir = runner.out_dir(args.out)
     name = runner.run_name(sc, params, seed, args.name)
     outputs = RunOutputs(out_dir, name, mcap=not args.no_mcap, rrd=not args.no_rrd,
                          force=args.force)
     outputs.check()  # an existing target: one-line InputError, nothing written
-    sized = params  # a plug-in runs under the scenario's controller settings (issue 14)
-    if params.kind == "plugin":
-        from arm_testbed.control.plugin import settings_params
-
-        sized = settings_params(sc, params.period_s)
-    estimate = budget.for_run(sc, sized, seed, duration, mcap=not args.no_mcap,
+    estimate = budget.for_run(sc, setup.settings(), seed, duration, mcap=not args.no_mcap,
                               rrd=not args.no_rrd, out_dir=out_dir, force=args.force,
                               from_cli=args.duration is not None)  # exit 2 if it cannot fit
     png = None if args.no_figure else out_dir / f"{name}.png"
     if png is not None and png.exists() and not args.force:
         raise InputError(str(png), None, "exists; pass --force to overwrite or --name to rename")
     with interrupt.phase("gain check"):
-        verdict = gainguard.require_verified(sc, params, args.allow_unverified)
-    info = run_info(sc, params, seed, duration, verdict)
-    if info["gains_unverified"]:
+        verdict = check_gains(setup, args.allow_unverified)
+    info = RunInfo.of(setup, verdict)
+    if info.gains_unverified:
         print(f"arm-testbed: warning: running with gains the checker rejects "
               f"({params.path}); --allow-unverified given, recorded in the log", file=sys.stderr)
     outputs, png = _claim(args, outputs, sc, params, seed)  # the name is ours until the end
     try:
-        return _run(args, sc, params, seed, duration, overrides, outputs, png, info, estimate)
+        return _run(args, setup, outputs, png, info, estimate)
     finally:
         outputs.release()
 
@@ -70,29 +66,24 @@ def _claim(args, outputs: RunOutputs, sc, params, seed: int) -> tuple[RunOutputs
     raise AssertionError("unreachable")
 
 
-def _run(args, sc, params, seed, duration, overrides, outputs, png, info, estimate) -> int:
-    telemetry = Telemetry(outputs, sc=sc, params=params, seed=seed, duration_s=duration,
-                          overrides=overrides, run_info=info, spawn=args.spawn)
+def _run(args, setup, outputs, png, info: RunInfo, estimate) -> int:
     if png is not None:  # matplotlib loads on a thread while the episode's kernel (nogil) runs
         _preload_figures()
-    try:
-        with stop_on_signals() as stop, interrupt.phase("episode"):
-            result = run_episode(sc, params, seed=seed, duration_s=duration,
-                                 on_block=telemetry.on_block, on_start=telemetry.start,
-                                 should_stop=stop, settled_from_s=args.settled_from)
-        with interrupt.phase("closing the logs"):
-            summary = episode_summary(info, result, sc)
-            summary["estimate"] = estimate.as_dict()
-            summary.update(telemetry.close(result, summary))
-    finally:
-        telemetry.abort()  # no-op after close; otherwise keeps readable .part files
+    with stop_on_signals() as stop:
+        with interrupt.phase("episode"):
+            options = RunOptions(should_stop=stop, settled_from_s=args.settled_from,
+                                 spawn=args.spawn, estimate=estimate.as_dict(),
+                                 phases=True)
+            report = run_one(setup, outputs, options, info)
+    result, summary = report.result, report.summary
     summary["png"] = None
     if png is not None and result.recorder.rows > 0:
         with interrupt.phase("drawing the figure"):
             from arm_testbed.commands.figures import draw_run  # matplotlib: only when drawing
 
             try:  # from the bounded min/max envelope the episode kept (any horizon)
-                summary["png"] = str(draw_run(result.figure_columns(), None, info, png))
+                summary["png"] = str(draw_run(result.figure_columns(), None, info.as_dict(),
+                                              png))
             except OSError as exc:
                 raise OutputError(str(png), f"cannot write the figure: {exc}") from None
     with interrupt.phase("printing the summary"):
@@ -124,46 +115,10 @@ def _preload_figures() -> None:
 
 
 def run_info(sc, params, seed: int, duration: float, verdict: dict) -> dict:
-    """The keys of `run --json` that describe the run (before it runs)."""
-    info = {
-        "scenario": sc.name,
-        "controller": paths.portable(params.path),  # no absolute path of this machine
-        "kind": params.kind,
-        "seed": seed,
-        "duration_s": duration,
-        "physics_dt": sc.physics_dt_s,
-        "control_dt": params.period_s,
-        "backend": sc.backend,
-        "torque_limit": sc.system.torque_limit,
-        "gain_verdict": verdict["verdict"],
-        "gains_unverified": verdict["verdict"] == "rejected",
-    }
-    if params.kind == "plugin":  # additive keys: which code ran (issue 14)
-        from arm_testbed.telemetry.provenance import portable_spec
+    """The keys of `run --json` that describe the run (before it runs): RunInfo.of's dict."""
+    from arm_testbed.harness.setup import Setup, law_of
 
-        info["plugin"] = {"spec": portable_spec(params.spec), "sha256": params.sha256,
-                          "source_path": paths.portable(params.source_path) or None,
-                          "params_file": paths.portable(params.params_path) or None}
-    return info
-
-
-def episode_summary(info: dict, result, sc) -> dict:
-    """`run --json` without the file paths and the size estimate: the run's keys, its metrics,
-    status, timing and the scenario's physical stages."""
-    metrics = result.metrics  # streamed over the blocks (sim/metrics.py)
-    simulated = result.recorder.rows * result.control_dt_s
-    return {
-        **info,
-        **metrics,
-        "status": result.stop_reason or "ok",
-        "stop_time_s": result.stop_time_s,
-        "wall_s": result.wall_s,
-        "realtime_factor": simulated / result.wall_s if result.wall_s > 0 else None,
-        # the scenario's physical stages ([sensing], [actuation], [mode_observation])
-        "stages": {"sensing": dataclasses.asdict(sc.sensing),
-                   "actuation": dataclasses.asdict(sc.actuation),
-                   "mode_observation": dataclasses.asdict(sc.mode_observation)},
-    }
+    return RunInfo.of(Setup(sc, law_of(params), seed, duration), verdict).as_dict()
 
 
 def _print_summary(s: dict, result) -> None:

@@ -12,19 +12,20 @@ from tqdm import tqdm
 from arm_testbed import interrupt, paths
 from arm_testbed.commands import runner
 from arm_testbed.errors import ClusterError
+from arm_testbed.harness.run import check_gains
+from arm_testbed.harness.sweep import sweep, sweep_summary
 from arm_testbed.interrupt import stop_on_signals
-from arm_testbed.sim.montecarlo import sweep
-from arm_testbed.synthesis import gainguard
 from arm_testbed.telemetry.outputs import RunOutputs, check_writable
 
 
 def main(args) -> int:
-    sc, params, seed, duration, overrides = runner.setup_from_args(args)
+    setup = runner.setup_from_args(args)
+    sc, params, seed = setup.scenario, setup.params, setup.seed
     out = runner.out_dir(args.out)
-    estimate = _estimate(args, sc, params, seed, duration, out)  # exit 2 if it cannot fit
+    estimate = _estimate(args, setup, out)  # exit 2 if it cannot fit
     check_writable(out)  # its figure (and any episode logs) go there: know before the sweep
     with interrupt.phase("gain check"):
-        verdict = gainguard.require_verified(sc, params, args.allow_unverified)
+        verdict = check_gains(setup, args.allow_unverified)
     name = args.name or f"sweep_{sc.name}_{params.path.stem}_seed{seed}_n{args.episodes}"
     paths.check_new(out / f"{name}.png", args.force, "pass --force to overwrite it, or --name")
     log = None
@@ -41,22 +42,20 @@ def main(args) -> int:
     try:  # another live sweep of these names: exit 2 before anything runs
         for o in claimed:
             o.claim()
-        return _sweep(args, sc, params, seed, duration, overrides, out, name, verdict, log,
-                      estimate)
+        return _sweep(args, setup, out, name, verdict, log, estimate)
     finally:
         for o in claimed:
             o.release()
 
 
-def _sweep(args, sc, params, seed, duration, overrides, out, name, verdict, log,
-           estimate) -> int:
+def _sweep(args, setup, out, name, verdict, log, estimate) -> int:
+    sc, params, seed, duration = setup.scenario, setup.params, setup.seed, setup.duration_s
     t0 = time.perf_counter()
     with stop_on_signals() as stop, interrupt.phase("sweep"), tqdm(
             total=args.episodes, unit="ep", file=sys.stderr, disable=None, desc="sweep") as bar:
         try:
-            controller = params if params.kind == "plugin" else args.controller
-            res = sweep(args.scenario, controller, overrides, episodes=args.episodes,
-                        seed=seed, duration_s=duration, sample_rates=args.sample_rates,
+            res = sweep(setup, episodes=args.episodes, verdict=verdict,
+                        sample_rates=args.sample_rates,
                         workers=args.workers, progress=bar.update, stop=stop, log=log,
                         cluster=args.cluster, connect_timeout_s=args.connect_timeout,
                         jobs=args.jobs, unit_episodes=args.unit_episodes)
@@ -86,17 +85,15 @@ def _sweep(args, sc, params, seed, duration, overrides, out, name, verdict, log,
             png = figures.ms_band(res.t_grid, res.ms_mean, res.ms_lo, res.ms_hi,
                                   out / f"{name}.png",
                                   title=f"{sc.name}: E‖x(t)‖² over {args.episodes} mode paths")
-    summary = {"scenario": sc.name, "controller": str(params.path), "seed": seed,
-               "episode_seeds_from": "numpy SeedSequence(seed).spawn(episodes)",
-               "episodes_requested": args.episodes, "gain_verdict": verdict["verdict"],
-               "duration_s": duration, "sample_rates": args.sample_rates, **res.summary(),
-               "cluster": args.cluster, "episode_logs": logs, "estimate": estimate.as_dict(),
-               "wall_s": wall, "png": str(png) if png else None,
-               # CPU, ISA features, OS, libc, BLAS, versions (arm_testbed/platform_fingerprint.py)
-               "platform": platform_fingerprint.fingerprint()}
-    if params.kind == "plugin":  # additive: which code ran (issue 14)
-        summary["plugin"] = {"spec": params.spec, "sha256": params.sha256}
-    per_episode = _per_episode(args, res, seed, duration, params, overrides)
+    summary = sweep_summary(setup, res, verdict=verdict, episodes_requested=args.episodes,
+                            sample_rates=args.sample_rates, extra={
+                                "cluster": args.cluster, "episode_logs": logs,
+                                "estimate": estimate.as_dict(), "wall_s": wall,
+                                "png": str(png) if png else None,
+                                # CPU, ISA features, OS, libc, BLAS, versions
+                                # (arm_testbed/platform_fingerprint.py)
+                                "platform": platform_fingerprint.fingerprint()})
+    per_episode = _per_episode(args, res, setup)
     summary["episode_seeds"] = [e["seed"] for e in per_episode]
     summary["per_episode"] = per_episode
     if args.json:
@@ -134,7 +131,7 @@ def _sweep(args, sc, params, seed, duration, overrides, out, name, verdict, log,
     return 0
 
 
-def _estimate(args, sc, params, seed: int, duration: float, out: Path):
+def _estimate(args, setup, out: Path):
     """The sweep's needs (sim/budget.py): its episodes in flight, per-episode scalars, E‖x‖²
     grid sums and episode logs; refused (exit 2) when they cannot fit, unless --force."""
     import os
@@ -142,15 +139,11 @@ def _estimate(args, sc, params, seed: int, duration: float, out: Path):
     from arm_testbed.sim import budget
     from arm_testbed.sim.montecarlo import GRID_TICKS
 
-    sized = params
-    if params.kind == "plugin":
-        from arm_testbed.control.plugin import settings_params
-
-        sized = settings_params(sc, params.period_s)
-    batched = sc.backend == "mujoco" and params.kind != "plugin"
+    sc, sized, duration = setup.scenario, setup.settings(), setup.duration_s
+    batched = sc.backend == "mujoco" and not setup.law.is_plugin
     workers = args.workers or os.cpu_count() or 1
     ticks = budget.ticks_of(duration, sized.period_s)
-    return budget.for_batch(sc, sized, seed, duration, episodes=args.episodes,
+    return budget.for_batch(sc, sized, setup.seed, duration, episodes=args.episodes,
                             in_flight=2 * workers if batched else workers,
                             per_episode_bytes=budget.SWEEP_BYTES_PER_EPISODE,
                             grid_points=-(-ticks // GRID_TICKS), keep_columns=not batched,
@@ -175,14 +168,15 @@ def _episode_logs(out: Path, name: str, log: tuple | None) -> list[str]:
 SHOWN_SEEDS = 10
 
 
-def _per_episode(args, res, seed: int, duration: float, params, overrides: dict) -> list[dict]:
+def _per_episode(args, res, setup) -> list[dict]:
     """Each finished episode: its seed (as `run --seed` takes it), x_final (mean ‖x‖ over the
     last 5 s; None for a failure) and the `run` line that reruns it alone."""
     from arm_testbed.experiments.episode_lines import run_line
     from arm_testbed.sim.montecarlo import episode_seeds
 
     failed = {f["episode"] for f in res.failures}
-    controller = params if params.kind == "plugin" else args.controller
+    seed, duration, overrides = setup.seed, setup.duration_s, setup.overrides
+    controller = setup.params if setup.law.is_plugin else args.controller
     out = []
     for e, s in enumerate(episode_seeds(seed, args.episodes)[:res.episodes]):
         xf = float(res.x_final[e]) if e < len(res.x_final) else float("nan")

@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from arm_testbed import paths
-from arm_testbed.commands.runner import load_setup
 from arm_testbed.experiments.episode_lines import describe, extremes, run_line
+from arm_testbed.harness.setup import load_setup
 from arm_testbed.sim.episode import run_episode
 from arm_testbed.sim.metrics import SETTLED_FROM_S
 from arm_testbed.sim.montecarlo import episode_seeds

@@ -311,7 +311,7 @@ class Bench:
         }
 
     def episode_vs_ode(self) -> dict:
-        from arm_testbed.commands import runner
+        from arm_testbed.harness import setup as runner
         from arm_testbed.plant.ode import OdePlant
         from arm_testbed.sim.episode import run_episode
 
@@ -463,7 +463,7 @@ class Bench:
     def sweep_thread_scaling(self) -> dict:
         """The same episodes through run_batch (the episode kernel on a thread pool) on 1 and
         on 2 threads, in process, interleaved; results must be identical."""
-        from arm_testbed.commands import runner
+        from arm_testbed.harness import setup as runner
         from arm_testbed.sim.batch_episodes import run_batch
         from arm_testbed.sim.episode import draw_exogenous
         from arm_testbed.sim.montecarlo import GRID_TICKS, episode_seeds
@@ -768,7 +768,7 @@ def serial_baseline(episodes: int, duration_s: float, budget_s: float) -> dict:
     """Time ``episodes`` single episodes through ``run_episode`` (the sweep's seeds); when the
     first shows that all of them would overrun ``budget_s``, the others run a shorter horizon
     (the time per arm-step is what is extrapolated)."""
-    from arm_testbed.commands import runner
+    from arm_testbed.harness import setup as runner
     from arm_testbed.sim.episode import run_episode
     from arm_testbed.sim.montecarlo import episode_seeds
 

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from arm_testbed import paths
-from arm_testbed.commands.runner import load_setup
+from arm_testbed.harness.setup import load_setup
 from arm_testbed.model import markov
 from arm_testbed.sim.episode import Exogenous, run_episode
 from arm_testbed.synthesis.ellipsoid import certified_set_X

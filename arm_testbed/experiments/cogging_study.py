@@ -29,8 +29,8 @@ import sys
 import numpy as np
 
 from arm_testbed import paths
-from arm_testbed.commands.runner import load_setup, resolve_controller
 from arm_testbed.control.params import ControllerParams, RBFLayout
+from arm_testbed.harness.setup import load_setup, resolve_controller
 from arm_testbed.model import scenario
 from arm_testbed.model.disturbance import Nonlinearity
 from arm_testbed.model.scenario import Scenario

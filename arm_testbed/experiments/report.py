@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 
 from arm_testbed import interrupt, paths
-from arm_testbed.commands.runner import load_setup
 from arm_testbed.experiments import figures
 from arm_testbed.experiments.ablation import ablate, markdown
+from arm_testbed.harness.setup import load_setup
 from arm_testbed.model.config import load_toml
 from arm_testbed.model.disturbance import Signal
 from arm_testbed.sim.episode import run_episode

@@ -35,8 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
-from arm_testbed.commands.runner import load_setup, resolve_controller
 from arm_testbed.control.params import ControllerParams
+from arm_testbed.harness.setup import load_setup, resolve_controller
 from arm_testbed.interrupt import worker_should_stop
 from arm_testbed.model import scenario
 from arm_testbed.model.mode_observation import ModeObservationConfig

@@ -41,7 +41,9 @@ import distributed
 from distributed.utils import sync
 
 from arm_testbed.errors import ClusterError, InputError
-from arm_testbed.sim.montecarlo import Merger, SweepSpec, UnitStats, check_portable, run_unit
+from arm_testbed.sim.sweep_spec import SweepSpec, check_portable
+from arm_testbed.sim.sweep_stats import Merger, UnitStats
+from arm_testbed.sim.sweep_units import run_unit
 
 #: The environment variable Dask itself reads for the scheduler's address.
 ENV_ADDRESS = "DASK_SCHEDULER_ADDRESS"
@@ -144,7 +146,7 @@ def _probe():
 
     def probe():
         try:
-            from arm_testbed.sim.montecarlo import code_fingerprint, result_platform
+            from arm_testbed.sim.sweep_spec import code_fingerprint, result_platform
         except Exception as exc:  # noqa: BLE001 - reported to the user, not handled
             return {"error": f"cannot import arm_testbed ({type(exc).__name__}: {exc})"}
         return {"code": code_fingerprint(), "platform": result_platform()}
@@ -197,7 +199,7 @@ def unit_key(spec: SweepSpec, b: int) -> str:
 
 def _unit_task(spec: SweepSpec, b: int, stop_event: str) -> UnitStats:
     """What a worker runs: unit b, after checking its own code against the client's."""
-    from arm_testbed.sim.montecarlo import code_fingerprint, result_platform
+    from arm_testbed.sim.sweep_spec import code_fingerprint, result_platform
 
     mine = code_fingerprint()
     if mine != dict(spec.code):

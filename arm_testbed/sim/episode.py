@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -34,15 +34,24 @@ from arm_testbed.model.mode_observation import believed_schedule
 from arm_testbed.model.scenario import Scenario
 from arm_testbed.plant import sensing
 from arm_testbed.sim import kernel
-from arm_testbed.sim.metrics import COLUMNS as METRIC_COLUMNS
-from arm_testbed.sim.metrics import SETTLED_FROM_S, MetricsStream
-from arm_testbed.telemetry.recorder import (
-    Envelope,
-    Recorder,
-    column_shapes,
-    figure_columns,
-    figure_series,
+from arm_testbed.sim.blocks import (
+    CONTROLLER_ERROR,
+    CONTROLLER_NONFINITE_DETAIL,
+    DIVERGED,
+    INTERRUPTED,
+    MUJOCO_WARNING,
+    NONFINITE,
+    PLANT_NONFINITE_DETAIL,
+    SIGNAL_DETAIL,
+    BlockOutcome,
+    BlockSink,
+    EpisodeResult,
+    diverged_detail,
+    record_stop,
+    switch_events,
 )
+from arm_testbed.sim.metrics import SETTLED_FROM_S
+from arm_testbed.telemetry.recorder import Recorder, column_shapes
 
 #: Ticks per block when the caller does not say (1 s of simulated time at T_c = 1 ms).
 BLOCK_S = 1.0
@@ -96,39 +105,6 @@ def tick_schedule(path: markov.ModePath, period_s: float) -> tuple[np.ndarray, n
 def _with_sentinel(start: np.ndarray, mode: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return (np.concatenate([np.asarray(start, dtype=np.int64), [NEVER]]),
             np.concatenate([np.asarray(mode, dtype=np.int64), [mode[-1]]]))
-
-
-@dataclass
-class EpisodeResult:
-    scenario: str
-    seed: int
-    duration_s: float  # requested horizon
-    physics_dt_s: float
-    control_dt_s: float
-    exogenous: Exogenous
-    recorder: Recorder  # the block buffer; ``rows``: ticks recorded; ``events``
-    wall_s: float
-    stop_reason: str | None = None  # None: ran to the end
-    stop_time_s: float | None = None
-    stop_detail: str = ""
-    controller_state: dict = field(default_factory=dict)
-    metrics: dict = field(default_factory=dict)  # sim/metrics.py keys, streamed over blocks
-    envelope: Envelope | None = None  # bounded copy of the figure's signals
-    signal_names: tuple[str, ...] = ()  # a Python controller's signals() (columns signals/NAME)
-    kept: dict[str, np.ndarray] | None = None
-
-    @property
-    def columns(self) -> dict[str, np.ndarray]:
-        """Every recorded row (only with ``run_episode(..., keep_columns=True)``)."""
-        if self.kept is None:
-            raise RuntimeError("the episode kept only its last block: run it with "
-                               "keep_columns=True for whole columns, or use on_block")
-        return self.kept
-
-    def figure_columns(self) -> dict[str, np.ndarray]:
-        """Columns for :func:`arm_testbed.commands.figures.draw_run` from the envelope."""
-        assert self.envelope is not None
-        return figure_columns(self.envelope)
 
 
 def make_plant(sc: Scenario):
@@ -278,17 +254,24 @@ class KernelEpisode:
     def stop_detail(self, code: int, t: float) -> tuple[str, float, str]:
         """(reason, time, detail) of a stop code at tick time t."""
         if code == kernel.NONFINITE:
-            return "nonfinite", t, "plant state is NaN or inf"
+            return NONFINITE, t, PLANT_NONFINITE_DETAIL
         if code == kernel.DIVERGED:
             d = self.data
             nrm = math.sqrt(float(d.qpos[0]) ** 2 + float(d.qvel[0]) ** 2)
-            return ("diverged", t,
-                    f"||x|| = {nrm:.3g} > divergence_bound = {self.sc.divergence_bound:g}")
+            return DIVERGED, t, diverged_detail(nrm, self.sc.divergence_bound)
         if code == kernel.CONTROLLER_NONFINITE:
-            return "nonfinite", t, "controller state is NaN or inf"
+            return NONFINITE, t, CONTROLLER_NONFINITE_DETAIL
         from arm_testbed.plant.mj_ctypes import warning_text
 
-        return "mujoco_warning", t + self.Tc, warning_text(self.data) or "MuJoCo warning"
+        return MUJOCO_WARNING, t + self.Tc, warning_text(self.data) or "MuJoCo warning"
+
+    def outcome(self, k0: int, rows: int, code: int) -> BlockOutcome:
+        """The block from tick k0 that recorded ``rows`` rows and ended with kernel ``code``
+        (a MuJoCo warning stops after the tick it was raised in: its time is that tick's end)."""
+        if code == kernel.OK:
+            return BlockOutcome(rows)
+        return BlockOutcome(rows, self.stop_detail(
+            code, (k0 + (rows if code != kernel.MUJOCO else rows - 1)) * self.Tc))
 
     def controller_state(self) -> dict:
         st = self.st
@@ -356,8 +339,8 @@ def run_episode(
     ep = KernelEpisode(sc, params, plant, exo, n_ticks, B, builtin=controller is None)
     rec = ep.rec
     result = EpisodeResult(sc.name, seed, duration, sc.physics_dt_s, Tc, exo, rec, 0.0)
-    _switch_events(rec, exo.path)
-    sink = _BlockSink(result, sc.system.torque_limit, keep_columns, on_block, on_tick,
+    switch_events(rec, exo.path)
+    sink = BlockSink(result, sc.system.torque_limit, keep_columns, on_block, on_tick,
                       settled_from_s)
     if on_start is not None:
         on_start(result)
@@ -370,24 +353,19 @@ def run_episode(
     k = 0
     while k < n_ticks:
         if should_stop is not None and should_stop():
-            _stop(result, "interrupted", k * Tc, "stopped by signal")
+            record_stop(result, INTERRUPTED, k * Tc, SIGNAL_DETAIL)
             break
         k1 = min(k + B, n_ticks)
         ep.prepare_block(k, k1)
-        if controller is None:
-            rows, code = ep.run_block(k, k1)
-            detail = None
-        else:
-            rows, code, detail = _python_block(ep, controller, k, k1, sink, should_stop)
-        rec.block_rows = rows
-        rec.rows = k + rows
+        if controller is None:  # the compiled law: one kernel call per block
+            out = ep.outcome(k, *ep.run_block(k, k1))
+        else:  # a Python controller between the same compiled stages
+            out = _python_block(ep, controller, k, k1, sink, should_stop)
+        rec.block_rows = out.rows
+        rec.rows = k + out.rows
         sink.block(k)
-        if detail is not None:
-            _stop(result, *detail)
-            break
-        if code != kernel.OK:
-            _stop(result, *ep.stop_detail(code, (k + (rows if code != kernel.MUJOCO else rows - 1))
-                                          * Tc))
+        if out.stop is not None:
+            record_stop(result, *out.stop)
             break
         k = k1
     result.wall_s = time.perf_counter() - t0
@@ -407,14 +385,15 @@ def _with_period(params: ControllerParams, controller) -> ControllerParams:
     return dataclasses.replace(params, period_s=float(period))
 
 
-def _python_block(ep: KernelEpisode, controller, k0: int, k1: int, sink, should_stop):
+def _python_block(ep: KernelEpisode, controller, k0: int, k1: int, sink,
+                  should_stop) -> BlockOutcome:
     """Ticks k0 .. k1 − 1 with a Python controller between the compiled stages."""
     Tc = ep.Tc
     for k in range(k0, k1):
         j = k - k0
         code = ep.sense_tick(k, j)
         if code != kernel.OK:
-            return j, code, None
+            return ep.outcome(k0, j, code)
         t = k * Tc
         try:
             u = controller.step(t, ep.y.copy(), ep.sigma)
@@ -425,84 +404,14 @@ def _python_block(ep: KernelEpisode, controller, k0: int, k1: int, sink, should_
             if callable(sig):
                 sink.signals(j, dict(sig()), ep.B)
         except Exception as exc:  # noqa: BLE001 - a plug-in's failure stops its episode
-            return j, kernel.OK, ("controller_error", t, f"{type(exc).__name__}: {exc}")
+            return BlockOutcome(j, (CONTROLLER_ERROR, t, f"{type(exc).__name__}: {exc}"))
         code = ep.act_tick(k, j, u)
         if code != kernel.OK:
-            return j + 1, code, None
+            return ep.outcome(k0, j + 1, code)
         if should_stop is not None and j % 100 == 99 and should_stop():
-            return j + 1, kernel.OK, ("interrupted", t + Tc, "stopped by signal")
-    return k1 - k0, kernel.OK, None
+            return BlockOutcome(j + 1, (INTERRUPTED, t + Tc, SIGNAL_DETAIL))
+    return BlockOutcome(k1 - k0)
 
 
-#: The columns the metrics stream and the figure's envelope read.
-SINK_COLUMNS = tuple(dict.fromkeys((*METRIC_COLUMNS, "t", "mode", "x", "f", "nn", "d0", "d0_hat",
-                                    "u", "sat_u", "sigma")))
-
-
-class _BlockSink:
-    """What happens to each block: the caller's callbacks, the metrics stream, the envelope,
-    the optional whole columns, a Python controller's signals."""
-
-    def __init__(self, result: EpisodeResult, rho: float, keep: bool, on_block, on_tick,
-                 settled_from_s: float = SETTLED_FROM_S) -> None:
-        self.result = result
-        self.metrics = MetricsStream(rho, settled_from_s)
-        self.envelope = Envelope()
-        result.envelope = self.envelope
-        self.keep: list[dict] | None = [] if keep else None
-        self.on_block, self.on_tick = on_block, on_tick
-        self.signal_names: list[str] = []
-        self.extra: dict[str, np.ndarray] = {}
-
-    def signals(self, j: int, values: dict, B: int) -> None:
-        if not self.signal_names and values:
-            self.signal_names = [str(n) for n in values]
-            self.extra = {n: np.full(B, np.nan) for n in self.signal_names}
-        for n in self.signal_names:
-            v = values.get(n, math.nan)
-            self.extra[n][j] = float(v) if isinstance(v, int | float | np.number) else math.nan
-
-    def block(self, k0: int) -> None:
-        rec = self.result.recorder
-        # without a consumer of whole blocks, only the columns the metrics and envelope read
-        cols = rec.view(None if self.on_block is not None or self.keep is not None
-                        else SINK_COLUMNS)
-        for n, v in self.extra.items():
-            cols[f"signals/{n}"] = v[: rec.block_rows].copy()
-        if rec.block_rows:
-            self.metrics.update(cols)  # view() returns copies: the stream may keep them
-            self.envelope.update(k0, cols["t"], figure_series(cols))
-            if self.keep is not None:
-                self.keep.append(cols)  # view() returns copies
-        if self.on_block is not None:
-            self.on_block(self.result, cols)
-        if self.on_tick is not None and rec.block_rows:
-            self.on_tick(self.result, rec.rows - 1)
-        for v in self.extra.values():
-            v[:] = np.nan
-
-    def finish(self) -> None:
-        self.result.metrics = self.metrics.result()
-        if self.keep is not None:
-            rec = self.result.recorder
-            names = list(rec.shapes) + [f"signals/{n}" for n in self.signal_names]
-            parts = self.keep
-            empty = rec.view() if not parts else {}
-            self.result.kept = {
-                n: (np.concatenate([p[n] for p in parts]) if parts else empty.get(n, np.zeros(0)))
-                for n in names}
-
-
-def _switch_events(rec: Recorder, path: markov.ModePath) -> None:
-    for k_switch, t_switch in enumerate(path.times[1:], start=1):
-        rec.events.append({"t": float(t_switch), "kind": "mode_switch",
-                           "from": int(path.modes[k_switch - 1]) + 1,
-                           "to": int(path.modes[k_switch]) + 1})
-
-
-def _stop(result: EpisodeResult, reason: str, t: float, detail: str) -> None:
-    result.stop_reason = reason
-    result.stop_time_s = float(t)
-    result.stop_detail = detail
-    result.recorder.events.append({"t": float(t), "kind": "stop", "reason": reason,
-                                   "detail": detail})
+# the names before the block stepping had a module of its own
+_BlockSink, _stop, _switch_events = BlockSink, record_stop, switch_events

@@ -14,14 +14,25 @@ from arm_testbed.control.law import CompositeController
 from arm_testbed.control.params import ControllerParams
 from arm_testbed.model.portable_linalg import matmul, row_squared_norms
 from arm_testbed.model.scenario import Scenario
+from arm_testbed.sim.blocks import (
+    CONTROLLER_NONFINITE_DETAIL,
+    DIVERGED,
+    INTERRUPTED,
+    NONFINITE,
+    PLANT_NONFINITE_DETAIL,
+    SIGNAL_DETAIL,
+    BlockSink,
+    EpisodeResult,
+    diverged_detail,
+    record_stop,
+    switch_events,
+)
 from arm_testbed.telemetry.recorder import Recorder, column_shapes
 
 
 def run_reference_loop(sc: Scenario, params: ControllerParams, plant, exo, seed: int,
                        duration: float, n_ticks: int, spt: int, B: int, *, on_tick, on_block,
                        should_stop, keep_columns: bool, settled_from_s: float | None = None):
-    from arm_testbed.sim.episode import EpisodeResult, _BlockSink, _stop, _switch_events
-
     system = sc.system
     Tc = params.period_s
     plant.begin(exo.path, n_ticks * spt, spt)
@@ -29,8 +40,8 @@ def run_reference_loop(sc: Scenario, params: ControllerParams, plant, exo, seed:
     C1, C2 = system.stacked("C1"), system.stacked("C2")
     rec = Recorder(column_shapes(system.n, system.r, params.rbf.size, C1.shape[1]), B)
     result = EpisodeResult(sc.name, seed, duration, sc.physics_dt_s, Tc, exo, rec, 0.0)
-    _switch_events(rec, exo.path)
-    sink = _BlockSink(result, system.torque_limit, keep_columns, on_block, on_tick,
+    switch_events(rec, exo.path)
+    sink = BlockSink(result, system.torque_limit, keep_columns, on_block, on_tick,
                       *(() if settled_from_s is None else (settled_from_s,)))
     bound = sc.divergence_bound
     state = ctrl.initial_state(plant.x[None, :])
@@ -40,7 +51,7 @@ def run_reference_loop(sc: Scenario, params: ControllerParams, plant, exo, seed:
     stopped = False
     for k0 in range(0, n_ticks, B):
         if should_stop is not None and should_stop():
-            _stop(result, "interrupted", k0 * Tc, "stopped by signal")
+            record_stop(result, INTERRUPTED, k0 * Tc, SIGNAL_DETAIL)
             break
         rec.block_start = k0
         j = 0
@@ -50,12 +61,11 @@ def run_reference_loop(sc: Scenario, params: ControllerParams, plant, exo, seed:
             x, omega, mode, d0, f = plant.observe()
             sq = float(row_squared_norms(x[None, :])[0])
             if not (math.isfinite(sq) and math.isfinite(float(omega.sum()))):
-                _stop(result, "nonfinite", t, "plant state is NaN or inf")
+                record_stop(result, NONFINITE, t, PLANT_NONFINITE_DETAIL)
                 stopped = True
                 break
             if sq > bound * bound:
-                _stop(result, "diverged", t,
-                      f"||x|| = {math.sqrt(sq):.3g} > divergence_bound = {bound:g}")
+                record_stop(result, DIVERGED, t, diverged_detail(math.sqrt(sq), bound))
                 stopped = True
                 break
             mode_arr[0] = mode
@@ -63,7 +73,7 @@ def run_reference_loop(sc: Scenario, params: ControllerParams, plant, exo, seed:
             state, out = ctrl.update(state, x[None, :], mode_arr)
             u = float(out.u[0])
             if not (math.isfinite(u) and math.isfinite(float(out.nn[0]))):
-                _stop(result, "nonfinite", t, "controller state is NaN or inf")
+                record_stop(result, NONFINITE, t, CONTROLLER_NONFINITE_DETAIL)
                 stopped = True
                 break
             d1, d2, F = plant.exogenous_at(t, x)

@@ -20,11 +20,12 @@ from typing import Any
 
 import numpy as np
 
-from arm_testbed import __version__, paths
+from arm_testbed import paths
 from arm_testbed.control.params import load_controller
 from arm_testbed.errors import InputError
 from arm_testbed.model.scenario import Scenario
 from arm_testbed.synthesis.lmi import SynthesisResult
+from arm_testbed.version import __version__
 
 _BARE = re.compile(r"^[A-Za-z0-9_-]+$")
 

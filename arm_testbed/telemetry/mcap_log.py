@@ -57,13 +57,13 @@ from mcap.records import MessageIndex
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
-from arm_testbed import __version__
 from arm_testbed.telemetry.mcap_encode import (
     BlockEncoder,
     ValueLayout,
     compile_pose,
     compile_topic,
 )
+from arm_testbed.version import __version__
 
 PACKAGE = "arm_testbed"
 PROTO_FILE = "arm_testbed/telemetry.proto"

@@ -8,10 +8,11 @@ from datetime import UTC, datetime
 from importlib import metadata
 from pathlib import Path
 
-from arm_testbed import __version__, paths
+from arm_testbed import paths
 from arm_testbed.control.params import ControllerParams
 from arm_testbed.model.scenario import Scenario
 from arm_testbed.platform_fingerprint import fingerprint
+from arm_testbed.version import __version__
 
 PACKAGES = ("mujoco", "numpy", "numba", "scipy", "cvxpy", "clarabel", "rerun-sdk", "mcap")
 

@@ -1,0 +1,176 @@
+"""A sweep's statistics: a work unit's mergeable sums and per-episode scalars
+(:class:`UnitStats`), their reduction in batch order (:class:`Merger`, :func:`merge`) and the
+result with its summary (:class:`SweepResult`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from arm_testbed.sim.sweep_spec import GRID_TICKS, SweepSpec
+
+
+@dataclass
+class UnitStats:
+    """Mergeable statistics of one work unit (grid sums, per-episode scalars in order)."""
+
+    sum_x2: np.ndarray  # Σ‖x(t_g)‖² over episodes alive at t_g
+    sum_x4: np.ndarray
+    count: np.ndarray  # episodes alive at t_g
+    x_final: list[float]
+    saturation: list[float]
+    l2_gain: list[float]
+    failures: list[dict]
+    done: int = 0
+    interrupted: bool = False
+    arm_steps: int = 0
+    batch: int = 0
+    # per finished episode: left the certified set ε(P1i, c_i) at some tick (empty without a
+    # certificate)
+    left_certified: list[bool] = field(default_factory=list)
+
+
+@dataclass
+class SweepResult:
+    episodes: int
+    t_grid: np.ndarray
+    ms_mean: np.ndarray
+    ms_lo: np.ndarray
+    ms_hi: np.ndarray
+    x_final: np.ndarray
+    saturation: np.ndarray
+    l2_gain: np.ndarray
+    failures: list[dict]
+    design_gamma: float | None
+    interrupted: bool = False
+    arm_steps: int = 0
+    path: str = "episodes"
+    units: int = 0  # work units the sweep was cut into
+    unit_episodes: int = 0
+    left_certified: np.ndarray | None = None  # (episodes,) bool; None without a certificate
+    certified_levels: tuple[float, ...] | None = None
+    ms_count: np.ndarray | None = None  # episodes in E‖x(t)‖² at each grid point
+
+    def summary(self) -> dict:
+        def p95(a: np.ndarray) -> float | None:
+            a = a[np.isfinite(a)]
+            return float(np.percentile(a, 95)) if a.size else None
+
+        xf = self.x_final[np.isfinite(self.x_final)]
+        covered = np.isfinite(self.ms_mean)
+        counts = self.ms_count if self.ms_count is not None else np.zeros(0, dtype=np.int64)
+        return {
+            "episodes": self.episodes,
+            # E‖x(t)‖² averages the episodes that ran through t: all of them at t = 0 (those
+            # stopped part-way by a signal too), the ones that got there at its last point
+            "ms_episodes_at_start": int(counts[0]) if counts.size else 0,
+            "ms_episodes_at_end": (int(counts[covered][-1]) if counts.size and covered.any()
+                                   else 0),
+            "ms_bound": (float(np.nanmax(self.ms_mean)) if np.isfinite(self.ms_mean).any()
+                         else None),
+            # the batched engine stops all episodes together: E‖x‖² then covers t ≤ this
+            "ms_covers_until_s": (float(self.t_grid[np.isfinite(self.ms_mean)][-1])
+                                  if np.isfinite(self.ms_mean).any() else None),
+            "x_final_p95": p95(self.x_final),
+            "x_final_median": float(np.median(xf)) if xf.size else None,
+            "x_final_quantiles": ({f"p{q}": float(np.percentile(xf, q)) for q in (5, 25, 50, 75, 95)}
+                                  if xf.size else None),
+            "saturation_fraction_mean": (float(np.mean(self.saturation)) if self.saturation.size
+                                         else None),  # None: stopped before any episode ended
+            "l2_gain_p95": p95(self.l2_gain),
+            "l2_gain_is_estimate": True,
+            "design_gamma": self.design_gamma,
+            # episodes from x(0) that ever left ε(P1i, c_i); None: no certificate (plug-in)
+            # or no episode finished
+            "left_certified_fraction": (float(np.mean(self.left_certified))
+                                        if self.left_certified is not None
+                                        and self.left_certified.size else None),
+            # c_i per mode (None where K_i = 0: no level bounds it)
+            "certified_levels": (None if self.certified_levels is None else
+                                 [float(c) if np.isfinite(c) else None
+                                  for c in self.certified_levels]),
+            "failures": len(self.failures),
+            "interrupted": self.interrupted,
+            "arm_steps": self.arm_steps,
+            "engine": self.path,
+            "work_units": self.units,
+            "unit_episodes": self.unit_episodes,
+            "failure_list": self.failures[:20],
+        }
+
+
+
+class Merger:
+    """Folds work units into the sweep's statistics in batch order, as they arrive in any
+    order: a unit waits only until the ones before it are in, so memory holds the in-flight
+    spread, not the whole sweep (the per-episode scalars are kept: a few floats each)."""
+
+    def __init__(self, spec: SweepSpec) -> None:
+        self.spec = spec
+        n = spec.n_grid
+        self.sum_x2, self.sum_x4 = np.zeros(n), np.zeros(n)
+        self.count = np.zeros(n, dtype=np.int64)
+        self.x_final: list[float] = []
+        self.saturation: list[float] = []
+        self.l2_gain: list[float] = []
+        self.failures: list[dict] = []
+        self.left_certified: list[bool] = []
+        self.done = self.arm_steps = 0
+        self.interrupted = False
+        self.next = 0  # the batch to fold next
+        self.waiting: dict[int, UnitStats] = {}
+        self.batches: set[int] = set()
+
+    def add(self, u: UnitStats) -> None:
+        if u.batch in self.batches:
+            raise ValueError(f"work unit {u.batch} merged twice")
+        self.batches.add(u.batch)
+        self.waiting[u.batch] = u
+        while self.next in self.waiting:
+            self._fold(self.waiting.pop(self.next))
+            self.next += 1
+
+    def _fold(self, r: UnitStats) -> None:
+        self.sum_x2 += r.sum_x2
+        self.sum_x4 += r.sum_x4
+        self.count += r.count
+        self.x_final += r.x_final
+        self.saturation += r.saturation
+        self.l2_gain += r.l2_gain
+        self.failures += r.failures
+        self.left_certified += r.left_certified
+        self.done += r.done
+        self.arm_steps += r.arm_steps
+        self.interrupted |= r.interrupted
+
+    def result(self, interrupted: bool = False) -> SweepResult:
+        """The statistics; units still waiting (a stopped sweep's gaps) are folded in order."""
+        for b in sorted(self.waiting):
+            self._fold(self.waiting.pop(b))
+        spec, count = self.spec, self.count
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = self.sum_x2 / count
+            var = np.maximum(self.sum_x4 / count - mean**2, 0.0) * count / np.maximum(count - 1, 1)
+            half = 1.96 * np.sqrt(var / count)
+        t_grid = np.arange(spec.n_grid) * GRID_TICKS * spec.period_s
+        return SweepResult(self.done, t_grid, mean, mean - half, mean + half,
+                           np.array(self.x_final), np.array(self.saturation),
+                           np.array(self.l2_gain), list(self.failures), spec.design_gamma,
+                           interrupted=interrupted or self.interrupted or
+                           len(self.batches) < spec.n_units,
+                           arm_steps=self.arm_steps, path=spec.engine, units=spec.n_units,
+                           unit_episodes=spec.unit_episodes,
+                           left_certified=(None if spec.certified_levels is None else
+                                           np.array(self.left_certified, dtype=bool)),
+                           certified_levels=spec.certified_levels, ms_count=count.copy())
+
+
+def merge(spec: SweepSpec, units: list[UnitStats], interrupted: bool = False) -> SweepResult:
+    """Reduce the units in batch order (the same order whatever ran them, so the same sums)."""
+    m = Merger(spec)
+    for u in sorted(units, key=lambda u: u.batch):
+        m.add(u)
+    return m.result(interrupted)
+
+

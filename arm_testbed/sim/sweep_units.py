@@ -1,0 +1,117 @@
+"""A sweep's work units: unit b of a spec run by one of two engines, the batched one (MuJoCo
+episodes in lockstep, :mod:`arm_testbed.sim.batch_episodes`) or one episode at a time (the ODE
+backend, a plug-in), each returning its mergeable :class:`~arm_testbed.sim.sweep_stats.UnitStats`."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from arm_testbed.interrupt import worker_should_stop
+from arm_testbed.model.portable_linalg import row_norms, row_squared_norms
+from arm_testbed.sim.episode import draw_exogenous, run_episode
+from arm_testbed.sim.metrics import FINAL_WINDOW_S
+from arm_testbed.sim.sweep_spec import GRID_TICKS, SweepSpec, episode_seed, setup_from_spec
+from arm_testbed.sim.sweep_stats import UnitStats
+
+
+def run_unit(spec: SweepSpec, batch_index: int, should_stop=worker_should_stop, *,
+             nthread: int = 1) -> UnitStats:
+    """Work unit ``batch_index`` of the sweep, rebuilt from the spec's content: a pure function
+    of (spec, batch_index) unless ``should_stop`` ends it early (then ``interrupted``).
+    ``nthread``: mujoco.rollout threads (speed only; the numbers do not depend on it)."""
+    with setup_from_spec(spec) as (sc, params):
+        return run_unit_on(sc, params, spec, batch_index, should_stop, nthread=nthread)
+
+
+def run_unit_on(sc, params, spec: SweepSpec, batch_index: int, should_stop=None, *,
+                nthread: int = 1) -> UnitStats:
+    """Work unit ``batch_index`` with the scenario and controller already loaded."""
+    stop = should_stop or (lambda: False)
+    if spec.engine == "batched":
+        return _batched_unit(sc, params, spec, batch_index, stop, nthread)
+    return _episodes_unit(sc, params, spec, batch_index, stop)
+
+
+def _episodes_unit(sc, params, spec: SweepSpec, b: int, should_stop) -> UnitStats:
+    """One episode at a time; the L2 run of each episode from the zero initial state."""
+    duration, n_grid = spec.duration_s, spec.n_grid
+    zero = dataclasses.replace(
+        sc, system=dataclasses.replace(sc.system, x0=np.zeros(sc.system.n),
+                                       omega0=np.zeros(sc.system.r)))
+    rho = sc.system.torque_limit
+    from arm_testbed.synthesis import ellipsoid
+
+    cert = ellipsoid.certificate(params, rho)
+    st = UnitStats(np.zeros(n_grid), np.zeros(n_grid), np.zeros(n_grid, dtype=np.int64),
+                   [], [], [], [], batch=b)
+    for e in spec.unit_range(b):
+        seed = episode_seed(spec.seed, e)
+        exo = draw_exogenous(sc, seed, duration, sample_rates=spec.sample_rates)
+        res = run_episode(sc, params, seed=seed, duration_s=duration, exogenous=exo,
+                          should_stop=should_stop, keep_columns=True)
+        z = run_episode(zero, params, seed=seed, duration_s=duration, exogenous=exo,
+                        should_stop=should_stop, keep_columns=True)
+        if "interrupted" in (res.stop_reason, z.stop_reason):
+            st.interrupted = True
+            break  # an interrupted episode is not counted at all
+        st.done += 1
+        c = res.columns
+        x2 = row_squared_norms(c["x"])[::GRID_TICKS]
+        m = min(len(x2), n_grid)
+        st.sum_x2[:m] += x2[:m]
+        st.sum_x4[:m] += x2[:m] ** 2
+        st.count[:m] += 1
+        if res.stop_reason is not None:
+            st.failures.append({"episode": e, "seed": seed, "reason": res.stop_reason,
+                                "t": res.stop_time_s})
+            st.x_final.append(float("nan"))
+        else:
+            xn = row_norms(c["x"])
+            final = c["t"] >= c["t"][-1] - FINAL_WINDOW_S + 1e-12
+            st.x_final.append(float(xn[final].mean()))
+        st.saturation.append(float(np.mean(np.abs(c["u"]) > rho)) if len(c["u"]) else 0.0)
+        if cert is not None:
+            st.left_certified.append(bool(len(c["x"])) and
+                                     ellipsoid.ever_left(c["x"], c["mode"] - 1, *cert))
+        zc = z.columns
+        num = float(np.sum(zc["z"] ** 2))
+        den = float(np.sum(zc["d1"] ** 2 + zc["d2"] ** 2 + zc["d3"] ** 2))
+        st.l2_gain.append(float(np.sqrt(num / den)) if den > 0 and z.stop_reason is None
+                          else float("nan"))
+    return st
+
+
+def _batched_unit(sc, params, spec: SweepSpec, b: int, stop, nthread: int) -> UnitStats:
+    """The MuJoCo backend: the unit's episodes in lockstep (arm_testbed.sim.batch_episodes).
+
+    The zero-initial-state runs of the L2-gain estimate (on the first ``l2_episodes`` paths of
+    the sweep) ride in the same unit as extra rows, so they cost physics, not per-tick overhead."""
+    from arm_testbed.sim.batch_episodes import run_batch
+
+    idx = spec.unit_range(b)
+    seeds = [episode_seed(spec.seed, i) for i in idx]
+    exos = [draw_exogenous(sc, s, spec.duration_s, sample_rates=spec.sample_rates) for s in seeds]
+    n_l2 = max(0, min(len(idx), spec.l2_episodes - idx.start))
+    zero = np.r_[np.zeros(len(idx), dtype=bool), np.ones(n_l2, dtype=bool)]
+    r = run_batch(sc, params, exos + exos[:n_l2], spec.duration_s, spec.n_grid, GRID_TICKS,
+                  nthread=nthread, should_stop=stop, zero_start=zero)
+    m = len(idx)
+    l2 = [float("nan")] * m
+    with np.errstate(invalid="ignore", divide="ignore"):
+        g = np.sqrt(r.l2_num[m:] / r.l2_den[m:])
+    l2[:n_l2] = [float("nan") if f or not ok else float(v)
+                 for v, f, ok in zip(g, r.failed[m:], r.finished[m:], strict=True)]
+    fails = [{"episode": i, "seed": seeds[j], "reason": r.stop_reason[j],
+              "t": float(r.stop_time[j])} for j, i in enumerate(idx) if r.failed[j]]
+    # a stopped unit: the per-episode numbers of the episodes that finished (the E‖x‖² sums
+    # hold every episode up to where it ran: the summary says how many at each end)
+    fin = r.finished[:m]
+    return UnitStats(r.sum_x2, r.sum_x4, r.count, r.x_final[:m][fin].tolist(),
+                     r.saturation[:m][fin].tolist(), [v for v, ok in zip(l2, fin, strict=True)
+                                                      if ok], fails,
+                     done=int(fin.sum()), interrupted=r.interrupted, arm_steps=r.arm_steps,
+                     batch=b, left_certified=r.left_certified[:m][fin].tolist())
+
+
