@@ -52,6 +52,7 @@ from arm_testbed.sim.sweep_spec import (  # noqa: F401  (the sweep's names, in o
     episode_seeds,
     make_spec,
     result_platform,
+    same_content,
     setup_from_spec,
 )
 from arm_testbed.sim.sweep_stats import Merger, SweepResult, UnitStats, merge  # noqa: F401
@@ -102,6 +103,9 @@ def run_sweep(sc, params, overrides: dict, *, episodes: int, seed: int,
                      sample_rates=sample_rates, l2_episodes=l2_episodes, engine=engine,
                      unit_episodes=unit_episodes)
     workers = workers or os.cpu_count() or 1
+    if cluster is not None or client is not None or (
+            engine == "episodes" and workers > 1 and spec.n_units > 1):
+        _require_rebuildable(sc, spec)  # the units leave this process: they rebuild from text
     stop = stop or (lambda: False)
     if log_episode is not None:  # logged episodes first (the single-episode path, as `run`):
         with interrupt.phase("episode logs"):  # a stopped sweep keeps the logs it began
@@ -117,6 +121,17 @@ def run_sweep(sc, params, overrides: dict, *, episodes: int, seed: int,
         merger = _run_units(sc, params, spec, workers, stop, progress, cluster, client,
                             connect_timeout_s, jobs)
     return merger.result(interrupted=stop())
+
+
+def _require_rebuildable(sc, spec: SweepSpec) -> None:
+    """Raise InputError when the scenario was changed in memory: units on other processes
+    rebuild it from its text (``Scenario.text``) and would silently run the file's."""
+    with setup_from_spec(spec) as (built, _):
+        if not same_content(sc, built):
+            raise InputError(str(sc.path), None, "the scenario was changed in memory, not in "
+                             "its text: work units on other processes rebuild it from the "
+                             "text; run in this process (workers=1) or write the change to "
+                             "the file")
 
 
 def _run_units(sc, params, spec: SweepSpec, workers: int, stop, progress, cluster, client,

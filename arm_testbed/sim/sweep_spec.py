@@ -260,3 +260,25 @@ def episode_log_name(prefix: str, e: int) -> str:
     return f"{prefix}_ep{e:04d}"
 
 
+
+
+def same_content(a, b) -> bool:
+    """Whether two loaded objects (a Scenario and the one rebuilt from its spec) hold the same
+    numbers and texts; file paths (which differ on a worker: ``*path`` fields and a system's
+    ``source``, the file it was read from) are not compared."""
+    if isinstance(a, Path) or isinstance(b, Path):
+        return True
+    if dataclasses.is_dataclass(a) and not isinstance(a, type):
+        return type(a) is type(b) and all(
+            f.name.endswith("path") or f.name == "source"
+            or same_content(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a))
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        a, b = np.asarray(a), np.asarray(b)
+        return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
+    if isinstance(a, list | tuple):
+        return (type(a) is type(b) and len(a) == len(b)
+                and all(same_content(x, y) for x, y in zip(a, b, strict=True)))
+    if isinstance(a, dict):
+        return (isinstance(b, dict) and a.keys() == b.keys()
+                and all(same_content(a[k], b[k]) for k in a))
+    return type(a) is type(b) and (a == b or (a != a and b != b))
