@@ -8,6 +8,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from arm_testbed.model.portable_linalg import row_norms, row_squared_norms
+from arm_testbed.sim.metrics import FINAL_WINDOW_S
 from arm_testbed.sim.sweep_spec import GRID_TICKS, SweepSpec
 
 
@@ -29,6 +31,58 @@ class UnitStats:
     # per finished episode: left the certified set ε(P1i, c_i) at some tick (empty without a
     # certificate)
     left_certified: list[bool] = field(default_factory=list)
+
+    @classmethod
+    def empty(cls, n_grid: int, batch: int = 0) -> UnitStats:
+        """No episode yet, on a grid of ``n_grid`` points."""
+        return cls(np.zeros(n_grid), np.zeros(n_grid), np.zeros(n_grid, dtype=np.int64),
+                   [], [], [], [], batch=batch)
+
+    def merge(self, other: UnitStats) -> None:
+        """Fold ``other`` (the next unit in batch order) into these totals, in place."""
+        self.sum_x2 += other.sum_x2
+        self.sum_x4 += other.sum_x4
+        self.count += other.count
+        self.x_final += other.x_final
+        self.saturation += other.saturation
+        self.l2_gain += other.l2_gain
+        self.failures += other.failures
+        self.left_certified += other.left_certified
+        self.done += other.done
+        self.arm_steps += other.arm_steps
+        self.interrupted |= other.interrupted
+
+    def add_episode(self, e: int, seed: int, res, z, rho: float, cert) -> None:
+        """Episode e (the episodes engine): its E‖x‖² grid sums, x_final (mean ‖x‖ over the
+        last FINAL_WINDOW_S, rad; NaN for a failure), saturation fraction (|u| > ρ, ρ in
+        N·m), left-the-certified-set flag and the empirical L2 gain of its zero-start run
+        ``z``; ``res`` and ``z`` kept their columns."""
+        from arm_testbed.synthesis import ellipsoid
+
+        self.done += 1
+        c = res.columns
+        x2 = row_squared_norms(c["x"])[::GRID_TICKS]
+        m = min(len(x2), len(self.count))
+        self.sum_x2[:m] += x2[:m]
+        self.sum_x4[:m] += x2[:m] ** 2
+        self.count[:m] += 1
+        if res.stop_reason is not None:
+            self.failures.append({"episode": e, "seed": seed, "reason": res.stop_reason,
+                                  "t": res.stop_time_s})
+            self.x_final.append(float("nan"))
+        else:
+            xn = row_norms(c["x"])
+            final = c["t"] >= c["t"][-1] - FINAL_WINDOW_S + 1e-12
+            self.x_final.append(float(xn[final].mean()))
+        self.saturation.append(float(np.mean(np.abs(c["u"]) > rho)) if len(c["u"]) else 0.0)
+        if cert is not None:
+            self.left_certified.append(bool(len(c["x"])) and
+                                       ellipsoid.ever_left(c["x"], c["mode"] - 1, *cert))
+        zc = z.columns
+        num = float(np.sum(zc["z"] ** 2))
+        den = float(np.sum(zc["d1"] ** 2 + zc["d2"] ** 2 + zc["d3"] ** 2))
+        self.l2_gain.append(float(np.sqrt(num / den)) if den > 0 and z.stop_reason is None
+                            else float("nan"))
 
 
 @dataclass
@@ -108,16 +162,7 @@ class Merger:
 
     def __init__(self, spec: SweepSpec) -> None:
         self.spec = spec
-        n = spec.n_grid
-        self.sum_x2, self.sum_x4 = np.zeros(n), np.zeros(n)
-        self.count = np.zeros(n, dtype=np.int64)
-        self.x_final: list[float] = []
-        self.saturation: list[float] = []
-        self.l2_gain: list[float] = []
-        self.failures: list[dict] = []
-        self.left_certified: list[bool] = []
-        self.done = self.arm_steps = 0
-        self.interrupted = False
+        self.total = UnitStats.empty(spec.n_grid)  # the units folded so far
         self.next = 0  # the batch to fold next
         self.waiting: dict[int, UnitStats] = {}
         self.batches: set[int] = set()
@@ -132,37 +177,28 @@ class Merger:
             self.next += 1
 
     def _fold(self, r: UnitStats) -> None:
-        self.sum_x2 += r.sum_x2
-        self.sum_x4 += r.sum_x4
-        self.count += r.count
-        self.x_final += r.x_final
-        self.saturation += r.saturation
-        self.l2_gain += r.l2_gain
-        self.failures += r.failures
-        self.left_certified += r.left_certified
-        self.done += r.done
-        self.arm_steps += r.arm_steps
-        self.interrupted |= r.interrupted
+        self.total.merge(r)
 
     def result(self, interrupted: bool = False) -> SweepResult:
         """The statistics; units still waiting (a stopped sweep's gaps) are folded in order."""
         for b in sorted(self.waiting):
             self._fold(self.waiting.pop(b))
-        spec, count = self.spec, self.count
+        spec, tot = self.spec, self.total
+        count = tot.count
         with np.errstate(invalid="ignore", divide="ignore"):
-            mean = self.sum_x2 / count
-            var = np.maximum(self.sum_x4 / count - mean**2, 0.0) * count / np.maximum(count - 1, 1)
+            mean = tot.sum_x2 / count
+            var = np.maximum(tot.sum_x4 / count - mean**2, 0.0) * count / np.maximum(count - 1, 1)
             half = 1.96 * np.sqrt(var / count)
         t_grid = np.arange(spec.n_grid) * GRID_TICKS * spec.period_s
-        return SweepResult(self.done, t_grid, mean, mean - half, mean + half,
-                           np.array(self.x_final), np.array(self.saturation),
-                           np.array(self.l2_gain), list(self.failures), spec.design_gamma,
-                           interrupted=interrupted or self.interrupted or
+        return SweepResult(tot.done, t_grid, mean, mean - half, mean + half,
+                           np.array(tot.x_final), np.array(tot.saturation),
+                           np.array(tot.l2_gain), list(tot.failures), spec.design_gamma,
+                           interrupted=interrupted or tot.interrupted or
                            len(self.batches) < spec.n_units,
-                           arm_steps=self.arm_steps, path=spec.engine, units=spec.n_units,
+                           arm_steps=tot.arm_steps, path=spec.engine, units=spec.n_units,
                            unit_episodes=spec.unit_episodes,
                            left_certified=(None if spec.certified_levels is None else
-                                           np.array(self.left_certified, dtype=bool)),
+                                           np.array(tot.left_certified, dtype=bool)),
                            certified_levels=spec.certified_levels, ms_count=count.copy())
 
 

@@ -9,9 +9,7 @@ import dataclasses
 import numpy as np
 
 from arm_testbed.interrupt import worker_should_stop
-from arm_testbed.model.portable_linalg import row_norms, row_squared_norms
 from arm_testbed.sim.episode import draw_exogenous, run_episode
-from arm_testbed.sim.metrics import FINAL_WINDOW_S
 from arm_testbed.sim.sweep_spec import GRID_TICKS, SweepSpec, episode_seed, setup_from_spec
 from arm_testbed.sim.sweep_stats import UnitStats
 
@@ -44,8 +42,7 @@ def _episodes_unit(sc, params, spec: SweepSpec, b: int, should_stop) -> UnitStat
     from arm_testbed.synthesis import ellipsoid
 
     cert = ellipsoid.certificate(params, rho)
-    st = UnitStats(np.zeros(n_grid), np.zeros(n_grid), np.zeros(n_grid, dtype=np.int64),
-                   [], [], [], [], batch=b)
+    st = UnitStats.empty(n_grid, batch=b)
     for e in spec.unit_range(b):
         seed = episode_seed(spec.seed, e)
         exo = draw_exogenous(sc, seed, duration, sample_rates=spec.sample_rates)
@@ -56,30 +53,7 @@ def _episodes_unit(sc, params, spec: SweepSpec, b: int, should_stop) -> UnitStat
         if "interrupted" in (res.stop_reason, z.stop_reason):
             st.interrupted = True
             break  # an interrupted episode is not counted at all
-        st.done += 1
-        c = res.columns
-        x2 = row_squared_norms(c["x"])[::GRID_TICKS]
-        m = min(len(x2), n_grid)
-        st.sum_x2[:m] += x2[:m]
-        st.sum_x4[:m] += x2[:m] ** 2
-        st.count[:m] += 1
-        if res.stop_reason is not None:
-            st.failures.append({"episode": e, "seed": seed, "reason": res.stop_reason,
-                                "t": res.stop_time_s})
-            st.x_final.append(float("nan"))
-        else:
-            xn = row_norms(c["x"])
-            final = c["t"] >= c["t"][-1] - FINAL_WINDOW_S + 1e-12
-            st.x_final.append(float(xn[final].mean()))
-        st.saturation.append(float(np.mean(np.abs(c["u"]) > rho)) if len(c["u"]) else 0.0)
-        if cert is not None:
-            st.left_certified.append(bool(len(c["x"])) and
-                                     ellipsoid.ever_left(c["x"], c["mode"] - 1, *cert))
-        zc = z.columns
-        num = float(np.sum(zc["z"] ** 2))
-        den = float(np.sum(zc["d1"] ** 2 + zc["d2"] ** 2 + zc["d3"] ** 2))
-        st.l2_gain.append(float(np.sqrt(num / den)) if den > 0 and z.stop_reason is None
-                          else float("nan"))
+        st.add_episode(e, seed, res, z, rho, cert)
     return st
 
 
