@@ -20,7 +20,6 @@ from arm_testbed.control.params import ControllerParams
 from arm_testbed.model.scenario import Scenario
 from arm_testbed.plant.matched import MatchedInputs
 from arm_testbed.plant.mujoco_arm import ArmPhysics
-from arm_testbed.sim import kernel
 from arm_testbed.sim.batch_kernel import (
     A_ALIVE,
     A_FINAL_N,
@@ -176,8 +175,8 @@ def _run_one(ep: KernelEpisode, n_ticks: int, B: int, n_grid: int, grid_ticks: i
             break
         k1 = min(k + B, n_ticks)
         ep.prepare_block(k, k1)
-        rows, code = ep.run_block(k, k1)
-        rec.block_rows = rows
+        out = ep.outcome(k, *ep.run_block(k, k1))  # the block's rows and stop (sim/blocks.py)
+        rows = rec.block_rows = out.rows
         cols = rec.view(STATS)
         episode_stats(k, rows, cols["x"], cols["u"], cols["omega"], cols["omega_hat"],
                       cols["mode"], cols["d2"], C1, C2, rho, Tc, final_from, grid_ticks,
@@ -188,9 +187,8 @@ def _run_one(ep: KernelEpisode, n_ticks: int, B: int, n_grid: int, grid_ticks: i
             for name in TRACE:
                 v = cols[name]
                 kept[name].append(v - 1 if name == "mode" else v)
-        if code != kernel.OK:
-            t_row = (k + (rows - 1 if code == kernel.MUJOCO else rows)) * Tc
-            reason, t_stop, _ = ep.stop_detail(code, t_row)
+        if out.stop is not None:
+            reason, t_stop, _ = out.stop
             k += rows
             break
         k = k1
