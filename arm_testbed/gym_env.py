@@ -115,12 +115,15 @@ class MarkovArmEnv(gymnasium.Env):
         self.duration_s = float(duration_s if duration_s is not None else sc.duration_s)
         self.n_ticks = int(math.floor(self.duration_s / self.period_s + 1e-9))
         s = sc.system.s
-        hi = np.array([np.inf, np.inf] + ([s - 1.0] if self.observe_mode else []))
-        lo = np.array([-np.inf, -np.inf] + ([0.0] if self.observe_mode else []))
+        # the widths of the setup: state n (2: angle rad, rate rad/s), input m (1: torque N·m)
+        self.setup = Setup(sc, BuiltinLaw(self.params), sc.seed, self.duration_s)
+        n, m = self.setup.n, self.setup.m
+        hi = np.array([np.inf] * n + ([s - 1.0] if self.observe_mode else []))
+        lo = np.array([-np.inf] * n + ([0.0] if self.observe_mode else []))
         self.observation_space = spaces.Box(lo.astype(self.dtype), hi.astype(self.dtype),
                                             dtype=self.dtype)
         bound = 1.0 if self.normalize_action else self.rho  # normalised: torque = ρ·a
-        self.action_space = spaces.Box(-bound, bound, shape=(1,), dtype=self.dtype)
+        self.action_space = spaces.Box(-bound, bound, shape=(m,), dtype=self.dtype)
         if sc.backend != "mujoco":
             raise ValueError("the Gymnasium environment steps the MuJoCo arm (backend = "
                              f"\"mujoco\"); {sc.name} runs the {sc.backend} backend")
@@ -193,8 +196,7 @@ class MarkovArmEnv(gymnasium.Env):
             if code != kernel.OK:
                 stop = ep.stop_detail(code, k * Tc)
         elif k >= self.n_ticks:  # the horizon: the state after the last period
-            d = ep.data
-            self._x = np.array([float(d.qpos[0]), float(d.qvel[0])])
+            self._x = self._plant_state()
         x = self._x
         sq = float(row_squared_norms(x[None, :])[0])
         terminated = stop is not None
@@ -251,9 +253,13 @@ class MarkovArmEnv(gymnasium.Env):
             self._x = self.ep.y.copy()  # as the sensing stage measured it
             self._mode = self.ep.sigma  # as the mode observation stage reports it
         else:
-            d = self.ep.data
-            self._x = np.array([float(d.qpos[0]), float(d.qvel[0])])
+            self._x = self._plant_state()
         return code
+
+    def _plant_state(self) -> np.ndarray:
+        """MuJoCo's state x = (joint angles rad, joint rates rad/s), n wide."""
+        d, half = self.ep.data, self.setup.n // 2
+        return np.array([float(v) for v in (*d.qpos[:half], *d.qvel[:half])])
 
     def _true_mode(self) -> int:
         start, mode = self.ep.seg
@@ -267,7 +273,7 @@ class MarkovArmEnv(gymnasium.Env):
         self.sink.block(self._blk)
 
     def _observation(self) -> np.ndarray:
-        head = [float(self._x[0]), float(self._x[1])]
+        head = [float(v) for v in self._x[: self.setup.n]]
         return np.array(head + ([float(self._mode)] if self.observe_mode else []),
                         dtype=self.dtype)
 
