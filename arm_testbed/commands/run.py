@@ -10,7 +10,6 @@ from arm_testbed import interrupt
 from arm_testbed.commands import runner
 from arm_testbed.errors import InputError, OutputError
 from arm_testbed.harness.run import RunOptions, check_gains, run_one
-from arm_testbed.harness.run import episode_summary as episode_summary  # noqa: PLC0414
 from arm_testbed.harness.run_info import RunInfo
 from arm_testbed.interrupt import stop_on_signals
 from arm_testbed.sim import budget
@@ -112,13 +111,6 @@ def _preload_figures() -> None:
             pass
 
     threading.Thread(target=load, name="arm-testbed-figure-import", daemon=True).start()
-
-
-def run_info(sc, params, seed: int, duration: float, verdict: dict) -> dict:
-    """The keys of `run --json` that describe the run (before it runs): RunInfo.of's dict."""
-    from arm_testbed.harness.setup import Setup, law_of
-
-    return RunInfo.of(Setup(sc, law_of(params), seed, duration), verdict).as_dict()
 
 
 def _print_summary(s: dict, result) -> None:

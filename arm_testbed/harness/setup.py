@@ -124,7 +124,17 @@ ControlLaw = BuiltinLaw | PluginLaw
 
 
 def law_of(params) -> ControlLaw:
-    """The ControlLaw case of a resolved controller (ControllerParams or PluginSpec)."""
+    """The ControlLaw case of a resolved controller.
+
+    Parameters
+    ----------
+    params : ControllerParams or PluginSpec
+        As :func:`resolve_controller` returns it.
+
+    Returns
+    -------
+    BuiltinLaw or PluginLaw
+    """
     return BuiltinLaw(params) if isinstance(params, ControllerParams) else PluginLaw(params)
 
 
@@ -219,9 +229,24 @@ def require_ticks(setup: Setup, from_cli: bool) -> None:
 
 
 def run_name(sc: Scenario, params, seed: int, name: str | None) -> str:
-    """``name``, or the default ``<scenario>_<controller>_seed<N>_<UTC time>_<4 hex>``: the
-    random suffix (not from the run's Generator) keeps runs started in the same second apart;
-    the claim (RunOutputs.claim) settles what a suffix alone cannot."""
+    """The run's output name.
+
+    Parameters
+    ----------
+    sc : Scenario
+    params : ControllerParams or PluginSpec
+        Its file's stem names the run.
+    seed : int
+    name : str or None
+        The name given (returned as it is).
+
+    Returns
+    -------
+    str
+        ``name``, or the default ``<scenario>_<controller>_seed<N>_<UTC time>_<4 hex>``: the
+        random suffix (not from the run's Generator) keeps runs started in the same second
+        apart; the claim (RunOutputs.claim) settles what a suffix alone cannot.
+    """
     if name:
         return name
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
