@@ -55,20 +55,15 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from arm_testbed.commands import runner
 from arm_testbed.control.plugin import PluginSpec
+from arm_testbed.harness.run import close_telemetry, open_telemetry
+from arm_testbed.harness.run_info import NOT_APPLICABLE, RunInfo
+from arm_testbed.harness.setup import BuiltinLaw, Setup, resolve_controller
 from arm_testbed.model import scenario as _scenario
 from arm_testbed.model.portable_linalg import row_squared_norms
 from arm_testbed.sim import kernel
-from arm_testbed.sim.episode import (
-    EpisodeResult,
-    KernelEpisode,
-    _BlockSink,  # the episode's per-block bookkeeping (metrics, envelope, telemetry)
-    _stop,
-    _switch_events,
-    draw_exogenous,
-    make_plant,
-)
+from arm_testbed.sim.blocks import INTERRUPTED, BlockSink, EpisodeResult, record_stop, switch_events
+from arm_testbed.sim.episode import KernelEpisode, draw_exogenous, make_plant
 
 ENV_ID = "arm_testbed/MarkovArm-v0"
 #: The same env for RL libraries: float32 spaces, actions in [−1, 1] (torque ρ·a), reward × 100.
@@ -108,7 +103,7 @@ class MarkovArmEnv(gymnasium.Env):
         self.reward_scale = float(reward_scale)
         if not (math.isfinite(self.reward_scale) and self.reward_scale > 0):
             raise ValueError(f"reward_scale must be a finite number > 0, got {reward_scale}")
-        params = runner.resolve_controller(sc, None)  # the episode's settings (kernel bundles)
+        params = resolve_controller(sc, None)  # the episode's settings (kernel bundles)
         if control_period_s is None:  # the scenario's controller period (1 ms on Example 2)
             control_period_s = params.period_s
         self.params = dataclasses.replace(params, period_s=float(control_period_s))
@@ -120,12 +115,15 @@ class MarkovArmEnv(gymnasium.Env):
         self.duration_s = float(duration_s if duration_s is not None else sc.duration_s)
         self.n_ticks = int(math.floor(self.duration_s / self.period_s + 1e-9))
         s = sc.system.s
-        hi = np.array([np.inf, np.inf] + ([s - 1.0] if self.observe_mode else []))
-        lo = np.array([-np.inf, -np.inf] + ([0.0] if self.observe_mode else []))
+        # the widths of the setup: state n (2: angle rad, rate rad/s), input m (1: torque N·m)
+        self.setup = Setup(sc, BuiltinLaw(self.params), sc.seed, self.duration_s)
+        n, m = self.setup.n, self.setup.m
+        hi = np.array([np.inf] * n + ([s - 1.0] if self.observe_mode else []))
+        lo = np.array([-np.inf] * n + ([0.0] if self.observe_mode else []))
         self.observation_space = spaces.Box(lo.astype(self.dtype), hi.astype(self.dtype),
                                             dtype=self.dtype)
         bound = 1.0 if self.normalize_action else self.rho  # normalised: torque = ρ·a
-        self.action_space = spaces.Box(-bound, bound, shape=(1,), dtype=self.dtype)
+        self.action_space = spaces.Box(-bound, bound, shape=(m,), dtype=self.dtype)
         if sc.backend != "mujoco":
             raise ValueError("the Gymnasium environment steps the MuJoCo arm (backend = "
                              f"\"mujoco\"); {sc.name} runs the {sc.backend} backend")
@@ -158,9 +156,9 @@ class MarkovArmEnv(gymnasium.Env):
         self.ep.warmup()
         self.result = EpisodeResult(sc.name, ep_seed, self.duration_s, sc.physics_dt_s,
                                     self.period_s, self.exo, self.ep.rec, 0.0)
-        _switch_events(self.ep.rec, self.exo.path)
+        switch_events(self.ep.rec, self.exo.path)
         self._start_recording(ep_seed)
-        self.sink = _BlockSink(self.result, sc.system.torque_limit, False,
+        self.sink = BlockSink(self.result, sc.system.torque_limit, False,
                                self._telemetry.on_block if self._telemetry else None, None)
         self._k = 0
         self._blk = 0
@@ -198,8 +196,7 @@ class MarkovArmEnv(gymnasium.Env):
             if code != kernel.OK:
                 stop = ep.stop_detail(code, k * Tc)
         elif k >= self.n_ticks:  # the horizon: the state after the last period
-            d = ep.data
-            self._x = np.array([float(d.qpos[0]), float(d.qvel[0])])
+            self._x = self._plant_state()
         x = self._x
         sq = float(row_squared_norms(x[None, :])[0])
         terminated = stop is not None
@@ -211,7 +208,7 @@ class MarkovArmEnv(gymnasium.Env):
             self._done = True
             self._flush(k - self._blk)
             if stop is not None:
-                _stop(self.result, *stop)
+                record_stop(self.result, *stop)
             self._finish_recording()
         info = self._info(applied, None if stop is None else (stop[0], stop[2]))
         return self._observation(), float(reward), terminated, truncated, info
@@ -256,9 +253,13 @@ class MarkovArmEnv(gymnasium.Env):
             self._x = self.ep.y.copy()  # as the sensing stage measured it
             self._mode = self.ep.sigma  # as the mode observation stage reports it
         else:
-            d = self.ep.data
-            self._x = np.array([float(d.qpos[0]), float(d.qvel[0])])
+            self._x = self._plant_state()
         return code
+
+    def _plant_state(self) -> np.ndarray:
+        """MuJoCo's state x = (joint angles rad, joint rates rad/s), n wide."""
+        d, half = self.ep.data, self.setup.n // 2
+        return np.array([float(v) for v in (*d.qpos[:half], *d.qvel[:half])])
 
     def _true_mode(self) -> int:
         start, mode = self.ep.seg
@@ -272,7 +273,7 @@ class MarkovArmEnv(gymnasium.Env):
         self.sink.block(self._blk)
 
     def _observation(self) -> np.ndarray:
-        head = [float(self._x[0]), float(self._x[1])]
+        head = [float(v) for v in self._x[: self.setup.n]]
         return np.array(head + ([float(self._mode)] if self.observe_mode else []),
                         dtype=self.dtype)
 
@@ -292,9 +293,8 @@ class MarkovArmEnv(gymnasium.Env):
         self._telemetry = None
         if self.record_dir is None:
             return
-        from arm_testbed.telemetry.outputs import RunOutputs, Telemetry
+        from arm_testbed.telemetry.outputs import RunOutputs
 
-        sc, sysm = self.sc, self.sc.system
         name = f"{self.record_name}_ep{self._episodes:04d}"
         self._episodes += 1
         outputs = RunOutputs(self.record_dir, name, mcap=True, rrd=self.record_rrd,
@@ -302,13 +302,10 @@ class MarkovArmEnv(gymnasium.Env):
         outputs.check()
         outputs.claim()  # released when the recording is finished (_finish_recording)
         spec = self._agent_spec()
-        self._run_info = {
-            "scenario": sc.name, "controller": spec.spec, "kind": "gymnasium", "seed": ep_seed,
-            "duration_s": self.duration_s, "physics_dt": sc.physics_dt_s,
-            "control_dt": self.period_s, "backend": sc.backend, "torque_limit": sysm.torque_limit,
-            "gain_verdict": "not_applicable", "gains_unverified": False}
-        self._telemetry = Telemetry(outputs, sc=sc, params=spec, seed=ep_seed,
-                                    duration_s=self.duration_s, run_info=self._run_info)
+        setup = Setup(self.sc, BuiltinLaw(self.params), ep_seed, self.duration_s)
+        self._run_info = RunInfo.of(setup, {"verdict": NOT_APPLICABLE}, controller=spec.spec,
+                                    kind="gymnasium")
+        self._telemetry = open_telemetry(setup, outputs, self._run_info, params=spec)
 
     def _finish_recording(self) -> None:
         tel = self._telemetry
@@ -318,19 +315,15 @@ class MarkovArmEnv(gymnasium.Env):
         if not self._done:  # reset/close before the end: what was stepped, as interrupted
             self._done = True
             self._flush(self._k - self._blk)
-            _stop(self.result, "interrupted", self._k * self.period_s,
+            record_stop(self.result, INTERRUPTED, self._k * self.period_s,
                   "episode not finished (reset or close)")
         self.sink.finish()
         self.sink = None
         if tel is None:
             return
-        from arm_testbed.commands.run import episode_summary
-
         try:
-            summary = episode_summary(self._run_info, self.result, self.sc)
-            summary.update(tel.close(self.result, summary))
+            summary = close_telemetry(tel, self._run_info, self.result, self.sc)
         finally:
-            tel.abort()
             tel.outputs.release()
         self.last_recording = summary
 
