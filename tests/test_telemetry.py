@@ -195,6 +195,80 @@ def test_logged_messages_equal_the_stored_reference(tmp_path):
         assert got == want[case[0]], case[0]
 
 
+def _read_both_ways(path: Path, monkeypatch):
+    """The log read with the compiled decoder and with protobuf alone (the fallback path)."""
+    from arm_testbed.telemetry import mcap_assemble
+
+    fast = read_log(path)
+    with monkeypatch.context() as m:
+        m.setattr(mcap_assemble.Assembler, "_tick_decoder", lambda self: None)
+        slow = read_log(path)
+    return fast, slow
+
+
+def _same_read(fast, slow) -> None:
+    assert list(fast.columns) == list(slow.columns)
+    for k in fast.columns:
+        assert bits_equal(fast.columns[k], slow.columns[k]), k
+    for t in slow.log_times:
+        assert bits_equal(fast.log_times[t], slow.log_times[t]), t
+    for f in ("events", "logs", "messages", "topic_counts", "time_span_ns", "complete",
+              "problems", "scenes"):
+        assert getattr(fast, f) == getattr(slow, f), f
+
+
+def test_compiled_decoder_reads_the_reference_logs_as_protobuf_does(tmp_path, monkeypatch):
+    """The reference runs' logs (the built-in law with switches; a plug-in with signals()):
+    every chunk's tick messages read by the compiled decoder, columns, log times, events and
+    counts bit for bit those of the per-message protobuf path."""
+    from arm_testbed.telemetry.mcap_read import LogStream
+    from tests import mcap_reference as ref
+
+    for case in ref.CASES:
+        path = ref.run_case(case, tmp_path)
+        fast, slow = _read_both_ways(path, monkeypatch)
+        assert fast.complete and fast.ticks > 0
+        _same_read(fast, slow)
+        if case[0].startswith("plugin"):
+            assert any(k.startswith("signals/") for k in fast.columns)
+        stream = LogStream(path)
+        n = sum(1 for _ in stream.blocks())
+        assert stream.compiled_chunks == len(stream._chunk_offsets) == n
+
+
+def test_a_layout_the_compiled_decoder_does_not_know_reads_through_protobuf(logged, tmp_path,
+                                                                            monkeypatch):
+    """A log whose messages protobuf itself serialised (zero fields left out, as an encoder
+    other than the compiled one may write them) reads the same columns as the original."""
+    from mcap.writer import Writer
+
+    from arm_testbed.telemetry.mcap_read import LogStream
+
+    src, dst = logged["mcap"], tmp_path / "protobuf.mcap"
+    with open(src, "rb") as fh, open(dst, "wb") as out:
+        r = make_reader(fh, decoder_factories=[DecoderFactory()])
+        summ = r.get_summary()
+        w = Writer(out)
+        w.start()
+        for sid, sch in sorted(summ.schemas.items()):
+            assert w.register_schema(sch.name, sch.encoding, sch.data) == sid
+        for cid, ch in sorted(summ.channels.items()):
+            assert w.register_channel(ch.topic, ch.message_encoding, ch.schema_id) == cid
+        for m in r.iter_metadata():
+            w.add_metadata(m.name, m.metadata)
+        for _, ch, msg, dec in r.iter_decoded_messages(log_time_order=False):
+            w.add_message(ch.id, msg.log_time, dec.SerializeToString(), msg.publish_time,
+                          msg.sequence)
+        w.finish()
+    stream = LogStream(dst)
+    list(stream.blocks())
+    assert stream.compiled_chunks == 0
+    got, want = read_log(dst), read_log(src)
+    for k in want.columns:
+        assert bits_equal(got.columns[k], want.columns[k]), k
+    _same_read(*_read_both_ways(dst, monkeypatch))
+
+
 def test_writer_threads_do_not_change_the_bytes(tmp_path, monkeypatch):
     """The writers on threads of their own (the default) and in the episode's thread write the
     same MCAP data: every chunk (compressed bytes) and message index, byte for byte (the summary

@@ -22,6 +22,8 @@ Rows (keys of the JSON object):
   read back) beside a 10 s run;
 - ``memory_replay``: peak RSS of ``replay LOG --json`` and of ``replay LOG --json --verify``
   of a 900 s log against those of a 60 s log (the log is streamed block by block);
+- ``replay_vs_run``: ``replay LOG --json`` against the ``run --no-rrd --no-figure`` that wrote
+  LOG (an episode_s log), whole processes side by side (target 1.0);
 - ``cli_help_s``: ``arm-testbed --help`` and ``arm-testbed run --help`` in a fresh process,
   against a bare interpreter start (target 0.3 s);
 - ``startup_s``: ``run --duration 0.01 --no-rrd --no-mcap --no-figure`` in a fresh process with a
@@ -590,6 +592,9 @@ class Bench:
                     "re-simulation compared block by block",
         }
 
+    def replay_vs_run(self) -> dict:
+        return replay_vs_run(self.z, self.tmp)
+
     # start-up --------------------------------------------------------------------------------------
     def _process(self, argv: list[str]) -> tuple[float, dict | None]:
         """Wall time of ``arm-testbed ARGV`` in a fresh process, and its --json object."""
@@ -944,6 +949,55 @@ def synth_scaling(modes: tuple[int, ...], states: tuple[int, ...]) -> dict:
                 "the smallest LMI margin over the certified problems (-lambda_max of the "
                 "'< 0' blocks, lambda_min of the '> 0' ones; epsilon = 1e-6 imposed); ratio: "
                 "geometric mean of the Clarabel/SCS time ratios",
+    }
+
+
+# -- replay against the run that wrote the log ------------------------------------------------------
+def replay_vs_run(z: Sizes, tmp: Path) -> dict:
+    """Wall time of `replay LOG --json` against that of the `run --no-rrd --no-figure` that
+    wrote LOG (an episode_s log), each a fresh process with a warm compile cache, measured side
+    by side, best of z.repeats; the replay reads every chunk and recomputes the metrics."""
+    out = tmp / "replay_vs_run"
+    out.mkdir(parents=True, exist_ok=True)
+    mcap = out / "r.mcap"
+    run_argv = ["run", "--scenario", SCENARIO, "--duration", f"{z.episode_s:g}", "--no-rrd",
+                "--no-figure", "--json", "--force", "--out", str(out), "--name", "r"]
+    replay_argv = ["replay", str(mcap), "--json"]
+
+    def timed(argv: list[str]) -> tuple[float, dict]:
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-m", "arm_testbed.cli", *argv],
+                              capture_output=True, text=True, check=False)
+        wall = time.perf_counter() - t0
+        if proc.returncode != 0:
+            raise RuntimeError(f"arm-testbed {' '.join(argv[:2])} exited {proc.returncode}: "
+                               f"{proc.stderr.strip()[-300:]}")
+        return wall, json.loads(proc.stdout)
+
+    _log(f"replay_vs_run: warming up on a {z.episode_s:g} s log")
+    timed(run_argv)
+    timed(replay_argv)
+    runs, replays = [], []
+    for _ in range(z.repeats):
+        _log(f"replay_vs_run: `run --duration {z.episode_s:g} --no-rrd`, then `replay` of its log")
+        runs.append(timed(run_argv)[0])
+        wall, js = timed(replay_argv)
+        if not js.get("complete") or js.get("metrics_match_run") is False:
+            raise RuntimeError("replay_vs_run: the replayed log is incomplete or its metrics "
+                               "differ from the run's")
+        replays.append(wall)
+    size_mb = mcap.stat().st_size / 2**20
+    mcap.unlink(missing_ok=True)
+    run_s, replay_s = min(runs), min(replays)
+    ratio = _ratio(replay_s, run_s)
+    return {
+        "episode_s": z.episode_s, "run_s": run_s, "replay_s": replay_s, "mcap_mb": size_mb,
+        "samples": {"run_s": runs, "replay_s": replays},
+        "ratio": ratio, "target": 1.0, "met": ratio <= 1.0,
+        "measured": f"replay {replay_s:.2f} s", "baseline": f"run {run_s:.2f} s",
+        "target_text": "<= 1.0 (replay wall / wall of the run that wrote the log, processes)",
+        "note": "both are whole processes (start-up included); the replay decodes each chunk's "
+                "tick messages in one compiled call (telemetry/mcap_decode.py)",
     }
 
 

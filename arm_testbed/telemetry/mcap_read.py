@@ -1,10 +1,11 @@
 """Reading a run's MCAP log back into columns, tolerating truncation and corruption.
 
-The ``mcap`` library's indexed reader (summary, chunk and message indexes, chunk CRCs) is tried
-first. Where the summary is missing (a crashed run's ``.part`` file, a cut file) or a record is
-damaged, a non-seeking stream read recovers the prefix: every complete, CRC-valid chunk up to
-the first damaged record. Messages are decoded with the protobuf schemas stored in the file
-(``mcap_protobuf``'s decoder), independently of the writer's encoder.
+The summary section is read first (telemetry/mcap_summary.py: per chunk only its offset and
+times), after both file CRCs are checked; chunks are then read by offset, their CRCs checked,
+and decoded (telemetry/mcap_assemble.py: a compiled decoder for the writer's message layouts,
+protobuf with the schemas stored in the file for anything else). Where the summary is missing
+(a crashed run's ``.part`` file, a cut file) or a record is damaged, a non-seeking stream read
+recovers the prefix: every complete, CRC-valid chunk up to the first damaged record.
 """
 
 from __future__ import annotations
@@ -20,24 +21,15 @@ import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile
 from mcap.opcode import Opcode
-from mcap.reader import SeekingReader
 from mcap.records import Attachment, Channel, Chunk, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
-from mcap_protobuf.decoder import DecoderFactory
 
 from arm_testbed.errors import InputError
-from arm_testbed.telemetry import plugin_signals
-from arm_testbed.telemetry.mcap_log import (
-    LOG_TOPIC,
-    MODE_TOPIC,
-    POSE_TOPIC,
-    RUN_METADATA,
-    SCENE_TOPIC,
-    SIGNAL_TOPICS,
-    SUMMARY_METADATA,
-    TICK_TOPICS,
-)
-from arm_testbed.telemetry.plugin_signals import SIGNALS_TOPIC
+from arm_testbed.telemetry.mcap_assemble import Assembler, Block, empty_columns
+from arm_testbed.telemetry.mcap_log import RUN_METADATA, SUMMARY_METADATA, TICK_TOPICS
+from arm_testbed.telemetry.mcap_summary import read_indexed, read_summary
+
+__all__ = ["Block", "LogData", "LogStream", "check_complete", "read_log"]
 
 MAGIC = bytes((137, 77, 67, 65, 80, 48, 13, 10))
 
@@ -91,23 +83,6 @@ class LogData(_ReadExtent):
 
 
 
-@dataclass
-class Block:
-    """One block of a log, as :class:`LogStream` reads it: rows ``k0 .. k0 + ticks − 1`` of the
-    tick columns, the mode switches and /run/log lines that came with them, and the log time
-    (ns) of each row on each tick topic."""
-
-    k0: int
-    columns: dict[str, np.ndarray]
-    events: list[dict]
-    logs: list[tuple[float, int, str]]
-    times: dict[str, np.ndarray]
-
-    @property
-    def ticks(self) -> int:
-        return len(self.columns.get("t", ()))
-
-
 #: Messages a stream (prefix-recovery) read decodes together.
 STREAM_BATCH = 1 << 14
 
@@ -142,7 +117,7 @@ class LogStream(_ReadExtent):
         self.metadata: dict[str, dict[str, str]] = {}
         self.attachments: dict[str, bytes] = {}
         self.expected_messages: int | None = None
-        self._chunk_offsets: list[int] = []
+        self._chunk_offsets = np.zeros(0, dtype=np.int64)
         try:
             self._open_indexed()
         except Exception as exc:  # noqa: BLE001 - any damage: fall back to the prefix
@@ -166,24 +141,27 @@ class LogStream(_ReadExtent):
         self.time_span_ns: tuple[int, int] | None = None
         self.scenes = 0
         self.switches = 0  # mode switches read
+        self.compiled_chunks = 0  # chunks whose tick messages the compiled decoder read
         self._done = False
 
     # -- opening ---------------------------------------------------------------------------------
     def _open_indexed(self) -> None:
+        """The summary section, read keeping per chunk only its offset and times
+        (telemetry/mcap_summary.py), then the metadata and attachments through their indexes."""
         with open(self.path, "rb") as fh:
             _check_file_crcs(fh)
-            r = SeekingReader(fh, validate_crcs=True)
-            summary = r.get_summary()
+            summary = read_summary(fh)
             if summary is None:
                 raise ValueError("the file has no summary section")
-            metadata = {m.name: dict(m.metadata) for m in r.iter_metadata()}
-            attachments = {a.name: bytes(a.data) for a in r.iter_attachments()}
+            metadata = {m.name: dict(m.metadata)
+                        for m in read_indexed(fh, summary.metadata_offsets, Metadata)}
+            attachments = {a.name: bytes(a.data)
+                           for a in read_indexed(fh, summary.attachment_offsets, Attachment)}
         self.schemas = dict(summary.schemas)
         self.channels = dict(summary.channels)
         if summary.statistics is not None:
             self.expected_messages = summary.statistics.message_count
-        self._chunk_offsets = [ci.chunk_start_offset for ci in
-                               sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)]
+        self._chunk_offsets = summary.chunk_offset
         self.metadata, self.attachments = metadata, attachments
 
     def _open_stream(self) -> None:
@@ -210,12 +188,12 @@ class LogStream(_ReadExtent):
         if self._done:
             return
         self._done = True
-        asm = _Assembler(self)
+        asm = Assembler(self)
         try:
             if self.reader == "indexed":
                 try:
-                    for msgs in self._indexed_chunks():
-                        yield from asm.feed(msgs)
+                    for data in self._indexed_chunks():
+                        yield from asm.feed_chunk(data)
                 except Exception as exc:  # noqa: BLE001 - a chunk unreadable after all
                     self.problems.append(f"no usable summary and index ({_describe(exc)})")
                     self.reader = "stream"
@@ -231,12 +209,13 @@ class LogStream(_ReadExtent):
                                 else "")) from None
 
     def _indexed_chunks(self):
+        """Each chunk's records, decompressed and CRC checked, in file order."""
         with open(self.path, "rb") as fh:
-            for off in self._chunk_offsets:
+            for off in self._chunk_offsets.tolist():
                 fh.seek(off + 1 + 8)
-                yield _chunk_messages(Chunk.read(ReadDataStream(fh)))
+                yield _chunk_records(Chunk.read(ReadDataStream(fh)))
 
-    def _stream_blocks(self, asm: _Assembler, skip: int):
+    def _stream_blocks(self, asm: Assembler, skip: int):
         """Prefix recovery, second pass: every complete, CRC-valid record up to the first
         damaged one, in batches of STREAM_BATCH messages; the first ``skip`` messages (already
         read from the index) are passed over."""
@@ -294,152 +273,6 @@ class LogStream(_ReadExtent):
         return any(ch.topic in TICK_TOPICS for ch in self.channels.values())
 
 
-class _Assembler:
-    """Decodes batches of raw messages into blocks of rows: the tick topics' messages are
-    buffered until every tick topic has the row (so a block never depends on how the file was
-    chunked), the rest become events and log lines."""
-
-    def __init__(self, log: LogStream) -> None:
-        self.log = log
-        self.factory = DecoderFactory()
-        self.pending: dict[str, list] = {t: [] for t in TICK_TOPICS}
-        self.pending_t: dict[str, list[int]] = {t: [] for t in TICK_TOPICS}
-        self.counts: dict[str, int] = dict.fromkeys(TICK_TOPICS, 0)
-        self.decoders: dict[int, object] = {}
-        for cid in log.channels:
-            self._decoder(cid)
-        self.undecodable = 0
-        self.raw_messages = 0
-        self.k = 0
-        self.times_differ = False
-
-    def add_schema(self, rec: Schema) -> None:
-        self.log.schemas[rec.id] = rec
-
-    def add_channel(self, rec: Channel) -> None:
-        self.log.channels[rec.id] = rec
-        self.log.topic_counts.setdefault(rec.topic, 0)
-        self._decoder(rec.id)
-
-    def _decoder(self, cid: int):
-        ch = self.log.channels[cid]
-        schema = self.log.schemas.get(ch.schema_id)
-        try:
-            dec = (self.factory.decoder_for(ch.message_encoding, schema) if schema is not None
-                   else None)
-        except Exception:  # noqa: BLE001 - a damaged schema: that channel cannot be decoded
-            dec = None
-        self.decoders[cid] = dec
-        if ch.topic == SIGNALS_TOPIC and dec is not None and SIGNALS_TOPIC not in self.pending:
-            self.pending[SIGNALS_TOPIC], self.pending_t[SIGNALS_TOPIC] = [], []
-            self.counts[SIGNALS_TOPIC] = 0
-        return dec
-
-    def _live(self) -> bool:
-        """Whether every tick topic has a decodable channel (else no row is ever whole)."""
-        have = {self.log.channels[c].topic for c, d in self.decoders.items() if d is not None}
-        return all(t in have for t in TICK_TOPICS)
-
-    def feed(self, raw: list[tuple[int, int, bytes]]):
-        """Decode a batch (one chunk); yield the block of the rows it completes (if any)."""
-        log = self.log
-        raw = sorted(raw, key=lambda m: m[1])  # stable: file order within a time
-        self.raw_messages += len(raw)
-        events: list[dict] = []
-        lines: list[tuple[float, int, str]] = []
-        counts = log.topic_counts
-        channels = log.channels
-        for cid, t_ns, data in raw:
-            topic = channels[cid].topic
-            counts[topic] = counts.get(topic, 0) + 1
-            dec = self.decoders.get(cid)
-            if dec is None:
-                self.undecodable += 1
-                continue
-            try:
-                msg = dec(data)
-            except Exception:  # noqa: BLE001
-                self.undecodable += 1
-                continue
-            if topic in self.pending:
-                self.pending[topic].append(msg)
-                self.pending_t[topic].append(t_ns)
-                self.counts[topic] += 1
-            elif topic == MODE_TOPIC:
-                if msg.from_mode != 0:
-                    events.append({"t": float(msg.t), "kind": "mode_switch",
-                                   "from": int(msg.from_mode), "to": int(msg.to_mode)})
-            elif topic == LOG_TOPIC:
-                lines.append((float(msg.timestamp.ToNanoseconds()) / 1e9, int(msg.level),
-                              msg.message))
-            elif topic == SCENE_TOPIC:
-                log.scenes += 1
-        if raw:
-            lo, hi = raw[0][1], raw[-1][1]
-            span = log.time_span_ns
-            log.time_span_ns = (lo, hi) if span is None else (min(span[0], lo), max(span[1], hi))
-        log.messages += len(raw)
-        log.switches += len(events)
-        block = self._rows()
-        if block is not None or events or lines:
-            if block is None:
-                block = Block(self.k, {}, [], [], {})
-            block.events, block.logs = events, lines
-            yield block
-
-    def _rows(self) -> Block | None:
-        if not self._live():  # a tick topic that never comes: no whole row (count only)
-            for t in self.pending:
-                self.pending[t].clear()
-                self.pending_t[t].clear()
-            return None
-        n = min(len(self.pending[t]) for t in TICK_TOPICS)
-        if n == 0:
-            return None
-        by_topic = {t: v[:n] for t, v in self.pending.items()}
-        cols = _columns(by_topic, n, self.log.shapes)
-        if SIGNALS_TOPIC in by_topic:
-            cols.update(plugin_signals.read_columns(by_topic[SIGNALS_TOPIC], self.log.shapes, n))
-        times = {t: np.asarray(self.pending_t[t][:n], dtype=np.uint64) for t in TICK_TOPICS}
-        ref = times[TICK_TOPICS[0]]
-        if not self.times_differ and any(not np.array_equal(times[t], ref) for t in TICK_TOPICS[1:]):
-            self.times_differ = True
-            self.first_times_differ = next(t for t in TICK_TOPICS[1:]
-                                           if not np.array_equal(times[t], ref))
-        for t in self.pending:
-            del self.pending[t][:n]
-            del self.pending_t[t][:n]
-        block = Block(self.k, cols, [], [], times)
-        self.k += n
-        self.log.ticks = self.k
-        return block
-
-    def finish(self) -> None:
-        """The problems only the whole read shows (counts, message totals)."""
-        log = self.log
-        probs: list[str] = []
-        if log.record is None:
-            probs.append(f"no reproduction record (metadata {RUN_METADATA!r})")
-        if SUMMARY_METADATA not in log.metadata:
-            probs.append(f"no run summary (metadata {SUMMARY_METADATA!r}): the run did not end "
-                         "normally")
-        if log.expected_messages is not None and log.expected_messages != log.messages:
-            probs.append(f"read {log.messages} messages, the summary says {log.expected_messages}")
-        if self.undecodable:
-            probs.append(f"{self.undecodable} messages could not be decoded")
-        counts = [self.counts[t] for t in TICK_TOPICS]
-        if len(set(counts)) > 1:
-            probs.append("tick topics have different message counts: "
-                         + ", ".join(f"{t} {c}" for t, c in zip(TICK_TOPICS, counts, strict=True)))
-        if self.times_differ:
-            probs.append(f"{self.first_times_differ} log times differ from {TICK_TOPICS[0]}")
-        if log.summary is None and SUMMARY_METADATA in log.metadata:  # found by the stream read
-            meta = log.metadata[SUMMARY_METADATA]
-            log.summary = _json(meta, "summary", None)
-            log.stop = _json(meta, "stop", {})
-        log.problems.extend(probs)
-
-
 def read_log(path: str | Path) -> LogData:
     """Read a whole log into memory (columns of every tick: short logs, tests). Commands
     stream instead (:class:`LogStream`). InputError (exit 2) when the file is missing or is
@@ -462,7 +295,7 @@ def read_log(path: str | Path) -> LogData:
         columns = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]
                    if all(k in p for p in parts)}
     else:
-        columns = _columns({}, 0, log.shapes)
+        columns = empty_columns(log.shapes)
     return LogData(
         path=log.path, columns=columns, events=events, logs=logs, record=log.record,
         run_info=log.run_info, layout=log.layout, geometry=log.geometry, summary=log.summary,
@@ -532,8 +365,8 @@ def _crc(fh, start: int, stop: int) -> int:
     return crc
 
 
-def _chunk_messages(chunk: Chunk) -> list[tuple[int, int, bytes]]:
-    """The messages of one chunk (CRC checked), parsed with struct rather than record objects."""
+def _chunk_records(chunk: Chunk) -> bytes:
+    """A chunk's records: decompressed, length and CRC checked."""
     if chunk.compression == "lz4":
         import lz4.frame
 
@@ -550,19 +383,7 @@ def _chunk_messages(chunk: Chunk) -> list[tuple[int, int, bytes]]:
         raise ValueError("chunk decompresses to the wrong size")
     if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
         raise ValueError("chunk CRC mismatch")
-    out = []
-    pos, end = 0, len(data)
-    unpack = struct.unpack_from
-    while pos < end:
-        opcode, length = unpack("<BQ", data, pos)
-        body = pos + 9
-        if body + length > end:
-            raise ValueError("record overruns its chunk")
-        if opcode == Opcode.MESSAGE:
-            cid, _, log_time = unpack("<HIQ", data, body)
-            out.append((cid, log_time, data[body + 22: body + length]))
-        pos = body + length
-    return out
+    return data
 
 
 def _describe(exc: Exception) -> str:
@@ -580,25 +401,3 @@ def _json(meta: dict[str, str] | None, key: str, default):
         return json.loads(meta[key])
     except (KeyError, ValueError, TypeError):
         return default
-
-
-def _columns(by_topic: dict[str, list], n: int, shapes: dict[str, tuple]) -> dict[str, np.ndarray]:
-    cols: dict[str, np.ndarray] = {}
-    for topic, _, fields in SIGNAL_TOPICS:
-        msgs = by_topic.get(topic, [])[:n]
-        for fname, col, kind in fields:
-            if kind == "double":
-                cols[col] = np.array([getattr(m, fname) for m in msgs], dtype=np.float64)
-            elif kind == "fixed32":
-                cols[col] = np.array([getattr(m, fname) for m in msgs], dtype=np.int64)
-            else:
-                width = int(np.prod(shapes[col])) if col in shapes else (
-                    len(getattr(msgs[0], fname)) if msgs else 0)
-                a = np.array([list(getattr(m, fname)) for m in msgs], dtype=np.float64)
-                cols[col] = a.reshape(len(msgs), *(shapes.get(col) or (width,)))
-    poses = by_topic.get(POSE_TOPIC, [])[:n]
-    cols["payload_pos"] = np.array([(p.translation.x, p.translation.y, p.translation.z) for p in poses],
-                                   dtype=np.float64).reshape(len(poses), 3)
-    cols["link_quat"] = np.array([(p.rotation.w, p.rotation.x, p.rotation.y, p.rotation.z) for p in poses],
-                                 dtype=np.float64).reshape(len(poses), 4)
-    return cols
