@@ -24,6 +24,7 @@ worker thread while the main thread waits interruptibly (:func:`call_interruptib
 from __future__ import annotations
 
 import _thread
+import contextlib
 import os
 import signal
 import sys
@@ -204,6 +205,20 @@ def check() -> None:
     """Raise :class:`Interrupted` if a signal has arrived (for compiled loops run in chunks)."""
     if _STATE.pending is not None:
         raise Interrupted(_STATE.pending, _STATE.phase)
+
+
+@contextmanager
+def chunk_checks(name: str) -> Iterator[Callable[[int], None]]:
+    """A stop check for pure code that computes in chunks (``callback(chunks_done)`` between
+    chunks): from the first call on, the phase is ``name`` (until the body ends), and a signal
+    that has arrived raises :class:`Interrupted`."""
+    with contextlib.ExitStack() as stack:
+        def between(chunks_done: int) -> None:
+            if chunks_done == 1:  # more than one chunk: a phase of its own
+                stack.enter_context(phase(name))
+            check()
+
+        yield between
 
 
 def _announce(name: str) -> None:

@@ -276,11 +276,9 @@ def test_writer_threads_do_not_change_the_bytes(tmp_path, monkeypatch):
     from mcap.records import Chunk, MessageIndex
     from mcap.stream_reader import StreamReader
 
-    from arm_testbed.telemetry import outputs
-
     logs = {}
     for overlap in (True, False):
-        monkeypatch.setattr(outputs, "OVERLAP", overlap)
+        monkeypatch.setenv("ARM_TESTBED_WRITER_THREADS", str(int(overlap)))
         assert main(["run", "--duration", "3.5", "--seed", "4", "--out", str(tmp_path), "--name",
                      f"o{int(overlap)}", "--no-figure", "--no-rrd", "--json"]) == 0
         with open(tmp_path / f"o{int(overlap)}.mcap", "rb") as fh:

@@ -221,8 +221,6 @@ class Bench:
         _log("warm-up episode (imports and first calls are not timed)")
         _run_cli(["run", "--scenario", SCENARIO, "--duration", "0.2", "--out",
                   str(self.tmp / "episodes"), "--json", "--force", "--no-figure", "--name", "warm"])
-        from arm_testbed.telemetry import outputs
-
         tel, bare, plain, sync = [], [], [], []
         for k in range(z.repeats):  # interleaved, so that slow phases of the machine hit all
             _log(f"episode {k + 1}/{z.repeats}: {z.episode_s:g} s with MCAP + RRD")
@@ -232,11 +230,11 @@ class Bench:
                         "mcap_bytes": _size(js.get("mcap")), "rrd_bytes": _size(js.get("rrd"))})
             _log(f"episode {k + 1}/{z.repeats}: {z.episode_s:g} s with MCAP + RRD written in "
                  "the episode's thread (no overlap)")
-            outputs.OVERLAP = False
+            os.environ["ARM_TESTBED_WRITER_THREADS"] = "0"  # the Telemetry's overlap option
             try:
                 js, total = _run_cli([*base, "--name", f"sync{k}"])
             finally:
-                outputs.OVERLAP = True
+                os.environ.pop("ARM_TESTBED_WRITER_THREADS")
             sync.append({"wall_s": js["wall_s"], "total_s": total})
             _log(f"episode {k + 1}/{z.repeats}: {z.episode_s:g} s without recording")
             js, total = _run_cli([*base, "--name", f"plain{k}", "--no-mcap", "--no-rrd"])
@@ -284,7 +282,7 @@ class Bench:
                     "(setup, gain verdict, closing the logs); the no-telemetry episode is `run "
                     "--no-mcap --no-rrd` (metrics and the figure's envelope still streamed); "
                     "the no-overlap episode writes MCAP + RRD from the episode's thread "
-                    "(telemetry/outputs.py OVERLAP = False), for the gain of the writer threads",
+                    "(ARM_TESTBED_WRITER_THREADS=0), for the gain of the writer threads",
         }
 
     def telemetry_overhead(self) -> dict:

@@ -9,13 +9,12 @@ P(i→j) = λij / −λii.
 
 from __future__ import annotations
 
-import contextlib
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
-from arm_testbed import interrupt
 from arm_testbed.errors import InputError
 
 #: Tolerance for "a row sums to zero" (1/s).
@@ -198,30 +197,29 @@ def _sample_chunk(generator, cdfs, i, t, horizon_s, rng, times, modes):  # pragm
 
 def sample_path(
     generator: np.ndarray, initial_mode: int, horizon_s: float, rng: np.random.Generator,
-    *, chunk: int = PATH_CHUNK,
+    *, chunk: int = PATH_CHUNK, between_chunks: Callable[[int], None] | None = None,
 ) -> ModePath:
     """Sample r(t) on [0, horizon_s] exactly (exponential holding times and the jump chain).
 
-    Compiled, in chunks of ``chunk`` switches: between chunks a SIGINT/SIGTERM stops it
-    (:func:`arm_testbed.interrupt.check`), so a huge horizon can always be interrupted; memory
-    is :data:`BYTES_PER_SWITCH` per switch (arm_testbed.sim.budget refuses paths that would not
-    fit). The chunk size does not change the path.
+    Compiled, in chunks of ``chunk`` switches: after each chunk that does not end the path,
+    ``between_chunks(chunks_done)`` is called, which may raise to stop (a command passes
+    :func:`arm_testbed.interrupt.chunk_checks`' callback, so a huge horizon can always be
+    interrupted); memory is :data:`BYTES_PER_SWITCH` per switch (arm_testbed.sim.budget refuses
+    paths that would not fit). The chunk size does not change the path.
     """
     gen = np.ascontiguousarray(generator, dtype=float)
     cdfs = jump_cdfs(gen)
     times = [np.zeros(1)]
     modes = [np.array([int(initial_mode)], dtype=np.int64)]
     i, t = int(initial_mode), 0.0
-    with contextlib.ExitStack() as long_path:
-        while True:
-            tb = np.empty(chunk)
-            mb = np.empty(chunk, dtype=np.int64)
-            n, i, t, finished = _sample_chunk(gen, cdfs, i, t, float(horizon_s), rng, tb, mb)
-            times.append(tb[:n].copy() if n < chunk else tb)
-            modes.append(mb[:n].copy() if n < chunk else mb)
-            if finished:
-                break
-            if len(times) == 2:  # more than one chunk: a phase of its own
-                long_path.enter_context(interrupt.phase("sampling the mode path"))
-            interrupt.check()
+    while True:
+        tb = np.empty(chunk)
+        mb = np.empty(chunk, dtype=np.int64)
+        n, i, t, finished = _sample_chunk(gen, cdfs, i, t, float(horizon_s), rng, tb, mb)
+        times.append(tb[:n].copy() if n < chunk else tb)
+        modes.append(mb[:n].copy() if n < chunk else mb)
+        if finished:
+            break
+        if between_chunks is not None:
+            between_chunks(len(times) - 1)
     return ModePath(times=np.concatenate(times), modes=np.concatenate(modes))

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from arm_testbed import interrupt
 from arm_testbed.control.law import CompositeController
 from arm_testbed.control.params import ControllerParams
 from arm_testbed.errors import InputError
@@ -74,7 +75,9 @@ def draw_exogenous(sc: Scenario, seed: int, duration_s: float, sample_rates: boo
     system = sc.system
     drawn = sample_rates or system.true_rates is None
     generator = markov.complete(system.rates, rng) if drawn else system.true_rates
-    path = markov.sample_path(generator, system.initial_mode, duration_s, rng)
+    with interrupt.chunk_checks("sampling the mode path") as between_chunks:
+        path = markov.sample_path(generator, system.initial_mode, duration_s, rng,
+                                  between_chunks=between_chunks)
     return Exogenous(seed=seed, generator=generator, rates_drawn=drawn, path=path,
                      rng_state=rng.bit_generator.state)
 

@@ -43,11 +43,10 @@ from arm_testbed.synthesis.lmi import (
     gain_bound_constraints,
     make_vars,
     recover_gains,
-    run_synthesis,
-    solve,
     symmetrize,
     to_constraints,
 )
+from arm_testbed.synthesis.lmi_solve import run_synthesis, solve
 
 #: Weights w of the pull targets (1 − w) K_first + w K_set, tried in order.
 PULLS = (1.0, 0.75, 0.5, 0.25, 0.0)

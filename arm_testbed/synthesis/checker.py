@@ -39,8 +39,8 @@ from arm_testbed.synthesis.lmi import (
     SynthesisResult,
     hurwitz_report,
     make_vars,
-    run_synthesis,
 )
+from arm_testbed.synthesis.lmi_solve import run_synthesis
 
 
 @dataclass(frozen=True)

@@ -50,11 +50,11 @@ from arm_testbed.synthesis.lmi import (
     _val,
     he,
     recheck,
-    solve,
     sym_bmat,
     symmetrize,
     to_constraints,
 )
+from arm_testbed.synthesis.lmi_solve import solve
 
 CONDITIONS = ("polytopic", "sector")
 #: Decay rates α (1/s) of the S-procedure tried, best containment kept.

@@ -43,11 +43,11 @@ from arm_testbed.synthesis.lmi import (
     make_vars,
     positivity_blocks,
     rate_row,
-    run_synthesis,
     sym_bmat,
     unknown_rate_blocks,
     upsilon11,
 )
+from arm_testbed.synthesis.lmi_solve import run_synthesis
 
 #: Default decay rate q (1/s) of Theorem 2 (not given by the paper).
 Q_DECAY = 0.1

@@ -51,11 +51,11 @@ from arm_testbed.synthesis.lmi import (
     make_vars,
     positivity_blocks,
     rate_row,
-    run_synthesis,
     sym_bmat,
     unknown_rate_blocks,
     upsilon11,
 )
+from arm_testbed.synthesis.lmi_solve import run_synthesis
 
 
 def psi(system: MJSystem, i: int, v: Vars, gamma_sq: Any, mu_i: float,

@@ -64,6 +64,7 @@ from arm_testbed.telemetry.mcap_encode import (
     compile_pose,
     compile_topic,
 )
+from arm_testbed.telemetry.mcap_scene import PAYLOAD_FRAME, WORLD_FRAME, scene_update
 
 PACKAGE = "arm_testbed"
 PROTO_FILE = "arm_testbed/telemetry.proto"
@@ -99,11 +100,6 @@ POSE_TOPIC = "/arm/pose"  # foxglove.FrameTransform world -> payload
 MODE_TOPIC = "/arm/mode"
 SCENE_TOPIC = "/arm/scene"
 LOG_TOPIC = "/run/log"
-WORLD_FRAME, PAYLOAD_FRAME = "world", "payload"
-#: Drawing sizes of the pivot in /arm/scene (not physics): the axle's radius (Rerun's pivot point
-#: has the same), half its length along the hinge axis, its colour (MuJoCo's "base" material).
-PIVOT_RADIUS_M, PIVOT_AXLE_LENGTH_M = 0.016, 0.03
-PIVOT_COLOUR = (0.3, 0.3, 0.35, 1.0)
 
 #: (topic, field) of every recorder column, for messages and ``replay --verify``.
 COLUMN_FIELDS: dict[str, tuple[str, str]] = {
@@ -165,10 +161,6 @@ class _PackedMessageIndex(MessageIndex):
 def log_time_ns(t) -> np.ndarray:
     """Simulated time (s) -> MCAP log time (ns)."""
     return np.rint(np.asarray(t, dtype=np.float64) * 1e9).astype(np.uint64)
-
-
-def payload_radii(geometry: dict) -> list[float]:
-    return [float(r) for r in geometry.get("payload_radius_m", [])] or [0.05]
 
 
 class McapLog:
@@ -279,42 +271,9 @@ class McapLog:
         return MODE_TOPIC, int(log_time_ns(t)), m.SerializeToString()
 
     def scene_message(self, t: float, mode: int) -> tuple[str, int, bytes]:
+        """/arm/scene at time t (s): the arm drawn in ``mode`` (telemetry/mcap_scene.py)."""
         ns = int(log_time_ns(t))
-        radii = payload_radii(self.geometry)
-        r = radii[min(max(mode, 1), len(radii)) - 1]
-        L = float(self.geometry.get("link_length_m", 0.0))
-        colour = _mode_colour(mode)
-        msg = SceneUpdate()
-        e = msg.entities.add(id="arm", frame_id=PAYLOAD_FRAME, frame_locked=True)
-        e.timestamp.FromNanoseconds(ns)
-        e.lifetime.FromNanoseconds(0)  # until replaced
-        s = e.spheres.add()
-        s.pose.position.x = s.pose.position.y = s.pose.position.z = 0.0
-        s.pose.orientation.w = 1.0
-        s.size.x = s.size.y = s.size.z = 2.0 * r
-        s.color.r, s.color.g, s.color.b, s.color.a = colour
-        if L > 0:  # the link, from the payload centre up to the axis (+z in the payload frame)
-            c = e.cylinders.add()
-            c.pose.position.z = L / 2
-            c.pose.orientation.w = 1.0
-            c.size.x = c.size.y = 2.0 * float(self.geometry.get("link_radius_m", 0.012))
-            c.size.z = L
-            c.bottom_scale = c.top_scale = 1.0
-            c.color.r, c.color.g, c.color.b, c.color.a = (0.75, 0.75, 0.8, 1.0)
-        e.metadata.add(key="mode", value=str(mode))
-        e.metadata.add(key="payload_radius_m", value=repr(r))
-        # the pivot: the hinge axle (MuJoCo's y axis) at the world origin, which the link turns about
-        p = msg.entities.add(id="pivot", frame_id=WORLD_FRAME, frame_locked=True)
-        p.timestamp.FromNanoseconds(ns)
-        p.lifetime.FromNanoseconds(0)
-        a = p.cylinders.add()
-        a.pose.orientation.x = a.pose.orientation.w = np.sqrt(0.5)  # +z -> -y: along the hinge
-        rp = float(self.geometry.get("pivot_radius_m", PIVOT_RADIUS_M))
-        a.size.x = a.size.y = 2.0 * rp
-        a.size.z = 2.0 * PIVOT_AXLE_LENGTH_M
-        a.bottom_scale = a.top_scale = 1.0
-        a.color.r, a.color.g, a.color.b, a.color.a = PIVOT_COLOUR
-        return SCENE_TOPIC, ns, msg.SerializeToString()
+        return SCENE_TOPIC, ns, scene_update(self.geometry, ns, mode).SerializeToString()
 
     def log_message(self, t: float, text: str, level: int = Log.INFO) -> tuple[str, int, bytes]:
         ns = int(log_time_ns(t))
@@ -511,9 +470,3 @@ def _writer_internals(w: Writer):
                                            "message_start_time", "message_end_time")):
         return None
     return cb, stats
-
-
-def _mode_colour(mode: int) -> tuple[float, float, float, float]:
-    from arm_testbed.telemetry.rerun_log import mode_colour
-
-    return (*(c / 255.0 for c in mode_colour(mode)), 1.0)

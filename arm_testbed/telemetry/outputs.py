@@ -21,103 +21,38 @@ recording is flushed: ``close`` flushes and turns that into the same one-line er
 ``.rrd.part`` is kept as far as it got). An ``--out`` folder that cannot be written is found
 before the run starts (:meth:`RunOutputs.check`).
 
-Overlap: each writer (MCAP, Rerun) encodes on a thread of its own (:class:`BlockWriter`) while
-the episode kernel, which releases the GIL, simulates the next block; a writer is at most
-:data:`QUEUE_BLOCKS` blocks behind (bounded memory), and gets its blocks in order, so the bytes
-it writes are those of a synchronous run. A writer's failure is reported by the next block (or
-``close``) in the main thread.
+Overlap: each sink (MCAP, Rerun: telemetry/sinks.py) encodes on a thread of its own while the
+episode kernel, which releases the GIL, simulates the next block; a writer is at most
+``sinks.QUEUE_BLOCKS`` blocks behind (bounded memory), and gets its blocks in order, so the
+bytes it writes are those of a synchronous run. A writer's failure is reported by the next
+block (or ``close``) in the main thread.
 """
 
 from __future__ import annotations
 
-import errno
 import fcntl
-import math
 import os
-import queue
 import tempfile
-import threading
 from pathlib import Path
 
 import numpy as np
 
 from arm_testbed import interrupt
 from arm_testbed.errors import InputError, OutputError
+from arm_testbed.telemetry.sinks import (
+    McapSink,
+    RerunSink,
+    Sink,
+    SinkFailed,
+    TelemetryBlock,
+    describe,
+)
 
 PART_SUFFIX = ".part"
-#: Blocks a writer thread may hold queued before the episode waits for it.
-QUEUE_BLOCKS = 2
-#: Whether a Telemetry runs its writers on threads of their own unless told
-#: (``ARM_TESTBED_WRITER_THREADS=0`` writes from the episode's thread; the bench compares both).
-OVERLAP = os.environ.get("ARM_TESTBED_WRITER_THREADS", "1") != "0"
-
-
-class BlockWriter:
-    """Calls ``write(*item)`` on a thread of its own for each ``put(*item)``, in order.
-
-    The first exception a write raises is kept in ``error`` (later items are dropped, never
-    written past a failure); :meth:`drain` waits until every queued item is written."""
-
-    def __init__(self, name: str, write) -> None:
-        self._write = write
-        self._queue: queue.Queue = queue.Queue(maxsize=QUEUE_BLOCKS)
-        self.error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, name=f"arm-testbed-{name}-writer",
-                                        daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while True:
-            item = self._queue.get()
-            try:
-                if item is None:
-                    return
-                if self.error is None:
-                    self._write(*item)
-            except BaseException as exc:  # noqa: BLE001 - handed to the main thread
-                self.error = exc
-            finally:
-                self._queue.task_done()
-
-    def put(self, *item) -> None:
-        """Queue one item; waits (in steps of 0.1 s, so signals are handled) while the queue is
-        full."""
-        self._enqueue(item)
-
-    def _enqueue(self, item: tuple | None) -> None:
-        while True:
-            try:
-                self._queue.put(item, timeout=0.1)
-                return
-            except queue.Full:
-                if not self._thread.is_alive():
-                    return
-
-    def drain(self) -> None:
-        """Wait until every queued item is written (or dropped after an error)."""
-        while self._thread.is_alive() and self._queue.unfinished_tasks:
-            with self._queue.all_tasks_done:
-                if self._queue.unfinished_tasks:
-                    self._queue.all_tasks_done.wait(0.1)
-
-    def stop(self) -> None:
-        """Drain, then end the thread."""
-        self.drain()
-        if self._thread.is_alive():
-            self._enqueue(None)
-            self._thread.join(5.0)
 
 
 def part_path(path: Path) -> Path:
     return path.with_name(path.name + PART_SUFFIX)
-
-
-def describe(exc: BaseException) -> str:
-    """An OSError in words: 'no space left on device (ENOSPC)'."""
-    if isinstance(exc, OSError) and exc.errno is not None:
-        name = errno.errorcode.get(exc.errno, str(exc.errno))
-        return f"{exc.strerror or exc} ({name})"
-    return str(exc)
 
 
 def existing_ancestor(folder: Path) -> Path:
@@ -282,18 +217,26 @@ def arm_geometry(sc) -> dict:
             "payload_radius_m": [float(r) for r in radii]}
 
 
+def writer_threads_default() -> bool:
+    """Whether a Telemetry runs its writers on threads of their own unless told:
+    ``ARM_TESTBED_WRITER_THREADS=0`` in the environment writes from the episode's thread (the
+    bench compares both), read when the Telemetry is made."""
+    return os.environ.get("ARM_TESTBED_WRITER_THREADS", "1") != "0"
+
+
 class Telemetry:
-    """Feeds the episode's blocks of rows to the MCAP and Rerun writers every ``flush_every_s``
-    of simulated time (``on_block``); ``close`` finishes and renames, ``abort`` finishes what was
-    written and keeps the ``.part`` names. Both are idempotent; one of them must run (``finally``).
+    """Feeds the episode's blocks of rows to the run's sinks (telemetry/sinks.py: the MCAP log,
+    the Rerun recording) every ``flush_every_s`` of simulated time (``on_block``); ``close``
+    finishes and renames, ``abort`` finishes what was written and keeps the ``.part`` names.
+    Both are idempotent; one of them must run (``finally``). ``overlap``: the sinks write on
+    threads of their own (None: :func:`writer_threads_default`).
     """
 
     def __init__(self, outputs: RunOutputs, *, sc, params, seed: int, duration_s: float,
                  overrides: dict | None = None, run_info: dict | None = None, spawn: bool = False,
                  flush_every_s: float = 1.0, overlap: bool | None = None) -> None:
         self.outputs = outputs
-        # the writers on threads of their own (False: in this thread)
-        self.overlap = OVERLAP if overlap is None else overlap
+        self.overlap = writer_threads_default() if overlap is None else overlap
         self.sc, self.params = sc, params
         self.seed, self.duration_s = seed, duration_s
         self.overrides = overrides or {}
@@ -302,20 +245,18 @@ class Telemetry:
         self.Tc = params.period_s
         self.block = max(1, int(round(flush_every_s / self.Tc)))
         self.geometry = arm_geometry(sc)
-        self.mcap = None
-        self.rrd = None
+        self.sinks: list[Sink] = []  # the open sinks, in the order their failures are told
+        self._all: list[Sink] = []  # every sink opened (the failed ones included)
         self._live = None
         self._opened = False
         self._done = False
-        self.written = 0  # rows handed to the writers
-        self._ev = 0  # events handed to the writers
-        self.failed: dict[str, str] = {}  # "mcap"/"rrd" -> what went wrong
+        self.written = 0  # rows handed to the sinks
+        self._ev = 0  # events handed to the sinks
+        self.failed: dict[str, str] = {}  # sink name -> what went wrong
+        self._parts: dict[str, Path] = {}  # sink name -> the file it wrote
         self._held: dict | None = None  # a short last block, written by close()
         self._last_t: float | None = None
         self._events_src: list[dict] = []
-        self._threads: dict[str, BlockWriter] = {}  # "mcap"/"rrd" -> its writer thread
-        self._good = 0  # MCAP bytes known complete (the writer thread's last flushed size)
-        self._kept_t = 0.0  # simulated time up to which the MCAP is complete (s)
         # import the writers now, so that the episode's wall time does not include it
         if outputs.mcap is not None:
             import arm_testbed.telemetry.mcap_log  # noqa: F401
@@ -337,6 +278,7 @@ class Telemetry:
     # -- opening ---------------------------------------------------------------------------------
     def _open(self, result, cols: dict | None = None) -> None:
         from arm_testbed.telemetry.provenance import run_record
+        from arm_testbed.telemetry.recorder import UNLOGGED_COLUMNS
 
         self._opened = True
         out = self.outputs
@@ -345,33 +287,29 @@ class Telemetry:
                                  exo.rates_drawn, self.overrides)
         self._events_src = result.recorder.events
         # the columns the log carries (the kernel's y, sigma, u_applied_cmd have no topic yet)
-        from arm_testbed.telemetry.recorder import UNLOGGED_COLUMNS
-
         shapes = {k: v for k, v in result.recorder.shapes.items() if k not in UNLOGGED_COLUMNS}
-        shapes.update({k: () for k in (cols or {}) if k.startswith("signals/")})  # plug-in (#14)
+        shapes.update({k: () for k in (cols or {}) if k.startswith("signals/")})  # a plug-in's
         if out.mcap is not None or out.rrd is not None:
             out.prepare()
         if out.mcap is not None:
-            from arm_testbed.telemetry.mcap_log import McapLog
-
             try:
-                self.mcap = McapLog(part_path(out.mcap), record=self.record,
-                                    run_info=self.run_info, shapes=shapes, geometry=self.geometry)
-            except OSError as exc:
-                self._fail("mcap", exc, 0.0)
+                self._add(McapSink(part_path(out.mcap), out.mcap, record=self.record,
+                                   run_info=self.run_info, shapes=shapes, geometry=self.geometry,
+                                   overlap=self.overlap))
+            except SinkFailed as f:
+                self._fail(McapSink.name, part_path(out.mcap), f.message)
         if out.rrd is not None or self.spawn:
-            from arm_testbed.telemetry.rerun_log import RerunLog
-
             n = shapes["x"][0] if shapes.get("x") else 1
-            self.rrd = RerunLog(part_path(out.rrd) if out.rrd is not None else None,
-                                geometry=self.geometry, rho=self.sc.system.torque_limit,
-                                n_states=n, recording_name=out.name, live=self._live)
-        if self.mcap is not None:
-            self._good = self.mcap.flushed_size()
-            if self.overlap:
-                self._threads["mcap"] = BlockWriter("mcap", self._write_mcap)
-        if self.rrd is not None and self.overlap:
-            self._threads["rrd"] = BlockWriter("rrd", self.rrd.write)
+            part = part_path(out.rrd) if out.rrd is not None else None
+            self._add(RerunSink(part, out.rrd, geometry=self.geometry,
+                                rho=self.sc.system.torque_limit, n_states=n,
+                                recording_name=out.name, live=self._live, overlap=self.overlap))
+
+    def _add(self, sink: Sink) -> None:
+        self.sinks.append(sink)
+        self._all.append(sink)
+        if sink.part is not None:
+            self._parts[sink.name] = sink.part
 
     # -- streaming -------------------------------------------------------------------------------
     def start(self, result) -> None:
@@ -414,87 +352,40 @@ class Telemetry:
             self._ev = len(evs)
         if n:
             self._last_t = float(cols["t"][n - 1])
-        if self.mcap is not None:
-            msgs = []
-            if self.written == 0 and n > 0:
-                m0 = int(cols["mode"][0])
-                msgs += [self.mcap.mode_message(0.0, 0, m0), self.mcap.scene_message(0.0, m0),
-                         self.mcap.log_message(0.0, self._start_text())]
-            for ev in events:
-                msgs += self._event_messages(ev)
-            if final and summary is not None:
-                from foxglove_schemas_protobuf.Log_pb2 import Log
-
-                t_last = max([self._last_t if self._last_t is not None else 0.0]
-                             + [ev["t"] for ev in events])
-                msgs.append(self.mcap.log_message(t_last, _end_text(summary), Log.INFO))
-            self._put("mcap", cols, n, msgs, self.written * self.Tc, b * self.Tc)
-        if self.rrd is not None:
-            self._put("rrd", cols, 0, n, events)
+        block = TelemetryBlock(cols, n, events, self.written * self.Tc, b * self.Tc,
+                               first=self.written == 0 and n > 0, start_text=self._start_text(),
+                               final=final, end_summary=summary if final else None,
+                               last_t=self._last_t)
+        for sink in list(self.sinks):
+            try:
+                sink.put(block)
+            except SinkFailed as f:
+                self._fail(sink.name, sink.part, f.message, sink)
+            self._check_sinks()
         self.written = b
         if final:
-            for w in self._threads.values():
-                w.stop()
-            self._check_writers()
+            for sink in self.sinks:
+                sink.drain()
+            self._check_sinks()
 
-    def _put(self, which: str, *item) -> None:
-        """Hand a block to its writer thread (or write it here when there is none)."""
-        w = self._threads.get(which)
-        if w is not None:
-            w.put(*item)
-        elif which == "mcap":
+    def _check_sinks(self) -> None:
+        """Raise (in the main thread) the first failure of a sink's thread."""
+        for sink in list(self.sinks):
             try:
-                self._write_mcap(*item)
-            except OSError as exc:
-                self._fail("mcap", exc, self._kept_t)
-        else:
-            self.rrd.write(*item)
-        self._check_writers()
+                sink.check()
+            except SinkFailed as f:
+                self._fail(sink.name, sink.part, f.message, sink)
 
-    def _write_mcap(self, cols: dict, n: int, msgs: list, t0: float, t1: float) -> None:
-        """One block into the MCAP (the writer thread); on a failed write the file is cut back
-        to its last complete chunk, and the error raised for the main thread."""
-        try:
-            self.mcap.write(cols, 0, n, msgs)
-            good = self.mcap.flushed_size()  # the block reaches the OS now, errors included
-        except OSError:
-            self.mcap.abandon(self._good)
-            raise
-        self._good, self._kept_t = good, t1
-
-    def _check_writers(self) -> None:
-        """Raise (in the main thread) the first failure of a writer thread."""
-        w = self._threads.get("mcap")
-        if w is not None and w.error is not None:
-            exc = w.error
-            if not isinstance(exc, OSError):
-                raise exc
-            self._fail("mcap", exc, self._kept_t)
-        w = self._threads.get("rrd")
-        if w is not None and w.error is not None:
-            raise w.error
-
-    def _fail(self, which: str, exc: BaseException, t_kept: float) -> None:
-        """A writer failed: record it, finish the other files, raise the one-line error."""
-        path = part_path(self.outputs.mcap if which == "mcap" else self.outputs.rrd)
-        self.failed[which] = _write_failed(which, exc, t_kept)
-        if which == "mcap":
-            self.mcap = None  # abandoned: nothing more goes into it
-            self._threads.pop("mcap", None)
+    def _fail(self, name: str, part: Path | None, message: str, sink: Sink | None = None) -> None:
+        """A sink failed and stopped: record it, finish the other files, raise the one-line
+        error."""
+        self.failed[name] = message
+        if sink is not None and sink in self.sinks:
+            self.sinks.remove(sink)
+        if part is not None:
+            self._parts[name] = part
         self.abort()
-        raise OutputError(str(path), self.failed[which])
-
-    def _event_messages(self, ev: dict) -> list:
-        from foxglove_schemas_protobuf.Log_pb2 import Log
-
-        m = self.mcap
-        t = float(ev["t"])
-        if ev.get("kind") == "mode_switch":
-            return [m.mode_message(t, int(ev["from"]), int(ev["to"])), m.scene_message(t, int(ev["to"])),
-                    m.log_message(t, f"mode {ev['from']} -> {ev['to']}")]
-        if ev.get("kind") == "stop":
-            return [m.log_message(t, f"stopped: {ev.get('reason')} ({ev.get('detail', '')})", Log.WARNING)]
-        return []
+        raise OutputError(str(part), message)
 
     def _start_text(self) -> str:
         i = self.run_info
@@ -504,7 +395,7 @@ class Telemetry:
 
     # -- ending ----------------------------------------------------------------------------------
     def close(self, result, summary: dict | None = None) -> dict[str, str | None]:
-        """Write the rest, finish both files and rename them; returns the final paths.
+        """Write the rest, finish every file and rename it; returns the final paths.
 
         A failed write raises OutputError naming the file (kept as ``.part``); the files that
         were written completely are still finished and renamed."""
@@ -526,9 +417,9 @@ class Telemetry:
                 if not self._done:
                     self._finish(summary, stop)
             self._done = True
-            for which, p in (("mcap", self.outputs.mcap), ("rrd", self.outputs.rrd)):
-                if p is not None and which not in self.failed:
-                    self.outputs.commit(p)
+            for sink in self._all:
+                if sink.target is not None and sink.name not in self.failed:
+                    self.outputs.commit(sink.target)
         self._raise_failure()
         return self.paths()
 
@@ -542,38 +433,23 @@ class Telemetry:
             self._finish(None)
 
     def _finish(self, summary: dict | None, stop: dict | None = None) -> None:
-        for which, w in list(self._threads.items()):  # every queued block written first
-            w.stop()
-            if which == "mcap" and w.error is not None and self.mcap is not None:
-                self.mcap = None  # abandoned by its thread (cut back to its last chunk)
-                self.failed.setdefault("mcap", _write_failed("mcap", w.error, self._kept_t))
-        self._threads.clear()
+        sinks, self.sinks = self.sinks, []
         try:
-            if self.mcap is not None:
-                try:
-                    self.mcap.close(summary, stop)
-                except OSError as exc:
-                    self.failed["mcap"] = (f"write failed while closing: {describe(exc)}; the "
-                                           "chunks before it are readable by arm-testbed replay")
+            for sink in sinks:
+                failed = sink.finish(summary, stop)
+                if failed is not None:
+                    self.failed.setdefault(sink.name, failed)
         finally:
-            if self.rrd is not None:
-                try:
-                    self.rrd.close()
-                except (OSError, RuntimeError) as exc:  # Rerun's sink reports at flush
-                    self.failed["rrd"] = (f"write failed: {describe(exc)}; the recording is "
-                                          "kept as far as it got")
-            elif self._live is not None:  # spawned, but the episode never ticked
-                self._live.disconnect()
+            if self._live is not None and not any(isinstance(s, RerunSink) for s in self._all):
+                self._live.disconnect()  # spawned, but the episode never ticked
 
     def _raise_failure(self) -> None:
-        for which in ("mcap", "rrd"):
-            if which in self.failed:
-                target = self.outputs.mcap if which == "mcap" else self.outputs.rrd
-                others = [str(p) for w, p in (("mcap", self.outputs.mcap),
-                                              ("rrd", self.outputs.rrd))
-                          if p is not None and w not in self.failed]
+        for sink in self._all:
+            if sink.name in self.failed:
+                others = [str(s.target) for s in self._all
+                          if s.target is not None and s.name not in self.failed]
                 extra = f" ({', '.join(others)} complete)" if others else ""
-                raise OutputError(str(part_path(target)), self.failed[which] + extra)
+                raise OutputError(str(self._parts.get(sink.name)), self.failed[sink.name] + extra)
 
     def paths(self) -> dict[str, str | None]:
         o = self.outputs
@@ -581,17 +457,3 @@ class Telemetry:
                 "rrd": str(o.rrd) if o.rrd is not None else None}
 
 
-def _write_failed(which: str, exc: BaseException, t_kept: float) -> str:
-    """The one-line account of a failed write: what failed and what is kept."""
-    kept = (f"the log up to t = {t_kept:g} s is kept in this file (arm-testbed replay reads it)"
-            if which == "mcap" else "the recording is kept as far as it got")
-    return f"write failed: {describe(exc)}; {kept}"
-
-
-def _end_text(s: dict) -> str:
-    def f(v):
-        return f"{v:.4g}" if isinstance(v, float) and math.isfinite(v) else str(v)
-
-    return (f"finished: status {s.get('status')}, x_rms {f(s.get('x_rms'))}, dob_err_rms "
-            f"{f(s.get('dob_err_rms'))}, nn_err_rms {f(s.get('nn_err_rms'))}, saturation "
-            f"{f(s.get('saturation_fraction'))}")
