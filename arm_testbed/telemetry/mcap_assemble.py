@@ -10,6 +10,7 @@ Both give the same columns, bit for bit.
 
 from __future__ import annotations
 
+import json
 import struct
 from dataclasses import dataclass
 
@@ -253,8 +254,6 @@ class Assembler:
 
     def finish(self) -> None:
         """The problems only the whole read shows (counts, message totals)."""
-        from arm_testbed.telemetry.mcap_read import _json
-
         log = self.log
         probs: list[str] = []
         if log.record is None:
@@ -274,8 +273,8 @@ class Assembler:
             probs.append(f"{self.first_times_differ} log times differ from {TICK_TOPICS[0]}")
         if log.summary is None and SUMMARY_METADATA in log.metadata:  # found by the stream read
             meta = log.metadata[SUMMARY_METADATA]
-            log.summary = _json(meta, "summary", None)
-            log.stop = _json(meta, "stop", {})
+            log.summary = meta_json(meta, "summary", None)
+            log.stop = meta_json(meta, "stop", {})
         log.problems.extend(probs)
 
 
@@ -308,6 +307,9 @@ def topic_columns(topic: str, msgs: list, shapes: dict[str, tuple]) -> dict[str,
                                    for p in msgs], dtype=np.float64).reshape(len(msgs), 4)}
     cols: dict[str, np.ndarray] = {}
     fields = next(f for t, _, f in SIGNAL_TOPICS if t == topic)
+    if msgs:  # a log written before a field existed has no column for it
+        have = msgs[0].DESCRIPTOR.fields_by_name
+        fields = tuple(f for f in fields if f[0] in have)
     for fname, col, kind in fields:
         if kind == "double":
             cols[col] = np.array([getattr(m, fname) for m in msgs], dtype=np.float64)
@@ -327,3 +329,13 @@ def empty_columns(shapes: dict[str, tuple]) -> dict[str, np.ndarray]:
     for topic in TICK_TOPICS:
         cols.update(topic_columns(topic, [], shapes))
     return cols
+
+
+def meta_json(meta: dict[str, str] | None, key: str, default):
+    """A metadata record's JSON value (``default`` where it is missing or not JSON)."""
+    if meta is None:
+        return default
+    try:
+        return json.loads(meta[key])
+    except (KeyError, ValueError, TypeError):
+        return default

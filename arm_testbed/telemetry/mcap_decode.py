@@ -84,8 +84,9 @@ class TickDecoder:
                 if any(k != "double" for _, _, k in cols):
                     continue
             else:
-                if any(by_field.get(f) != k for f, _, k in want):
-                    continue  # a field the protobuf path reads is missing or of another type
+                want = [w for w in want if w[0] in by_field]  # an older log may lack a field
+                if any(by_field[f] != k for f, _, k in want):
+                    continue  # a field of another type: protobuf decodes it
                 col_of = {f: c for f, c, _ in want}
                 cols = [(f, col_of.get(f, f"\0{ch.topic}/{f}"), k) for f, k in fields]
             if any(k == "doubles" and c not in shapes for _, c, k in cols):

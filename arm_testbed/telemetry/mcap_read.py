@@ -10,7 +10,6 @@ recovers the prefix: every complete, CRC-valid chunk up to the first damaged rec
 
 from __future__ import annotations
 
-import json
 import os
 import struct
 import zlib
@@ -26,6 +25,7 @@ from mcap.stream_reader import StreamReader
 
 from arm_testbed.errors import InputError
 from arm_testbed.telemetry.mcap_assemble import Assembler, Block, empty_columns
+from arm_testbed.telemetry.mcap_assemble import meta_json as _json
 from arm_testbed.telemetry.mcap_log import RUN_METADATA, SUMMARY_METADATA, TICK_TOPICS
 from arm_testbed.telemetry.mcap_summary import read_indexed, read_summary
 
@@ -392,12 +392,3 @@ def _describe(exc: Exception) -> str:
         text = text[:157] + "..."
     name = type(exc).__name__
     return f"{name}: {text}" if text else name
-
-
-def _json(meta: dict[str, str] | None, key: str, default):
-    if meta is None:
-        return default
-    try:
-        return json.loads(meta[key])
-    except (KeyError, ValueError, TypeError):
-        return default
