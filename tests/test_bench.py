@@ -124,6 +124,14 @@ def test_replay_memory_row_consistent(report):
     assert r["ratio"] == max(r["growth"].values()) and r["met"] == (r["ratio"] <= 1.3)
 
 
+def test_replay_vs_run_row_consistent(report):
+    r = report["replay_vs_run"]
+    assert r["episode_s"] == report["sizes"]["episode_s"]
+    assert _finite_positive(r["run_s"]) and _finite_positive(r["replay_s"])
+    assert r["ratio"] == pytest.approx(r["replay_s"] / r["run_s"])
+    assert r["met"] == (r["ratio"] <= 1.0)
+
+
 def test_memory_row_consistent(report):
     m = report["memory"]
     assert _finite_positive(m["peak_rss_small_mb"]) and _finite_positive(m["peak_rss_big_mb"])
