@@ -13,6 +13,7 @@ import pytest
 
 from arm_testbed import cli
 from arm_testbed.experiments import bench
+from arm_testbed.experiments.bench.random_problems import random_system
 
 
 def _finite_positive(x) -> bool:
@@ -158,8 +159,8 @@ def test_markdown_table_has_every_row(report):
 
 
 def test_random_systems_reproducible_and_valid():
-    a = bench.random_system(4, 3, np.random.default_rng([7, 4, 3]))
-    b = bench.random_system(4, 3, np.random.default_rng([7, 4, 3]))
+    a = random_system(4, 3, np.random.default_rng([7, 4, 3]))
+    b = random_system(4, 3, np.random.default_rng([7, 4, 3]))
     assert a.s == 4 and a.n == 3 and a.r == 2
     assert np.array_equal(a.rates.known, b.rates.known, equal_nan=True)
     assert a.rates.admits(a.true_rates)
@@ -204,3 +205,30 @@ def test_startup_rows_consistent(report):
     assert set(m["files"]) == {"mcap", "rrd", "png"}
     assert m["ratio"] == pytest.approx(m["process_s"] / m["episode_wall_s"])
     assert m["met"] == (m["ratio"] <= 1.5)
+
+
+def test_every_row_has_a_measuring_function_in_the_table_order():
+    from arm_testbed.flags.bench import KEYS
+
+    assert tuple(bench.ROWS) == KEYS == bench.KEYS
+
+
+def test_a_typed_row_renders_to_the_json_keys_and_the_table():
+    row = bench.BenchRow("startup_s", value=2.0, target=1.0, met=False, measured="process 2 s",
+                         baseline="episode 0.001 s", target_text="<= 1 s",
+                         details={"process_s": 2.0})
+    js = row.to_json()
+    assert js == {"process_s": 2.0, "ratio": 2.0, "target": 1.0, "met": False,
+                  "measured": "process 2 s", "baseline": "episode 0.001 s",
+                  "target_text": "<= 1 s", "unit": "ratio"}
+    result = bench.BenchResult(machine={"cpu": "c", "cores": 2, "cores_usable": 2, "python": "3",
+                                        "mujoco": "m", "integrator": "mjINT_EULER",
+                                        "physics_dt_s": 5e-4},
+                               platform={}, quick=False, sizes={},
+                               rows={"startup_s": row, "cli_help_s": bench.RowFailure(
+                                   "cli_help_s", "RuntimeError: x")})
+    assert result.failed
+    text = bench.markdown(result)
+    assert "| `startup_s` | process 2 s | episode 0.001 s | 2 | <= 1 s | **no** |" in text
+    assert "| `cli_help_s` | error: RuntimeError: x |" in text
+    assert text.index("`cli_help_s`") < text.index("`startup_s`")  # the table's order

@@ -301,7 +301,7 @@ def test_signal_while_sampling_a_huge_mode_path(tmp_path):
 
 def _random_scenario(path: Path, s: int, n: int) -> Path:
     """An explicit-matrix (ODE) scenario of a random MJS, as the synthesis benchmark draws it."""
-    from arm_testbed.experiments.bench import random_system
+    from arm_testbed.experiments.bench.random_problems import random_system
 
     sysm = random_system(s, n, np.random.default_rng([7, s, n]))
 

@@ -37,12 +37,10 @@ def main(args) -> int:
         print(bench.profile(args.profile_duration))
         return 0
     result = bench.run(keys, quick=args.quick)
+    data = result.to_json()
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(result, indent=1) + "\n")
+        args.out.write_text(json.dumps(data, indent=1) + "\n")
         print(f"bench: wrote {args.out}", file=sys.stderr)
-    if args.json:
-        print(json.dumps(result))
-    else:
-        print(bench.markdown(result))
-    return 1 if any("error" in result[k] for k in bench.KEYS if k in result) else 0
+    print(json.dumps(data) if args.json else bench.markdown(data))
+    return 1 if result.failed else 0
