@@ -104,8 +104,21 @@ def test_figures_from_a_log(tmp_path, capsys):
 
 
 def test_report_quick(tmp_path, capsys):
+    from arm_testbed import paths
+    from arm_testbed.experiments.report import readme as regions
+
     out = tmp_path / "docs" / "reproduction.md"
-    assert main(["report", "--quick", "--out", str(out)]) == 0
+    readme = tmp_path / "README.md"
+    shipped = (paths.ROOT / "README.md").read_text()
+    readme.write_text(shipped)
+    assert main(["report", "--quick", "--out", str(out), "--readme", str(readme)]) == 0
+    filled = readme.read_text()
+    before, after = regions.regions(shipped), regions.regions(filled)
+    assert set(after) == set(before) == set(regions.GENERATORS)  # every region filled
+    for name, body in after.items():
+        assert body.strip() and body != before[name], name  # the quick run's numbers went in
+    assert "5 s, `--seed 1`" in after["realistic_vs_ideal"]  # the short horizon is named
+    assert regions.REGION.sub("", filled) == regions.REGION.sub("", shipped)  # the rest is kept
     text = out.read_text()
     for heading in ("## Gains", "## Example 2", "## Example 1", "## Monte Carlo", "## Ablation"):
         assert heading in text
@@ -117,6 +130,33 @@ def test_report_quick(tmp_path, capsys):
                 "figures/example2_example2_design_phase.png",
                 "figures/example1_thm4_fig2_modes.png"):
         assert ref in text and (out.parent / ref).exists(), ref
+
+
+def test_every_readme_region_has_a_generator_and_its_shape():
+    """The README's generated regions: each named once, closed, with a generator, and each
+    shaped as its generator writes it (the same table header; the numbers come from `report
+    --readme README.md` at the shipped horizons)."""
+    from arm_testbed import paths
+    from arm_testbed.experiments.report import readme as regions
+
+    text = (paths.ROOT / "README.md").read_text()
+    names = regions.region_names(text)
+    assert sorted(names) == sorted(regions.GENERATORS)
+    assert regions.fill(text, {n: regions.regions(text)[n] for n in names}) == text
+    body = regions.regions(text)
+    assert body["ablation"].startswith("| controller | x_final | observer err RMS, t ≥ 10 s |")
+    assert body["realistic_vs_ideal"].startswith("| scenario | controller | x_final (rad) |")
+    assert "70 s, `--seed 1`" in body["realistic_vs_ideal"]
+    assert body["main_job"].startswith("`example2_design.toml`, seed 1, 70 s: after t ≥ 10 s")
+
+
+def test_a_region_without_a_generator_is_refused(tmp_path, capsys):
+    readme = tmp_path / "README.md"
+    readme.write_text("a\n<!-- report:begin nope -->\nold\n<!-- report:end nope -->\n")
+    rc = main(["report", "--quick", "--out", str(tmp_path / "r.md"), "--readme", str(readme)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "README.md: nope: region has no generator" in err, err
+    assert "old" in readme.read_text() and not (tmp_path / "r.md").exists()  # nothing written
 
 
 def test_help_on_every_command(capsys):
