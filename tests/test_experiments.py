@@ -148,6 +148,8 @@ def test_every_readme_region_has_a_generator_and_its_shape():
     assert body["realistic_vs_ideal"].startswith("| scenario | controller | x_final (rad) |")
     assert "70 s, `--seed 1`" in body["realistic_vs_ideal"]
     assert body["main_job"].startswith("`example2_design.toml`, seed 1, 70 s: after t ≥ 10 s")
+    assert body["design_targets"].startswith("**The design meets the targets on every seed** "
+                                             "(8 seeds, 70 s)")
 
 
 def test_a_region_without_a_generator_is_refused(tmp_path, capsys):

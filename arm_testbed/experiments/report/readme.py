@@ -77,11 +77,46 @@ def main_job(rep: Report) -> str:
             f"{sci(m['dob_err_rms'])} and {sci(m['nn_err_rms'])} RMS.")
 
 
+def _times(a: float | None, b: float | None) -> str:
+    """a / b as a factor to 2 significant digits ("200×"); "—" without both."""
+    if a is None or not b:
+        return "—"
+    return f"{float(f'{a / b:.2g}'):g}×"
+
+
+def design_targets(rep: Report) -> str:
+    """Whether the designed row of the ablation meets the targets on every seed, and how far
+    the feasibility gains' row is from it (means over the seeds)."""
+    table = rep.ablation.table
+    d = table[0]  # the designed composite law, the scenario's default
+    f = next(r for r in table if "example2_thm4" in r["row"])
+    cert = {r.file: r.certificate for r in rep.example2.runs}
+    checks = (("observer error RMS after 10 s", "dob_err_rms_settled", 0.01),
+              ("network error RMS", "nn_err_rms_settled", 0.005), ("x_final", "x_final", 1e-4))
+    judged = all(d[f"{k}_max"] is not None for _, k, _ in checks)
+    met = judged and d["failures"] == 0 and all(d[f"{k}_max"] <= t for _, k, t in checks)
+    head = ("**The design meets the targets on every seed**" if met else
+            "**The design misses a target on some seed**" if judged else
+            "**The targets are not judged** (the horizon ends before the settled window)")
+    worst = ", ".join(f"{name} ≤ {sci(d[f'{k}_max'])} (target {t:g})" for name, k, t in checks)
+    return (f"{head} ({d['episodes']} seeds, {rep.ablation.duration_s:g} s): {worst}; its "
+            f"observer poles lie left of −{cert['example2_design.toml']['observer_decay']:.3g} "
+            "1/s. The feasibility point `example2_thm4.toml` (the paper's way: LMIs solved for "
+            "feasibility only) has an observer error "
+            f"{_times(f['dob_err_rms_settled'], d['dob_err_rms_settled'])} larger "
+            f"({sci(f['dob_err_rms_settled'])}), a network error "
+            f"{_times(f['nn_err_rms_settled'], d['nn_err_rms_settled'])} larger "
+            f"({sci(f['nn_err_rms_settled'])}) and x_final {_times(f['x_final'], d['x_final'])} "
+            f"larger ({sci(f['x_final'])}), because its slowest observer pole is at "
+            f"−{cert['example2_thm4.toml']['observer_decay']:.2g} 1/s.")
+
+
 #: Each README region and its generator.
 GENERATORS: dict[str, Callable[[Report], str]] = {
     "ablation": lambda rep: ablation_markdown(rep.ablation.table),
     "realistic_vs_ideal": realistic_vs_ideal,
     "main_job": main_job,
+    "design_targets": design_targets,
 }
 
 
