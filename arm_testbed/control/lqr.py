@@ -10,7 +10,10 @@ period T (zero-order hold), Φ_i = e^{A_i T}, Γ_i = ∫_0^T e^{A_i τ} dτ B_i,
 (the sampled form of ∫ xᵀQx + R u² dt, so Q, R keep their continuous-time meaning):
 
     P_i = Φᵀ P Φ − Φᵀ P Γ (R_d + Γᵀ P Γ)⁻¹ Γᵀ P Φ + Q_d,   K_i = (R_d + Γᵀ P_i Γ)⁻¹ Γᵀ P_i Φ,
-    u = sat_ρ(−K_σ x)  with σ the believed mode.
+    u = −K_σ x  with σ the believed mode,
+
+returned as the command; the actuator saturates it at ρ (MuJoCo's ctrlrange), as for the other
+baselines, so ``saturation_fraction`` counts the ticks beyond ρ.
 
 The discrete algebraic Riccati equation is solved once, at construction, by the structure-
 preserving doubling algorithm (Chu, Fan, Lin, Wang 2004; quadratic convergence) in
@@ -89,15 +92,15 @@ def lqr_gain(phi: np.ndarray, gam: np.ndarray, q: np.ndarray, r: np.ndarray
 
 
 class PerModeLQR:
-    """u = sat_ρ(−K_σ x), one discrete LQR gain per mode. Units: Q weights in 1/rad² and
-    s²/rad² (on x1, x2), R in 1/(N·m)², period in s, torques in N·m."""
+    """u = −K_σ x (saturated by the actuator), one discrete LQR gain per mode, Q = diag(q_x1, q_x2). Units: q_x1 in
+    1/rad², q_x2 in s²/rad², R in 1/(N·m)², period in s, torques in N·m."""
 
-    def __init__(self, q_diag: list[float], r: float, model: str = "models/single_link_arm.toml",
+    def __init__(self, q_x1: float, q_x2: float, r: float, model: str = "models/single_link_arm.toml",
                  linearize_gravity: bool = False, use_mode: bool = True, nominal_mode: int = 1,
-                 torque_limit_Nm: float | None = None, period_s: float = 0.001) -> None:
-        q = np.asarray(q_diag, dtype=float)
-        if q.ndim != 1 or q.size != 2 or not np.all(np.isfinite(q)) or np.any(q < 0) or q.sum() == 0:
-            raise ValueError("q_diag must be two non-negative weights [q_x1, q_x2], not both 0")
+                 period_s: float = 0.001) -> None:
+        q = np.array([q_x1, q_x2], dtype=float)
+        if not np.all(np.isfinite(q)) or np.any(q < 0) or q.sum() == 0:
+            raise ValueError("q_x1, q_x2 must be non-negative weights, not both 0")
         if not (np.isfinite(r) and r > 0):
             raise ValueError("r must be positive")
         if not (np.isfinite(period_s) and period_s > 0):
@@ -109,9 +112,6 @@ class PerModeLQR:
         self.period_s = float(period_s)
         self.use_mode = bool(use_mode)
         self.nominal = int(nominal_mode) - 1
-        self.limit = float(torque_limit_Nm) if torque_limit_Nm else float(self.system.torque_limit)
-        if self.limit <= 0:
-            raise ValueError("torque_limit_Nm must be positive (N·m)")
         T = self.period_s
         self.Q = np.diag(q) * T
         self.R = np.array([[float(r) * T]])
@@ -132,10 +132,9 @@ class PerModeLQR:
 
     def step(self, t: float, x, mode: int) -> float:
         k1, k2 = self._k[mode if self.use_mode else self.nominal]
-        u = -(k1 * float(x[0]) + k2 * float(x[1]))
-        self.u = min(max(u, -self.limit), self.limit)
+        self.u = -(k1 * float(x[0]) + k2 * float(x[1]))
         return self.u
 
     def signals(self) -> dict[str, float]:
-        """The command before the actuator (N·m), already within ±ρ."""
+        """The command before the actuator (N·m)."""
         return {"u_lqr": self.u}

@@ -4,10 +4,12 @@
 With the error e = 0 − x1 (the set point is the origin) and the measured rate as the derivative
 (no derivative kick, no filter needed: x2 is measured),
 
-    v = k_p e + I − k_d x2 + g_ff,   u = sat_ρ(v),   İ = k_i e + (u − v) / T_t,
+    v = k_p e + I − k_d x2 + g_ff,   İ = k_i e + (sat_ρ(v) − v) / T_t,
 
 where g_ff = m_σ g L sin x1 (the believed mode's payload, from the mode table in models/) when
-``gravity_feedforward`` is on, else 0. While the actuator saturates, (u − v)/T_t bleeds the
+``gravity_feedforward`` is on, else 0. The command returned is v; the actuator saturates it at ρ
+(as for the other baselines), and ρ (``torque_limit_Nm``, default the mode table's) is what the
+back-calculation assumes. While the actuator saturates, (u − v)/T_t bleeds the
 integrator back towards the value that keeps v at the limit (back-calculation); T_t defaults to
 √(T_i T_d) = √(k_d / k_i) (Åström & Hägglund's rule). The integrator is stepped forward (Euler)
 over the period after the command is computed. Parameters: controllers/pid.toml; tuning measured
@@ -63,8 +65,8 @@ class AntiWindupPID:
         v = self.kp * e + self.integral - self.kd * x2 + g
         u = min(max(v, -self.limit), self.limit)
         self.integral += self.period_s * (self.ki * e + (u - v) / self.tt)
-        self.u = u
-        return u
+        self.u = v
+        return v
 
     def signals(self) -> dict[str, float]:
         """The integrator's torque I (N·m)."""

@@ -44,6 +44,8 @@ PLUGIN_ROWS: tuple[tuple[str, str], ...] = (
     ("linear ADRC, b0 = 1/J_i (mode used)", "adrc.toml"),
     ("linear ADRC, b0 = 1/J_nominal (mode unused)", "adrc_nominal.toml"),
     ("sliding mode, boundary layer", "smc.toml"),
+    ("per-mode LQR", "lqr.toml"),
+    ("PID, anti-windup, gravity feed-forward", "pid.toml"),
 )
 
 

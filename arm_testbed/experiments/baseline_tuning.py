@@ -1,4 +1,4 @@
-"""Tuning the baseline plug-ins (ADRC, sliding mode) by measurement on a scenario.
+"""Tuning the baseline plug-ins (ADRC, sliding mode, LQR, PID) by measurement on a scenario.
 
 Each candidate is the shipped parameter file with the tuned keys replaced; every candidate runs
 on the same tuning seeds (spawned from ``--seed``, distinct from the ablation's seeds so that
@@ -7,7 +7,7 @@ the ablation is not evaluated on the seeds it was tuned on) and is ranked by the
 x_final (rad), the steady state. A candidate that fails (diverges, controller error) on any
 seed is out.
 
-    uv run python -m arm_testbed.experiments.baseline_tuning [--round coarse|refine]
+    uv run python -m arm_testbed.experiments.baseline_tuning [--round coarse|refine|lqr|pid|...]
 
 prints one markdown table per file (controllers/README.md quotes them).
 """
@@ -41,6 +41,19 @@ GRIDS: dict[str, tuple[tuple[str, dict[str, tuple[float, ...]]], ...]] = {
         ("adrc_nominal.toml", {"omega_o": (40.0, 80.0, 160.0), "omega_c": (2.0,)}),
         ("smc.toml", {"lambda_per_s": (0.25, 0.5, 1.0), "gain_Nm": (2.0, 3.0, 4.0),
                       "boundary_layer": (0.05,)}),
+    ),
+    # only Q/R matters (scaling both leaves K unchanged): R = 1, Q swept over decades
+    "lqr": (
+        ("lqr.toml", {"q_x1": (1.0, 10.0, 100.0, 1000.0), "q_x2": (0.1, 1.0, 10.0, 100.0)}),
+    ),
+    "lqr-refine": (
+        ("lqr.toml", {"q_x1": (1e3, 1e4, 1e5), "q_x2": (100.0, 1000.0, 10000.0)}),
+    ),
+    "pid": (
+        ("pid.toml", {"kp": (4.0, 8.0, 16.0), "ki": (0.5, 2.0, 8.0), "kd": (4.0, 8.0, 16.0)}),
+    ),
+    "pid-refine": (
+        ("pid.toml", {"kp": (16.0, 32.0, 64.0), "ki": (1.0, 2.0, 4.0), "kd": (16.0, 32.0)}),
     ),
 }
 #: Candidates whose mean x_rms is within this fraction of the best are ranked by x_final.

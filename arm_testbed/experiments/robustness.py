@@ -119,16 +119,19 @@ BY_NAME = {imp.name: imp for imp in IMPERFECTIONS}
 #: ``--controller`` given), run as the composite law and as DOBC (the same file, so the same K_i,
 #: L and observer input; kind "dobc" drops the network). The baselines are the plug-ins the
 #: ablation runs (experiments/ablation.py PLUGIN_ROWS; controllers/README.md): linear ADRC with
-#: b0 = 1/J of the believed mode, and boundary-layer sliding mode. They read the same sensed y
+#: b0 = 1/J of the believed mode, boundary-layer sliding mode, per-mode LQR and anti-windup PID.
+#: They read the same sensed y
 #: and believed mode σ, and their torque goes through the same delay, motor and friction.
 CONTROLLERS: tuple[tuple[str, str | None, dict], ...] = (
     ("composite", None, {"kind": "composite"}),
     ("DOBC", None, {"kind": "dobc"}),
     ("ADRC", "adrc.toml", {}),
     ("SMC", "smc.toml", {}),
+    ("LQR", "lqr.toml", {}),
+    ("PID", "pid.toml", {}),
 )
-#: The plug-in baselines carry Example 2's arm in their data (J_i, m_i g L): they join the study
-#: only on a MuJoCo-arm scenario with as many modes as their files list (controllers_for).
+#: The plug-in baselines carry Example 2's arm in their data (J_i, m_i g L, or the mode table
+#: they name): they join the study only on a MuJoCo-arm scenario with as many modes as their files list (controllers_for).
 #: Metrics reduced per cell (each: mean, std, min, max over the seeds that finished).
 CELL_METRICS = ("x_final", "dob_err_rms", "nn_err_rms", "saturation_fraction", "x_rms")
 #: A cell is "degraded" when its mean x_final exceeds this factor times the ideal cell's, or
@@ -173,6 +176,10 @@ def controllers_for(scenario_arg: str, controller: Path | None = None
         spec = resolve_controller(sc, paths.CONTROLLERS / file)
         n = len(spec.kwargs.get("inertia_kgm2", ())) if not isinstance(spec, ControllerParams) \
             else 0
+        if not n and "model" in getattr(spec, "kwargs", {}):  # LQR, PID: the mode table they name
+            from arm_testbed.control.lqr import load_model
+
+            n = load_model(spec.kwargs["model"]).s
         if n == sc.system.s:
             out.append((label, paths.CONTROLLERS / file, over))
     return out

@@ -15,7 +15,8 @@ def register(sub) -> None:
         sub, "robustness",
         help="degradation under sensors, delays, motor lag, friction, mode errors",
         description="Run the composite law, DOBC (the same gains, no network) and, on the MuJoCo "
-        "arm, the linear-ADRC and sliding-mode baselines (controllers/adrc.toml, smc.toml) under "
+        "arm, the linear-ADRC, sliding-mode, LQR and PID baselines (controllers/adrc.toml, smc.toml, "
+        "lqr.toml, pid.toml) under "
         "each physical imperfection alone "
         "(encoder resolution, sensor noise, measurement delay, computation delay, actuator lag, "
         "Coulomb friction, mode-detection delay, mode-observation error) at three levels from "
