@@ -92,8 +92,9 @@ def lqr_gain(phi: np.ndarray, gam: np.ndarray, q: np.ndarray, r: np.ndarray
 
 
 class PerModeLQR:
-    """u = −K_σ x (saturated by the actuator), one discrete LQR gain per mode, Q = diag(q_x1, q_x2). Units: q_x1 in
-    1/rad², q_x2 in s²/rad², R in 1/(N·m)², period in s, torques in N·m."""
+    """u = −K_σ x (saturated by the actuator), one discrete LQR gain per mode,
+    Q = diag(q_x1, q_x2). Units: q_x1 in 1/rad², q_x2 in s²/rad², R in 1/(N·m)², period in s,
+    torques in N·m."""
 
     def __init__(self, q_x1: float, q_x2: float, r: float, model: str = "models/single_link_arm.toml",
                  linearize_gravity: bool = False, use_mode: bool = True, nominal_mode: int = 1,

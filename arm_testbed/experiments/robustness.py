@@ -131,7 +131,8 @@ CONTROLLERS: tuple[tuple[str, str | None, dict], ...] = (
     ("PID", "pid.toml", {}),
 )
 #: The plug-in baselines carry Example 2's arm in their data (J_i, m_i g L, or the mode table
-#: they name): they join the study only on a MuJoCo-arm scenario with as many modes as their files list (controllers_for).
+#: they name): they join the study only on a MuJoCo-arm scenario with as many modes as their
+#: files list (controllers_for).
 #: Metrics reduced per cell (each: mean, std, min, max over the seeds that finished).
 CELL_METRICS = ("x_final", "dob_err_rms", "nn_err_rms", "saturation_fraction", "x_rms")
 #: A cell is "degraded" when its mean x_final exceeds this factor times the ideal cell's, or
