@@ -71,13 +71,13 @@ def test_pid_back_calculation_bounds_the_integrator():
     x = np.array([0.8, 0.0])  # held away from the set point: the command saturates throughout
     for c in (held, free):
         c.reset(x, 0)
-    trace = []
     for k in range(20_000):  # 20 s at 1 kHz
-        held.step(k * 1e-3, x, 0)
-        free.step(k * 1e-3, x, 0)
-        trace.append(held.integral)
-    assert abs(trace[-1] - trace[9_999]) < 1e-6 * max(1.0, abs(trace[-1]))  # settled
-    assert abs(free.integral) > 10 * abs(held.integral)  # without it: winds up, −k_i·0.8·t
+        assert held.step(k * 1e-3, x, 0) < -held.limit and free.step(k * 1e-3, x, 0) < -held.limit
+    e, g = -0.8, held.mgl[0] * np.sin(0.8)
+    # İ = k_i e + (−ρ − v)/T_t = 0 with v = k_p e + I + g: the integrator rests at I*
+    rest = -held.limit - held.kp * e - g + held.tt * held.ki * e
+    assert abs(held.integral - rest) < 1e-2 * max(1.0, abs(rest))
+    assert free.integral == pytest.approx(held.ki * e * 20.0, rel=1e-3)  # without: winds up
 
 
 # -- each baseline through the commands ------------------------------------------------------------
