@@ -49,6 +49,9 @@ GRIDS: dict[str, tuple[tuple[str, dict[str, tuple[float, ...]]], ...]] = {
     "lqr-refine": (
         ("lqr.toml", {"q_x1": (1e3, 1e4, 1e5), "q_x2": (100.0, 1000.0, 10000.0)}),
     ),
+    "lqr-refine2": (
+        ("lqr.toml", {"q_x1": (3e3, 1e4, 3e4), "q_x2": (1e4, 3e4, 1e5)}),
+    ),
     "pid": (
         ("pid.toml", {"kp": (4.0, 8.0, 16.0), "ki": (0.5, 2.0, 8.0), "kd": (4.0, 8.0, 16.0)}),
     ),
