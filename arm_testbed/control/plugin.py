@@ -130,12 +130,14 @@ class PluginSpec:
 
 
 def load_plugin(spec: str, params_file: Path | None = None, *, physics_dt_s: float | None = None,
-                kwargs: dict | None = None, expect_sha: str | None = None) -> PluginSpec:
+                kwargs: dict | None = None, expect_sha: str | None = None,
+                params_path: Path | None = None) -> PluginSpec:
     """Load and check a plug-in: importable, has the class, the class builds with the
     ``[params]`` arguments, has ``reset``/``step`` and a valid ``period_s``. Any problem is an
     :class:`InputError` (one line, exit 2) naming the file. ``expect_sha``: the SHA-256 the
     file must have (checked on the bytes that are then executed: :class:`PluginChanged`
-    before any import)."""
+    before any import). ``params_path``: the file the ``kwargs`` came from, named by an error
+    in the constructor (a plug-in TOML's ``[params]``)."""
     spec = str(spec)
     m = _SPEC.match(spec)
     if m is None or not is_plugin_spec(spec):
@@ -151,12 +153,13 @@ def load_plugin(spec: str, params_file: Path | None = None, *, physics_dt_s: flo
     params_text = ""
     if kwargs is None:
         kwargs, params_text = ({}, "") if params_file is None else read_params(params_file)
+    where = params_file if params_file is not None else params_path  # what an error names
     probe = PluginSpec(spec, target, class_name, source, sha, math.nan, dict(kwargs),
-                       Path(params_file) if params_file else None, params_text)
+                       Path(where) if where else None, params_text)
     obj = _construct(cls, kwargs, probe)
     period = check_controller(obj, str(source or target), physics_dt_s)
     return PluginSpec(spec, target, class_name, source, sha, period, dict(kwargs),
-                      probe.params_path, params_text)
+                      Path(params_file) if params_file else None, params_text)
 
 
 def plugin_toml_class(path: Path) -> str:
@@ -184,7 +187,7 @@ def load_plugin_toml(path: Path, params_file: Path | None = None, *,
     if params_file is not None:
         return load_plugin(spec, params_file, physics_dt_s=physics_dt_s)
     kwargs, text = read_params(path)
-    out = load_plugin(spec, None, physics_dt_s=physics_dt_s, kwargs=kwargs)
+    out = load_plugin(spec, None, physics_dt_s=physics_dt_s, kwargs=kwargs, params_path=path)
     return PluginSpec(out.spec, out.target, out.class_name, out.source_path, out.sha256,
                       out.period_s, out.kwargs, path, text)
 
