@@ -151,12 +151,7 @@ def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,
     from arm_testbed.telemetry.outputs import RunOutputs
 
     setup = _setup(scenario, controller, controller_params, seed, duration_s)
-    if disturbance is not None:
-        from arm_testbed.plant import disturbance_plugin as dp
-
-        setup = dataclasses.replace(setup, disturbance=(
-            dp.load_disturbance(disturbance, disturbance_params)
-            if isinstance(disturbance, str) else dp.from_instance(disturbance)))
+    setup = _with_disturbance(setup, disturbance, disturbance_params)
     info = RunInfo.of(setup, check_gains(setup, allow_unverified))
     outputs = None
     writes = out is not None and (mcap or rrd)
@@ -176,6 +171,23 @@ def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,
     finally:
         if outputs is not None:
             outputs.release()
+    return _result(report)
+
+
+def _with_disturbance(setup: Setup, disturbance, params_file) -> Setup:
+    """The setup with the disturbance plug-in ``disturbance`` (a spec string, imported because it
+    is named here, or an object) loaded; the setup itself without one."""
+    if disturbance is None:
+        return setup
+    from arm_testbed.plant import disturbance_plugin as dp
+
+    return dataclasses.replace(setup, disturbance=(
+        dp.load_disturbance(disturbance, params_file) if isinstance(disturbance, str)
+        else dp.from_instance(disturbance)))
+
+
+def _result(report) -> Result:
+    """The :class:`Result` of a harness ``RunReport`` (no figure: ``png`` None)."""
     result, summary = report.result, report.summary
     summary["png"] = None
     return Result(

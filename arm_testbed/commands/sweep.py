@@ -66,15 +66,7 @@ def _sweep(args, setup, out, name, verdict, log, estimate) -> int:
     wall = time.perf_counter() - t0
     logs = _episode_logs(out, name, log)
     if res.episodes == 0 and res.summary()["ms_bound"] is None:
-        if args.json:
-            print(json.dumps({"scenario": sc.name, "seed": seed, "episodes": 0,
-                              "episodes_requested": args.episodes, "interrupted": True,
-                              "cluster": args.cluster, "episode_logs": logs,
-                              "wall_s": wall}))
-        kept = f"; episode logs kept: {', '.join(logs)}" if logs else ""
-        print(f"sweep: interrupted by signal {stop.signum} before any statistics were gathered"
-              f"{kept}", file=sys.stderr)
-        return stop.exit_code
+        return _no_statistics(args, sc.name, seed, logs, wall, stop)
     from arm_testbed import platform_fingerprint
 
     png = None  # an interrupted sweep draws no figure: it is gone within a second
@@ -129,6 +121,19 @@ def _sweep(args, setup, out, name, verdict, log, estimate) -> int:
               file=sys.stderr)
         return stop.exit_code
     return 0
+
+
+def _no_statistics(args, scenario: str, seed: int, logs: list, wall: float, stop) -> int:
+    """A sweep stopped before any statistics came back: one JSON object saying so (with
+    --json), one line on stderr, the signal's exit code."""
+    if args.json:
+        print(json.dumps({"scenario": scenario, "seed": seed, "episodes": 0,
+                          "episodes_requested": args.episodes, "interrupted": True,
+                          "cluster": args.cluster, "episode_logs": logs, "wall_s": wall}))
+    kept = f"; episode logs kept: {', '.join(logs)}" if logs else ""
+    print(f"sweep: interrupted by signal {stop.signum} before any statistics were gathered"
+          f"{kept}", file=sys.stderr)
+    return stop.exit_code
 
 
 def _estimate(args, setup, out: Path):

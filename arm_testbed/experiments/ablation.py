@@ -38,7 +38,7 @@ SHOWN_KEYS = ("x_final", "dob_err_rms_settled", "nn_err_rms_settled", "x_peak_se
 NO_LEAKAGE = {"adaptive_law": "theorem4", "mu": 0.0}
 
 
-# -- the field's standard baselines as plug-in rows (issue 14) -----------------------------------
+# -- the field's standard baselines as plug-in rows -----------------------------------
 #: (label, plug-in TOML): run on the same seeds as the rows above (controllers/README.md).
 PLUGIN_ROWS: tuple[tuple[str, str], ...] = (
     ("linear ADRC, b0 = 1/J_i (mode used)", "adrc.toml"),

@@ -1,5 +1,5 @@
 """Does the network pay for itself on the arm? The measurement behind scenarios/example2_cogging.toml
-(issue 11, item 4; controllers/README.md, "The cogging design").
+(controllers/README.md, "The cogging design").
 
 Every network runs beside DOBC alone (the same gains, observer fed sat(u)) on the same seeds
 (spawned from ``--seed`` like the ablation's) and the same plant; only the unknown torque f(x)

@@ -132,35 +132,27 @@ def load(name_or_path: str | Path = "example2") -> Scenario:
     sensing_cfg = read_sensing(root.table("sensing"))
     actuation_cfg = read_actuation(root.table("actuation"), dt)
     mode_obs = read_mode_observation(root.table("mode_observation"), system.s)
-    if backend != "mujoco":  # the ODE reference loop has ideal stages only
-        for key, cfg, ideal in (("sensing", sensing_cfg, sensing.IDEAL),
-                                ("actuation", actuation_cfg, actuation.IDEAL),
-                                ("mode_observation", mode_obs, EXACT)):
-            if cfg != ideal:
-                raise root.error(key, "the physical stages run on the MuJoCo arm only "
-                                 "(backend = \"mujoco\")")
+    if backend != "mujoco":
+        _require_ideal_stages(root, sensing_cfg, actuation_cfg, mode_obs)
     root.done()
     return Scenario(
-        name=name,
-        path=path,
-        text=text,
-        backend=backend,
-        system=system,
-        disturbances=disturbances,
-        duration_s=duration,
-        physics_dt_s=dt,
-        seed=seed,
-        divergence_bound=bound,
-        controller_path=controller_path,
-        model_path=model_path,
-        mode_table_path=mode_table_path,
-        mode_table_text=mode_table_text,
-        synthesis=synthesis,
-        description=description,
-        sensing=sensing_cfg,
-        actuation=actuation_cfg,
+        name=name, path=path, text=text, backend=backend, system=system,
+        disturbances=disturbances, duration_s=duration, physics_dt_s=dt, seed=seed,
+        divergence_bound=bound, controller_path=controller_path, model_path=model_path,
+        mode_table_path=mode_table_path, mode_table_text=mode_table_text, synthesis=synthesis,
+        description=description, sensing=sensing_cfg, actuation=actuation_cfg,
         mode_observation=mode_obs,
     )
+
+
+def _require_ideal_stages(root: Table, sensing_cfg, actuation_cfg, mode_obs) -> None:
+    """The ODE reference loop has ideal physical stages only: refuse any other."""
+    for key, cfg, ideal in (("sensing", sensing_cfg, sensing.IDEAL),
+                            ("actuation", actuation_cfg, actuation.IDEAL),
+                            ("mode_observation", mode_obs, EXACT)):
+        if cfg != ideal:
+            raise root.error(key, "the physical stages run on the MuJoCo arm only "
+                             "(backend = \"mujoco\")")
 
 
 def _path(t: Table, key: str, base: Path) -> Path:

@@ -321,12 +321,7 @@ def run_episode(
     """
     seed = sc.seed if seed is None else seed
     duration = sc.duration_s if duration_s is None else duration_s
-    if not isinstance(params, ControllerParams):  # a plug-in (issue 14): a PluginSpec or object
-        from arm_testbed.control.plugin import episode_arguments
-
-        params, controller = episode_arguments(sc, params)
-    if controller is not None:
-        params = _with_period(params, controller)
+    params, controller = _law(sc, params, controller)
     spt, n_ticks = control_ticks(sc, params, duration)
     Tc = params.period_s
     exo = exogenous or draw_exogenous(sc, seed, duration)
@@ -349,14 +344,7 @@ def run_episode(
     switch_events(rec, exo.path)
     sink = BlockSink(result, sc.system.torque_limit, keep_columns, on_block, on_tick,
                       settled_from_s)
-    dist = None
-    if disturbance is not None:  # plant/disturbance_plugin.py, a fresh instance per episode
-        from arm_testbed.plant.disturbance_plugin import DisturbanceSpec, from_instance
-
-        spec = disturbance if isinstance(disturbance, DisturbanceSpec) else from_instance(
-            disturbance)
-        dist = spec.make()
-        result.disturbance = spec.record()
+    dist = _disturbance_instance(disturbance, result)
     if on_start is not None:
         on_start(result)
     if n_ticks and controller is None:
@@ -365,9 +353,35 @@ def run_episode(
         ep.warmup()
         controller.reset(ep.x0.copy(), int(ep.sig[1][0]))
     t0 = time.perf_counter()
+    _step_blocks(ep, result, sink, controller, dist, n_ticks, should_stop)
+    result.wall_s = time.perf_counter() - t0
+    result.controller_state = ep.controller_state() if controller is None else {}
+    result.signal_names = tuple(sink.signal_names)
+    sink.finish()
+    return result
+
+
+def _disturbance_instance(disturbance, result: EpisodeResult):
+    """A fresh instance of the disturbance plug-in (plant/disturbance_plugin.py: a
+    DisturbanceSpec or an object with ``reset``/``torque``) with its record on the result; None
+    without one."""
+    if disturbance is None:
+        return None
+    from arm_testbed.plant.disturbance_plugin import DisturbanceSpec, from_instance
+
+    spec = disturbance if isinstance(disturbance, DisturbanceSpec) else from_instance(disturbance)
+    result.disturbance = spec.record()
+    return spec.make()
+
+
+def _step_blocks(ep: KernelEpisode, result: EpisodeResult, sink: BlockSink, controller, dist,
+                 n_ticks: int, should_stop) -> None:
+    """The episode's ticks, a block at a time: one kernel call per block for the compiled law
+    alone, else the Python tick loop over the same compiled stages (sim/tick_loop.py)."""
+    rec, Tc, B = ep.rec, ep.Tc, ep.B
     k = 0
     if dist is not None:
-        failed = reset_disturbance(dist, seed, ep.x0, int(ep.seg[1][0]))
+        failed = reset_disturbance(dist, result.seed, ep.x0, int(ep.seg[1][0]))
         if failed is not None:
             record_stop(result, failed[0], 0.0, failed[1])
             k = n_ticks
@@ -388,11 +402,19 @@ def run_episode(
             record_stop(result, *out.stop)
             break
         k = k1
-    result.wall_s = time.perf_counter() - t0
-    result.controller_state = ep.controller_state() if controller is None else {}
-    result.signal_names = tuple(sink.signal_names)
-    sink.finish()
-    return result
+
+
+def _law(sc: Scenario, params, controller) -> tuple[ControllerParams, object | None]:
+    """The episode's settings and its Python controller (None: the built-in law): a plug-in
+    ``params`` (a PluginSpec or a protocol object) becomes a fresh instance with the scenario's
+    controller file as settings, its ``period_s`` the control period."""
+    if not isinstance(params, ControllerParams):
+        from arm_testbed.control.plugin import episode_arguments
+
+        params, controller = episode_arguments(sc, params)
+    if controller is not None:
+        params = _with_period(params, controller)
+    return params, controller
 
 
 def _with_period(params: ControllerParams, controller) -> ControllerParams:

@@ -85,7 +85,7 @@ class SweepSpec:
     period_s: float  # control period T_c (s)
     design_gamma: float | None
     code: tuple[tuple[str, str], ...]  # code_fingerprint() of the client
-    # a plug-in controller (issue 14): its spec, arguments and file's bytes and SHA-256 as JSON
+    # a plug-in controller: its spec, arguments and file's bytes and SHA-256 as JSON
     # (arm_testbed.control.plugin.to_blob); controller_* then hold the scenario's controller
     # file, which gives the episode's settings
     plugin: bytes = b""
@@ -245,7 +245,7 @@ def _build(spec: SweepSpec):
 
         sc = scenario.load(str(scen))
         params = resolve_controller(sc, ctrl, dict(spec.overrides))
-        if spec.plugin:  # issue 14: the plug-in rebuilt from its bytes, settings from ctrl
+        if spec.plugin:  # the plug-in rebuilt from its bytes, settings from ctrl
             from arm_testbed.control.plugin import from_blob
 
             sc = dataclasses.replace(sc, controller_path=ctrl)

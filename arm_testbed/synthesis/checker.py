@@ -294,6 +294,26 @@ def check(system: MJSystem, gf: GainFile, *, mu_i: Sequence[float], lam: float =
             verdict = "rejected"
             reasons.append(f"Theorem 2 LMIs infeasible with these gains (lambda = {lam:g}, "
                            f"q = {q:g}; solver status {t2.status})")
+    extra = _certified_sets(system, K, L, P1, params, disturbances, condition, eps, solver)
+    if probes:
+        extra["gamma_with_L_free"] = _gamma(
+            analyse_theorem4(system, K, None, gamma=None, mu_i=mu_i, eps=eps, solver=solver))
+        extra["negated_L_observer_hurwitz"] = hurwitz_report(system, K, -L)["observer_hurwitz"]
+        extra["negated_L_certified_gamma"] = _gamma(
+            analyse_theorem4(system, K, -L, gamma=None, mu_i=mu_i, eps=eps, solver=solver))
+    return GainCheck(
+        **extra,
+        path=str(gf.path), claimed_theorem=claimed_theorem, claimed_gamma=claimed_gamma,
+        K=K, L=L, closed_loop_eig=h["closed_loop_eig"], observer_eig=h["observer_eig"],
+        closed_loop_hurwitz=h["closed_loop_hurwitz"], observer_hurwitz=h["observer_hurwitz"],
+        theorem4=t4, theorem4_min=t4min, theorem2=t2, verdict=verdict, reasons=reasons,
+    )
+
+
+def _certified_sets(system: MJSystem, K: np.ndarray, L: np.ndarray, P1, params, disturbances,
+                    condition: str, eps: float, solver: str) -> dict[str, Any]:
+    """The certified ellipsoid levels of ``P1`` (the linear region) and, with the loaded
+    ``params`` and ``disturbances``, the saturation-aware set and whether z(0) lies in it."""
     extra: dict[str, Any] = {}
     if P1 is not None:
         from arm_testbed.synthesis import ellipsoid
@@ -315,16 +335,4 @@ def check(system: MJSystem, gf: GainFile, *, mu_i: Sequence[float], lam: float =
         extra["certificate"] = invariant_set.CERTIFICATE if sr.ok else None
         inside = sr.ok and sr.contains(z0)
         extra["x0_in_certified_set"] = bool(inside or extra.get("x0_in_certified_set"))
-    if probes:
-        extra["gamma_with_L_free"] = _gamma(
-            analyse_theorem4(system, K, None, gamma=None, mu_i=mu_i, eps=eps, solver=solver))
-        extra["negated_L_observer_hurwitz"] = hurwitz_report(system, K, -L)["observer_hurwitz"]
-        extra["negated_L_certified_gamma"] = _gamma(
-            analyse_theorem4(system, K, -L, gamma=None, mu_i=mu_i, eps=eps, solver=solver))
-    return GainCheck(
-        **extra,
-        path=str(gf.path), claimed_theorem=claimed_theorem, claimed_gamma=claimed_gamma,
-        K=K, L=L, closed_loop_eig=h["closed_loop_eig"], observer_eig=h["observer_eig"],
-        closed_loop_hurwitz=h["closed_loop_hurwitz"], observer_hurwitz=h["observer_hurwitz"],
-        theorem4=t4, theorem4_min=t4min, theorem2=t2, verdict=verdict, reasons=reasons,
-    )
+    return extra

@@ -201,7 +201,7 @@ class McapLog:
         self._register(LOG_TOPIC, Log)
         if "d_load" in shapes:
             self._register(LOAD_TOPIC[0], MESSAGE_CLASSES[LOAD_TOPIC[1]])
-        # a plug-in's signals() (issue 14): a topic of its own, with a schema for its keys
+        # a plug-in's signals(): a topic of its own, with a schema for its keys
         # (registered at the first block that has them: the file may be opened before the run)
         self._signal_cols: list[str] = []
         self._shapes = dict(shapes)
@@ -239,7 +239,7 @@ class McapLog:
         self._file.flush()
 
     def _add_signal_channel(self, columns) -> None:
-        """A plug-in's signals() (issue 14): the /controller/signals channel, one double field
+        """A plug-in's signals(): the /controller/signals channel, one double field
         per ``signals/<key>`` column, registered once (before its first message)."""
         from arm_testbed.telemetry import plugin_signals as ps
 

@@ -1,4 +1,4 @@
-"""A plug-in controller's ``signals()`` in the logs (issue 14): the MCAP topic
+"""A plug-in controller's ``signals()`` in the logs: the MCAP topic
 ``/controller/signals`` (one protobuf ``double`` field per key, message
 ``arm_testbed.ControllerSignals`` built for the run's keys, one message per control tick) and the
 Rerun series ``signals/controller/<key>``. The recorder holds them as columns

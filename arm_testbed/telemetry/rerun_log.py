@@ -291,7 +291,7 @@ class RerunLog:
             v = cols[name][a:b]
             if v.ndim == 2 and v.shape[1]:
                 scalars(f"signals/{name}", v)
-        # -- a plug-in controller's signals() (issue 14): signals/controller/<key> ----------
+        # -- a plug-in controller's signals(): signals/controller/<key> ----------
         from arm_testbed.telemetry import plugin_signals
 
         for name in plugin_signals.signal_columns(cols):
