@@ -24,6 +24,7 @@ import pytest
 from conftest import ROOT, cli, env_tool
 
 from arm_testbed import paths
+from arm_testbed.cli import main
 from arm_testbed.telemetry import mcap_log
 from arm_testbed.telemetry import rerun_log as rl
 from arm_testbed.telemetry import rerun_viewer as rv
@@ -308,11 +309,12 @@ def layout_leaves(node) -> list[str]:
 
 
 def message_fields() -> dict[str, set[str]]:
-    fields = {topic: {f for f, _, _ in fs} for topic, _, fs in mcap_log.SIGNAL_TOPICS}
+    fields = {topic: {f for f, _, _ in fs}
+              for topic, _, fs in (*mcap_log.SIGNAL_TOPICS, mcap_log.LOAD_TOPIC)}
     return fields
 
 
-def test_foxglove_layout_matches_the_log(recordings):
+def test_foxglove_layout_matches_the_log(recordings, tmp_path):
     doc = json.loads(LAYOUT.read_text())
     assert set(doc) >= {"configById", "layout", "globalVariables", "playbackConfig"}
     assert doc.get("version", 1) <= 1  # Lichtblick's MAX_SUPPORTED_LAYOUT_VERSION
@@ -321,6 +323,10 @@ def test_foxglove_layout_matches_the_log(recordings):
     assert {k.split("!", 1)[0] for k in leaves} <= PANEL_TYPES
     log = read_log(recordings["mcap"])
     topics = set(log.topic_counts)
+    # the load torque's topic is in the logs of runs that pose a load: one such log's topics too
+    assert main(["run", "--scenario", "scenarios/example2_uncertain.toml", "--duration", "0.5",
+                 "--out", str(tmp_path), "--name", "load", "--no-rrd", "--no-figure"]) == 0
+    topics |= set(read_log(tmp_path / "load.mcap").topic_counts)
     fields = message_fields()
 
     # the Fig. 8 plots (and u vs sat(u)): every series is a topic.field[index] the log has
@@ -339,7 +345,8 @@ def test_foxglove_layout_matches_the_log(recordings):
             plotted.add(p["value"])
     assert {"/arm/state.x[0]", "/arm/state.x[1]", "/arm/state.mode", "/disturbance.d0",
             "/controller/observer.d0_hat", "/disturbance.f_x", "/controller/network.nn",
-            "/controller/command.u", "/controller/command.sat_u"} <= plotted
+            "/controller/command.u", "/controller/command.sat_u", "/disturbance/load.d_load"
+            } <= plotted
 
     # the Log panel shows /run/log
     logs = [c for k, c in doc["configById"].items() if k.startswith("RosOut!")]
