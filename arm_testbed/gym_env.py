@@ -159,7 +159,7 @@ class MarkovArmEnv(gymnasium.Env):
         switch_events(self.ep.rec, self.exo.path)
         self._start_recording(ep_seed)
         self.sink = BlockSink(self.result, sc.system.torque_limit, False,
-                               self._telemetry.on_block if self._telemetry else None, None)
+                               self._telemetry.on_block if self._telemetry else None)
         self._k = 0
         self._blk = 0
         self._done = self.n_ticks == 0

@@ -92,14 +92,14 @@ class BlockSink:
     """What happens to each block: the caller's callbacks, the metrics stream, the envelope,
     the optional whole columns, a Python controller's signals."""
 
-    def __init__(self, result: EpisodeResult, rho: float, keep: bool, on_block, on_tick,
+    def __init__(self, result: EpisodeResult, rho: float, keep: bool, on_block,
                  settled_from_s: float = SETTLED_FROM_S) -> None:
         self.result = result
         self.metrics = MetricsStream(rho, settled_from_s)
         self.envelope = Envelope()
         result.envelope = self.envelope
         self.keep: list[dict] | None = [] if keep else None
-        self.on_block, self.on_tick = on_block, on_tick
+        self.on_block = on_block
         self.signal_names: list[str] = []
         self.extra: dict[str, np.ndarray] = {}
 
@@ -127,8 +127,6 @@ class BlockSink:
                 self.keep.append(cols)  # view() returns copies
         if self.on_block is not None:
             self.on_block(self.result, cols)
-        if self.on_tick is not None and rec.block_rows:
-            self.on_tick(self.result, rec.rows - 1)
         for v in self.extra.values():
             v[:] = np.nan
 

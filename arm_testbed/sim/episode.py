@@ -290,7 +290,6 @@ def run_episode(
     duration_s: float | None = None,
     plant=None,
     exogenous: Exogenous | None = None,
-    on_tick=None,
     on_block=None,
     on_start=None,
     should_stop=None,
@@ -304,7 +303,6 @@ def run_episode(
 
     ``on_block(result, cols)`` gets each block's rows (a dict of column views into the reused
     block buffer: copy to keep) with ``result.recorder.block_start`` its first tick;
-    ``on_tick(result, k)`` (older callers) is called after each block with k its last tick.
     ``on_start(result)`` is called once before the clock starts (opening log files is setup,
     not the episode's time). ``should_stop()`` returning True stops the episode at the next
     block (signals).
@@ -336,14 +334,13 @@ def run_episode(
         from arm_testbed.sim.reference_loop import run_reference_loop
 
         return run_reference_loop(sc, params, plant, exo, seed, duration, n_ticks, spt, B,
-                                  on_tick=on_tick, on_block=on_block, should_stop=should_stop,
+                                  on_block=on_block, should_stop=should_stop,
                                   keep_columns=keep_columns, settled_from_s=settled_from_s)
     ep = KernelEpisode(sc, params, plant, exo, n_ticks, B, builtin=controller is None)
     rec = ep.rec
     result = EpisodeResult(sc.name, seed, duration, sc.physics_dt_s, Tc, exo, rec, 0.0)
     switch_events(rec, exo.path)
-    sink = BlockSink(result, sc.system.torque_limit, keep_columns, on_block, on_tick,
-                      settled_from_s)
+    sink = BlockSink(result, sc.system.torque_limit, keep_columns, on_block, settled_from_s)
     dist = _disturbance_instance(disturbance, result)
     if on_start is not None:
         on_start(result)

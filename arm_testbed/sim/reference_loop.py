@@ -31,7 +31,7 @@ from arm_testbed.telemetry.recorder import Recorder, column_shapes
 
 
 def run_reference_loop(sc: Scenario, params: ControllerParams, plant, exo, seed: int,
-                       duration: float, n_ticks: int, spt: int, B: int, *, on_tick, on_block,
+                       duration: float, n_ticks: int, spt: int, B: int, *, on_block,
                        should_stop, keep_columns: bool, settled_from_s: float | None = None):
     system = sc.system
     Tc = params.period_s
@@ -41,8 +41,8 @@ def run_reference_loop(sc: Scenario, params: ControllerParams, plant, exo, seed:
     rec = Recorder(column_shapes(system.n, system.r, params.rbf.size, C1.shape[1]), B)
     result = EpisodeResult(sc.name, seed, duration, sc.physics_dt_s, Tc, exo, rec, 0.0)
     switch_events(rec, exo.path)
-    sink = BlockSink(result, system.torque_limit, keep_columns, on_block, on_tick,
-                      *(() if settled_from_s is None else (settled_from_s,)))
+    sink = BlockSink(result, system.torque_limit, keep_columns, on_block,
+                     *(() if settled_from_s is None else (settled_from_s,)))
     bound = sc.divergence_bound
     state = ctrl.initial_state(plant.x[None, :])
     mode_arr = np.zeros(1, dtype=np.int64)

@@ -337,10 +337,6 @@ class Telemetry:
         else:
             self._held = {k: np.array(v) for k, v in cols.items()}
 
-    def on_tick(self, result, k: int) -> None:
-        """Older per-tick hook: flushes the recorder's current block when it has rows."""
-        self.on_block(result, result.recorder.view())
-
     def _write(self, cols: dict, n: int, final: bool = False, summary: dict | None = None) -> None:
         evs = self._events_src  # the mode switches of the whole path (in time order), then any stop
         b = self.written + n
