@@ -126,7 +126,7 @@ class PluginSpec:
         if self.instance is not None:
             return self.instance
         cls = _load_class(self.spec, self.target, self.class_name, expect_sha=self.sha256)[0]
-        return _construct(cls, self.kwargs, self)
+        return construct(cls, self.kwargs, self)
 
 
 def load_plugin(spec: str, params_file: Path | None = None, *, physics_dt_s: float | None = None,
@@ -156,7 +156,7 @@ def load_plugin(spec: str, params_file: Path | None = None, *, physics_dt_s: flo
     where = params_file if params_file is not None else params_path  # what an error names
     probe = PluginSpec(spec, target, class_name, source, sha, math.nan, dict(kwargs),
                        Path(where) if where else None, params_text)
-    obj = _construct(cls, kwargs, probe)
+    obj = construct(cls, kwargs, probe)
     period = check_controller(obj, str(source or target), physics_dt_s)
     return PluginSpec(spec, target, class_name, source, sha, period, dict(kwargs),
                       Path(params_file) if params_file else None, params_text)
@@ -409,7 +409,10 @@ def _class_of(module, class_name: str, where: str) -> type:
     return cls
 
 
-def _construct(cls: type, kwargs: dict, spec: PluginSpec):
+def construct(cls: type, kwargs: dict, spec) -> object:
+    """``cls(**kwargs)`` for a plug-in ``spec`` (a controller's PluginSpec or a disturbance's
+    DisturbanceSpec: its ``params_path``, ``source_path``, ``target``, ``class_name``); a
+    constructor that raises is one InputError naming the params file (or the class)."""
     where = str(spec.params_path or spec.source_path or spec.target)
     try:
         return cls(**kwargs)

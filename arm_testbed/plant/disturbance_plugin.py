@@ -63,7 +63,7 @@ class DisturbanceSpec:
             return self.instance
         cls = _plugin._load_class(self.spec, self.target, self.class_name,
                                   expect_sha=self.sha256 or None)[0]
-        return _construct(cls, self.kwargs, self)
+        return _plugin.construct(cls, self.kwargs, self)
 
 
 def load_disturbance(spec: str, params_file: Path | None = None) -> DisturbanceSpec:
@@ -84,7 +84,7 @@ def load_disturbance(spec: str, params_file: Path | None = None) -> DisturbanceS
     kwargs, text = ({}, "") if params_file is None else _plugin.read_params(Path(params_file))
     ds = DisturbanceSpec(spec, target, class_name, source, sha, dict(kwargs),
                          Path(params_file) if params_file else None, text)
-    check_disturbance(_construct(cls, kwargs, ds), str(source or target))
+    check_disturbance(_plugin.construct(cls, kwargs, ds), str(source or target))
     return ds
 
 
@@ -122,12 +122,3 @@ def torque_value(value) -> float:
         raise ValueError(f"torque() returned {v!r}, not a finite number")
     return v
 
-
-def _construct(cls: type, kwargs: dict, spec: DisturbanceSpec):
-    where = str(spec.params_path or spec.source_path or spec.target)
-    try:
-        return cls(**kwargs)
-    except Exception as exc:  # noqa: BLE001 - the user's constructor: one line naming it
-        key = "params" if spec.params_path else spec.class_name
-        raise InputError(where, key, f"{spec.class_name}(**params) failed "
-                         f"({_plugin._describe(exc)})") from None

@@ -3,25 +3,16 @@ wrote LOG (an episode_s log), whole processes measured side by side."""
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
-import time
-
-from arm_testbed.experiments.bench.common import SCENARIO, Context, log, ratio
+from arm_testbed.experiments.bench.common import SCENARIO, Context, fresh_process, log, ratio
 from arm_testbed.experiments.bench.row import BenchRow
 
 
 def _timed(argv: list[str]) -> tuple[float, dict]:
-    """Wall time (s) of ``arm-testbed ARGV`` in a fresh process, and its --json object."""
-    t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "arm_testbed.cli", *argv],
-                          capture_output=True, text=True, check=False)
-    wall = time.perf_counter() - t0
-    if proc.returncode != 0:
-        raise RuntimeError(f"arm-testbed {' '.join(argv[:2])} exited {proc.returncode}: "
-                           f"{proc.stderr.strip()[-300:]}")
-    return wall, json.loads(proc.stdout)
+    """:func:`fresh_process`, whose --json object this row needs."""
+    wall, js = fresh_process(argv)
+    if js is None:
+        raise RuntimeError(f"arm-testbed {' '.join(argv[:2])} printed no JSON object")
+    return wall, js
 
 
 def replay_vs_run(ctx: Context) -> BenchRow:
