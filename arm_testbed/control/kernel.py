@@ -13,10 +13,17 @@ from numba import njit
 @njit(cache=True, inline="always")
 def composite_tick(x, mode, v, theta, K, L, V, phi_v, hx, hu, pb, centres, neg_inv_2s2,
                    normalize, phi_th, gam_th, diag_q, use_obs, use_nn, applied, rho, proj,
-                   u_out, omega_hat, d0_hat, nn_out, theta_norm, v_next, theta_next, xi):
-    """One tick of E episodes; ``xi`` (N,) is the caller's scratch for the basis ξ(x) (no
-    allocation per tick). ``inline="always"``: compiled into the episode kernel's tick, so the
-    30 arguments are not marshalled (and reference-counted) once per tick."""
+                   u_out, omega_hat, d0_hat, nn_out, theta_norm, v_next, theta_next, scr):
+    """One tick of E episodes; ``scr`` = (xi, xr, uff): ``xi`` (N,) is the caller's scratch
+    for the basis ξ(x) (no allocation per tick); ``xr`` (E, n) and ``uff`` (E,) the tracking
+    form's reference state and feedforward (controllers/README.md): the gain and the adaptive
+    law act on the error e = x − x_ref and u_ff is added to u, while the observer and the basis
+    keep the measured x. An empty ``xr`` (0 rows) is the regulation law, bit for bit. (One
+    tuple, not three arguments: numba inlines calls of at most 30 arguments.)
+    ``inline="always"``: compiled into the episode kernel's tick, so the 30 arguments are not
+    marshalled (and reference-counted) once per tick."""
+    xi, xr, uff = scr
+    track = xr.shape[0] != 0
     E, n = x.shape
     r = v.shape[1]
     N = theta.shape[1]
@@ -52,9 +59,14 @@ def composite_tick(x, mode, v, theta, K, L, V, phi_v, hx, hu, pb, centres, neg_i
             else:
                 omega_hat[e, a] = 0.0
         kx = 0.0
-        for c in range(n):
-            kx += K[i, c] * x[e, c]
-        u = kx - d0h - nn  # (11)
+        if track:
+            for c in range(n):
+                kx += K[i, c] * (x[e, c] - xr[e, c])
+            u = kx - d0h - nn + uff[e]  # (11) in error coordinates, plus the feedforward
+        else:
+            for c in range(n):
+                kx += K[i, c] * x[e, c]
+            u = kx - d0h - nn  # (11)
         u_out[e] = u
         d0_hat[e] = d0h
         nn_out[e] = nn
@@ -74,8 +86,12 @@ def composite_tick(x, mode, v, theta, K, L, V, phi_v, hx, hu, pb, centres, neg_i
                 v_next[e, a] = v[e, a]
         if use_nn:  # θ̂_{k+1} = Φθ θ̂_k + Γθ ξ_k (x_kᵀ P1i B_i)  (24, correct sign in Γθ)
             s = 0.0
-            for c in range(n):
-                s += x[e, c] * pb[i, c]
+            if track:  # e_kᵀ P1i B_i: the error drives the adaptation
+                for c in range(n):
+                    s += (x[e, c] - xr[e, c]) * pb[i, c]
+            else:
+                for c in range(n):
+                    s += x[e, c] * pb[i, c]
             if diag_q:
                 for j in range(N):
                     theta_next[e, j] = theta[e, j] * phi_th[j, j] + xi[j] * s * gam_th[j, j]

@@ -118,7 +118,8 @@ class CompositeController:
             self.rbf.centres, self._neg_inv_2s2, self.rbf.normalize, self.phi_th, self.gam_th,
             self.diag_q, self.use_obs, self.use_nn, self.applied_input, self.rho,
             self.proj if self.proj is not None else 0.0,
-            u, omega_hat, d0_hat, nn, tn, v_next, theta_next, self._xi,
+            u, omega_hat, d0_hat, nn, tn, v_next, theta_next,
+            (self._xi, np.zeros((0, x.shape[1])), np.zeros(0)),
         )
         out = TickOutput(u=u, omega_hat=omega_hat, d0_hat=d0_hat, nn=nn, theta_norm=tn)
         return ControllerState(state.k + 1, v_next, theta_next, u), out

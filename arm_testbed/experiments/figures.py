@@ -49,6 +49,11 @@ def fig8(cols: dict[str, np.ndarray], rho: float, path: Path, title: str = "",
     x = cols["x"]
     ax.plot(t, x[:, 0], lw=1, label="x1 [rad]" if arm else "x1")
     ax.plot(t, x[:, 1], lw=1, label="x2 [rad/s]" if arm else "x2")
+    if "x_ref" in cols:  # a tracking run: the reference beside the state
+        xr = np.asarray(cols["x_ref"])
+        ax.plot(t, xr[:, 0], lw=1, ls="--", color="tab:blue", label="r [rad]")
+        if xr.shape[1] > 1:
+            ax.plot(t, xr[:, 1], lw=1, ls="--", color="tab:orange", label="ṙ [rad/s]")
     ax.axhline(0, color="0.7", lw=0.5)
     ax.legend(loc="upper right")
     ax.set_ylabel("state")

@@ -17,12 +17,14 @@ from arm_testbed import paths
 from arm_testbed.errors import InputError
 from arm_testbed.model.config import Table, load_toml
 from arm_testbed.model.disturbance import Disturbances, read_disturbances, read_signal
+from arm_testbed.model.limits import NO_LIMITS, Limits, read_limits
 from arm_testbed.model.mode_observation import (
     DELAY_DISTRIBUTIONS,
     EXACT,
     KINDS,
     ModeObservationConfig,
 )
+from arm_testbed.model.reference import Reference, read_reference
 from arm_testbed.model.synthesis_settings import read_synthesis
 from arm_testbed.model.system import MJSystem, load_arm_table, read_explicit_system, read_rates
 from arm_testbed.plant import actuation, sensing
@@ -54,6 +56,8 @@ class Scenario:
     sensing: sensing.SensingConfig = sensing.IDEAL  # [sensing]
     actuation: actuation.ActuationConfig = actuation.IDEAL  # [actuation]
     mode_observation: ModeObservationConfig = EXACT  # [mode_observation]
+    reference: Reference = Reference()  # [reference]: zero = regulation
+    limits: Limits = NO_LIMITS  # [limits]
 
     @property
     def sha256(self) -> str:
@@ -132,8 +136,14 @@ def load(name_or_path: str | Path = "example2") -> Scenario:
     sensing_cfg = read_sensing(root.table("sensing"))
     actuation_cfg = read_actuation(root.table("actuation"), dt)
     mode_obs = read_mode_observation(root.table("mode_observation"), system.s)
+    reference = read_reference(root.table("reference"))
+    limits = read_limits(root.table("limits"))
     if backend != "mujoco":
         _require_ideal_stages(root, sensing_cfg, actuation_cfg, mode_obs)
+        for key, posed in (("reference", reference.posed), ("limits", limits.posed)):
+            if posed:
+                raise root.error(key, "tracking and joint limits run on the MuJoCo arm only "
+                                 "(backend = \"mujoco\")")
     root.done()
     return Scenario(
         name=name, path=path, text=text, backend=backend, system=system,
@@ -141,7 +151,7 @@ def load(name_or_path: str | Path = "example2") -> Scenario:
         divergence_bound=bound, controller_path=controller_path, model_path=model_path,
         mode_table_path=mode_table_path, mode_table_text=mode_table_text, synthesis=synthesis,
         description=description, sensing=sensing_cfg, actuation=actuation_cfg,
-        mode_observation=mode_obs,
+        mode_observation=mode_obs, reference=reference, limits=limits,
     )
 
 

@@ -30,9 +30,13 @@ class MujocoArm:
     """MuJoCo plant for the arm. ``models[i]`` is the model of mode i (0-based)."""
 
     def __init__(self, model_path: Path, system: MJSystem, physics_dt_s: float,
-                 actuation: actuation_stage.ActuationConfig = actuation_stage.IDEAL) -> None:
+                 actuation: actuation_stage.ActuationConfig = actuation_stage.IDEAL,
+                 joint_range_rad: tuple[float, float] | None = None) -> None:
         """``actuation``: the scenario's ``[actuation]`` (motor lag and Coulomb friction are set
-        on the per-mode models; its computation delay is the episode's)."""
+        on the per-mode models; its computation delay is the episode's). ``joint_range_rad``:
+        the ``[limits]`` range (rad), set as ``jnt_limited``/``jnt_range`` on every mode's
+        model so MuJoCo's limit constraint acts; None leaves the MJCF's joint as it is."""
+        self.joint_range_rad = joint_range_rad
         if system.arm is None:
             raise InputError(system.source, None, "the MuJoCo backend needs an arm mode table")
         check_mjcf(model_path)
@@ -85,6 +89,9 @@ class MujocoArm:
         # [actuation]: Coulomb friction as the joint's frictionloss (MuJoCo's friction constraint)
         m.dof_frictionloss[m.jnt_dofadr[self.joint_id]] = self.actuation.coulomb_friction_Nm
         scratch = mujoco.MjData(m)
+        if self.joint_range_rad is not None:  # [limits]: MuJoCo's limit constraint
+            m.jnt_limited[self.joint_id] = 1
+            m.jnt_range[self.joint_id] = self.joint_range_rad
         mujoco.mj_setConst(m, scratch)  # derived quantities (subtree mass, invweight, ...)
         return m
 
@@ -148,7 +155,8 @@ class ArmPhysics:
     def __init__(self, sc: Scenario, data: mujoco.MjData | None = None) -> None:
         assert sc.model_path is not None
         self.sc = sc
-        self.arm = MujocoArm(sc.model_path, sc.system, sc.physics_dt_s, sc.actuation)
+        self.arm = MujocoArm(sc.model_path, sc.system, sc.physics_dt_s, sc.actuation,
+                             sc.limits.joint_range_rad)
         self.dt = sc.physics_dt_s
         self.data = data if data is not None else self.arm.data
         base = self.arm.models[0]

@@ -22,6 +22,7 @@ MUJOCO_WARNING = "mujoco_warning"
 CONTROLLER_ERROR = "controller_error"
 DISTURBANCE_ERROR = "disturbance_error"  # a disturbance plug-in raised or returned NaN
 INTERRUPTED = "interrupted"
+LIMIT_VIOLATION = "limit_violation"  # [limits] stop_on_violation: the joint left its limits
 #: The stop details that do not depend on the state.
 PLANT_NONFINITE_DETAIL = "plant state is NaN or inf"
 CONTROLLER_NONFINITE_DETAIL = "controller state is NaN or inf"
@@ -85,7 +86,7 @@ class EpisodeResult:
 
 #: The columns the metrics stream and the figure's envelope read.
 SINK_COLUMNS = tuple(dict.fromkeys((*METRIC_COLUMNS, "t", "mode", "x", "f", "nn", "d0", "d0_hat",
-                                    "u", "sat_u", "sigma")))
+                                    "u", "sat_u", "sigma", "x_ref")))
 
 
 class BlockSink:
@@ -93,9 +94,10 @@ class BlockSink:
     the optional whole columns, a Python controller's signals."""
 
     def __init__(self, result: EpisodeResult, rho: float, keep: bool, on_block,
-                 settled_from_s: float = SETTLED_FROM_S) -> None:
+                 settled_from_s: float = SETTLED_FROM_S, task=None) -> None:
         self.result = result
-        self.metrics = MetricsStream(rho, settled_from_s)
+        self.metrics = MetricsStream(rho, settled_from_s, task)
+        self.reference = task is not None and task.ref.posed  # the figure draws x_ref
         self.envelope = Envelope()
         result.envelope = self.envelope
         self.keep: list[dict] | None = [] if keep else None
@@ -122,7 +124,7 @@ class BlockSink:
             cols[f"signals/{n}"] = v[: rec.block_rows].copy()
         if rec.block_rows:
             self.metrics.update(cols)  # view() returns copies: the stream may keep them
-            self.envelope.update(k0, cols["t"], figure_series(cols))
+            self.envelope.update(k0, cols["t"], figure_series(cols, self.reference))
             if self.keep is not None:
                 self.keep.append(cols)  # view() returns copies
         if self.on_block is not None:

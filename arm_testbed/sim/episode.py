@@ -40,6 +40,7 @@ from arm_testbed.sim.blocks import (
     CONTROLLER_NONFINITE_DETAIL,
     DIVERGED,
     INTERRUPTED,
+    LIMIT_VIOLATION,
     MUJOCO_WARNING,
     NONFINITE,
     PLANT_NONFINITE_DETAIL,
@@ -109,6 +110,22 @@ def tick_schedule(path: markov.ModePath, period_s: float) -> tuple[np.ndarray, n
 def _with_sentinel(start: np.ndarray, mode: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return (np.concatenate([np.asarray(start, dtype=np.int64), [NEVER]]),
             np.concatenate([np.asarray(mode, dtype=np.int64), [mode[-1]]]))
+
+
+def feedforward_model(system) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per mode the design model's A_i (s, n, n), B_i⁺ = B_iᵀ/(B_iᵀB_i) (s, n) and E_i (s, n)
+    of the tracking feedforward (sim/kernel.py tick_law), in plain arithmetic."""
+    A = np.ascontiguousarray(system.stacked("A"), dtype=np.float64)
+    B = system.stacked("B")[:, :, 0]
+    Bp = np.zeros_like(B, dtype=np.float64)
+    for i in range(B.shape[0]):
+        bb = 0.0
+        for c in range(B.shape[1]):
+            bb += float(B[i, c]) * float(B[i, c])
+        for c in range(B.shape[1]):
+            Bp[i, c] = float(B[i, c]) / bb if bb > 0.0 else 0.0
+    E = np.ascontiguousarray(system.stacked("E")[:, :, 0], dtype=np.float64)
+    return A, Bp, E
 
 
 def make_plant(sc: Scenario):
@@ -184,19 +201,28 @@ class KernelEpisode:
         self.ip[kernel.I_DIAG_Q] = law.diag_q
         self.ip[kernel.I_APPLIED] = law.applied_input
         self.ip[kernel.I_BUILTIN] = builtin
+        self.reference = sc.reference
+        self.ip[kernel.I_TRACK] = sc.reference.posed
+        lim = sc.limits
+        self.ip[kernel.I_LIMIT_STOP] = lim.stop_on_violation
         self.fp = np.zeros(kernel.N_FP)
         self.fp[kernel.F_TC] = Tc
         self.fp[kernel.F_BOUND] = sc.divergence_bound
         self.fp[kernel.F_RHO] = law.rho
         self.fp[kernel.F_NEG_INV_2S2] = law._neg_inv_2s2
         self.fp[kernel.F_PROJ] = law.proj if law.proj is not None else 0.0
+        lo, hi = lim.joint_range_rad or (-math.inf, math.inf)
+        self.fp[kernel.F_QLO], self.fp[kernel.F_QHI] = lo, hi
+        self.fp[kernel.F_VMAX] = lim.max_velocity_rad_s or math.inf
         self.views = physics.views(self.data)
         self.sense = (sc.sensing.params(Tc), np.zeros(sc.sensing.state_size()),
                       np.zeros(sc.actuation.state_size()))
         self.needs_noise = sc.sensing.needs_noise
         self.law = (law.K, law.L, law.V, law.phi_v, law.hx, law.hu, law.pb,
                     np.ascontiguousarray(law.rbf.centres, dtype=np.float64), law.phi_th,
-                    law.gam_th, np.zeros(law.rbf.size))  # the last: ξ scratch of the tick
+                    law.gam_th, np.zeros(law.rbf.size),  # ξ scratch of the tick
+                    *feedforward_model(system),
+                    np.zeros((1 if sc.reference.posed else 0, system.n)), np.zeros(1))
         inp = self.inputs
         C1 = np.ascontiguousarray(system.stacked("C1"), dtype=np.float64)
         C2 = np.ascontiguousarray(system.stacked("C2"), dtype=np.float64)
@@ -213,16 +239,20 @@ class KernelEpisode:
                    y.reshape(n), *one)  # S_Y1 is a view of S_Y: measure writes, the law reads
         assert len(self.st) == kernel.N_ST
         self.noise = np.zeros((block_ticks, sensing.NOISE_PER_TICK))
+        self.ref_rows = np.zeros((block_ticks, 3))  # (r, ṙ, r̈) per tick; zeros: regulation
         self.shapes = column_shapes(n, r, N, C1.shape[1])
         self.rec = Recorder(self.shapes, block_ticks)
         self.cols = (self.rec.buffer, self.rec.offset_array())
         self.blk = None
+        self.takes_ref = False  # a Python controller's step(t, x, mode, ref) (run_episode)
 
     # -- per block -------------------------------------------------------------------------------
     def prepare_block(self, k0: int, k1: int) -> None:
         """This block's exogenous samples: F, d2, the noise, the load torque."""
         F, d2, load = self.signals.block(self.rng, k0, k1, self.noise)
-        self.blk = (F, d2, self.noise, load)
+        if self.reference.posed:
+            self.ref_rows[: k1 - k0] = self.reference.samples(k0, k1, self.Tc)
+        self.blk = (F, d2, self.noise, load, self.ref_rows)
         self.rec.block_start = k0
 
     def run_block(self, k0: int, k1: int) -> tuple[int, int]:
@@ -264,6 +294,10 @@ class KernelEpisode:
             return DIVERGED, t, diverged_detail(nrm, self.sc.divergence_bound)
         if code == kernel.CONTROLLER_NONFINITE:
             return NONFINITE, t, CONTROLLER_NONFINITE_DETAIL
+        if code == kernel.LIMIT:
+            d = self.data
+            return LIMIT_VIOLATION, t, (f"joint outside its limits: x1 = {float(d.qpos[0]):.4g} "
+                                        f"rad, x2 = {float(d.qvel[0]):.4g} rad/s")
         from arm_testbed.plant.mj_ctypes import warning_text
 
         return MUJOCO_WARNING, t + self.Tc, warning_text(self.data) or "MuJoCo warning"
@@ -340,7 +374,8 @@ def run_episode(
     rec = ep.rec
     result = EpisodeResult(sc.name, seed, duration, sc.physics_dt_s, Tc, exo, rec, 0.0)
     switch_events(rec, exo.path)
-    sink = BlockSink(result, sc.system.torque_limit, keep_columns, on_block, settled_from_s)
+    sink = BlockSink(result, sc.system.torque_limit, keep_columns, on_block, settled_from_s,
+                     task_stream(sc, Tc))
     dist = _disturbance_instance(disturbance, result)
     if on_start is not None:
         on_start(result)
@@ -348,6 +383,10 @@ def run_episode(
         ep.warmup()
     elif n_ticks:
         ep.warmup()
+        from arm_testbed.control.protocol import give_limits, step_takes_reference
+
+        ep.takes_ref = step_takes_reference(controller)
+        give_limits(controller, sc.limits)
         controller.reset(ep.x0.copy(), int(ep.sig[1][0]))
     t0 = time.perf_counter()
     _step_blocks(ep, result, sink, controller, dist, n_ticks, should_stop)
@@ -356,6 +395,16 @@ def run_episode(
     result.signal_names = tuple(sink.signal_names)
     sink.finish()
     return result
+
+
+def task_stream(sc: Scenario, period_s: float):
+    """The tracking and limit metrics of a scenario that poses a reference or limits, else
+    None (sim/task_metrics.py)."""
+    if not (sc.reference.posed or sc.limits.posed):
+        return None
+    from arm_testbed.sim.task_metrics import TaskStream
+
+    return TaskStream(sc.reference, sc.limits, period_s)
 
 
 def _disturbance_instance(disturbance, result: EpisodeResult):

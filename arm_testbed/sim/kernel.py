@@ -8,8 +8,10 @@ two segment schedules (start tick, 0-based mode: O(switches) memory):
 2. ``mj_step1`` (positions, velocities, sensors at x_k) with r_k's model; the ``jointpos`` /
    ``jointvel`` sensors and the payload pose read from ``d.sensordata``, ``d.xpos``, ``d.xquat``;
 3. y_k = ``sensing.measure`` of the sensors (ideal: y = x bit for bit);
-4. the controller: the compiled composite law (control/kernel.py) fed (y_k, σ_k), or a Python
-   controller's ``step`` between :func:`tick_sense` and :func:`tick_act`;
+4. the controller: the compiled composite law (control/kernel.py) fed (y_k, σ_k) — with a
+   ``[reference]``, its tracking form fed x_ref,k = (r_k, ṙ_k) and the design model's
+   feedforward of σ_k —, or a Python controller's ``step`` between :func:`tick_sense` and
+   :func:`tick_act`;
 5. the command sent, ``actuation.delayed_command``;
 6. the plant's matched inputs at x_k, r_k (plant/matched_kernel.py, eqs. 2 and 51), plus the
    load torque d_load(t_k) (unknown to every controller; added only when non-zero, so a run
@@ -27,7 +29,8 @@ Argument bundles (tuples of arrays, built by :class:`arm_testbed.sim.episode.Ker
 per-mode ``mjModel*`` addresses, ``views`` the MjData arrays, ``sched`` the two schedules and
 their cursors, ``sense`` the measurement and actuation stages' arrays, ``law`` and ``plant``
 the per-mode matrices (``plant`` ends with f(x)'s parameter vector), ``st`` the episode's
-state, ``blk`` this block's exogenous samples (F, d2, the sensing noise, the load torque),
+state, ``blk`` this block's exogenous samples (F, d2, the sensing noise, the load torque, the
+reference rows (r, ṙ, r̈): zeros and unread without a ``[reference]``),
 ``cols`` = (the block buffer, one row-major float64 array (block ticks, width), and ``co`` the
 offset of each column in :func:`arm_testbed.telemetry.recorder.column_shapes` order): a tick
 writes one contiguous row.
@@ -47,20 +50,22 @@ from arm_testbed.plant.sensing import measure
 from arm_testbed.sim.borrow import borrowed
 
 #: Stop codes (0: the tick ran).
-OK, NONFINITE, DIVERGED, MUJOCO, CONTROLLER_NONFINITE = 0, 1, 2, 3, 4
+OK, NONFINITE, DIVERGED, MUJOCO, CONTROLLER_NONFINITE, LIMIT = 0, 1, 2, 3, 4, 5
 
 # ip layout
 I_DATA, I_ADR_Q, I_ADR_QD, I_PAYLOAD, I_LINK, I_SPT, I_FCODE, I_DELAY = range(8)
 I_USE_OBS, I_USE_NN, I_NORMALIZE, I_DIAG_Q, I_APPLIED, I_BUILTIN = range(8, 14)
-N_IP = 14
+I_TRACK, I_LIMIT_STOP = 14, 15  # the tracking form; stop at a limit violation
+N_IP = 16
 # fp layout
 F_TC, F_BOUND, F_RHO, F_NEG_INV_2S2, F_PROJ = range(5)
-N_FP = 5
+F_QLO, F_QHI, F_VMAX = 5, 6, 7  # the limits [limits] (±inf when not posed)
+N_FP = 8
 # column order of the block buffer (telemetry/recorder.py column_shapes): offsets in ``co``
 (C_T, C_MODE, C_X, C_OMEGA, C_OMEGA_HAT, C_D0, C_D0_HAT, C_F, C_NN, C_U, C_SAT_U, C_D3,
  C_THETA_NORM, C_THETA, C_V, C_Z, C_D1, C_D2, C_FF, C_POS, C_QUAT, C_Y, C_SIGMA,
- C_UCMD, C_DLOAD) = range(25)
-N_COLS = 25
+ C_UCMD, C_DLOAD, C_XREF) = range(26)
+N_COLS = 26
 # st layout (one array per quantity, so that no tick slices an array: a slice is a new
 # reference, and numba's reference counting of it costs more than the arithmetic)
 (S_X, S_Y, S_OMEGA, S_OMEGA_NEXT, S_V, S_THETA, S_V_NEXT, S_THETA_NEXT, S_MODE, S_SIGMA,
@@ -96,6 +101,9 @@ def tick_sense(k, j, ip, fp, mptr, views, sched, sense, st, blk, cols):
         return NONFINITE
     if sq > fp[F_BOUND] * fp[F_BOUND]:
         return DIVERGED
+    if ip[I_LIMIT_STOP] != 0 and (x[0, 0] < fp[F_QLO] or x[0, 0] > fp[F_QHI]
+                                  or abs(x[0, 1]) > fp[F_VMAX]):
+        return LIMIT
     mj_step1(mptr[mode], ip[I_DATA])  # 2: kinematics and sensors at x_k
     measure(sdata[ip[I_ADR_Q]], sdata[ip[I_ADR_QD]], noise[j], sense[0], sense[1], y1)  # 3
     buf, co = cols
@@ -110,20 +118,41 @@ def tick_sense(k, j, ip, fp, mptr, views, sched, sense, st, blk, cols):
         buf[j, co[C_POS] + c] = xpos[pid, c]
     for c in range(4):
         buf[j, co[C_QUAT] + c] = xquat[lid, c]
+    ref = blk[4]
+    for c in range(n):
+        buf[j, co[C_XREF] + c] = ref[j, c]
     return OK
 
 
 @njit(nogil=True, cache=True, inline="always")
-def tick_law(ip, fp, law, st):
-    """Stage 4, the built-in composite law (eqs. 10, 11, 24) at (y_k, σ_k); returns OK or
-    CONTROLLER_NONFINITE."""
-    K, L, V, phi_v, hx, hu, pb, centres, phi_th, gam_th, xi = law
+def tick_law(j, ip, fp, law, st, blk):
+    """Stage 4, the built-in composite law (eqs. 10, 11, 24) at (y_k, σ_k) of row ``j``;
+    returns OK or CONTROLLER_NONFINITE. Tracking (``ip[I_TRACK]``): x_ref = (r, ṙ) of the
+    block's reference row, and the feedforward u_ff = B_σ⁺ (ẋ_ref − A_σ x_ref − E_σ sin r), the
+    torque that holds the reference on the design model of σ_k (d1 = sin x1 on the arm)."""
+    (K, L, V, phi_v, hx, hu, pb, centres, phi_th, gam_th, xi, Ad, Bp, Ed, xr, uff) = law
     (x, y, omega, omega_next, v, theta, v_next, theta_next, mode1, sig1, omega_hat, y1, u1, d0h1,
      nn1, tn1, tau1, d01, f1, ucmd1) = st
+    if ip[I_TRACK] != 0:
+        ref = blk[4]
+        i = sig1[0]
+        n = xr.shape[1]
+        xr[0, 0] = ref[j, 0]
+        xr[0, 1] = ref[j, 1]
+        d1 = math.sin(ref[j, 0])
+        acc = 0.0
+        for a in range(n):
+            xd = ref[j, a + 1]  # ẋ_ref = (ṙ, r̈)
+            for c in range(n):
+                xd -= Ad[i, a, c] * xr[0, c]
+            xd -= Ed[i, a] * d1
+            acc += Bp[i, a] * xd
+        uff[0] = acc
     composite_tick(y, sig1, v, theta, K, L, V, phi_v, hx, hu, pb, centres,
                    fp[F_NEG_INV_2S2], ip[I_NORMALIZE] != 0, phi_th, gam_th, ip[I_DIAG_Q] != 0,
                    ip[I_USE_OBS] != 0, ip[I_USE_NN] != 0, ip[I_APPLIED] != 0, fp[F_RHO],
-                   fp[F_PROJ], u1, omega_hat, d0h1, nn1, tn1, v_next, theta_next, xi)
+                   fp[F_PROJ], u1, omega_hat, d0h1, nn1, tn1, v_next, theta_next,
+                   (xi, xr, uff))
     if not (math.isfinite(u1[0]) and math.isfinite(nn1[0])):
         return CONTROLLER_NONFINITE
     return OK
@@ -210,7 +239,7 @@ def run_block(k0, k1, ip, fp, mptr, views, sched, sense, law, plant, st, blk, co
         code = tick_sense(k, j, ip, fp, mptr, views, sched, sense, st, blk, cols)
         if code != OK:
             return j, code
-        code = tick_law(ip, fp, law, st)
+        code = tick_law(j, ip, fp, law, st, blk)
         if code != OK:
             return j, code
         code = tick_act(k, j, ip, fp, mptr, views, sched, sense, plant, st, blk, cols)

@@ -54,8 +54,13 @@ class MetricsStream:
     ``update(cols)`` takes the next rows (a dict of column arrays, rows in tick order);
     ``result()`` the metrics of everything seen so far."""
 
-    def __init__(self, rho: float, settled_from_s: float = SETTLED_FROM_S) -> None:
+    def __init__(self, rho: float, settled_from_s: float = SETTLED_FROM_S, task=None) -> None:
+        """``task``: a :class:`arm_testbed.sim.task_metrics.TaskStream` (a scenario with a
+        ``[reference]`` or ``[limits]``): its metrics are reduced in the same groups and added
+        to the result; None adds nothing."""
         self.rho = rho
+        self.task = task
+        self._cols = COLUMNS + (("x_ref",) if task is not None else ())
         self.settled_from_s = float(settled_from_s)
         self._settled = {"n": 0, "dob2": 0.0, "nn2": 0.0, "x_peak": -math.inf,
                          "dob_peak": -math.inf, "nn_peak": -math.inf}
@@ -78,14 +83,14 @@ class MetricsStream:
         if n == 0:
             return
         # d_load: zeros for columns without it (a log of a run that posed no load)
-        self._pending.append({k: np.asarray(cols[k]) if k in cols else np.zeros(n)
-                              for k in COLUMNS})
+        self._pending.append({k: np.asarray(cols[k]) if k in cols else
+                              np.zeros((n, 2) if k == "x_ref" else n) for k in self._cols})
         self._pending_rows += n
         while self._pending_rows >= GROUP - self.rows % GROUP:
             self._reduce(GROUP - self.rows % GROUP)
 
     def _take(self, n: int) -> dict[str, np.ndarray]:
-        out: dict[str, list[np.ndarray]] = {k: [] for k in COLUMNS}
+        out: dict[str, list[np.ndarray]] = {k: [] for k in self._cols}
         need = n
         while need:
             blk = self._pending[0]
@@ -97,7 +102,7 @@ class MetricsStream:
                 part = {k: v[:need] for k, v in blk.items()}
                 self._pending[0] = {k: v[need:] for k, v in blk.items()}
                 m = need
-            for k in COLUMNS:
+            for k in self._cols:
                 out[k].append(part[k])
             need -= m
         self._pending_rows -= n
@@ -105,6 +110,8 @@ class MetricsStream:
 
     def _reduce(self, n: int) -> None:
         c = self._take(n)
+        if self.task is not None:
+            self.task.reduce(c)
         xn = row_norms(c["x"])
         self._sums["x2"] += float(np.sum(np.square(xn)))
         self._sums["dob2"] += float(np.sum(np.square(c["d0"] - c["d0_hat"])))
@@ -157,13 +164,15 @@ class MetricsStream:
             out = {k: (0 if k == "mode_switches" else float("nan")) for k in METRIC_KEYS}
             out.update({k: None for k in SETTLED_KEYS}, settled_from_s=self.settled_from_s,
                        settled_window_too_short=True, d_load_rms=float("nan"))
+            if self.task is not None:
+                out.update(self.task.result())
             return out
         t = np.concatenate(self._tail_t)
         xn = np.concatenate(self._tail_x)
         final = t >= t[-1] - FINAL_WINDOW_S + 1e-12
         n = self.rows
         ns = self._settled["n"]
-        return {
+        out = {
             "x_rms": math.sqrt(self._sums["x2"] / n),
             "x_final": float(np.mean(xn[final])),
             "dob_err_rms": math.sqrt(self._sums["dob2"] / n),
@@ -186,6 +195,9 @@ class MetricsStream:
             # which replay compares with older logs
             "d_load_rms": math.sqrt(self._sums["load2"] / n),
         }
+        if self.task is not None:  # tracking and limits (sim/task_metrics.py)
+            out.update(self.task.result())
+        return out
 
 
 def episode_metrics(cols: dict[str, np.ndarray], rho: float,

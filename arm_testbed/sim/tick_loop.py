@@ -3,7 +3,9 @@ and/or a disturbance plug-in's ``torque`` (arm_testbed/plant/disturbance_plugin.
 them. The compiled built-in law without a plug-in runs a whole block in one kernel call
 (``KernelEpisode.run_block``) instead; both record the same rows.
 
-Per tick k: ``tick_sense`` (compiled); the law — a Python controller's ``step(t, y, σ)``, or the
+Per tick k: ``tick_sense`` (compiled); the law — a Python controller's ``step(t, y, σ, ref)``
+(``ref`` = (r, ṙ, r̈) of ``[reference]``, zeros without one; ``step(t, y, σ)`` when the
+controller's ``step`` takes three arguments, decided once per episode), or the
 built-in composite law's compiled ``tick_law`` —; with a disturbance plug-in, its
 ``torque(t_k, x_k, r_k)`` on the TRUE state and mode, added to the scenario's load torque of the
 tick; ``tick_act`` (compiled). The built-in law keeps its compiled tick: a disturbance plug-in
@@ -50,6 +52,7 @@ def python_block(ep, controller, dist, k0: int, k1: int, sink, should_stop) -> B
     load = ep.blk[3]
     x_true = ep.st[kernel.S_X]
     mode = ep.st[kernel.S_MODE]
+    takes_ref = ep.takes_ref
     for k in range(k0, k1):
         j = k - k0
         code = ep.sense_tick(k, j)
@@ -57,13 +60,16 @@ def python_block(ep, controller, dist, k0: int, k1: int, sink, should_stop) -> B
             return ep.outcome(k0, j, code)
         t = k * Tc
         if controller is None:
-            code = int(kernel.tick_law(ep.ip, ep.fp, ep.law, ep.st))
+            code = int(kernel.tick_law(j, ep.ip, ep.fp, ep.law, ep.st, ep.blk))
             if code != kernel.OK:
                 return ep.outcome(k0, j, code)
             u = float(ep.st[kernel.S_U][0])
         else:
             try:
-                u = controller.step(t, ep.y.copy(), ep.sigma)
+                if takes_ref:
+                    u = controller.step(t, ep.y.copy(), ep.sigma, ep.ref_rows[j].copy())
+                else:
+                    u = controller.step(t, ep.y.copy(), ep.sigma)
                 u = float(u) if isinstance(u, int | float | np.floating | np.integer) else u
                 if not isinstance(u, float) or not math.isfinite(u):
                     raise ValueError(f"step() returned {u!r}, not a finite number")

@@ -27,6 +27,7 @@ from arm_testbed.telemetry.mcap_log import (
     MODE_TOPIC,
     PAYLOAD_FRAME,
     POSE_TOPIC,
+    REF_TOPIC,
     RUN_METADATA,
     SCENE_TOPIC,
     SIGNAL_TOPICS,
@@ -94,7 +95,7 @@ class Assembler:
             dec = None
         self.decoders[cid] = dec
         # the optional tick topics: a plug-in's signals, the load torque (a run that poses one)
-        if ch.topic in (SIGNALS_TOPIC, LOAD_TOPIC[0]) and dec is not None \
+        if ch.topic in (SIGNALS_TOPIC, LOAD_TOPIC[0], REF_TOPIC[0]) and dec is not None \
                 and ch.topic not in self.pending:
             self.pending[ch.topic] = []
             self.n_pending[ch.topic] = 0
@@ -106,6 +107,7 @@ class Assembler:
             wanted: dict[str, tuple | None] = {t: f for t, _, f in SIGNAL_TOPICS}
             wanted[SIGNALS_TOPIC] = None
             wanted[LOAD_TOPIC[0]] = LOAD_TOPIC[2]
+            wanted[REF_TOPIC[0]] = REF_TOPIC[2]
             try:
                 dec = TickDecoder(self.log.channels, self.log.schemas, self.log.shapes, wanted,
                                   (POSE_TOPIC, WORLD_FRAME, PAYLOAD_FRAME), plugin_signals.PREFIX,
@@ -312,7 +314,7 @@ def topic_columns(topic: str, msgs: list, shapes: dict[str, tuple]) -> dict[str,
             "link_quat": np.array([(p.rotation.w, p.rotation.x, p.rotation.y, p.rotation.z)
                                    for p in msgs], dtype=np.float64).reshape(len(msgs), 4)}
     cols: dict[str, np.ndarray] = {}
-    fields = next(f for t, _, f in (*SIGNAL_TOPICS, LOAD_TOPIC) if t == topic)
+    fields = next(f for t, _, f in (*SIGNAL_TOPICS, LOAD_TOPIC, REF_TOPIC) if t == topic)
     if msgs:  # a log written before a field existed has no column for it
         have = msgs[0].DESCRIPTOR.fields_by_name
         fields = tuple(f for f in fields if f[0] in have)

@@ -16,6 +16,8 @@ topic                    schema (protobuf)            content, per control tick 
 ``/disturbance``         ``arm_testbed.Disturbance``  ω, d0, d1, d2, F(t), f(x)
 ``/disturbance/load``    ``arm_testbed.DisturbanceLo  the load torque d_load at the joint (only in
                          ad``                         runs whose scenario poses one)
+``/reference``            ``arm_testbed.Reference``    x_ref = (r, ṙ) of ``[reference]`` (only in
+                                                      runs whose scenario poses one)
 ``/arm/mode``            ``arm_testbed.ModeSwitch``   the initial mode at t = 0, then each switch
 ``/arm/scene``           ``foxglove.SceneUpdate``     link and payload (its size shows the mode),
                                                       the pivot's axle; at t = 0 and at each switch
@@ -102,6 +104,11 @@ SIGNAL_TOPICS: tuple[tuple[str, str, tuple[tuple[str, str, str], ...]], ...] = (
 #: ``d_load`` (a run that poses a load; the others' logs are as they were without it).
 LOAD_TOPIC: tuple[str, str, tuple[tuple[str, str, str], ...]] = (
     "/disturbance/load", "DisturbanceLoad", (("d_load", "d_load", "double"),))
+#: The reference's topic: written when the log's columns hold ``x_ref`` (a tracking run).
+REF_TOPIC: tuple[str, str, tuple[tuple[str, str, str], ...]] = (
+    "/reference", "Reference", (("x_ref", "x_ref", "doubles"),))
+#: The optional tick topics, in channel order, and the column that poses each.
+OPTIONAL_TOPICS = ((LOAD_TOPIC, "d_load"), (REF_TOPIC, "x_ref"))
 POSE_TOPIC = "/arm/pose"  # foxglove.FrameTransform world -> payload
 MODE_TOPIC = "/arm/mode"
 SCENE_TOPIC = "/arm/scene"
@@ -114,6 +121,7 @@ COLUMN_FIELDS: dict[str, tuple[str, str]] = {
 COLUMN_FIELDS["payload_pos"] = (POSE_TOPIC, "translation")
 COLUMN_FIELDS["link_quat"] = (POSE_TOPIC, "rotation")
 COLUMN_FIELDS["d_load"] = (LOAD_TOPIC[0], "d_load")
+COLUMN_FIELDS["x_ref"] = (REF_TOPIC[0], "x_ref")
 TICK_TOPICS = tuple(t for t, _, _ in SIGNAL_TOPICS) + (POSE_TOPIC,)
 
 _MODE_SWITCH = ("ModeSwitch", (("t", "double"), ("from_mode", "fixed32"), ("to_mode", "fixed32")))
@@ -126,7 +134,7 @@ def _build_classes() -> dict[str, type]:
              "doubles": (F.TYPE_DOUBLE, F.LABEL_REPEATED)}
     fdp = descriptor_pb2.FileDescriptorProto(name=PROTO_FILE, package=PACKAGE, syntax="proto3")
     specs = [(name, [(f, k) for f, _, k in fields])
-             for _, name, fields in (*SIGNAL_TOPICS, LOAD_TOPIC)]
+             for _, name, fields in (*SIGNAL_TOPICS, LOAD_TOPIC, REF_TOPIC)]
     specs.append((_MODE_SWITCH[0], list(_MODE_SWITCH[1])))
     for name, fields in specs:
         msg = fdp.message_type.add(name=name)
@@ -199,8 +207,9 @@ class McapLog:
         self._register(MODE_TOPIC, MESSAGE_CLASSES[_MODE_SWITCH[0]])
         self._register(SCENE_TOPIC, SceneUpdate)
         self._register(LOG_TOPIC, Log)
-        if "d_load" in shapes:
-            self._register(LOAD_TOPIC[0], MESSAGE_CLASSES[LOAD_TOPIC[1]])
+        for spec, col in OPTIONAL_TOPICS:  # the load, the reference: only where posed
+            if col in shapes:
+                self._register(spec[0], MESSAGE_CLASSES[spec[1]])
         # a plug-in's signals(): a topic of its own, with a schema for its keys
         # (registered at the first block that has them: the file may be opened before the run)
         self._signal_cols: list[str] = []
@@ -261,13 +270,12 @@ class McapLog:
         the signal topics, the pose, then a plug-in's signals; rebuilt when that topic appears."""
         from arm_testbed.telemetry.plugin_signals import SIGNALS_TOPIC
 
-        load = LOAD_TOPIC[0] in self._channels
-        topics = [*TICK_TOPICS, *([LOAD_TOPIC[0]] if load else []),
+        optional = [spec for spec, _ in OPTIONAL_TOPICS if spec[0] in self._channels]
+        topics = [*TICK_TOPICS, *(spec[0] for spec in optional),
                   *([SIGNALS_TOPIC] if self._signal_cols else [])]
         if self._encoder is None or self._encoder[2] != len(topics):
             fields = [f for _, _, f in SIGNAL_TOPICS]
-            if load:
-                fields.append(LOAD_TOPIC[2])
+            fields += [spec[2] for spec in optional]
             if self._signal_cols:
                 fields.append(self._signal_fields)
             used = {col for fs in fields for _, col, _ in fs} | {"payload_pos", "link_quat"}

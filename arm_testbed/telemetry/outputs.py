@@ -290,6 +290,8 @@ class Telemetry:
         shapes = {k: v for k, v in result.recorder.shapes.items() if k not in UNLOGGED_COLUMNS}
         if not (self.sc.disturbances.load_posed or result.disturbance):  # logs as before
             shapes.pop("d_load", None)
+        if not self.sc.reference.posed:  # no reference: no x_ref topic, logs as before
+            shapes.pop("x_ref", None)
         shapes.update({k: () for k in (cols or {}) if k.startswith("signals/")})  # a plug-in's
         if out.mcap is not None or out.rrd is not None:
             out.prepare()

@@ -42,6 +42,7 @@ def column_shapes(n: int, r: int, n_basis: int, p: int) -> dict[str, tuple[int, 
         "sigma": (),  # 1-based mode the controller believed σ(t_k)
         "u_applied_cmd": (),  # command sent to the actuator at t_k (u delayed by the actuation)
         "d_load": (),  # load torque at the joint (N·m), unknown to the controller; 0 without one
+        "x_ref": (n,),  # reference state (r rad, ṙ rad/s) of [reference]; 0 without one
     }
 
 
@@ -172,9 +173,11 @@ class Envelope:
         return t, {k: np.stack([self.lo[k], self.hi[k]], axis=1).ravel() for k in self.lo}
 
 
-def figure_series(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+def figure_series(cols: dict[str, np.ndarray], reference: bool | None = None
+                  ) -> dict[str, np.ndarray]:
     """The 1-D series of Fig. 8 that an :class:`Envelope` keeps, from a block of columns
-    (the episode's blocks and a log's blocks alike)."""
+    (the episode's blocks and a log's blocks alike); ``reference``: keep r and ṙ of ``x_ref``
+    too (None: when the block has that column, as a tracking run's log has)."""
     x = cols["x"]
     series = {"mode": np.asarray(cols["mode"], dtype=np.float64), "x1": x[:, 0],
               "f_err": cols["f"] - cols["nn"], "d0_err": cols["d0"] - cols["d0_hat"],
@@ -183,6 +186,10 @@ def figure_series(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         series["x2"] = x[:, 1]
     if "sigma" in cols:  # the mode the controller believed (drawn where it differs)
         series["sigma"] = np.asarray(cols["sigma"], dtype=np.float64)
+    if ("x_ref" in cols) if reference is None else reference:
+        series["r"] = cols["x_ref"][:, 0]
+        if x.shape[1] > 1:
+            series["r_dot"] = cols["x_ref"][:, 1]
     return series
 
 
@@ -195,6 +202,8 @@ def figure_columns(envelope: Envelope) -> dict[str, np.ndarray]:
            "d0": s["d0_err"], "d0_hat": zero, "u": s["u"], "sat_u": s["sat_u"]}
     if "sigma" in s:
         out["sigma"] = s["sigma"]
+    if "r" in s:
+        out["x_ref"] = np.stack([s["r"], s["r_dot"]], axis=1) if "r_dot" in s else s["r"][:, None]
     return out
 
 

@@ -1,0 +1,108 @@
+"""Metrics of the tracking task and of the joint limits, from the per-tick columns ``t``, ``x``
+and ``x_ref`` alone (reduced in :class:`arm_testbed.sim.metrics.MetricsStream`'s fixed groups
+of ticks, so a replayed log gives the run's numbers).
+
+Tracking (a scenario with a ``[reference]``), e = x1 − r (rad):
+
+- ``track_err_rms``: RMS of e over the episode; ``track_err_peak``: max |e|;
+- ``settle_times_s``: per set-point of ``steps`` / ``min_jerk`` / ``trapezoidal`` (from its time
+  ``times_s[k]`` to the next set-point's, or the end), the time after ``times_s[k]`` from which
+  |e| stays below ``track_settle_tol_rad`` (0.05 rad) until the window ends; None where it does
+  not (or the run ended before the window began).
+
+Limits (a scenario with ``[limits]``):
+
+- ``limit_violations``: the number of entries into violation (x1 outside ``joint_range_rad`` or
+  |x2| > ``max_velocity_rad_s``; a run that starts outside counts one);
+- ``limit_violation_max_rad``: the largest excess of x1 beyond the range (rad; 0 inside);
+- ``time_at_limit_s``: time with x1 within 1 mrad of a range end or beyond it (s).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from arm_testbed.model.limits import Limits
+from arm_testbed.model.reference import Reference
+
+TRACK_SETTLE_TOL_RAD = 0.05
+#: x1 this close to a range end (rad) counts as at the limit.
+AT_LIMIT_TOL_RAD = 1e-3
+
+
+class TaskStream:
+    """Streamed tracking and limit metrics; ``reduce(cols)`` takes rows in tick order."""
+
+    def __init__(self, reference: Reference, limits: Limits, period_s: float) -> None:
+        self.ref, self.lim, self.Tc = reference, limits, float(period_s)
+        self.n = 0
+        self.e2 = 0.0
+        self.e_peak = 0.0
+        self.steps = tuple(reference.step_times())
+        self.ends = (*self.steps[1:], math.inf)
+        # per step window: [seen a row, time of the first row after the last row at or above
+        # the tolerance (None while the last row seen is above), the last row seen is above]
+        self.settle: list[list] = [[False, None, False] for _ in self.steps]
+        self.violations = 0
+        self.viol_max = 0.0
+        self.at_limit = 0
+        self._was_violating = False
+
+    def reduce(self, c: dict[str, np.ndarray]) -> None:
+        t, x = c["t"], c["x"]
+        n = len(t)
+        if n == 0:
+            return
+        self.n += n
+        if self.ref.posed:
+            e = np.abs(x[:, 0] - c["x_ref"][:, 0])
+            self.e2 += float(np.sum(np.square(e)))
+            self.e_peak = max(self.e_peak, float(np.max(e)))
+            for k, (t0, t1) in enumerate(zip(self.steps, self.ends, strict=True)):
+                w = (t >= t0) & (t < t1)
+                if np.any(w):
+                    self._settle_window(self.settle[k], t[w], e[w])
+        if self.lim.posed:
+            q, qd = x[:, 0], x[:, 1]
+            ex = np.zeros(n)
+            near = np.zeros(n, dtype=bool)
+            if self.lim.joint_range_rad is not None:
+                lo, hi = self.lim.joint_range_rad
+                ex = np.maximum(np.maximum(lo - q, q - hi), 0.0)
+                near = (q <= lo + AT_LIMIT_TOL_RAD) | (q >= hi - AT_LIMIT_TOL_RAD)
+            bad = ex > 0.0
+            if self.lim.max_velocity_rad_s is not None:
+                bad = bad | (np.abs(qd) > self.lim.max_velocity_rad_s)
+            prev = np.concatenate([[self._was_violating], bad[:-1]])
+            self.violations += int(np.count_nonzero(bad & ~prev))
+            self._was_violating = bool(bad[-1])
+            self.viol_max = max(self.viol_max, float(np.max(ex)))
+            self.at_limit += int(np.count_nonzero(near))
+
+    @staticmethod
+    def _settle_window(st: list, t: np.ndarray, e: np.ndarray) -> None:
+        """The next rows (t, |e|) of one step's window into its state ``st``."""
+        if not st[0]:
+            st[0], st[1], st[2] = True, float(t[0]), False
+        above = np.flatnonzero(e >= TRACK_SETTLE_TOL_RAD)
+        if above.size:
+            k = int(above[-1])
+            st[2] = k == len(t) - 1
+            st[1] = None if st[2] else float(t[k + 1])
+        elif st[2]:
+            st[1], st[2] = float(t[0]), False
+
+    def result(self) -> dict:
+        out: dict = {}
+        if self.ref.posed:
+            out.update(track_err_rms=math.sqrt(self.e2 / self.n) if self.n else float("nan"),
+                       track_err_peak=self.e_peak if self.n else float("nan"),
+                       settle_times_s=[st[1] - t0 if st[0] and st[1] is not None else None
+                                       for st, t0 in zip(self.settle, self.steps, strict=True)],
+                       track_settle_tol_rad=TRACK_SETTLE_TOL_RAD)
+        if self.lim.posed:
+            out.update(limit_violations=self.violations, limit_violation_max_rad=self.viol_max,
+                       time_at_limit_s=self.at_limit * self.Tc)
+        return out
