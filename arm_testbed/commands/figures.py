@@ -85,7 +85,8 @@ def main(args) -> int:
     envelope, phase = Envelope(), Subsample()
     for b in log.blocks():
         if b.ticks:
-            envelope.update(b.k0, b.columns["t"], figure_series(b.columns))
+            envelope.update(b.k0, b.columns["t"],
+                            figure_series(b.columns, "x_ref" in log.shapes))  # a tracking run
             phase.update(b.k0, {k: b.columns[k] for k in ("x", "mode", "omega", "omega_hat")
                                 if k in b.columns})  # ω, ω̂: the certified set's V(z)
     if log.ticks == 0:

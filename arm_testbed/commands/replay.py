@@ -60,7 +60,9 @@ def main(args) -> int:
         print(f"arm-testbed: {args.log}: written on another platform ("
               f"{pf.describe_differences(log.platform, here)}); comparing bit for bit anyway",
               file=sys.stderr)
-    passage = LogPass(log, rho, settled_from, args.rrd)
+    from arm_testbed.sim.task_metrics import TASK_KEYS, task_from_record
+
+    passage = LogPass(log, rho, settled_from, args.rrd, task_from_record(record))
     verdict = None
     try:
         if args.verify and log.record is not None:
@@ -76,6 +78,7 @@ def main(args) -> int:
     metrics = passage.metrics.result()
     match = None
     compared = [k for k in METRIC_KEYS if k in ran]  # older logs lack the settled metrics
+    compared += [k for k in TASK_KEYS if k in ran and k in metrics]  # tracking, limits
     if log.summary is not None and all(k in ran for k in METRIC_KEYS if k not in SETTLED_KEYS):
         match = all(_same(metrics[k], ran[k]) for k in compared)
     out: dict = {k: log.run_info.get(k, ran.get(k)) for k in RUN_KEYS}

@@ -17,10 +17,12 @@ class LogPass:
     are pulled by :meth:`drain` or, for --verify, row by row by :meth:`take` as the
     re-simulation produces its own; ``on_event`` sees every mode switch read."""
 
-    def __init__(self, log, rho: float, settled_from_s: float, rrd: Path | None = None) -> None:
+    def __init__(self, log, rho: float, settled_from_s: float, rrd: Path | None = None,
+                 task=None) -> None:
+        """``task``: the run's tracking / limit metrics (sim/task_metrics.py), or None."""
         self.log = log
         self.rho = rho
-        self.metrics = MetricsStream(rho, settled_from_s)
+        self.metrics = MetricsStream(rho, settled_from_s, task)
         self.rrd_path = rrd
         self._rrd = None
         self._blocks = log.blocks()

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from arm_testbed.control.feedforward import reference_of
 from arm_testbed.model.discretize import zoh
 from arm_testbed.model.portable_linalg import matmul
 
@@ -69,15 +70,19 @@ class LinearADRC:
         self.u = 0.0
         self.b0 = self._b0(mode)
 
-    def step(self, t: float, x: np.ndarray, mode: int) -> float:
+    def step(self, t: float, x: np.ndarray, mode: int, ref=None) -> float:
+        """Tracking ``ref`` = (r, ṙ, r̈) (None or zeros: regulation to 0): the PD loop on the
+        errors r − z1, z2 − ṙ, and r̈ added to the virtual input (Gao's tracking form)."""
         b0 = self._b0(mode)
+        r, rd, rdd = reference_of(ref)
         self.b0 = b0
         y = float(x[0])
         # the ESO's estimate at t_k is z_k (predicted from t_{k-1}); correct with y_k by
         # stepping after computing u (a "predictor" ESO, one period of delay in φ̂)
         wc = self.omega_c
         z1, z2, z3 = self.z
-        u = (wc * wc * (0.0 - z1) - 2.0 * wc * z2 - z3) / b0
+        a = wc * wc * (r - z1) - 2.0 * wc * (z2 - rd) - z3
+        u = (a + rdd if rdd else a) / b0
         u_o = min(max(u, -self.limit), self.limit)
         self.z = matmul(self.phi, self.z) + self.gam_u * (b0 * u_o) + self.gam_y * y
         self.u = u

@@ -28,6 +28,7 @@ from __future__ import annotations
 import numpy as np
 
 from arm_testbed import paths
+from arm_testbed.control.feedforward import design_feedforward, reference_of
 from arm_testbed.model.discretize import zoh
 from arm_testbed.model.portable_linalg import matmul, solve
 from arm_testbed.model.system import MJSystem, load_arm_table
@@ -131,9 +132,15 @@ class PerModeLQR:
     def reset(self, x0, mode: int) -> None:
         self.u = 0.0
 
-    def step(self, t: float, x, mode: int) -> float:
-        k1, k2 = self._k[mode if self.use_mode else self.nominal]
-        self.u = -(k1 * float(x[0]) + k2 * float(x[1]))
+    def step(self, t: float, x, mode: int, ref=None) -> float:
+        """u = −K_i (x − x_ref) (+ the design model's feedforward u_ff of the mode the gain
+        is for, control/feedforward.py, where a reference ``ref`` = (r, ṙ, r̈) is non-zero)."""
+        i = mode if self.use_mode else self.nominal
+        k1, k2 = self._k[i]
+        r, rd, rdd = reference_of(ref)
+        self.u = -(k1 * (float(x[0]) - r) + k2 * (float(x[1]) - rd))
+        if r or rd or rdd:
+            self.u += design_feedforward(self.system, i, r, rd, rdd)
         return self.u
 
     def signals(self) -> dict[str, float]:

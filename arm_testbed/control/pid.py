@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 
+from arm_testbed.control.feedforward import reference_of
 from arm_testbed.control.lqr import load_model
 
 
@@ -58,11 +59,14 @@ class AntiWindupPID:
         self.integral = 0.0
         self.u = 0.0
 
-    def step(self, t: float, x, mode: int) -> float:
+    def step(self, t: float, x, mode: int, ref=None) -> float:
+        """e = r − x1, the derivative on the rate error x2 − ṙ (``ref`` = (r, ṙ, r̈); None or
+        zeros: regulation to 0)."""
         x1, x2 = float(x[0]), float(x[1])
-        e = -x1
+        r, rd, _ = reference_of(ref)
+        e = r - x1 if r else -x1  # (-x1: the regulation bits, signed zeros included)
         g = self.mgl[mode] * math.sin(x1) if self.ff else 0.0
-        v = self.kp * e + self.integral - self.kd * x2 + g
+        v = self.kp * e + self.integral - self.kd * (x2 - rd) + g
         u = min(max(v, -self.limit), self.limit)
         self.integral += self.period_s * (self.ki * e + (u - v) / self.tt)
         self.u = v

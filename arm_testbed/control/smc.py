@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import math
 
+from arm_testbed.control.feedforward import reference_of
+
 
 class BoundaryLayerSMC:
     """Units: λ in 1/s, k in N·m, φ in rad/s, inertias in kg·m², torques in N·m, period in s."""
@@ -47,13 +49,19 @@ class BoundaryLayerSMC:
         self.s = 0.0
         self.u = 0.0
 
-    def step(self, t: float, x, mode: int) -> float:
+    def step(self, t: float, x, mode: int, ref=None) -> float:
+        """Tracking ``ref`` = (r, ṙ, r̈) (None or zeros: regulation): the sliding variable of
+        the error, s = (x2 − ṙ) + λ (x1 − r), and the model's r̈ in the equivalent control."""
         J, mgl = (self.J[mode], self.mgl[mode]) if self.use_mode else (self.J_nom, self.mgl_nom)
         x1, x2 = float(x[0]), float(x[1])
-        s = x2 + self.lam * x1
+        r, rd, rdd = reference_of(ref)
+        e1, e2 = x1 - r, x2 - rd
+        s = e2 + self.lam * e1
         switching = min(max(s / self.phi, -1.0), 1.0)
         self.s = s
-        self.u = self.D * x2 + mgl * math.sin(x1) - J * self.lam * x2 - self.k * switching
+        self.u = self.D * x2 + mgl * math.sin(x1) - J * self.lam * e2 - self.k * switching
+        if rdd:
+            self.u += J * rdd
         return self.u
 
     def signals(self) -> dict[str, float]:

@@ -106,3 +106,30 @@ class TaskStream:
             out.update(limit_violations=self.violations, limit_violation_max_rad=self.viol_max,
                        time_at_limit_s=self.at_limit * self.Tc)
         return out
+
+
+#: The metrics `replay` compares with the run's summary when both have them.
+TASK_KEYS = ("track_err_rms", "track_err_peak", "settle_times_s", "limit_violations",
+             "limit_violation_max_rad", "time_at_limit_s")
+
+
+def task_from_record(record: dict) -> TaskStream | None:
+    """The TaskStream of a logged run, from the scenario text in its reproduction record
+    (None: no reference nor limits there, or a record that cannot be read)."""
+    import tomllib
+
+    from arm_testbed.errors import InputError
+    from arm_testbed.model.config import Table
+    from arm_testbed.model.limits import read_limits
+    from arm_testbed.model.reference import read_reference
+
+    try:
+        root = tomllib.loads(str(record.get("scenario_toml") or ""))
+        period = float(record.get("control_dt_s") or 0.0)
+        ref = read_reference(Table(root.get("reference") or {}, "log scenario", "reference"))
+        lim = read_limits(Table(root.get("limits") or {}, "log scenario", "limits"))
+    except (tomllib.TOMLDecodeError, InputError, TypeError, ValueError, AttributeError):
+        return None
+    if period <= 0 or not (ref.posed or lim.posed):
+        return None
+    return TaskStream(ref, lim, period)

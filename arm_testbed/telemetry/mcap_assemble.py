@@ -255,6 +255,8 @@ class Assembler:
                                            if not np.array_equal(times[t], ref))
         if "d_load" not in cols:  # a run whose scenario posed no load logs no load topic
             cols["d_load"] = np.zeros(n)
+        if "x_ref" not in cols and "x" in cols:  # nor a regulation run a reference topic
+            cols["x_ref"] = np.zeros_like(cols["x"])
         block = Block(self.k, cols, [], [], times)
         self.k += n
         self.log.ticks = self.k
@@ -337,6 +339,7 @@ def empty_columns(shapes: dict[str, tuple]) -> dict[str, np.ndarray]:
     for topic in TICK_TOPICS:
         cols.update(topic_columns(topic, [], shapes))
     cols["d_load"] = np.zeros(0)
+    cols["x_ref"] = np.zeros_like(cols["x"]) if "x" in cols else np.zeros((0, 2))
     return cols
 
 
