@@ -310,7 +310,8 @@ def layout_leaves(node) -> list[str]:
 
 def message_fields() -> dict[str, set[str]]:
     fields = {topic: {f for f, _, _ in fs}
-              for topic, _, fs in (*mcap_log.SIGNAL_TOPICS, mcap_log.LOAD_TOPIC)}
+              for topic, _, fs in (*mcap_log.SIGNAL_TOPICS, mcap_log.LOAD_TOPIC,
+                                   mcap_log.REF_TOPIC)}
     return fields
 
 
@@ -327,6 +328,10 @@ def test_foxglove_layout_matches_the_log(recordings, tmp_path):
     assert main(["run", "--scenario", "scenarios/example2_uncertain.toml", "--duration", "0.5",
                  "--out", str(tmp_path), "--name", "load", "--no-rrd", "--no-figure"]) == 0
     topics |= set(read_log(tmp_path / "load.mcap").topic_counts)
+    # the reference's topic is in the logs of tracking runs: one such log's topics too
+    assert main(["run", "--scenario", "example2_tracking", "--duration", "0.5",
+                 "--out", str(tmp_path), "--name", "track", "--no-rrd", "--no-figure"]) == 0
+    topics |= set(read_log(tmp_path / "track.mcap").topic_counts)
     fields = message_fields()
 
     # the Fig. 8 plots (and u vs sat(u)): every series is a topic.field[index] the log has
@@ -345,8 +350,8 @@ def test_foxglove_layout_matches_the_log(recordings, tmp_path):
             plotted.add(p["value"])
     assert {"/arm/state.x[0]", "/arm/state.x[1]", "/arm/state.mode", "/disturbance.d0",
             "/controller/observer.d0_hat", "/disturbance.f_x", "/controller/network.nn",
-            "/controller/command.u", "/controller/command.sat_u", "/disturbance/load.d_load"
-            } <= plotted
+            "/controller/command.u", "/controller/command.sat_u", "/disturbance/load.d_load",
+            "/reference.x_ref[0]", "/reference.x_ref[1]"} <= plotted
 
     # the Log panel shows /run/log
     logs = [c for k, c in doc["configById"].items() if k.startswith("RosOut!")]

@@ -92,7 +92,7 @@ class LogPass:
             name = Path(self.log.path).name.removesuffix(".part").removesuffix(".mcap")
             self._rrd = RerunLog(part_path(self.rrd_path), geometry=self.log.geometry or {},
                                  rho=self.rho, n_states=int(shape[0]) if shape else 1,
-                                 recording_name=name)
+                                 recording_name=name, reference="x_ref" in self.log.shapes)
         return self._rrd
 
     def finish(self) -> None:

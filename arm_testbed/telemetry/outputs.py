@@ -307,7 +307,8 @@ class Telemetry:
             part = part_path(out.rrd) if out.rrd is not None else None
             self._add(RerunSink(part, out.rrd, geometry=self.geometry,
                                 rho=self.sc.system.torque_limit, n_states=n,
-                                recording_name=out.name, live=self._live, overlap=self.overlap))
+                                recording_name=out.name, live=self._live, overlap=self.overlap,
+                                reference=self.sc.reference.posed))
 
     def _add(self, sink: Sink) -> None:
         self.sinks.append(sink)

@@ -7,7 +7,8 @@ Entities:
   per tick) and its capsule; ``world/payload``: a sphere at MuJoCo's payload position, its size
   and colour showing the mode.
 - time series (one row per control tick; several series per entity where they share a panel):
-  ``signals/x/x1``, ``signals/x/x2``, ``signals/mode`` (mode r, believed sigma), ``signals/d0``
+  ``signals/x/x1``, ``signals/x/x2`` (with ``signals/x/x1/ref``, ``signals/x/x2/ref``: r and ṙ
+  of a tracking run, drawn in the state's panel), ``signals/mode`` (mode r, believed sigma), ``signals/d0``
   (d0, d0_hat), ``signals/f`` (f(x), theta_hat^T xi(x)), ``signals/u/u`` (u, sat(u)) with
   ``signals/u/rho`` (+rho, -rho: two points per block), ``signals/theta_norm``, ``signals/theta``
   (one series per weight), ``signals/d3``, ``signals/disturbance`` (d1, d2, F(t)), ``signals/load``
@@ -194,7 +195,8 @@ class RerunLog:
     costs a warning). ``close()`` is idempotent and safe in a ``finally``."""
 
     def __init__(self, path: Path | None, *, geometry: dict, rho: float, n_states: int,
-                 recording_name: str, live=None) -> None:
+                 recording_name: str, live=None, reference: bool = False) -> None:
+        """``reference``: draw ``x_ref`` (a tracking run) beside the state."""
         import_rerun_quietly()
         import rerun as rr
 
@@ -205,6 +207,7 @@ class RerunLog:
         self.rows = 0
         self._closed = False
         self._n_states = n_states
+        self._reference = bool(reference)
         bp = blueprint(n_states, geometry)
         self.recs = []  # (recording, live)
         if self.path is not None:
@@ -248,6 +251,8 @@ class RerunLog:
         lines = {path: (SERIES_NAMES[path], c) for path, c in colours.items()}
         for i in range(self._n_states):
             lines[f"signals/x/x{i + 1}"] = ([f"x{i + 1}"], [(31, 119, 180)])
+            if self._reference:  # in the state's panel (the view's origin holds its subtree)
+                lines[f"signals/x/x{i + 1}/ref"] = ([f"x{i + 1} reference"], [(255, 127, 14)])
         for path, (names, colours) in lines.items():
             items.append((path, rr.SeriesLines(names=names, colors=colours, widths=[1.5] * len(names))))
         for rec, _ in self.recs:
@@ -276,6 +281,10 @@ class RerunLog:
         x = cols["x"][a:b]
         for i in range(x.shape[1]):
             scalars(f"signals/x/x{i + 1}", x[:, i])
+        if self._reference and "x_ref" in cols:  # the reference beside the state
+            xr = cols["x_ref"][a:b]
+            for i in range(xr.shape[1]):
+                scalars(f"signals/x/x{i + 1}/ref", xr[:, i])
         mode = cols["mode"][a:b]
         believed = cols.get("sigma", cols["mode"])[a:b]
         scalars("signals/mode", np.stack((mode, believed), axis=1).astype(np.float64))

@@ -253,12 +253,13 @@ class RerunSink:
     name = "rrd"
 
     def __init__(self, part: Path | None, target: Path | None, *, geometry: dict, rho: float,
-                 n_states: int, recording_name: str, live, overlap: bool) -> None:
+                 n_states: int, recording_name: str, live, overlap: bool,
+                 reference: bool = False) -> None:
         from arm_testbed.telemetry.rerun_log import RerunLog
 
         self.part, self.target = part, target
         self.log = RerunLog(part, geometry=geometry, rho=rho, n_states=n_states,
-                            recording_name=recording_name, live=live)
+                            recording_name=recording_name, live=live, reference=reference)
         self._thread = BlockWriter(self.name, self.log.write) if overlap else None
 
     def put(self, block: TelemetryBlock) -> None:
