@@ -1,0 +1,312 @@
+"""Reference tracking ([reference]) and joint limits ([limits]) on the real MuJoCo arm: the
+closed-form references, bad input (one line, exit 2), the zero reference's regulation bits, the
+composite law and the shipped baselines tracking example2_tracking, MuJoCo's limit constraint
+stopping the arm, the metrics, and x_ref through the MCAP log and replay --verify."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from conftest import ROOT, write
+
+from arm_testbed.cli import main
+from arm_testbed.errors import InputError
+from arm_testbed.harness.setup import load_setup
+from arm_testbed.model import scenario
+from arm_testbed.model.reference import MJ_PEAK_A, MJ_PEAK_V, Reference, move_duration
+from arm_testbed.sim.episode import run_episode
+from arm_testbed.telemetry.mcap_read import read_log
+
+TRACK = (ROOT / "scenarios" / "example2_tracking.toml").read_text()
+EX2 = (ROOT / "scenarios" / "example2.toml").read_text()
+
+
+def _table(text: str, name: str, body: str) -> str:
+    """``text`` with its ``[name]`` table replaced by ``body`` (or ``body`` appended)."""
+    head = f"[{name}]\n"
+    if head not in text:
+        return text + "\n" + head + body + "\n"
+    a = text.index(head)
+    b = text.find("\n[", a + len(head))
+    return text[:a] + head + body + "\n" + (text[b + 1:] if b >= 0 else "")
+
+
+def _move(kind: str) -> Reference:
+    pts, times, v, a = (0.6, -0.6), (0.5, 4.0), 1.0, 2.0
+    durs = tuple(move_duration(kind, p - q, v, a) for p, q in zip(pts, (0.0, 0.6), strict=True))
+    return Reference(kind=kind, setpoints_rad=pts, times_s=times, max_velocity_rad_s=v,
+                     max_acceleration_rad_s2=a, durations_s=durs)
+
+
+# -- the closed forms ----------------------------------------------------------------------------
+@pytest.mark.parametrize("kind", ["min_jerk", "trapezoidal"])
+def test_moves_are_rest_to_rest_within_their_limits(kind):
+    ref = _move(kind)
+    s = ref.samples(0, 8000, 0.001)
+    t = np.arange(8000) * 0.001
+    assert ref.at(0.0) == (0.0, 0.0, 0.0) and ref.at(7.9) == (-0.6, 0.0, 0.0)
+    end = ref.times_s[0] + ref.durations_s[0]
+    assert ref.at(end) == (0.6, 0.0, 0.0)
+    assert np.max(np.abs(s[:, 1])) <= 1.0 + 1e-12 and np.max(np.abs(s[:, 2])) <= 2.0 + 1e-12
+    # the limit that binds is reached (the shortest move under the limits)
+    assert max(np.max(np.abs(s[:, 1])), np.max(np.abs(s[:, 2])) / 2.0) > 0.97
+    # ṙ and r̈ are the derivatives of r (trapezoidal: r̈ jumps, so a looser check there)
+    dr = np.diff(s[:, 0]) / 0.001
+    assert np.max(np.abs(dr - 0.5 * (s[1:, 1] + s[:-1, 1]))) < 1e-5
+    if kind == "min_jerk":
+        dv = np.diff(s[:, 1]) / 0.001
+        # (the jerk jumps at a move's start and end: the trapezoid rule's error there is
+        # h·Δjerk/8 ≈ 5e-4 here; 1e-4 elsewhere would fail only at those ticks)
+        assert np.max(np.abs(dv - 0.5 * (s[1:, 2] + s[:-1, 2]))) < 1e-3
+        T = ref.durations_s[0]
+        assert T == max(MJ_PEAK_V * 0.6, math.sqrt(MJ_PEAK_A * 0.6 / 2.0))
+    assert np.all(np.diff(t) > 0)
+
+
+def test_steps_sine_and_zero():
+    st = Reference(kind="steps", setpoints_rad=(0.2, -0.1), times_s=(1.0, 2.0), initial_rad=0.05)
+    assert st.at(0.5) == (0.05, 0.0, 0.0) and st.at(1.0) == (0.2, 0.0, 0.0)
+    assert st.at(2.5) == (-0.1, 0.0, 0.0) and st.step_times() == (1.0, 2.0)
+    sn = Reference(kind="sine", amplitude_rad=0.3, frequency_hz=0.5, offset_rad=0.1)
+    w = math.pi
+    assert sn.at(0.7) == (0.1 + 0.3 * math.sin(w * 0.7), 0.3 * w * math.cos(w * 0.7),
+                          -0.3 * w * w * math.sin(w * 0.7))
+    assert Reference().at(3.0) == (0.0, 0.0, 0.0) and not Reference().posed
+
+
+def test_the_reference_module_is_on_the_portable_result_path():
+    from tests.test_portability import RESULT_PATH
+
+    assert ROOT / "arm_testbed" / "model" / "reference.py" in RESULT_PATH
+    assert ROOT / "arm_testbed" / "model" / "limits.py" in RESULT_PATH
+    assert ROOT / "arm_testbed" / "sim" / "task_metrics.py" in RESULT_PATH
+
+
+# -- bad input -----------------------------------------------------------------------------------
+BAD = [
+    ("reference", 'kind = "spline"', "kind"),
+    ("reference", 'kind = "steps"\nsetpoints_rad = [0.1, 0.2]\ntimes_s = [1.0]', "times_s"),
+    ("reference", 'kind = "steps"\nsetpoints_rad = [0.1, 0.2]\ntimes_s = [2.0, 1.0]', "times_s"),
+    ("reference", 'kind = "min_jerk"\nsetpoints_rad = [0.6]\ntimes_s = [1.0]\n'
+     'max_velocity_rad_s = 0.0\nmax_acceleration_rad_s2 = 1.0', "max_velocity_rad_s"),
+    ("reference", 'kind = "trapezoidal"\nsetpoints_rad = [0.6, -0.6]\ntimes_s = [1.0, 1.5]\n'
+     'max_velocity_rad_s = 0.3\nmax_acceleration_rad_s2 = 0.05', "times_s"),
+    ("reference", 'kind = "sine"\namplitude_rad = 0.1\nfrequency_hz = 1.0\nsetpoints_rad = [1]',
+     "setpoints_rad"),
+    ("reference", 'kind = "sine"\namplitude_rad = "big"\nfrequency_hz = 1.0', "amplitude_rad"),
+    ("limits", "joint_range_rad = [1.2, -1.2]", "joint_range_rad"),
+    ("limits", "max_velocity_rad_s = -1.0", "max_velocity_rad_s"),
+    ("limits", "stop_on_violation = true", "stop_on_violation"),
+    ("limits", "joint_range = [-1, 1]", "joint_range"),
+]
+
+
+@pytest.mark.parametrize(("table", "body", "key"), BAD)
+def test_bad_reference_and_limits_are_one_line_exit_2(table, body, key, tmp_path, capsys):
+    p = write(tmp_path, "bad.toml", _table(TRACK, table, body))
+    with pytest.raises(InputError) as exc:
+        scenario.load(p)
+    assert exc.value.key == f"{table}.{key}", exc.value.one_line()
+    assert main(["run", "--scenario", str(p), "--duration", "0.1", "--out", str(tmp_path),
+                 "--no-rrd", "--no-mcap", "--no-figure"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and str(p) in err and key in err and "Traceback" not in err
+
+
+def test_the_ode_backend_refuses_a_reference(tmp_path):
+    text = (ROOT / "scenarios" / "example1.toml").read_text()
+    p = write(tmp_path, "ode.toml", text + '\n[reference]\nkind = "sine"\namplitude_rad = 0.1\n'
+              'frequency_hz = 0.2\n')
+    with pytest.raises(InputError) as exc:
+        scenario.load(p)
+    assert exc.value.key == "reference" and "MuJoCo" in exc.value.problem
+
+
+# -- the zero reference: the regulation bits -----------------------------------------------------
+def test_zero_reference_and_unposed_limits_keep_the_regulation_bits(tmp_path):
+    p = write(tmp_path, "zero.toml", EX2 + '\n[reference]\nkind = "zero"\n\n[limits]\n')
+    sc0, params = load_setup("example2", None)
+    sc1, _ = load_setup(str(p), None)
+    a = run_episode(sc0, params, duration_s=1.0, keep_columns=True)
+    b = run_episode(sc1, params, duration_s=1.0, keep_columns=True)
+    for name, col in a.columns.items():
+        assert col.tobytes() == b.columns[name].tobytes(), name
+    assert not np.any(b.columns["x_ref"]) and "track_err_rms" not in b.metrics
+    assert "limit_violations" not in b.metrics
+
+
+# -- tracking ------------------------------------------------------------------------------------
+def _steps_scenario(tmp_path, extra_limits: str = "") -> scenario.Scenario:
+    text = _table(TRACK, "reference", 'kind = "steps"\nsetpoints_rad = [0.3]\ntimes_s = [0.5]')
+    if extra_limits:
+        text = _table(text, "limits", extra_limits)
+    return scenario.load(write(tmp_path, "steps.toml", text))
+
+
+def test_composite_law_tracks_with_the_design_feedforward(tmp_path):
+    sc, params = load_setup("example2_tracking", None)
+    res = run_episode(sc, params, duration_s=6.0, keep_columns=True)
+    c, m = res.columns, res.metrics
+    assert res.stop_reason is None
+    r = np.array([sc.reference.at(k * params.period_s)[:2] for k in range(len(c["t"]))])
+    assert np.array_equal(c["x_ref"], r)  # the logged reference is the closed form's
+    assert c["x_ref"][-1, 0] > 0.3  # the move is under way
+    e = c["x"][:, 0] - c["x_ref"][:, 0]
+    assert m["track_err_rms"] == pytest.approx(math.sqrt(np.mean(e**2)), rel=1e-12)
+    assert m["track_err_peak"] == pytest.approx(np.max(np.abs(e)), rel=1e-12)
+    assert m["track_err_peak"] < 0.08  # it follows the move (regulation would stay near 0)
+    assert m["limit_violations"] == 0 and m["time_at_limit_s"] == 0.0
+    assert len(m["settle_times_s"]) == 3 and m["settle_times_s"][2] is None  # not reached
+
+
+def test_settle_time_of_a_step(tmp_path):
+    sc = _steps_scenario(tmp_path)
+    _, params = load_setup("example2_tracking", None)
+    res = run_episode(sc, params, duration_s=4.0, keep_columns=True)
+    c, m = res.columns, res.metrics
+    e = np.abs(c["x"][:, 0] - c["x_ref"][:, 0])
+    t = c["t"]
+    above = np.flatnonzero((t >= 0.5) & (e >= 0.05))
+    if above.size == 0:  # below the tolerance from the step on
+        want = float(t[np.flatnonzero(t >= 0.5)[0]]) - 0.5
+    else:
+        want = None if above[-1] == len(t) - 1 else float(t[above[-1] + 1]) - 0.5
+    assert m["settle_times_s"] == [want]
+
+
+def test_the_plug_in_gets_the_reference_and_three_argument_steps_still_run(tmp_path):
+    sc, params = load_setup("example2_tracking", None)
+
+    class Four:
+        period_s = 0.001
+        limits = None
+
+        def reset(self, x0, mode):
+            self.refs = []
+
+        def step(self, t, x, mode, ref):
+            self.refs.append(np.array(ref))
+            return -5.0 * (x[0] - ref[0]) - 5.0 * (x[1] - ref[1])
+
+    class Three:
+        period_s = 0.001
+
+        def reset(self, x0, mode):
+            self.n = 0
+
+        def step(self, t, x, mode):
+            self.n += 1
+            return 0.0
+
+    four, three = Four(), Three()
+    res = run_episode(sc, params, duration_s=2.0, controller=four, keep_columns=True)
+    got = np.array(four.refs)
+    assert np.array_equal(got[:, :2], res.columns["x_ref"])
+    assert np.array_equal(got, sc.reference.samples(0, len(got), 0.001))
+    assert four.limits is sc.limits and four.limits.joint_range_rad == (-1.2, 1.2)
+    run_episode(sc, params, duration_s=0.5, controller=three)
+    assert three.n == 500
+
+
+@pytest.mark.parametrize("name", ["lqr", "pid", "adrc", "smc"])
+def test_shipped_baselines_run_the_tracking_scenario(name, tmp_path, capsys):
+    rc = main(["run", "--scenario", "example2_tracking", "--controller",
+               str(ROOT / "controllers" / f"{name}.toml"), "--duration", "5", "--out",
+               str(tmp_path), "--no-rrd", "--no-mcap", "--no-figure", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0 and out["status"] == "completed", out
+    for key in ("track_err_rms", "track_err_peak", "settle_times_s", "limit_violations",
+                "limit_violation_max_rad", "time_at_limit_s"):
+        assert key in out, key
+    assert math.isfinite(out["track_err_rms"]) and out["limit_violations"] == 0
+
+
+def test_baselines_keep_their_regulation_bits_with_a_zero_reference():
+    from arm_testbed.control.adrc import LinearADRC
+    from arm_testbed.control.lqr import PerModeLQR
+    from arm_testbed.control.pid import AntiWindupPID
+    from arm_testbed.control.plugin import read_params
+    from arm_testbed.control.smc import BoundaryLayerSMC
+
+    zero = np.zeros(3)
+    for cls, f in ((PerModeLQR, "lqr"), (AntiWindupPID, "pid"), (LinearADRC, "adrc"),
+                   (BoundaryLayerSMC, "smc")):
+        kw = read_params(ROOT / "controllers" / f"{f}.toml")[0]
+        a, b = cls(**kw), cls(**kw)
+        x0 = np.array([0.8, 0.0])
+        a.reset(x0, 0)
+        b.reset(x0, 0)
+        for k, x in enumerate(np.array([[0.8, 0.0], [0.79, -0.3], [0.0, 0.0], [-0.2, 0.4]])):
+            ua, ub = a.step(k * 1e-3, x, k % 3), b.step(k * 1e-3, x, k % 3, zero)
+            assert np.float64(ua).tobytes() == np.float64(ub).tobytes(), (f, k)
+
+
+# -- joint limits --------------------------------------------------------------------------------
+class Push:
+    """A constant torque (N·m) towards the upper limit."""
+
+    period_s = 0.001
+
+    def __init__(self, tau: float = 2.0) -> None:
+        self.tau = tau
+
+    def reset(self, x0, mode):
+        pass
+
+    def step(self, t, x, mode):
+        return self.tau
+
+
+def test_mujoco_limit_constraint_stops_the_arm_and_is_measured(tmp_path):
+    _, params = load_setup("example2_tracking", None)
+    free = _steps_scenario(tmp_path, "max_velocity_rad_s = 10.0")
+    limited = _steps_scenario(tmp_path, "joint_range_rad = [-0.3, 0.3]\nmax_velocity_rad_s = 10.0")
+    a = run_episode(free, params, duration_s=5.0, controller=Push(), keep_columns=True)
+    b = run_episode(limited, params, duration_s=5.0, controller=Push(), keep_columns=True)
+    xa, xb = a.columns["x"][:, 0], b.columns["x"][:, 0]
+    assert xa.max() > 0.5  # without a range the push carries the arm past 0.3
+    assert xb.max() < 0.3 + 0.02 and xb[-1] > 0.28  # with it MuJoCo holds it at the stop
+    assert abs(b.columns["x"][-1, 1]) < 1e-2  # at rest against the limit
+    m = b.metrics
+    over = np.maximum(xb - 0.3, 0.0)
+    assert m["limit_violation_max_rad"] == pytest.approx(over.max(), rel=1e-12)
+    entries = int(np.count_nonzero((over[1:] > 0) & (over[:-1] == 0)) + (over[0] > 0))
+    assert m["limit_violations"] == entries >= 1
+    near = np.count_nonzero(xb >= 0.3 - 1e-3)
+    assert m["time_at_limit_s"] == pytest.approx(near * 1e-3, rel=1e-12) and near > 1000
+    assert a.metrics["limit_violations"] == 0  # only a velocity limit posed: 10 rad/s not hit
+
+
+def test_stop_on_violation_stops_the_episode(tmp_path):
+    _, params = load_setup("example2_tracking", None)
+    sc = _steps_scenario(tmp_path, "joint_range_rad = [-0.3, 0.3]\nstop_on_violation = true")
+    res = run_episode(sc, params, duration_s=5.0, controller=Push(), keep_columns=True)
+    assert res.stop_reason == "limit_violation"
+    assert res.columns["x"][-1, 0] <= 0.3 < 0.3 + 0.02
+    sc = _steps_scenario(tmp_path, "max_velocity_rad_s = 0.05\nstop_on_violation = true")
+    res = run_episode(sc, params, duration_s=5.0, controller=Push(), keep_columns=True)
+    assert res.stop_reason == "limit_violation" and np.all(np.abs(res.columns["x"][:, 1]) <= 0.05)
+
+
+# -- logs ----------------------------------------------------------------------------------------
+def test_x_ref_is_logged_read_back_and_verified(tmp_path, capsys):
+    assert main(["run", "--scenario", "example2_tracking", "--duration", "2", "--out",
+                 str(tmp_path), "--name", "trk", "--no-rrd", "--no-figure", "--json"]) == 0
+    run = json.loads(capsys.readouterr().out)
+    log = read_log(tmp_path / "trk.mcap")
+    assert "/reference" in log.topic_counts
+    sc = scenario.load("example2_tracking")
+    want = sc.reference.samples(0, 2000, 0.001)[:, :2]
+    assert np.array_equal(log.columns["x_ref"], want)
+    assert main(["replay", str(tmp_path / "trk.mcap"), "--verify", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["verify"]["identical"] is True and rep["metrics_match_run"] is True
+    for key in ("track_err_rms", "track_err_peak", "settle_times_s", "limit_violations"):
+        assert rep[key] == run[key], key
+    # a regulation run's log has no /reference topic (its bits are as before)
+    assert main(["run", "--duration", "0.2", "--out", str(tmp_path), "--name", "reg",
+                 "--no-rrd", "--no-figure"]) == 0
+    assert "/reference" not in read_log(tmp_path / "reg.mcap").topic_counts
