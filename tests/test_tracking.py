@@ -217,7 +217,7 @@ def test_shipped_baselines_run_the_tracking_scenario(name, tmp_path, capsys):
                str(ROOT / "controllers" / f"{name}.toml"), "--duration", "5", "--out",
                str(tmp_path), "--no-rrd", "--no-mcap", "--no-figure", "--json"])
     out = json.loads(capsys.readouterr().out)
-    assert rc == 0 and out["status"] == "completed", out
+    assert rc == 0 and out["status"] == "ok", out
     for key in ("track_err_rms", "track_err_peak", "settle_times_s", "limit_violations",
                 "limit_violation_max_rad", "time_at_limit_s"):
         assert key in out, key
