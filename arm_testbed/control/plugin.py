@@ -283,7 +283,7 @@ def check_controller(obj, where: str, physics_dt_s: float | None) -> float:
     for name in ("reset", "step"):
         if not callable(getattr(obj, name, None)):
             raise InputError(where, name, f"{type(obj).__name__} has no method {name}() (the "
-                             "controller protocol: period_s, reset(x0, mode), step(t, x, mode))")
+                             "controller protocol: period_s, reset(x0, mode), step(t, x, mode[, ref]))")
     period = getattr(obj, "period_s", None)
     if isinstance(period, bool) or not isinstance(period, int | float) or not math.isfinite(period) \
             or period <= 0:
