@@ -159,6 +159,10 @@ def test_composite_law_tracks_with_the_design_feedforward(tmp_path):
     assert m["track_err_peak"] == pytest.approx(np.max(np.abs(e)), rel=1e-12)
     assert m["track_err_peak"] < 0.08  # it follows the move (regulation would stay near 0)
     assert m["limit_violations"] == 0 and m["time_at_limit_s"] == 0.0
+    fig = res.figure_columns()  # the figure's min/max envelope keeps the reference
+    assert fig["x_ref"].shape[1] == 2
+    assert fig["x_ref"][:, 0].max() == c["x_ref"][:, 0].max()
+    assert fig["x_ref"][:, 1].max() == c["x_ref"][:, 1].max()
     assert len(m["settle_times_s"]) == 3 and m["settle_times_s"][2] is None  # not reached
 
 
@@ -293,20 +297,28 @@ def test_stop_on_violation_stops_the_episode(tmp_path):
 
 # -- logs ----------------------------------------------------------------------------------------
 def test_x_ref_is_logged_read_back_and_verified(tmp_path, capsys):
+    from tests.test_telemetry import rrd_rows
+
     assert main(["run", "--scenario", "example2_tracking", "--duration", "2", "--out",
-                 str(tmp_path), "--name", "trk", "--no-rrd", "--no-figure", "--json"]) == 0
+                 str(tmp_path), "--name", "trk", "--json"]) == 0
     run = json.loads(capsys.readouterr().out)
+    assert (tmp_path / "trk.png").stat().st_size > 0  # the figure draws r, ṙ beside the state
+    rows = rrd_rows(tmp_path / "trk.rrd")  # Rerun: the reference in the state's panels
+    assert rows["/signals/x/x1/ref"] == rows["/signals/x/x2/ref"] == rows["/signals/x/x1"] == 2000
     log = read_log(tmp_path / "trk.mcap")
     assert "/reference" in log.topic_counts
     sc = scenario.load("example2_tracking")
     want = sc.reference.samples(0, 2000, 0.001)[:, :2]
     assert np.array_equal(log.columns["x_ref"], want)
-    assert main(["replay", str(tmp_path / "trk.mcap"), "--verify", "--json"]) == 0
+    assert main(["replay", str(tmp_path / "trk.mcap"), "--verify", "--json", "--rrd",
+                 str(tmp_path / "replayed.rrd")]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["verify"]["identical"] is True and rep["metrics_match_run"] is True
     for key in ("track_err_rms", "track_err_peak", "settle_times_s", "limit_violations"):
         assert rep[key] == run[key], key
+    assert rrd_rows(tmp_path / "replayed.rrd")["/signals/x/x1/ref"] == 2000
     # a regulation run's log has no /reference topic (its bits are as before)
     assert main(["run", "--duration", "0.2", "--out", str(tmp_path), "--name", "reg",
-                 "--no-rrd", "--no-figure"]) == 0
+                 "--no-figure"]) == 0
     assert "/reference" not in read_log(tmp_path / "reg.mcap").topic_counts
+    assert "/signals/x/x1/ref" not in rrd_rows(tmp_path / "reg.rrd")
