@@ -4,7 +4,7 @@ Per control tick k (t_k = k T_c), with the true mode r_k and the believed mode �
 two segment schedules (start tick, 0-based mode: O(switches) memory):
 
 1. r_k, σ_k from the schedules; the TRUE state x_k = (qpos, qvel) checked (finite, inside the
-   divergence bound);
+   divergence bound, and, with ``[limits] stop_on_violation``, inside the joint limits);
 2. ``mj_step1`` (positions, velocities, sensors at x_k) with r_k's model; the ``jointpos`` /
    ``jointvel`` sensors and the payload pose read from ``d.sensordata``, ``d.xpos``, ``d.xquat``;
 3. y_k = ``sensing.measure`` of the sensors (ideal: y = x bit for bit);
@@ -18,7 +18,8 @@ two segment schedules (start tick, 0-based mode: O(switches) memory):
    without a load applies the same bits);
 7. ``d.ctrl``, ``d.qfrc_applied`` written, ``mj_step2``, then ``mj_step`` × (steps − 1) with r_k's
    model (a mode switch is another model pointer for the same MjData: the sizes are equal);
-8. the row recorded; MuJoCo's warning counters (``d.warning[i].number``) read.
+8. the row recorded (x_ref,k, the reference state, in stage 3's part); MuJoCo's warning counters
+   (``d.warning[i].number``) read.
 
 With MuJoCo's Euler integrator ``mj_step1`` + ``mj_step2`` gives the bits of ``mj_step``, so
 the kernel reproduces the Python tick loop it replaced (tests/test_kernel.py). The functions are
