@@ -31,6 +31,7 @@ COMMAND_MODULES = (
     "arm_testbed.flags.sweep",
     "arm_testbed.flags.ablate",
     "arm_testbed.flags.robustness",
+    "arm_testbed.flags.score",
     "arm_testbed.flags.report",
     "arm_testbed.flags.bench",
 )
