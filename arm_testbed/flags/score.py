@@ -21,7 +21,7 @@ def register(sub) -> None:
     who.add_argument("--controller", default=None, metavar="NAME|FILE|SPEC",
                      help="the controller scored: a shipped one's name in the suite (composite, "
                      "DOBC, adrc, smc, lqr, pid, ...), a controller or plug-in TOML, or "
-                     "file.py:ClassName / package.module:ClassName")
+                     "file.py:ClassName / package.module:ClassName (no default: this or --all)")
     who.add_argument("--all", action="store_true",
                      help="score every shipped controller and write the Markdown to --doc")
     p.add_argument("--suite", default="v1", metavar="NAME|PATH",
