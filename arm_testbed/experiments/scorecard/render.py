@@ -114,13 +114,14 @@ def markdown(sc: Scorecard, *, note: str = "") -> str:
 
 
 def figure(sc: Scorecard, path: Path) -> Path | None:
-    """Per metric one panel: each controller's mean over the cells that ran, with its min–max
+    """Per metric (but ``failed``) one panel: each controller's mean over the cells that ran, with its min–max
     over the seeds (log scale where the values are positive). None when nothing ran."""
     from arm_testbed.experiments import figures  # matplotlib (Agg): only when drawing
 
     plt = figures.plt
     cells = [c for c in sc.suite.runnable() if c.name in sc.ranks]
-    metrics = [m for m in METRICS if any(m in c.metrics for c in cells)]
+    # the failure count is in the tables; a panel of zeros says nothing
+    metrics = [m for m in METRICS if m != "failed" and any(m in c.metrics for c in cells)]
     if not cells or not metrics:
         return None
     fig, axes = plt.subplots(len(metrics), 1, figsize=(10, 2.8 * len(metrics)), squeeze=False)
@@ -148,6 +149,7 @@ def figure(sc: Scorecard, path: Path) -> Path | None:
             ax.set_yscale("log")
         ax.set_ylabel(m)
         ax.set_xticks(range(len(cells)), [c.name for c in cells], fontsize=8)
+        ax.set_xlim(-0.5, len(cells) - 0.5)
     axes[0, 0].legend(fontsize=7, ncol=min(4, len(sc.controllers)), loc="upper left")
     who = "all shipped controllers" if sc.scored is None else sc.scored
     axes[0, 0].set_title(f"scorecard {sc.suite.name} v{sc.suite.version}: {who} "

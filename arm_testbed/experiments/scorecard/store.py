@@ -65,6 +65,7 @@ def save(path: Path, record: dict) -> None:
     """Write ``record`` atomically: a reader sees the old file or the whole new one."""
     try:
         fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".part", dir=path.parent)
+        os.fchmod(fd, 0o644)  # mkstemp's 0600 is for secrets; this is a result
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             json.dump(record, fh, indent=1)
             fh.flush()
