@@ -60,10 +60,12 @@ def _cell_text(st: dict, metric: str) -> str:
     return f"{_num(st['mean'])} ± {st['std']:.1g} ({_num(st['min'])}–{_num(st['max'])})"
 
 
-def _rank_text(row: dict | None) -> str:
+def _rank_text(row: dict | None, of: int) -> str:
     if row is None:
         return ""
-    tie = f", tied with {', '.join(row['tied_with'])}" if row["tied_with"] else ""
+    tied = row["tied_with"]
+    tie = ", all tied" if tied and len(tied) == of - 1 else (
+        f", tied with {', '.join(tied)}" if tied else "")
     return f" **[{row['rank']}{tie}]**" if tie else f" [{row['rank']}]"
 
 
@@ -104,7 +106,8 @@ def markdown(sc: Scorecard, *, note: str = "") -> str:
             for m in cell.metrics:
                 row = next((r for r in ranks.get(m, {}).get("order", [])
                             if r["controller"] == e.name), None)
-                texts.append(_cell_text(pr.stats[m], m) + _rank_text(row))
+                texts.append(_cell_text(pr.stats[m], m)
+                             + _rank_text(row, ranks.get(m, {}).get("of", 0)))
             lines.append(f"| {label} | " + " | ".join(texts) + " |")
         lines.append("")
     lines += ["## Controllers", ""]
@@ -152,7 +155,7 @@ def figure(sc: Scorecard, path: Path) -> Path | None:
         ax.set_xlim(-0.5, len(cells) - 0.5)
     axes[0, 0].legend(fontsize=7, ncol=min(4, len(sc.controllers)), loc="upper left")
     who = "all shipped controllers" if sc.scored is None else sc.scored
-    axes[0, 0].set_title(f"scorecard {sc.suite.name} v{sc.suite.version}: {who} "
+    axes[0, 0].set_title(f"scorecard: suite {sc.suite.name}, version {sc.suite.version}, {who} "
                          f"({sc.episodes} seeds; bars: mean, whiskers: min–max; lower is better)")
     fig.tight_layout()
     return figures._save(fig, path)
