@@ -39,7 +39,8 @@ def main(args) -> int:
                                                    file=sys.stderr, disable=None,
                                                    desc="score") as bar:
         opts = compute.Options(episodes, workers=args.workers, cluster=args.cluster,
-                               connect_timeout_s=args.connect_timeout, resume=args.resume,
+                               connect_timeout_s=args.connect_timeout, jobs=args.jobs,
+                               resume=args.resume,
                                progress=bar.update, stop=stop)
         try:
             card = compute.compute(suite, scored, shipped, opts)

@@ -35,6 +35,8 @@ def register(sub) -> None:
     p.add_argument("--cluster", nargs="?", const="", default=None, metavar="ADDR",
                    help="run each sweep's work units on Dask, as `sweep --cluster` (local:N, "
                    "tcp://HOST:PORT, slurm, pbs; default: local)")
+    p.add_argument("--jobs", type=common.positive_int, default=None, metavar="N",
+                   help="with --cluster slurm/pbs: batch jobs to request (default 1)")
     p.add_argument("--connect-timeout", type=common.positive_float, default=10.0, metavar="S",
                    help="seconds to reach the scheduler before giving up (default 10)")
     p.add_argument("--resume", type=Path, default=None, metavar="DIR",

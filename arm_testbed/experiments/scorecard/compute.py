@@ -27,13 +27,16 @@ TIE_RTOL = 1e-9
 
 @dataclass
 class Options:
-    """How the sweeps run: episodes (seeds) per cell, threads/processes, a Dask cluster, the
+    """How the sweeps run: episodes (seeds) per cell, threads/processes, a Dask cluster (each
+    pair's sweep connects to it as `sweep --cluster` does; a local:N cluster is started per
+    pair) and its batch jobs, the
     ``--resume`` folder, a progress callback (episodes done) and the stop flag."""
 
     episodes: int
     workers: int | None = None
     cluster: str | None = None
     connect_timeout_s: float = 10.0
+    jobs: int | None = None
     resume: Path | None = None
     progress: object = None
     stop: object = None
@@ -165,7 +168,7 @@ def run_pair(suite: Suite, cell: Cell, entry: Entry, opts: Options) -> PairResul
     t0 = time.perf_counter()
     res = sweep(setup, episodes=opts.episodes, workers=opts.workers, progress=opts.progress,
                 stop=opts.stop, cluster=opts.cluster, connect_timeout_s=opts.connect_timeout_s,
-                l2_episodes=opts.episodes if suite.l2_gain else 0)
+                jobs=opts.jobs, l2_episodes=opts.episodes if suite.l2_gain else 0)
     wall = time.perf_counter() - t0
     per = _per_episode(res, opts.episodes, suite.l2_gain)
     done = not res.interrupted and res.episodes == opts.episodes
