@@ -1,8 +1,9 @@
 """Many Example-2 episodes on threads: each episode is the compiled episode kernel of a single run
 (arm_testbed/sim/kernel.py, ``nogil``) on its own ``MjData``, so an episode gives the same bits
 alone or among a thousand; ``nthread`` episodes run at once in a ThreadPoolExecutor. Statistics
-are accumulated per episode from its blocks of rows (arm_testbed/sim/batch_kernel.py) and
-reduced in episode order, so they do not depend on the number of threads. No per-episode traces
+are accumulated per episode from its blocks of rows (compiled, ``nogil``) and
+reduced in episode order, so they do not depend on the number of threads. The accumulator is the
+one a single run's metrics use (arm_testbed/sim/episode_stats.py). No per-episode traces
 are kept (``trace`` keeps them, for tests with a few episodes).
 """
 
@@ -20,22 +21,14 @@ from arm_testbed.control.params import ControllerParams
 from arm_testbed.model.scenario import Scenario
 from arm_testbed.plant.matched import MatchedInputs
 from arm_testbed.plant.mujoco_arm import ArmPhysics
-from arm_testbed.sim.batch_kernel import (
-    A_ALIVE,
-    A_FINAL_N,
-    A_FINAL_SUM,
-    A_L2_DEN,
-    A_L2_NUM,
-    A_SAT,
-    N_ACC,
-    episode_stats,
-)
 from arm_testbed.sim.episode import BLOCK_S, Exogenous, KernelEpisode, control_ticks
-from arm_testbed.sim.metrics import FINAL_WINDOW_S
+from arm_testbed.sim.episode_stats import EpisodeStats
+from arm_testbed.sim.metrics import COLUMNS as METRIC_COLUMNS
+from arm_testbed.sim.metrics import SETTLED_FROM_S
 from arm_testbed.synthesis import ellipsoid
 
 TRACE = ("x", "u", "omega", "omega_hat", "mode")
-STATS = ("x", "u", "omega", "omega_hat", "mode", "d2")
+STATS = tuple(dict.fromkeys((*METRIC_COLUMNS, "z", "d1", "d2", "d3", *TRACE)))
 
 
 @dataclass
@@ -67,8 +60,7 @@ class BatchStats:
 class _Episode:
     """One finished episode's statistics (before the in-order reduction)."""
 
-    x2grid: np.ndarray  # NaN where the episode was not running
-    acc: np.ndarray
+    stats: EpisodeStats  # its grid: NaN where the episode was not running
     rows: int
     left_certified: bool
     stop_reason: str | None
@@ -97,10 +89,6 @@ def run_batch(sc: Scenario, params: ControllerParams, exos: list[Exogenous], dur
     datas: queue.SimpleQueue = queue.SimpleQueue()
     for _ in range(min(nthread, max(E, 1))):
         datas.put(physics.fresh_data())
-    C1 = np.ascontiguousarray(system.stacked("C1"), dtype=np.float64)
-    C2 = np.ascontiguousarray(system.stacked("C2"), dtype=np.float64)
-    t_last = (n_ticks - 1) * Tc
-    final_from = t_last - FINAL_WINDOW_S + 1e-12
     asked = should_stop or (lambda: False)
     abandoned = []  # set when this thread leaves early (a signal raised here): threads stop too
 
@@ -119,8 +107,9 @@ def run_batch(sc: Scenario, params: ControllerParams, exos: list[Exogenous], dur
             w0 = np.zeros(system.r) if zero[e] else None
             ep = KernelEpisode(sc, params, physics, exos[e], n_ticks, B, data=d, x0=x0,
                                omega0=w0, law=law, inputs=inputs)
-            return _run_one(ep, n_ticks, B, n_grid, grid_ticks, C1, C2, rho, Tc, final_from,
-                            stop, trace, cert)
+            stats = EpisodeStats(rho, SETTLED_FROM_S, n_grid=n_grid, grid_ticks=grid_ticks,
+                                 l2=True)
+            return _run_one(ep, n_ticks, B, stats, stop, trace, cert)
         finally:
             datas.put(d)
 
@@ -156,13 +145,11 @@ def run_batch(sc: Scenario, params: ControllerParams, exos: list[Exogenous], dur
     return st
 
 
-def _run_one(ep: KernelEpisode, n_ticks: int, B: int, n_grid: int, grid_ticks: int, C1, C2,
-             rho: float, Tc: float, final_from: float, stop, trace: bool,
+def _run_one(ep: KernelEpisode, n_ticks: int, B: int, stats: EpisodeStats, stop, trace: bool,
              cert: tuple[np.ndarray, np.ndarray] | None = None) -> _Episode:
-    """One episode, block by block; ``cert`` = (P1, c): whether it ever left ε(P1i, c_i),
-    checked once per block on the block's rows (compiled; stops checking once it has left)."""
-    x2grid = np.full(n_grid, np.nan)
-    acc = np.zeros(N_ACC)
+    """One episode, block by block, its rows into ``stats``; ``cert`` = (P1, c): whether it
+    ever left ε(P1i, c_i), checked once per block on the block's rows (compiled; stops checking
+    once it has left)."""
     ep.warmup()
     rec = ep.rec
     kept: dict[str, list] = {k: [] for k in TRACE} if trace else {}
@@ -178,9 +165,7 @@ def _run_one(ep: KernelEpisode, n_ticks: int, B: int, n_grid: int, grid_ticks: i
         out = ep.outcome(k, *ep.run_block(k, k1))  # the block's rows and stop (sim/blocks.py)
         rows = rec.block_rows = out.rows
         cols = rec.view(STATS)
-        episode_stats(k, rows, cols["x"], cols["u"], cols["omega"], cols["omega_hat"],
-                      cols["mode"], cols["d2"], C1, C2, rho, Tc, final_from, grid_ticks,
-                      x2grid, acc)
+        stats.update(cols, rows)
         if cert is not None and not left:  # mode column is 1-based
             left = ellipsoid.block_left(cols["x"], cols["mode"], 1, cert[0], cert[1])
         if trace:
@@ -193,25 +178,22 @@ def _run_one(ep: KernelEpisode, n_ticks: int, B: int, n_grid: int, grid_ticks: i
             break
         k = k1
     tr = {n: np.concatenate(v) for n, v in kept.items()} if trace else None
-    return _Episode(x2grid, acc, k, left, reason, t_stop, interrupted, tr)
+    return _Episode(stats, k, left, reason, t_stop, interrupted, tr)
 
 
 def _reduce(st: BatchStats, e: int, res: _Episode, zero: bool, spt: int) -> None:
     """Add episode e (in episode order: the sums are the same whatever the threads)."""
+    stats = res.stats
     if not zero:
-        g = np.isfinite(res.x2grid)
-        st.sum_x2[g] += res.x2grid[g]
-        st.sum_x4[g] += res.x2grid[g] * res.x2grid[g]
-        st.count[g] += 1
-    acc = res.acc
-    st.saturation[e] = acc[A_SAT] / max(acc[A_ALIVE], 1)
-    st.l2_num[e], st.l2_den[e] = acc[A_L2_NUM], acc[A_L2_DEN]
+        stats.merge_grid_into(st.sum_x2, st.sum_x4, st.count)
+    st.saturation[e] = stats.saturation()
+    st.l2_num[e], st.l2_den[e] = stats.l2_sums()
     st.stop_reason[e] = res.stop_reason
     st.left_certified[e] = res.left_certified
     st.failed[e] = res.stop_reason is not None
     if res.stop_reason is not None:
         st.stop_time[e] = res.stop_time
-    elif acc[A_FINAL_N] > 0:
-        st.x_final[e] = acc[A_FINAL_SUM] / acc[A_FINAL_N]
+    elif stats.rows > 0:
+        st.x_final[e] = stats.x_final()
     st.ticks_run = max(st.ticks_run, res.rows)
     st.arm_steps += res.rows * spt

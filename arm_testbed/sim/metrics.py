@@ -2,27 +2,25 @@
 exactly the numbers the run printed).
 
 The columns arrive in blocks of any size (a run's blocks of ticks, a log's chunks):
-:class:`MetricsStream` regroups them into fixed groups of ``GROUP`` ticks aligned on the tick
-index before reducing, so the result does not depend on how the rows were split, and its memory
-is O(GROUP + final window), whatever the horizon.
+:class:`MetricsStream` hands them to the episode's statistics accumulator
+(:class:`arm_testbed.sim.episode_stats.EpisodeStats`, the one a sweep uses too), which sums row
+by row in tick order, so the result does not depend on how the rows were split, and its memory
+is O(final window), whatever the horizon.
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from arm_testbed.model.portable_linalg import row_norms
+from arm_testbed.sim.episode_stats import FINAL_WINDOW_S, SETTLE_LEVEL, EpisodeStats
 
-#: Window at the end of an episode over which x_final averages ‖x‖ (s).
-FINAL_WINDOW_S = 5.0
-#: Rows reduced together (sums of squares, maxima); fixed so that results are reproducible.
+__all__ = ["COLUMNS", "FINAL_WINDOW_S", "GROUP", "METRIC_KEYS", "SETTLED_FROM_S", "SETTLED_KEYS",
+           "SETTLE_LEVEL", "MetricsStream", "episode_metrics", "settled_line"]
+
+#: A reference block size (rows) for splitting columns; the metrics do not depend on any split.
 GROUP = 1000
 #: Start of the settled window (s): the paper's Fig. 8 errors are read after the transient.
 SETTLED_FROM_S = 10.0
-#: ‖x‖ level that settle_time_s refers to (the time after which ‖x‖ stays below it).
-SETTLE_LEVEL = 0.1
 
 #: Metrics of the settled window (added after logs existed: replay compares them when present).
 SETTLED_KEYS = ("settled_from_s", "dob_err_rms_settled", "nn_err_rms_settled", "x_peak_settled",
@@ -49,7 +47,15 @@ class MetricsStream:
     ends before the window.
     settle_time_s: the time of the first row after the last row with ‖x‖ ≥ 0.1 (the time after
     which ‖x‖ stays below 0.1; the first row's time if it never reaches 0.1, ``None`` if the
-    last row is still above). All are sums, maxima and one time kept per group: O(1) memory.
+    last row is still above). Sums and maxima run row by row (rows with NaN stay out of the
+    maxima); the final window is a ring of (t, ‖x‖).
+
+    Parameters
+    ----------
+    rho : float
+        Torque limit ρ (N·m).
+    settled_from_s : float
+        Start of the settled window (s).
 
     ``update(cols)`` takes the next rows (a dict of column arrays, rows in tick order);
     ``result()`` the metrics of everything seen so far."""
@@ -57,135 +63,25 @@ class MetricsStream:
     def __init__(self, rho: float, settled_from_s: float = SETTLED_FROM_S) -> None:
         self.rho = rho
         self.settled_from_s = float(settled_from_s)
-        self._settled = {"n": 0, "dob2": 0.0, "nn2": 0.0, "x_peak": -math.inf,
-                         "dob_peak": -math.inf, "nn_peak": -math.inf}
-        self._t_first: float | None = None
-        self._above_last: bool = False  # the last row seen had ‖x‖ ≥ SETTLE_LEVEL
-        self._settle_t: float | None = None  # first row after the last row above the level
-        self.rows = 0
-        self._pending: list[dict[str, np.ndarray]] = []
-        self._pending_rows = 0
-        self._sums = {"x2": 0.0, "dob2": 0.0, "nn2": 0.0, "load2": 0.0}
-        self._sat = 0
-        self._max = {"u": 0.0, "sat_u": 0.0, "theta_norm": -math.inf}
-        self._switches = 0
-        self._last_mode: int | None = None
-        self._tail_t: list[np.ndarray] = []  # the last FINAL_WINDOW_S of (t, ‖x‖)
-        self._tail_x: list[np.ndarray] = []
+        self.stats = EpisodeStats(rho, self.settled_from_s)
+
+    @property
+    def rows(self) -> int:
+        """Rows seen so far."""
+        return self.stats.rows
 
     def update(self, cols: dict[str, np.ndarray]) -> None:
-        n = len(cols["t"])
-        if n == 0:
-            return
-        # d_load: zeros for columns without it (a log of a run that posed no load)
-        self._pending.append({k: np.asarray(cols[k]) if k in cols else np.zeros(n)
-                              for k in COLUMNS})
-        self._pending_rows += n
-        while self._pending_rows >= GROUP - self.rows % GROUP:
-            self._reduce(GROUP - self.rows % GROUP)
-
-    def _take(self, n: int) -> dict[str, np.ndarray]:
-        out: dict[str, list[np.ndarray]] = {k: [] for k in COLUMNS}
-        need = n
-        while need:
-            blk = self._pending[0]
-            m = len(blk["t"])
-            if m <= need:
-                self._pending.pop(0)
-                part = blk
-            else:
-                part = {k: v[:need] for k, v in blk.items()}
-                self._pending[0] = {k: v[need:] for k, v in blk.items()}
-                m = need
-            for k in COLUMNS:
-                out[k].append(part[k])
-            need -= m
-        self._pending_rows -= n
-        return {k: np.concatenate(v) for k, v in out.items()}
-
-    def _reduce(self, n: int) -> None:
-        c = self._take(n)
-        xn = row_norms(c["x"])
-        self._sums["x2"] += float(np.sum(np.square(xn)))
-        self._sums["dob2"] += float(np.sum(np.square(c["d0"] - c["d0_hat"])))
-        self._sums["nn2"] += float(np.sum(np.square(c["f"] - c["nn"])))
-        self._sums["load2"] += float(np.sum(np.square(c["d_load"])))
-        self._sat += int(np.count_nonzero(np.abs(c["u"]) > self.rho))
-        self._max["u"] = max(self._max["u"], float(np.max(np.abs(c["u"]))))
-        self._max["sat_u"] = max(self._max["sat_u"], float(np.max(np.abs(c["sat_u"]))))
-        self._max["theta_norm"] = max(self._max["theta_norm"], float(np.max(c["theta_norm"])))
-        modes = c["mode"]
-        if self._last_mode is not None:
-            self._switches += int(modes[0] != self._last_mode)
-        self._switches += int(np.count_nonzero(np.diff(modes)))
-        self._last_mode = int(modes[-1])
-        t = c["t"]
-        if self._t_first is None:
-            self._t_first = float(t[0])
-            self._settle_t = self._t_first
-        late = t >= self.settled_from_s
-        if np.any(late):
-            st = self._settled
-            dob = (c["d0"] - c["d0_hat"])[late]
-            nn = (c["f"] - c["nn"])[late]
-            st["n"] += int(np.count_nonzero(late))
-            st["dob2"] += float(np.sum(np.square(dob)))
-            st["nn2"] += float(np.sum(np.square(nn)))
-            st["x_peak"] = max(st["x_peak"], float(np.max(xn[late])))
-            st["dob_peak"] = max(st["dob_peak"], float(np.max(np.abs(dob))))
-            st["nn_peak"] = max(st["nn_peak"], float(np.max(np.abs(nn))))
-        above = np.flatnonzero(xn >= SETTLE_LEVEL)
-        if above.size:
-            k = int(above[-1])
-            self._above_last = k == n - 1
-            self._settle_t = None if self._above_last else float(t[k + 1])
-        elif self._above_last:  # the previous group ended above: this group's first row
-            self._above_last = False
-            self._settle_t = float(t[0])
-        self._tail_t.append(c["t"])
-        self._tail_x.append(xn)
-        t_end = float(c["t"][-1])
-        while len(self._tail_t) > 1 and self._tail_t[1][0] < t_end - FINAL_WINDOW_S - 1.0:
-            self._tail_t.pop(0)
-            self._tail_x.pop(0)
-        self.rows += n
+        """Add the next rows (a dict of column arrays in tick order; ``d_load`` optional)."""
+        self.stats.update(cols)
 
     def result(self) -> dict[str, float | int | None]:
-        if self._pending_rows:
-            self._reduce(self._pending_rows)  # a last, partial group
+        """The metrics of every row seen so far."""
         if self.rows == 0:
             out = {k: (0 if k == "mode_switches" else float("nan")) for k in METRIC_KEYS}
             out.update({k: None for k in SETTLED_KEYS}, settled_from_s=self.settled_from_s,
                        settled_window_too_short=True, d_load_rms=float("nan"))
             return out
-        t = np.concatenate(self._tail_t)
-        xn = np.concatenate(self._tail_x)
-        final = t >= t[-1] - FINAL_WINDOW_S + 1e-12
-        n = self.rows
-        ns = self._settled["n"]
-        return {
-            "x_rms": math.sqrt(self._sums["x2"] / n),
-            "x_final": float(np.mean(xn[final])),
-            "dob_err_rms": math.sqrt(self._sums["dob2"] / n),
-            "nn_err_rms": math.sqrt(self._sums["nn2"] / n),
-            "saturation_fraction": self._sat / n,
-            "u_max": self._max["u"],
-            "applied_max": self._max["sat_u"],
-            "theta_norm_max": self._max["theta_norm"],
-            "mode_switches": self._switches,
-            "settled_from_s": self.settled_from_s,
-            "dob_err_rms_settled": math.sqrt(self._settled["dob2"] / ns) if ns else None,
-            "nn_err_rms_settled": math.sqrt(self._settled["nn2"] / ns) if ns else None,
-            "x_peak_settled": self._settled["x_peak"] if ns else None,
-            "settle_time_s": self._settle_t,
-            "dob_err_peak_settled": self._settled["dob_peak"] if ns else None,
-            "nn_err_peak_settled": self._settled["nn_peak"] if ns else None,
-            # the *_settled values are None: the episode ended before settled_from_s
-            "settled_window_too_short": ns == 0,
-            # RMS of the load torque at the joint (N·m; 0 without one): not in METRIC_KEYS,
-            # which replay compares with older logs
-            "d_load_rms": math.sqrt(self._sums["load2"] / n),
-        }
+        return self.stats.metrics()
 
 
 def episode_metrics(cols: dict[str, np.ndarray], rho: float,

@@ -8,8 +8,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from arm_testbed.model.portable_linalg import row_norms, row_squared_norms
-from arm_testbed.sim.metrics import FINAL_WINDOW_S
+from arm_testbed.sim.episode_stats import EpisodeStats
+from arm_testbed.sim.metrics import SETTLED_FROM_S
 from arm_testbed.sim.sweep_spec import GRID_TICKS, SweepSpec
 
 
@@ -53,36 +53,32 @@ class UnitStats:
         self.interrupted |= other.interrupted
 
     def add_episode(self, e: int, seed: int, res, z, rho: float, cert) -> None:
-        """Episode e (the episodes engine): its E‖x‖² grid sums, x_final (mean ‖x‖ over the
+        """Episode e (the episodes engine), through the accumulator the batched engine uses
+        (arm_testbed.sim.episode_stats): its E‖x‖² grid sums, x_final (mean ‖x‖ over the
         last FINAL_WINDOW_S, rad; NaN for a failure), saturation fraction (|u| > ρ, ρ in
         N·m), left-the-certified-set flag and the empirical L2 gain of its zero-start run
-        ``z``; ``res`` and ``z`` kept their columns."""
+        ``z`` (its recorded z, d1, d2, d3); ``res`` and ``z`` kept their columns."""
         from arm_testbed.synthesis import ellipsoid
 
         self.done += 1
         c = res.columns
-        x2 = row_squared_norms(c["x"])[::GRID_TICKS]
-        m = min(len(x2), len(self.count))
-        self.sum_x2[:m] += x2[:m]
-        self.sum_x4[:m] += x2[:m] ** 2
-        self.count[:m] += 1
+        run = EpisodeStats(rho, SETTLED_FROM_S, n_grid=len(self.count), grid_ticks=GRID_TICKS)
+        run.update(c)
+        run.merge_grid_into(self.sum_x2, self.sum_x4, self.count)
         if res.stop_reason is not None:
             self.failures.append({"episode": e, "seed": seed, "reason": res.stop_reason,
                                   "t": res.stop_time_s})
             self.x_final.append(float("nan"))
         else:
-            xn = row_norms(c["x"])
-            final = c["t"] >= c["t"][-1] - FINAL_WINDOW_S + 1e-12
-            self.x_final.append(float(xn[final].mean()))
-        self.saturation.append(float(np.mean(np.abs(c["u"]) > rho)) if len(c["u"]) else 0.0)
+            self.x_final.append(run.x_final())
+        self.saturation.append(run.saturation())
         if cert is not None:
             self.left_certified.append(bool(len(c["x"])) and
                                        ellipsoid.ever_left(c["x"], c["mode"] - 1, *cert))
-        zc = z.columns
-        num = float(np.sum(zc["z"] ** 2))
-        den = float(np.sum(zc["d1"] ** 2 + zc["d2"] ** 2 + zc["d3"] ** 2))
-        self.l2_gain.append(float(np.sqrt(num / den)) if den > 0 and z.stop_reason is None
-                            else float("nan"))
+        zero = EpisodeStats(rho, SETTLED_FROM_S, l2=True)
+        zero.update(z.columns)
+        gain = zero.l2_gain()
+        self.l2_gain.append(gain if z.stop_reason is None else float("nan"))
 
 
 @dataclass
