@@ -18,6 +18,7 @@ import sys
 
 from arm_testbed import interrupt
 from arm_testbed.errors import InputError, OutputError, SynthesisError
+from arm_testbed.synthesis.solve_runner import solves_run_by
 from arm_testbed.version import __version__
 
 #: Modules that register commands' flags, in the order `--help` lists them.
@@ -72,7 +73,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def _signalled_main(argv: list[str] | None) -> int:
     try:
-        with interrupt.session():  # SIGINT/SIGTERM act in every phase, imports included
+        # SIGINT/SIGTERM act in every phase, imports included, and while an LMI solve runs
+        with interrupt.session(), solves_run_by(interrupt.interruptible):
             code = _main(argv)
             signalled = interrupt.pending() is not None
         if signalled and argv is None:  # stopped cleanly at a tick: files closed, summary out

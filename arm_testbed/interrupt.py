@@ -315,6 +315,13 @@ def call_interruptibly(fn: Callable[..., T], *args: Any, poll_s: float = 0.05, *
     return out["value"]
 
 
+def interruptible(fn: Callable[[], T], name: str = "LMI solve") -> T:
+    """``fn()`` under the phase ``name`` through :func:`call_interruptibly`: the runner the
+    command line gives the LMI solves (:mod:`arm_testbed.synthesis.solve_runner`)."""
+    with phase(name):
+        return call_interruptibly(fn)
+
+
 def ignore_signals_in_worker(event=None) -> None:
     """Pool initializer: workers leave signals to the parent and poll ``event`` instead."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)

@@ -23,7 +23,7 @@ from arm_testbed.sim.montecarlo import episode_seeds
 def main(args) -> int:
     sc, given = runner.load_setup(args.scenario, args.controller, None,
                                   args.controller_params)  # validate before running
-    plugin = given if given.kind == "plugin" else None
+    plugin = given if given.is_plugin else None
     composite = None if plugin is not None else args.controller
     seed = sc.seed if args.seed is None else args.seed
     duration = sc.duration_s if args.duration is None else args.duration
@@ -63,7 +63,7 @@ def _estimate(args, sc, given, seed: int, duration: float, n_jobs: int):
     from arm_testbed.sim import budget
 
     sized = given
-    if given.kind == "plugin":
+    if given.is_plugin:
         from arm_testbed.control.plugin import settings_params
 
         sized = settings_params(sc, given.period_s)

@@ -10,7 +10,7 @@ import itertools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -44,6 +44,8 @@ class RBFLayout:
 
 @dataclass(frozen=True)
 class ControllerParams:
+    #: Not a plug-in (:class:`arm_testbed.control.protocol.LawSettings`): the compiled law.
+    is_plugin: ClassVar[bool] = False
     kind: str
     period_s: float  # T_c
     observer_input: str

@@ -92,6 +92,9 @@ class PluginSpec:
     instance: Any = field(default=None, compare=False, repr=False)  # API: a ready object
 
     kind = PLUGIN_KIND
+    #: A Python law (:class:`arm_testbed.control.protocol.LawSettings`): run episode by
+    #: episode, no certificate.
+    is_plugin = True
     gamma = None  # no design γ: the sweep's L2 estimate has nothing to be compared with
 
     @property

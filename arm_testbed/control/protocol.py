@@ -12,6 +12,7 @@ and calls ``step`` in Python only for other controllers.
 
 from __future__ import annotations
 
+import math
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -35,6 +36,60 @@ class Controller(Protocol):
     def step(self, t: float, x: np.ndarray, mode: int) -> float:
         """One tick at time ``t`` (s) with the measured state ``x`` (n,) and the believed 0-based
         mode index; returns the commanded torque u_k in N·m (held until the next tick)."""
+
+
+class LawSettings(Protocol):
+    """What the core asks of a resolved controller, whatever its case: the built-in law's
+    :class:`~arm_testbed.control.params.ControllerParams`, a plug-in's
+    :class:`~arm_testbed.control.plugin.PluginSpec`, or the harness's ``BuiltinLaw`` and
+    ``PluginLaw`` that hold them. The core branches on ``is_plugin``, never on a kind string.
+
+    Attributes
+    ----------
+    is_plugin : bool
+        True for Python code called per tick: sweeps run it episode by episode (not in the
+        batched kernel), and it has no certificate.
+    period_s : float
+        Control period T_c (s).
+    """
+
+    is_plugin: bool
+    period_s: float
+
+
+def command_value(u: object, m: int = 1) -> float | np.ndarray:
+    """A controller's ``step`` return checked for an input of width ``m``.
+
+    Parameters
+    ----------
+    u : object
+        What ``step`` returned: a number for m = 1, an array-like of m numbers otherwise
+        (N·m per input channel).
+    m : int
+        Input width (1 for the single-link arm).
+
+    Returns
+    -------
+    float or ndarray
+        The command as a float (m = 1) or a float64 array of shape (m,).
+
+    Raises
+    ------
+    ValueError
+        When it is not a finite number (m = 1) or not m finite numbers.
+    """
+    if m == 1:
+        u = float(u) if isinstance(u, int | float | np.floating | np.integer) else u
+        if not isinstance(u, float) or not math.isfinite(u):
+            raise ValueError(f"step() returned {u!r}, not a finite number")
+        return u
+    try:
+        a = np.asarray(u, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        a = None
+    if a is None or a.shape != (m,) or not np.isfinite(a).all():
+        raise ValueError(f"step() returned {u!r}, not {m} finite numbers")
+    return a
 
 
 def signals_of(controller: object) -> dict[str, float]:

@@ -181,15 +181,21 @@ def run_one(setup: Setup, outputs, options: RunOptions, info: RunInfo) -> RunRep
     -------
     RunReport
     """
-    from arm_testbed.sim.episode import run_episode
+    from arm_testbed.sim.episode import draw_exogenous, run_episode
 
     telemetry = None
     try:
         if outputs is not None:
             telemetry = open_telemetry(setup, outputs, info, spawn=options.spawn)
+        sc = setup.scenario
+        seed = sc.seed if setup.seed is None else setup.seed
+        duration = sc.duration_s if setup.duration_s is None else setup.duration_s
+        exo = options.exogenous
+        if exo is None:  # a huge path is sampled in chunks: a signal acts between them
+            with interrupt.chunk_checks("sampling the mode path") as between_chunks:
+                exo = draw_exogenous(sc, seed, duration, between_chunks=between_chunks)
         result = run_episode(
-            setup.scenario, setup.params, seed=setup.seed, duration_s=setup.duration_s,
-            exogenous=options.exogenous,
+            sc, setup.params, seed=seed, duration_s=duration, exogenous=exo,
             on_block=telemetry.on_block if telemetry is not None else None,
             on_start=telemetry.start if telemetry is not None and options.open_at_start
             else None,

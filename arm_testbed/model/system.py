@@ -72,6 +72,11 @@ class MJSystem:
     def r(self) -> int:
         return self.modes[0].W.shape[0]
 
+    @property
+    def m(self) -> int:
+        """Input width m (the columns of B_i; 1 for the single-link arm: its torque)."""
+        return self.modes[0].B.shape[1]
+
     def stacked(self, name: str) -> np.ndarray:
         """Per-mode matrices stacked along a leading mode axis, e.g. stacked("A") is (s, n, n)."""
         return np.stack([getattr(m, name) for m in self.modes])

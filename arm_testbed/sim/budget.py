@@ -135,7 +135,8 @@ def estimate(sc, params, duration_s: float, generator: np.ndarray, *, mcap: bool
     sizes = sizes or load_sizes()
     system = sc.system
     ticks = ticks_of(duration_s, params.period_s)
-    shapes = column_shapes(system.n, system.r, params.rbf.size, system.modes[0].C1.shape[0])
+    shapes = column_shapes(system.n, system.r, params.rbf.size, system.modes[0].C1.shape[0],
+                           system.m)
     numbers = int(sum(math.prod(s) for k, s in shapes.items() if k not in UNLOGGED_COLUMNS))
     switches = expected_switches(generator, system.initial_mode, duration_s)
     k = sizes.margin

@@ -23,11 +23,11 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-from arm_testbed import interrupt
 from arm_testbed.control.law import CompositeController
 from arm_testbed.control.params import ControllerParams
 from arm_testbed.errors import InputError
@@ -79,15 +79,20 @@ class Exogenous:
         return g
 
 
-def draw_exogenous(sc: Scenario, seed: int, duration_s: float, sample_rates: bool = False
-                   ) -> Exogenous:
+def draw_exogenous(sc: Scenario, seed: int, duration_s: float, sample_rates: bool = False,
+                   between_chunks: Callable[[int], None] | None = None) -> Exogenous:
+    """The episode's exogenous draws: the generator (the scenario's true rates, or a completion
+    of the unknown rates when ``sample_rates`` or none are given) and the mode path over
+    ``duration_s`` (s), from one Generator seeded with ``seed``.
+
+    ``between_chunks(chunks_done)`` is the caller's stop check between the compiled chunks a
+    long path is sampled in (it raises to stop; None: never stops)."""
     rng = np.random.default_rng(seed)
     system = sc.system
     drawn = sample_rates or system.true_rates is None
     generator = markov.complete(system.rates, rng) if drawn else system.true_rates
-    with interrupt.chunk_checks("sampling the mode path") as between_chunks:
-        path = markov.sample_path(generator, system.initial_mode, duration_s, rng,
-                                  between_chunks=between_chunks)
+    path = markov.sample_path(generator, system.initial_mode, duration_s, rng,
+                              between_chunks=between_chunks)
     return Exogenous(seed=seed, generator=generator, rates_drawn=drawn, path=path,
                      rng_state=rng.bit_generator.state)
 
@@ -213,7 +218,7 @@ class KernelEpisode:
                    y.reshape(n), *one)  # S_Y1 is a view of S_Y: measure writes, the law reads
         assert len(self.st) == kernel.N_ST
         self.noise = np.zeros((block_ticks, sensing.NOISE_PER_TICK))
-        self.shapes = column_shapes(n, r, N, C1.shape[1])
+        self.shapes = column_shapes(n, r, N, C1.shape[1], sc.system.m)
         self.rec = Recorder(self.shapes, block_ticks)
         self.cols = (self.rec.buffer, self.rec.offset_array())
         self.blk = None

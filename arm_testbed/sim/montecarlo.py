@@ -87,7 +87,7 @@ def run_sweep(sc, params, overrides: dict, *, episodes: int, seed: int,
     ``distributed.Client``) runs the work units on Dask (arm_testbed.sim.cluster); without
     either, Dask is not imported. ``unit_episodes``: see make_spec.
     """
-    plugin = params.kind == "plugin"  # a Python controller: episode by episode
+    plugin = params.is_plugin  # a Python controller: episode by episode
     if plugin and params.instance is not None:
         workers = 1  # the API's ready object lives in this process only
         if cluster is not None or client is not None:

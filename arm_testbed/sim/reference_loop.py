@@ -38,7 +38,8 @@ def run_reference_loop(sc: Scenario, params: ControllerParams, plant, exo, seed:
     plant.begin(exo.path, n_ticks * spt, spt)
     ctrl = CompositeController(params, system)
     C1, C2 = system.stacked("C1"), system.stacked("C2")
-    rec = Recorder(column_shapes(system.n, system.r, params.rbf.size, C1.shape[1]), B)
+    rec = Recorder(column_shapes(system.n, system.r, params.rbf.size, C1.shape[1], system.m),
+                   B)
     result = EpisodeResult(sc.name, seed, duration, sc.physics_dt_s, Tc, exo, rec, 0.0)
     switch_events(rec, exo.path)
     sink = BlockSink(result, system.torque_limit, keep_columns, on_block,

@@ -139,7 +139,7 @@ def make_spec(sc, params, overrides: dict, *, episodes: int, seed: int, duration
             refs.append((key, str(written[key]), Path(path).read_bytes()))
     n_ticks = int(np.floor(duration_s / params.period_s + 1e-9))
     ctrl_file, blob = Path(params.path), b""
-    if params.kind == "plugin":  # the plug-in travels as content; the settings file beside it
+    if params.is_plugin:  # the plug-in travels as content; the settings file beside it
         from arm_testbed.control.plugin import settings_params, to_blob
 
         blob = to_blob(params)

@@ -12,10 +12,9 @@ costs its own call plus three compiled calls from Python per tick instead of one
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
+from arm_testbed.control.protocol import command_value
 from arm_testbed.sim import kernel
 from arm_testbed.sim.blocks import (
     CONTROLLER_ERROR,
@@ -63,10 +62,7 @@ def python_block(ep, controller, dist, k0: int, k1: int, sink, should_stop) -> B
             u = float(ep.st[kernel.S_U][0])
         else:
             try:
-                u = controller.step(t, ep.y.copy(), ep.sigma)
-                u = float(u) if isinstance(u, int | float | np.floating | np.integer) else u
-                if not isinstance(u, float) or not math.isfinite(u):
-                    raise ValueError(f"step() returned {u!r}, not a finite number")
+                u = command_value(controller.step(t, ep.y.copy(), ep.sigma))  # m = 1
                 sig = getattr(controller, "signals", None)
                 if callable(sig):
                     sink.signals(j, dict(sig()), ep.B)

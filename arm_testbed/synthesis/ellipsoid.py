@@ -139,7 +139,7 @@ def certificate(params, rho: float) -> tuple[np.ndarray, np.ndarray] | None:
     z(0) was inside), while staying in it is necessary, not sufficient, for staying in the set:
     the fraction is a lower bound on the fraction that left the set."""
     P1, K = getattr(params, "P1", None), getattr(params, "K", None)
-    if P1 is None or K is None or getattr(params, "kind", None) == "plugin":
+    if P1 is None or K is None or getattr(params, "is_plugin", False):
         return None
     X = certified_set_X(params)
     n = np.asarray(K).shape[1]

@@ -1,8 +1,9 @@
 """Solving the LMI problems of Theorems 2 and 4 and of the gain checker (the blocks they are
 built from: :mod:`arm_testbed.synthesis.lmi`): the solver call with its retry, the phase-one
 diagnosis of an infeasible problem, and :func:`run_synthesis`, which solves, recovers the gains
-and re-checks them in numpy. The solve runs off the main thread while it waits for a signal
-(:func:`arm_testbed.interrupt.call_interruptibly`), under the phase name "LMI solve".
+and re-checks them in numpy. The native solve runs through the caller's runner
+(:mod:`arm_testbed.synthesis.solve_runner`; the command line's runs it off the main thread under
+the phase name "LMI solve", so a signal acts while it runs); by default it never stops.
 """
 
 from __future__ import annotations
@@ -17,7 +18,6 @@ from typing import Any
 import cvxpy as cp
 import numpy as np
 
-from arm_testbed import interrupt
 from arm_testbed.model.system import MJSystem
 from arm_testbed.synthesis.lmi import (
     SOLVERS,
@@ -34,6 +34,7 @@ from arm_testbed.synthesis.lmi import (
     recover_gains,
     to_constraints,
 )
+from arm_testbed.synthesis.solve_runner import run_solve
 
 
 # -- solving -------------------------------------------------------------------------------
@@ -48,8 +49,7 @@ def _solve_once(problem: cp.Problem, solver: str, kw: dict[str, Any]) -> str | N
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # cvxpy's "solution may be inaccurate": status says it
         try:
-            with interrupt.phase("LMI solve"):  # native solve off the main thread: signals act
-                interrupt.call_interruptibly(problem.solve, solver=SOLVERS[solver], **kw)
+            run_solve(lambda: problem.solve(solver=SOLVERS[solver], **kw))
         except cp.error.SolverError:
             return None
     return str(problem.status)

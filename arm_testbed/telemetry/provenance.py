@@ -68,7 +68,7 @@ def run_record(sc: Scenario, params: ControllerParams, seed: int, duration_s: fl
         "controller_overrides": overrides or {},
         # a plug-in: its spec, its file's SHA-256 and its arguments (replay --verify imports
         # it only when the user names it again with --controller)
-        "controller_plugin": portable_plugin(params.record()) if params.kind == "plugin" else None,
+        "controller_plugin": portable_plugin(params.record()) if params.is_plugin else None,
         "seed": int(seed),
         "duration_s": float(duration_s),
         "physics_dt_s": sc.physics_dt_s,

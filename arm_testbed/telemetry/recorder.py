@@ -13,10 +13,25 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+#: Columns with one value per input channel (width m; a scalar () when m = 1, the single
+#: link's torque, so its layout and the MCAP schemas stay those of the scalar columns).
+INPUT_COLUMNS = ("d0", "d0_hat", "f", "nn", "u", "sat_u", "d3", "u_applied_cmd", "d_load")
 
-def column_shapes(n: int, r: int, n_basis: int, p: int) -> dict[str, tuple[int, ...]]:
-    """Per-row shape of every column: (), or (width,). The order is the kernel's."""
-    return {
+
+def column_shapes(n: int, r: int, n_basis: int, p: int, m: int = 1
+                  ) -> dict[str, tuple[int, ...]]:
+    """Per-row shape of every column: (), or (width,). The order is the kernel's.
+
+    Parameters
+    ----------
+    n, r, n_basis, p : int
+        Widths of the state x, the exosystem state ω, the network's basis θ̂ and the
+        performance output z.
+    m : int
+        Input width: the columns of :data:`INPUT_COLUMNS` are () for m = 1, (m,) otherwise
+        (the compiled kernel writes m = 1 only: docs/architecture.md, "Two links").
+    """
+    shapes = {
         "t": (),  # s, t_k = k T_c
         "mode": (),  # 1-based mode r(t_k)
         "x": (n,),  # sampled plant state (x1 rad, x2 rad/s on the arm), the true one
@@ -43,6 +58,9 @@ def column_shapes(n: int, r: int, n_basis: int, p: int) -> dict[str, tuple[int, 
         "u_applied_cmd": (),  # command sent to the actuator at t_k (u delayed by the actuation)
         "d_load": (),  # load torque at the joint (N·m), unknown to the controller; 0 without one
     }
+    if m != 1:
+        shapes.update({k: (int(m),) for k in INPUT_COLUMNS})
+    return shapes
 
 
 INT_COLUMNS = ("mode", "sigma")
