@@ -33,21 +33,32 @@ from arm_testbed.sim.metrics import METRIC_KEYS
 class Result:
     """One episode.
 
-    Attributes:
-        metrics: the metric keys of ``run --json`` (x_rms rad, x_final rad, dob_err_rms N·m,
-            nn_err_rms N·m, saturation_fraction, u_max N·m, applied_max N·m, theta_norm_max,
-            mode_switches), computed from the same columns by the same code.
-        summary: everything ``run --json`` prints (run keys, metrics, status, wall time, the
-            file paths; ``png`` is None: the API draws no figure).
-        columns: per-tick arrays, one row per control tick t_k = k·T_c: ``t`` (T,) s, ``mode``
-            (T,) 1-based, ``x`` (T, n) rad and rad/s, ``u`` (T,) commanded N·m, ``sat_u`` (T,)
-            applied N·m, ``d0`` (T,), ``f`` (T,), ``omega`` (T, r), ``z`` (T, p), ... (the
-            recorder's columns, arm_testbed/telemetry/recorder.py), plus ``signals/<key>`` (T,)
-            for a plug-in's ``signals()``; empty with ``keep_columns=False``.
-        status: ``"ok"`` or the stop reason (diverged, nonfinite, controller_error,
-            mujoco_warning, interrupted); ``stop_detail`` says why.
-        mcap, rrd: the files written (None where off or ``out`` is None).
-        events: mode switches and the stop, as dicts with ``t`` (s) and ``kind``.
+    Attributes
+    ----------
+    metrics : dict
+        The metric keys of ``run --json`` (x_rms rad, x_final rad, dob_err_rms N·m,
+        nn_err_rms N·m, saturation_fraction, u_max N·m, applied_max N·m, theta_norm_max,
+        mode_switches), computed from the same columns by the same code.
+    summary : dict
+        Everything ``run --json`` prints (run keys, metrics, status, wall time, the file
+        paths; ``png`` is None: the API draws no figure).
+    columns : dict of str to ndarray
+        Per-tick arrays, one row per control tick t_k = k·T_c: ``t`` (T,) s, ``mode`` (T,)
+        1-based, ``x`` (T, n) rad and rad/s, ``u`` (T,) commanded N·m, ``sat_u`` (T,) applied
+        N·m, ``d0`` (T,), ``f`` (T,), ``omega`` (T, r), ``z`` (T, p), ... (the recorder's
+        columns, arm_testbed/telemetry/recorder.py), plus ``signals/<key>`` (T,) for a
+        plug-in's ``signals()``; empty with ``keep_columns=False``.
+    status : str
+        ``"ok"`` or the stop reason (diverged, nonfinite, controller_error, mujoco_warning,
+        interrupted).
+    stop_time_s : float or None
+        When the episode stopped (s); None when it ran to its horizon.
+    stop_detail : str
+        Why it stopped.
+    mcap, rrd : Path or None
+        The files written (None where off or ``out`` is None).
+    events : list of dict
+        Mode switches and the stop, as dicts with ``t`` (s) and ``kind``.
     """
 
     metrics: dict
@@ -62,8 +73,22 @@ class Result:
 
 
 def load_scenario(name_or_path: str | Path = "example2") -> Scenario:
-    """A shipped scenario by name (``example2``: the arm in MuJoCo; ``example1``) or a scenario
-    TOML path. Raises :class:`arm_testbed.errors.InputError` naming the file and key on bad input."""
+    """A shipped scenario by name or a scenario TOML path.
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+        ``example2`` (the arm in MuJoCo), ``example1``, another shipped name, or a path.
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    arm_testbed.errors.InputError
+        Naming the file and key on bad input.
+    """
     return _scenario.load(name_or_path)
 
 
@@ -209,7 +234,39 @@ def sweep(scenario: Scenario | str | Path = "example2", controller=None, *, epis
     ``failures``, ``failure_list``, ... plus ``t_grid`` (s), ``ms_mean``, ``ms_lo``, ``ms_hi``
     (lists: E‖x‖² and its 95 % band on the decimated grid). Episode seeds:
     ``numpy.random.SeedSequence(seed).spawn(episodes)``. The built-in law runs batched; a plug-in
-    runs episode by episode (``workers`` processes; a ready object in this process only)."""
+    runs episode by episode (``workers`` processes; a ready object in this process only).
+
+    Parameters
+    ----------
+    scenario : Scenario, str or Path
+        A loaded scenario, a shipped scenario's name or a scenario TOML path.
+    controller : None, str, Path or object
+        As :func:`load_controller` takes it (None: the scenario's controller file).
+    episodes : int
+        Episodes (mode paths) to run.
+    seed : int, optional
+        The sweep's seed (default: the scenario's).
+    duration_s : float, optional
+        Each episode's horizon (s; default: the scenario's).
+    controller_params : str or Path, optional
+        A plug-in's ``[params]`` TOML.
+    sample_rates : bool
+        Draw a completion of the unknown transition rates per episode.
+    workers : int, optional
+        Threads (batched) or processes (episode by episode); default: the CPUs.
+    allow_unverified : bool
+        Run gains the checker rejects.
+
+    Returns
+    -------
+    dict
+        The sweep's summary as ``arm-testbed sweep --json`` prints it, with the grid lists.
+
+    Raises
+    ------
+    arm_testbed.errors.InputError
+        Bad input (the file, the field, what is wrong), or gains the checker rejects.
+    """
     from arm_testbed.harness.run import check_gains
     from arm_testbed.harness.sweep import sweep as run_sweep
     from arm_testbed.harness.sweep import sweep_summary

@@ -22,20 +22,43 @@ import numpy as np
 class Controller(Protocol):
     """A fixed-rate controller for the arm.
 
-    Attributes:
-        period_s: control period T_c in seconds; must be an integer multiple of the scenario's
-            physics step.
+    Attributes
+    ----------
+    period_s : float
+        Control period T_c (s); an integer multiple of the scenario's physics step.
     """
 
     period_s: float
 
     def reset(self, x0: np.ndarray, mode: int) -> None:
-        """Start an episode. ``x0`` (n,): the state as measured at t = 0 (x1 rad, x2 rad/s on
-        the arm); ``mode``: the 0-based mode index the controller believes at t = 0."""
+        """Start an episode.
+
+        Parameters
+        ----------
+        x0 : ndarray, shape (n,)
+            The state as measured at t = 0 (x1 rad, x2 rad/s on the arm).
+        mode : int
+            The 0-based mode index the controller believes at t = 0.
+        """
 
     def step(self, t: float, x: np.ndarray, mode: int) -> float:
-        """One tick at time ``t`` (s) with the measured state ``x`` (n,) and the believed 0-based
-        mode index; returns the commanded torque u_k in N·m (held until the next tick)."""
+        """One control tick.
+
+        Parameters
+        ----------
+        t : float
+            The tick's time t_k (s).
+        x : ndarray, shape (n,)
+            The measured state (rad, rad/s).
+        mode : int
+            The believed 0-based mode index.
+
+        Returns
+        -------
+        float
+            The commanded torque u_k (N·m), held until the next tick (m numbers for an arm
+            with m inputs: :func:`command_value`).
+        """
 
 
 class LawSettings(Protocol):
@@ -93,6 +116,17 @@ def command_value(u: object, m: int = 1) -> float | np.ndarray:
 
 
 def signals_of(controller: object) -> dict[str, float]:
-    """The controller's optional extra per-tick signals (``signals()``), or {}."""
+    """The controller's optional extra per-tick signals.
+
+    Parameters
+    ----------
+    controller : object
+        A controller; its ``signals()``, if it has one, returns {name: number}.
+
+    Returns
+    -------
+    dict of str to float
+        ``signals()`` as a dict, or {} without one.
+    """
     fn = getattr(controller, "signals", None)
     return dict(fn()) if callable(fn) else {}

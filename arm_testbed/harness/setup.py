@@ -50,7 +50,13 @@ class BuiltinLaw:
         return self.params.period_s
 
     def settings(self, sc: Scenario) -> ControllerParams:
-        """The ControllerParams the episode runs under (the kernel's bundles, the columns)."""
+        """The ControllerParams the episode runs under (the kernel's bundles, the columns).
+
+        Parameters
+        ----------
+        sc : Scenario
+            The scenario (unused: the built-in law's file is its own settings).
+        """
         return self.params
 
     def make(self) -> ControllerParams:
@@ -92,7 +98,13 @@ class PluginLaw:
         return self.params.period_s
 
     def settings(self, sc: Scenario) -> ControllerParams:
-        """The scenario's controller file with the plug-in's period: the episode's settings."""
+        """The scenario's controller file with the plug-in's period: the episode's settings.
+
+        Parameters
+        ----------
+        sc : Scenario
+            The scenario whose controller file gives the kernel's bundles and the columns.
+        """
         from arm_testbed.control.plugin import settings_params
 
         return settings_params(sc, self.params.period_s)
@@ -184,7 +196,7 @@ class Setup:
     @property
     def m(self) -> int:
         """Input width m (1 for the single-link arm: the torque, N·m)."""
-        return int(self.scenario.system.modes[0].B.shape[1])
+        return int(self.scenario.system.m)
 
     def settings(self) -> ControllerParams:
         """The ControllerParams the episode runs under (sizes, columns, kernel bundles)."""

@@ -53,7 +53,15 @@ class TelemetryBlock:
 
 
 class Sink(Protocol):
-    """A telemetry file being written."""
+    """A telemetry file being written.
+
+    Attributes
+    ----------
+    name : str
+        Short name ("mcap", "rrd"): the key of ``Telemetry.failed``.
+    part, target : Path or None
+        The file as named while written (``.part``), and its final name.
+    """
 
     #: Short name ("mcap", "rrd"): the key of ``Telemetry.failed``.
     name: str
@@ -62,17 +70,46 @@ class Sink(Protocol):
     target: Path | None
 
     def put(self, block: TelemetryBlock) -> None:
-        """Write (or queue) a block. SinkFailed where a write failed (the sink has stopped)."""
+        """Write (or queue) a block.
+
+        Parameters
+        ----------
+        block : TelemetryBlock
+            The rows and events to write.
+
+        Raises
+        ------
+        SinkFailed
+            Where a write failed (the sink has stopped).
+        """
 
     def drain(self) -> None:
         """Wait until every queued block is written (or dropped after a failure)."""
 
     def check(self) -> None:
-        """Raise what the sink's thread met (SinkFailed for a failed write), if anything."""
+        """Raise what the sink's thread met, if anything.
+
+        Raises
+        ------
+        SinkFailed
+            For a failed write.
+        """
 
     def finish(self, summary: dict | None, stop: dict | None) -> str | None:
-        """Write every queued block, finish and close the file; never raises for a failed
-        write: returns its one-line account (None: the file is whole)."""
+        """Write every queued block, finish and close the file.
+
+        Parameters
+        ----------
+        summary : dict or None
+            The run's summary (None for an aborted run).
+        stop : dict or None
+            The stop event (``t`` s, ``reason``, ``detail``), None when the run ran to its end.
+
+        Returns
+        -------
+        str or None
+            A failed write's one-line account (never raised); None: the file is whole.
+        """
 
 
 def describe(exc: BaseException) -> str:
@@ -162,6 +199,7 @@ class McapSink:
         self._thread = BlockWriter(self.name, self._write) if overlap else None
 
     def put(self, block: TelemetryBlock) -> None:
+        """See :meth:`Sink.put` (``block``: the rows and events to write)."""
         if self.log is None:
             return
         if self._thread is not None:
@@ -173,10 +211,12 @@ class McapSink:
             raise self._stopped(exc) from None
 
     def drain(self) -> None:
+        """See :meth:`Sink.drain`."""
         if self._thread is not None:
             self._thread.drain()
 
     def check(self) -> None:
+        """See :meth:`Sink.check` (raises SinkFailed for a failed write)."""
         w = self._thread
         if w is not None and w.error is not None and self.log is not None:
             if not isinstance(w.error, OSError):
@@ -228,6 +268,7 @@ class McapSink:
         return msgs
 
     def finish(self, summary: dict | None, stop: dict | None) -> str | None:
+        """See :meth:`Sink.finish` (``summary``, ``stop``; returns a failed write's account or None)."""
         failed = None
         w, self._thread = self._thread, None
         if w is not None:
@@ -262,20 +303,24 @@ class RerunSink:
         self._thread = BlockWriter(self.name, self.log.write) if overlap else None
 
     def put(self, block: TelemetryBlock) -> None:
+        """See :meth:`Sink.put` (``block``: the rows and events to write)."""
         if self._thread is not None:
             self._thread.put(block.cols, 0, block.n, block.events)
         else:
             self.log.write(block.cols, 0, block.n, block.events)
 
     def drain(self) -> None:
+        """See :meth:`Sink.drain`."""
         if self._thread is not None:
             self._thread.drain()
 
     def check(self) -> None:
+        """See :meth:`Sink.check` (raises SinkFailed for a failed write)."""
         if self._thread is not None and self._thread.error is not None:
             raise self._thread.error
 
     def finish(self, summary: dict | None, stop: dict | None) -> str | None:
+        """See :meth:`Sink.finish` (``summary``, ``stop``; returns a failed write's account or None)."""
         w, self._thread = self._thread, None
         if w is not None:
             w.stop()
