@@ -1,9 +1,10 @@
-"""The standard baselines as plug-in TOMLs (controllers/lqr.toml, pid.toml): their gains checked
-independently, each run on the real MuJoCo arm through `run` and `sweep`, bad parameters one line
-and exit 2."""
+"""The standard baselines as plug-in TOMLs (controllers/lqr.toml, pid.toml, mpc.toml, hinf.toml):
+their gains checked independently, each run on the real MuJoCo arm through `run` and `sweep`, the
+MPC's constraints and determinism, bad parameters one line and exit 2."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -11,13 +12,19 @@ import pytest
 import scipy.linalg
 from conftest import ROOT, write
 
+from arm_testbed import paths
 from arm_testbed.cli import main
 from arm_testbed.control.lqr import PerModeLQR, design_model, load_model
+from arm_testbed.control.mpc import LinearMPC
 from arm_testbed.control.pid import AntiWindupPID
-from arm_testbed.control.plugin import read_params
+from arm_testbed.control.plugin import load_plugin, load_plugin_toml, read_params
+from arm_testbed.model import scenario
 from arm_testbed.model.discretize import zoh
+from arm_testbed.sim.episode import run_episode
+from arm_testbed.synthesis import hinf_design
 
-BASELINES = ("lqr.toml", "pid.toml")
+BASELINES = ("lqr.toml", "pid.toml", "mpc.toml", "hinf.toml")
+CLASSES = ("PerModeLQR", "AntiWindupPID", "LinearMPC", "HinfStateFeedback")
 
 
 def cli_json(capsys, *args: str) -> tuple[int, dict | None, str]:
@@ -88,7 +95,7 @@ def test_baseline_run_regulates(toml, capsys, tmp_path):
                           "--json")
     assert rc == 0, err
     assert s["status"] == "ok" and s["plugin"]["params_file"] == f"controllers/{toml}"
-    assert s["plugin"]["spec"].split(":")[1] in ("PerModeLQR", "AntiWindupPID")
+    assert s["plugin"]["spec"].split(":")[1] in CLASSES
     assert s["x_final"] < 0.8  # |x1(0)| = 0.8 rad: heading back to the origin
     assert 0.0 <= s["saturation_fraction"] <= 1.0
 
@@ -104,6 +111,119 @@ def test_baseline_sweep(toml, capsys, tmp_path):
     assert again["x_final_quantiles"] == s["x_final_quantiles"]  # deterministic
 
 
+# -- every baseline: an Example-2 episode with finite state, the torque within ρ -----------------
+def _spec(sc, toml: str, **over):
+    base = load_plugin_toml(paths.CONTROLLERS / toml, physics_dt_s=sc.physics_dt_s)
+    return load_plugin(base.spec, physics_dt_s=sc.physics_dt_s, kwargs={**base.kwargs, **over})
+
+
+def _from(sc, x0):
+    return dataclasses.replace(sc, system=dataclasses.replace(sc.system, x0=np.asarray(x0, float)))
+
+
+@pytest.mark.parametrize("toml", BASELINES)
+def test_baseline_episode_is_finite_and_within_rho(toml):
+    sc = scenario.load("example2")
+    res = run_episode(sc, _spec(sc, toml), seed=3, duration_s=2.0, keep_columns=True)
+    c, rho = res.columns, sc.system.torque_limit
+    assert res.stop_reason is None and np.all(np.isfinite(c["x"])) and np.all(np.isfinite(c["u"]))
+    assert np.max(np.abs(c["sat_u"])) <= rho  # the actuator's torque
+    if toml == "mpc.toml":  # the MPC's own command keeps |u| ≤ ρ (to OSQP's tolerance)
+        assert np.max(np.abs(c["u"])) <= rho * (1 + 1e-4)
+
+
+# -- MPC -------------------------------------------------------------------------------------------
+def _mpc(**over) -> LinearMPC:
+    return LinearMPC(**{**read_params(ROOT / "controllers" / "mpc.toml")[0], **over})
+
+
+def test_mpc_without_active_constraints_moves_as_lqr():
+    """Near the origin no bound is active: the first move is the terminal Riccati gain's."""
+    c = _mpc()
+    c.reset(np.zeros(2), 0)
+    for mode in range(3):
+        x = np.array([2e-3, -1e-3])
+        u = c.step(0.0, x, mode)
+        k1, k2 = c.K[mode]
+        assert u == pytest.approx(-(k1 * x[0] + k2 * x[1]), rel=1e-3)
+    assert c.fallbacks == 0
+
+
+def test_mpc_falls_back_to_saturated_lqr_when_the_bounds_cannot_be_kept():
+    c = _mpc()
+    c.reset(np.zeros(2), 0)
+    x = np.array([1.3, 1.0])  # beyond x1_max and leaving: no |u| ≤ ρ brings x1 back in one step
+    u = c.step(0.0, x, 0)
+    k1, k2 = c.K[0]
+    assert c.fallbacks == 1 and u == max(-(k1 * 1.3 + k2 * 1.0), -c.limit)
+    assert c.signals()["mpc_fallbacks"] == 1.0
+
+
+def test_mpc_keeps_its_angle_bound_where_the_free_loop_overshoots():
+    """From x1 = −1 rad a loop with little rate weight overshoots the origin by ≈ 0.5 rad; with
+    x1_max = 0.2 rad and a horizon that sees the stop (60 × 0.05 s) the MPC brakes in time."""
+    sc = _from(scenario.load("example2"), [-1.0, 0.0])
+    over = {"q_x2": 1.0, "period_s": 0.05, "horizon": 60}
+    free = run_episode(sc, _spec(sc, "mpc.toml", **over, x1_min=-10.0, x1_max=10.0), seed=2,
+                       duration_s=5.0, keep_columns=True).columns
+    held = run_episode(sc, _spec(sc, "mpc.toml", **over, x1_max=0.2), seed=2, duration_s=5.0,
+                       keep_columns=True).columns
+    assert free["x"][:, 0].max() > 0.4
+    assert held["x"][:, 0].max() <= 0.2 + 1e-3
+
+
+def test_mpc_is_deterministic_bit_for_bit():
+    """Two episodes, and the same object reset and run again, log the same bits."""
+    sc = scenario.load("example2")
+    spec = _spec(sc, "mpc.toml")
+    a = run_episode(sc, spec, seed=4, duration_s=1.5, keep_columns=True).columns
+    b = run_episode(sc, spec, seed=4, duration_s=1.5, keep_columns=True).columns
+    obj = spec.make()
+    run_episode(sc, obj, seed=5, duration_s=0.5)
+    c = run_episode(sc, obj, seed=4, duration_s=1.5, keep_columns=True).columns
+    assert "signals/mpc_iterations" in a
+    for key in a:
+        assert a[key].tobytes() == b[key].tobytes() == c[key].tobytes(), key
+
+
+# -- H∞: the stored gain is the design's, and it certifies every mode ------------------------------
+def _hinf_record() -> dict:
+    return read_params(ROOT / "controllers" / "hinf.toml")[0]
+
+
+def _design_args(kw: dict) -> dict:
+    return {k: kw[k] for k in ("q_x1", "q_x2", "r", "max_gain", "model", "linearize_gravity")}
+
+
+def test_hinf_gains_regenerate_from_their_design():
+    kw = _hinf_record()
+    d = hinf_design.design(**_design_args(kw))
+    assert np.allclose(d.K, kw["K"], rtol=1e-4, atol=0.0)
+    assert d.gamma == pytest.approx(kw["gamma"], rel=1e-5)
+    assert np.linalg.norm(kw["K"]) <= kw["max_gain"] * (1 + 1e-6)
+
+
+def test_hinf_gains_pass_the_closed_loop_check_for_every_mode():
+    kw = _hinf_record()
+    K, gamma = np.array(kw["K"]), kw["gamma"]
+    d = hinf_design.design(**_design_args(kw))
+    # the LMI in numpy with the design's X and the stored K, γ: negative definite in every mode
+    margin = hinf_design.recheck(K, gamma * (1 + 1e-4), d.X, kw["q_x1"], kw["q_x2"], kw["r"],
+                                 kw["model"], kw["linearize_gravity"])
+    assert margin < 0
+    cq = np.diag([np.sqrt(kw["q_x1"]), np.sqrt(kw["q_x2"])])
+    for A, B, Bw in hinf_design.mode_data(kw["model"], kw["linearize_gravity"]):
+        Acl = A - B @ K.reshape(1, 2)
+        assert max(np.linalg.eigvals(Acl).real) < 0  # Hurwitz
+        phi, gam = zoh(A, B, kw["period_s"])  # and the sampled loop at T_c
+        assert max(abs(np.linalg.eigvals(phi - gam @ K.reshape(1, 2)))) < 1
+        # independent of the LMI: the peak of σ_max(T_zw(jω)) over a frequency grid ≤ γ
+        Cz = np.vstack([cq, -np.sqrt(kw["r"]) * K.reshape(1, 2)])
+        peak = max(np.linalg.svd(Cz @ np.linalg.solve(1j * w * np.eye(2) - Acl, Bw),
+                                 compute_uv=False)[0] for w in np.logspace(-4, 4, 2000))
+        assert peak <= gamma * (1 + 1e-6)
+
+
 # -- bad parameters: one line, exit 2 --------------------------------------------------------------
 BAD = {
     "lqr.toml": [("\nr = ", "\nr = -1.0 #", "r must be positive"),
@@ -114,6 +234,11 @@ BAD = {
     "pid.toml": [("\nki = ", "\nki = -1.0 #", "ki must be a non-negative number"),
                  ("period_s = 0.001", "period_s = 0.001\ntracking_time_s = 0.0",
                   "tracking_time_s must be positive")],
+    "mpc.toml": [("\nhorizon = ", "\nhorizon = 0 #", "horizon must be a positive integer"),
+                 ("\nx1_min = ", "\nx1_min = 2.0 #", "x1_min must be below x1_max"),
+                 ("\nr = ", "\nr = 0.0 #", "r must be positive")],
+    "hinf.toml": [("\nK = ", "\nK = [1.0] #", "K must be two finite numbers"),
+                  ("period_s = 0.001", "period_s = 0.0015", "not an integer multiple")],
 }
 
 

@@ -62,10 +62,12 @@ def test_ablate_short(capsys):
     rc, out = run_json(capsys, *argv)
     assert rc == 0 and out["settled_from_s"] == 1.0
     rows = {r["row"]: r for r in out["rows"]}
-    assert len(rows) == 14  # 9 of the composite law, its parts and gain files; 5 baseline plug-ins
+    assert len(rows) == 16  # 9 of the composite law, its parts and gain files; 7 baseline plug-ins
     assert {"linear ADRC, b0 = 1/J_i (mode used)", "linear ADRC, b0 = 1/J_nominal (mode unused)",
             "sliding mode, boundary layer", "per-mode LQR",
-            "PID, anti-windup, gravity feed-forward"} <= set(rows)
+            "PID, anti-windup, gravity feed-forward",
+            "linear MPC, input and angle constraints (OSQP)",
+            "H∞ state feedback, mode-independent"} <= set(rows)
     for r in rows.values():
         for key in ("x_rms", "x_final", "dob_err_rms", "nn_err_rms", "saturation_fraction",
                     "failures", "x_final_std", "x_final_min", "x_final_max",

@@ -400,7 +400,8 @@ def test_robustness_json_covers_every_imperfection_at_three_levels(tmp_path):
     assert len(res["seeds"]) == 2
     names = {imp["name"] for imp in res["imperfections"]}
     assert names == {imp.name for imp in IMPERFECTIONS} and len(names) == 8
-    assert res["controllers"] == ["composite", "DOBC", "ADRC", "SMC", "LQR", "PID"]
+    assert res["controllers"] == ["composite", "DOBC", "ADRC", "SMC", "LQR", "PID", "MPC",
+                               "Hinf"]
     for ctrl in res["controllers"]:
         for imp in res["imperfections"]:
             assert len(imp["levels"]) >= 4 and imp["levels"][0] == 0.0  # ideal + ≥ 3 harsher
@@ -429,7 +430,8 @@ def test_robustness_composite_and_dobc_are_the_scenarios_design_with_the_same_ga
     sc = scenario.load("example2")
     assert sc.controller_path.name == "example2_design.toml"
     spec = {label: (c, o) for label, c, o in controllers_for("example2")}
-    assert list(spec) == ["composite", "DOBC", "ADRC", "SMC", "LQR", "PID"]
+    assert list(spec) == ["composite", "DOBC", "ADRC", "SMC", "LQR", "PID", "MPC",
+                               "Hinf"]
     _, comp = load_setup("example2", *spec["composite"])
     _, dobc = load_setup("example2", *spec["DOBC"])
     _, design = load_setup("example2", None)
@@ -443,7 +445,9 @@ def test_robustness_composite_and_dobc_are_the_scenarios_design_with_the_same_ga
     assert spec["SMC"][0] == paths.CONTROLLERS / "smc.toml"
     assert spec["LQR"][0] == paths.CONTROLLERS / "lqr.toml"
     assert spec["PID"][0] == paths.CONTROLLERS / "pid.toml"
-    for label in ("ADRC", "SMC", "LQR", "PID"):
+    assert spec["MPC"][0] == paths.CONTROLLERS / "mpc.toml"
+    assert spec["Hinf"][0] == paths.CONTROLLERS / "hinf.toml"
+    for label in ("ADRC", "SMC", "LQR", "PID", "MPC", "Hinf"):
         assert not isinstance(load_setup("example2", *spec[label])[1], ControllerParams)
     # a plug-in has no d̂0 / θ̂ᵀξ: its estimation errors are None, not |d0|, |f| themselves
     from arm_testbed.experiments.robustness import _job

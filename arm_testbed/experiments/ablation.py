@@ -46,6 +46,8 @@ PLUGIN_ROWS: tuple[tuple[str, str], ...] = (
     ("sliding mode, boundary layer", "smc.toml"),
     ("per-mode LQR", "lqr.toml"),
     ("PID, anti-windup, gravity feed-forward", "pid.toml"),
+    ("linear MPC, input and angle constraints (OSQP)", "mpc.toml"),
+    ("H∞ state feedback, mode-independent", "hinf.toml"),
 )
 
 

@@ -1,4 +1,4 @@
-"""Tuning the baseline plug-ins (ADRC, sliding mode, LQR, PID) by measurement on a scenario.
+"""Tuning the baseline plug-ins (ADRC, sliding mode, LQR, PID, MPC, H∞) by measurement on a scenario.
 
 Each candidate is the shipped parameter file with the tuned keys replaced; every candidate runs
 on the same tuning seeds (spawned from ``--seed``, distinct from the ablation's seeds so that
@@ -9,7 +9,9 @@ seed is out.
 
     uv run python -m arm_testbed.experiments.baseline_tuning [--round coarse|refine|lqr|pid|...]
 
-prints one markdown table per file (controllers/README.md quotes them).
+prints one markdown table per file (controllers/README.md quotes them). For H∞ the grid is over
+the design's inputs and each candidate's gain is synthesised first (:data:`DERIVED`).
+``--time-mpc`` instead times controllers/mpc.toml's OSQP solves over one episode.
 """
 
 from __future__ import annotations
@@ -58,9 +60,34 @@ GRIDS: dict[str, tuple[tuple[str, dict[str, tuple[float, ...]]], ...]] = {
     "pid-refine": (
         ("pid.toml", {"kp": (16.0, 32.0, 64.0), "ki": (1.0, 2.0, 4.0), "kd": (16.0, 32.0)}),
     ),
+    # the MPC's rate and reach first, at LQR's tuned Q/R; then Q at the chosen (period, N)
+    "mpc": (
+        ("mpc.toml", {"period_s": (0.01, 0.02, 0.05), "horizon": (20, 50, 100)}),
+    ),
+    "mpc-q": (
+        ("mpc.toml", {"q_x1": (1e3, 1e4, 3e4, 1e5), "q_x2": (1e3, 1e4, 3e4)}),
+    ),
+    # the design's inputs (the gain is synthesised per candidate): output weights and κ
+    "hinf": (
+        ("hinf.toml", {"q_x1": (1.0, 100.0, 1e4), "q_x2": (1.0, 100.0, 1e4),
+                       "max_gain": (30.0, 100.0, 300.0)}),
+    ),
 }
 #: Candidates whose mean x_rms is within this fraction of the best are ranked by x_final.
 TIE = 0.01
+
+
+def _hinf_gain(kwargs: dict) -> dict:
+    """The H∞ file's arguments with K and γ synthesised from its design inputs."""
+    from arm_testbed.synthesis.hinf_design import design
+
+    d = design(kwargs["q_x1"], kwargs["q_x2"], kwargs["r"], kwargs["max_gain"], kwargs["model"],
+               kwargs.get("linearize_gravity", False))
+    return {**kwargs, "K": [float(d.K[0]), float(d.K[1])], "gamma": d.gamma}
+
+
+#: Files whose tuned keys are design inputs: the candidate's arguments are derived from them.
+DERIVED = {"hinf.toml": _hinf_gain}
 
 
 def measure(sc, spec, seeds: list[int], duration_s: float) -> dict:
@@ -83,6 +110,8 @@ def tune(file: str, grid: dict, sc, seeds: list[int], duration_s: float, out=sys
         from arm_testbed.control.plugin import load_plugin
 
         kwargs = {**base.kwargs, **dict(zip(keys, values, strict=True))}
+        if file in DERIVED:
+            kwargs = DERIVED[file](kwargs)
         spec = load_plugin(base.spec, physics_dt_s=sc.physics_dt_s, kwargs=kwargs)
         m = measure(sc, spec, seeds, duration_s)
         results.append((values, m))
@@ -106,6 +135,21 @@ def tune(file: str, grid: dict, sc, seeds: list[int], duration_s: float, out=sys
     return dict(zip(keys, best[0], strict=True)) if best else {}
 
 
+def time_mpc(sc, seeds: list[int], duration_s: float) -> str:
+    """Median and p99 wall time of one OSQP solve of controllers/mpc.toml, over the episodes."""
+    base = load_plugin_toml(paths.CONTROLLERS / "mpc.toml", physics_dt_s=sc.physics_dt_s)
+    times, fallbacks = [], 0
+    for s in seeds:
+        ctrl = base.make()  # this object runs the episode, so its timings can be read
+        run_episode(sc, ctrl, seed=s, duration_s=duration_s)
+        times += ctrl.solve_times_s
+        fallbacks += ctrl.fallbacks
+    t = np.array(times) * 1e6
+    return (f"mpc.toml: {len(t)} solves over {len(seeds)} episodes of {duration_s:g} s; per solve "
+            f"median {np.median(t):.0f} µs, p99 {np.percentile(t, 99):.0f} µs, max {t.max():.0f} µs;"
+            f" fallbacks {fallbacks}")
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenario", default="example2")
@@ -114,9 +158,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=1000, help="tuning seeds spawned from this")
     p.add_argument("--only", default=None, help="tune only this file (e.g. smc.toml)")
     p.add_argument("--round", choices=tuple(GRIDS), default="coarse")
+    p.add_argument("--time-mpc", action="store_true",
+                   help="time controllers/mpc.toml's solves over one episode per tuning seed")
     args = p.parse_args(argv)
     sc = scenario.load(args.scenario)
     seeds = episode_seeds(args.seed, args.seeds)
+    if args.time_mpc:
+        print(time_mpc(sc, seeds, args.duration))
+        return 0
     for file, grid in GRIDS[args.round]:
         if args.only and Path(args.only).name != file:
             continue

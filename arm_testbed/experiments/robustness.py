@@ -119,7 +119,8 @@ BY_NAME = {imp.name: imp for imp in IMPERFECTIONS}
 #: ``--controller`` given), run as the composite law and as DOBC (the same file, so the same K_i,
 #: L and observer input; kind "dobc" drops the network). The baselines are the plug-ins the
 #: ablation runs (experiments/ablation.py PLUGIN_ROWS; controllers/README.md): linear ADRC with
-#: b0 = 1/J of the believed mode, boundary-layer sliding mode, per-mode LQR and anti-windup PID.
+#: b0 = 1/J of the believed mode, boundary-layer sliding mode, per-mode LQR, anti-windup PID,
+#: linear MPC and mode-independent H∞ state feedback.
 #: They read the same sensed y
 #: and believed mode σ, and their torque goes through the same delay, motor and friction.
 CONTROLLERS: tuple[tuple[str, str | None, dict], ...] = (
@@ -129,6 +130,8 @@ CONTROLLERS: tuple[tuple[str, str | None, dict], ...] = (
     ("SMC", "smc.toml", {}),
     ("LQR", "lqr.toml", {}),
     ("PID", "pid.toml", {}),
+    ("MPC", "mpc.toml", {}),
+    ("Hinf", "hinf.toml", {}),
 )
 #: The plug-in baselines carry Example 2's arm in their data (J_i, m_i g L, or the mode table
 #: they name): they join the study only on a MuJoCo-arm scenario with as many modes as their
@@ -177,7 +180,7 @@ def controllers_for(scenario_arg: str, controller: Path | None = None
         spec = resolve_controller(sc, paths.CONTROLLERS / file)
         n = len(spec.kwargs.get("inertia_kgm2", ())) if not isinstance(spec, ControllerParams) \
             else 0
-        if not n and "model" in getattr(spec, "kwargs", {}):  # LQR, PID: the mode table they name
+        if not n and "model" in getattr(spec, "kwargs", {}):  # LQR, PID, MPC, H∞: their table
             from arm_testbed.control.lqr import load_model
 
             n = load_model(spec.kwargs["model"]).s
