@@ -150,7 +150,7 @@ class LinearMPC:
         solver = self._solvers[i]
         start = time.perf_counter()
         solver.update(l=self._l, u=self._u)
-        res = solver.solve()
+        res = solver.solve(raise_error=False)  # a failed solve is a status: the fallback acts
         self.solve_times_s.append(time.perf_counter() - start)
         self.iterations = int(res.info.iter)
         u0 = float(res.x[2 * (self.horizon + 1)]) if res.x is not None else math.nan

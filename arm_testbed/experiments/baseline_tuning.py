@@ -62,7 +62,7 @@ GRIDS: dict[str, tuple[tuple[str, dict[str, tuple[float, ...]]], ...]] = {
     ),
     # the MPC's rate and reach first, at LQR's tuned Q/R; then Q at the chosen (period, N)
     "mpc": (
-        ("mpc.toml", {"period_s": (0.01, 0.02, 0.05), "horizon": (20, 50, 100)}),
+        ("mpc.toml", {"period_s": (0.02, 0.05), "horizon": (20, 50, 100)}),
     ),
     "mpc-q": (
         ("mpc.toml", {"q_x1": (1e3, 1e4, 3e4, 1e5), "q_x2": (1e3, 1e4, 3e4)}),
@@ -71,6 +71,9 @@ GRIDS: dict[str, tuple[tuple[str, dict[str, tuple[float, ...]]], ...]] = {
     "hinf": (
         ("hinf.toml", {"q_x1": (1.0, 100.0, 1e4), "q_x2": (1.0, 100.0, 1e4),
                        "max_gain": (30.0, 100.0, 300.0)}),
+    ),
+    "hinf-refine": (
+        ("hinf.toml", {"q_x1": (1e4, 1e5, 1e6), "q_x2": (1.0,), "max_gain": (300.0, 1000.0)}),
     ),
 }
 #: Candidates whose mean x_rms is within this fraction of the best are ranked by x_final.
