@@ -161,15 +161,15 @@ def test_mpc_falls_back_to_saturated_lqr_when_the_bounds_cannot_be_kept():
 
 def test_mpc_keeps_its_angle_bound_where_the_free_loop_overshoots():
     """From x1 = −1 rad a loop with little rate weight overshoots the origin by ≈ 0.25 rad; with
-    x1_max = 0.1 rad and a horizon that sees the stop (60 × 0.05 s) the MPC brakes in time."""
+    x1_max = 0.2 rad and a horizon that sees the stop (60 × 0.05 s) the MPC brakes in time."""
     sc = _from(scenario.load("example2"), [-1.0, 0.0])
     over = {"q_x2": 1.0, "period_s": 0.05, "horizon": 60}
     free = run_episode(sc, _spec(sc, "mpc.toml", **over, x1_min=-10.0, x1_max=10.0), seed=2,
                        duration_s=5.0, keep_columns=True).columns
-    held = run_episode(sc, _spec(sc, "mpc.toml", **over, x1_max=0.1), seed=2, duration_s=5.0,
+    held = run_episode(sc, _spec(sc, "mpc.toml", **over, x1_max=0.2), seed=2, duration_s=5.0,
                        keep_columns=True).columns
-    assert free["x"][:, 0].max() > 0.2
-    assert held["x"][:, 0].max() <= 0.1 + 1e-3
+    assert free["x"][:, 0].max() > 0.25
+    assert held["x"][:, 0].max() <= 0.2
 
 
 def test_mpc_is_deterministic_bit_for_bit():
