@@ -238,7 +238,7 @@ BAD = {
                  ("\nx1_min = ", "\nx1_min = 2.0 #", "x1_min must be below x1_max"),
                  ("\nr = ", "\nr = 0.0 #", "r must be positive")],
     "hinf.toml": [("\nK = ", "\nK = [1.0] #", "K must be two finite numbers"),
-                  ("period_s = 0.001", "period_s = 0.0015", "not an integer multiple")],
+                  ("\ngamma = ", "\ngamma = -1.0 #", "gamma must be positive")],
 }
 
 
