@@ -35,8 +35,6 @@ import math
 import time
 
 import numpy as np
-import osqp
-import scipy.sparse as sp
 
 from arm_testbed.control.lqr import design_model, load_model, lqr_gain
 from arm_testbed.model.discretize import zoh
@@ -48,8 +46,9 @@ OSQP_SETTINGS = {"verbose": False, "warm_starting": True, "polishing": False,
 
 
 def qp_matrices(phi: np.ndarray, gam: np.ndarray, q: np.ndarray, r: float, p: np.ndarray,
-                horizon: int) -> tuple[sp.csc_matrix, sp.csc_matrix, np.ndarray]:
-    """(P, A, row index of each x1 bound) of the sparse MPC QP ½zᵀPz s.t. l ≤ A z ≤ u, with
+                horizon: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(P's upper triangle, A, row index of each x1 bound) of the MPC QP ½zᵀPz s.t. l ≤ A z ≤ u
+    (dense here; OSQP gets them sparse), with
     z = (x_0..x_N, u_0..u_{N-1}) (n = 2 states, one input). Rows: 2(N+1) dynamics equalities
     (the first two are x_0 = x), N input bounds, N angle bounds on x_{1,1}..x_{1,N}."""
     n, N = 2, int(horizon)
@@ -70,7 +69,7 @@ def qp_matrices(phi: np.ndarray, gam: np.ndarray, q: np.ndarray, r: float, p: np
         a[nx + k, nx + k] = 1.0
         a[nx + N + k, n * (k + 1)] = 1.0
     hess = 0.5 * (hess + hess.T)
-    return sp.csc_matrix(np.triu(hess)), sp.csc_matrix(a), np.arange(nx + N, nx + 2 * N)
+    return np.triu(hess), a, np.arange(nx + N, nx + 2 * N)
 
 
 class LinearMPC:
@@ -129,11 +128,15 @@ class LinearMPC:
         self.u, self.fallbacks, self.iterations = 0.0, 0, 0
 
     def _setup(self) -> None:
+        import osqp  # here, not at import: loading a spec (the parent of a sweep) needs no solver
+        import scipy.sparse as sp
+
+        self._osqp_solved = osqp.SolverStatus.OSQP_SOLVED
         self._solvers = []
         for hess, a, _ in self._qp:
             solver = osqp.OSQP()
-            solver.setup(P=hess, q=np.zeros(hess.shape[0]), A=a, l=self._l, u=self._u,
-                         **self.settings)
+            solver.setup(P=sp.csc_matrix(hess), q=np.zeros(hess.shape[0]), A=sp.csc_matrix(a),
+                         l=self._l, u=self._u, **self.settings)
             self._solvers.append(solver)
 
     def reset(self, x0, mode: int) -> None:
@@ -154,7 +157,7 @@ class LinearMPC:
         self.solve_times_s.append(time.perf_counter() - start)
         self.iterations = int(res.info.iter)
         u0 = float(res.x[2 * (self.horizon + 1)]) if res.x is not None else math.nan
-        if res.info.status_val != osqp.SolverStatus.OSQP_SOLVED or not math.isfinite(u0):
+        if res.info.status_val != self._osqp_solved or not math.isfinite(u0):
             k1, k2 = self.K[i]
             u0 = min(max(-(k1 * x1 + k2 * x2), -self.limit), self.limit)
             self.fallbacks += 1
