@@ -163,7 +163,7 @@ def test_mpc_keeps_its_angle_bound_where_the_free_loop_overshoots():
     """From x1 = −1 rad a loop with little rate weight overshoots the origin by ≈ 0.25 rad; with
     x1_max = 0.2 rad and a horizon that sees the stop (60 × 0.05 s) the MPC brakes in time."""
     sc = _from(scenario.load("example2"), [-1.0, 0.0])
-    over = {"q_x2": 1.0, "period_s": 0.05, "horizon": 60}
+    over = {"q_x1": 3e4, "q_x2": 1.0, "period_s": 0.05, "horizon": 60}
     free = run_episode(sc, _spec(sc, "mpc.toml", **over, x1_min=-10.0, x1_max=10.0), seed=2,
                        duration_s=5.0, keep_columns=True).columns
     held = run_episode(sc, _spec(sc, "mpc.toml", **over, x1_max=0.2), seed=2, duration_s=5.0,

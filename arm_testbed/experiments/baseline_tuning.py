@@ -65,7 +65,7 @@ GRIDS: dict[str, tuple[tuple[str, dict[str, tuple[float, ...]]], ...]] = {
         ("mpc.toml", {"period_s": (0.02, 0.05), "horizon": (20, 50, 100)}),
     ),
     "mpc-q": (
-        ("mpc.toml", {"q_x1": (1e3, 1e4, 3e4, 1e5), "q_x2": (1e3, 1e4, 3e4)}),
+        ("mpc.toml", {"q_x1": (1e4, 3e4, 1e5), "q_x2": (1e4, 3e4)}),
     ),
     # the design's inputs (the gain is synthesised per candidate): output weights and κ
     "hinf": (
