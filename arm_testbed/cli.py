@@ -77,6 +77,8 @@ def _signalled_main(argv: list[str] | None) -> int:
             signalled = interrupt.pending() is not None
         if signalled and argv is None:  # stopped cleanly at a tick: files closed, summary out
             _exit_now(code)
+        if argv is None:  # the real command line: done, files closed
+            _exit_done(code)
         return code
     except interrupt.Interrupted as exc:
         print(f"arm-testbed: {exc}; stopped (a log being written is kept as <name>.part, "
@@ -93,6 +95,27 @@ def _exit_now(code: int) -> None:
     for stream in (sys.stdout, sys.stderr):
         with contextlib.suppress(Exception):
             stream.flush()
+    os._exit(code)
+
+
+def _exit_done(code: int) -> None:
+    """Exit a finished command without the interpreter's module teardown (numba's, MuJoCo's,
+    matplotlib's and Rerun's modules and their objects: ≈ 0.4 s of CPU, measured, after every
+    command). The command's files are closed by then; the ``atexit`` handlers still run (the
+    libraries' own flushes), and a command that left a non-daemon thread running exits the
+    usual way, which waits for it."""
+    import atexit
+    import threading
+
+    main = threading.main_thread()
+    if any(t is not main and not t.daemon for t in threading.enumerate()):
+        return
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except Exception:  # noqa: BLE001 - the usual exit would fail the same way: let it
+            return
     os._exit(code)
 
 

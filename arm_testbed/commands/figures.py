@@ -17,6 +17,22 @@ def draw_run(cols, record: dict | None, run_info: dict, path: Path) -> Path:
     return figures.fig8(cols, ran.rho(1.0), path, title=ran.title, arm=ran.arm)
 
 
+def preload_figures() -> None:
+    """Import the figure module (matplotlib, ≈ 0.5-1 s) on a daemon thread, to overlap work
+    that releases the GIL (the episode's kernel in `run`, the log's decoding here). Drawing
+    imports it again: it waits on the import lock while the import runs, and an import error
+    surfaces there."""
+    import threading
+
+    def load() -> None:
+        try:
+            import arm_testbed.experiments.figures  # noqa: F401
+        except Exception:  # noqa: BLE001 - reported when the figure is drawn
+            pass
+
+    threading.Thread(target=load, name="arm-testbed-figure-import", daemon=True).start()
+
+
 def certificate_from_record(record: dict | None):
     """(K, P1) from the controller file the log carries (X1 or P1 in [gains]); (None, None)
     when it has neither (e.g. P1_source = "lyapunov") or cannot be read. Data only: parsed as
@@ -80,6 +96,7 @@ def main(args) -> int:
     for target in (out / f"{stem}.png", out / f"{stem}_phase.png"):  # before reading the log
         paths.check_new(target, args.force, "pass --force to redraw it, or --out DIR")
     log = LogStream(args.log)
+    preload_figures()  # matplotlib loads while the log's chunks are decoded (without the GIL)
     # streamed: Fig. 8 from the bounded min/max envelope `run` draws from, the phase plane
     # from a bounded subsample of the trajectory; memory does not grow with the log
     envelope, phase = Envelope(), Subsample()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import sys
+import time
 from pathlib import Path
 
 from arm_testbed import interrupt
@@ -83,7 +84,9 @@ def _claim(args, outputs: RunOutputs, sc, params, seed: int) -> tuple[RunOutputs
 
 def _run(args, setup, outputs, png, info: RunInfo, estimate) -> int:
     if png is not None:  # matplotlib loads on a thread while the episode's kernel (nogil) runs
-        _preload_figures()
+        from arm_testbed.commands.figures import preload_figures
+
+        preload_figures()
     with stop_on_signals() as stop:
         with interrupt.phase("episode"):
             options = RunOptions(should_stop=stop, settled_from_s=args.settled_from,
@@ -92,15 +95,18 @@ def _run(args, setup, outputs, png, info: RunInfo, estimate) -> int:
             report = run_one(setup, outputs, options, info)
     result, summary = report.result, report.summary
     summary["png"] = None
+    summary["figure_s"] = None  # wall time of drawing and writing the PNG after the episode
     if png is not None and result.recorder.rows > 0:
         with interrupt.phase("drawing the figure"):
             from arm_testbed.commands.figures import draw_run  # matplotlib: only when drawing
 
+            t0 = time.perf_counter()
             try:  # from the bounded min/max envelope the episode kept (any horizon)
                 summary["png"] = str(draw_run(result.figure_columns(), None, info.as_dict(),
                                               png))
             except OSError as exc:
                 raise OutputError(str(png), f"cannot write the figure: {exc}") from None
+            summary["figure_s"] = time.perf_counter() - t0
     with interrupt.phase("printing the summary"):
         if args.json:
             print(json.dumps(summary))
@@ -112,21 +118,6 @@ def _run(args, setup, outputs, png, info: RunInfo, estimate) -> int:
               file=sys.stderr)
         return stop.exit_code
     return EXIT_NUMERICAL_FAULT if result.stop_reason is not None else 0
-
-
-def _preload_figures() -> None:
-    """Import the figure module (matplotlib, ~0.5 s) on a daemon thread: the episode's kernel
-    releases the GIL, so the import overlaps it instead of following it. The drawing imports it
-    again (waiting on the import lock if it is still loading; an error surfaces there)."""
-    import threading
-
-    def load() -> None:
-        try:
-            import arm_testbed.experiments.figures  # noqa: F401
-        except Exception:  # noqa: BLE001 - reported when the figure is drawn
-            pass
-
-    threading.Thread(target=load, name="arm-testbed-figure-import", daemon=True).start()
 
 
 def _print_summary(s: dict, result) -> None:

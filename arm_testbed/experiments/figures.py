@@ -12,11 +12,22 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+#: Pixels per inch of the saved PNGs. Figures are made at this dpi, so that the layout
+#: (``tight_layout``) measures the same text the PNG draws, and matplotlib's text-layout cache
+#: serves the drawing.
+DPI = 110
+
 
 def _save(fig, path: Path) -> Path:
+    """Write ``fig`` to ``path`` (through a ``.part.png`` renamed into place) and close it.
+
+    The layout is done by then (``tight_layout``): with no layout engine left on the figure,
+    ``savefig`` draws it once, not a second time to lay it out again (the same pixels, about a
+    third less drawing time)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".part.png")
-    fig.savefig(tmp, dpi=110)
+    fig.set_layout_engine(None)
+    fig.savefig(tmp, dpi=DPI)
     plt.close(fig)
     tmp.replace(path)
     return path
@@ -26,7 +37,7 @@ def fig8(cols: dict[str, np.ndarray], rho: float, path: Path, title: str = "",
          arm: bool = True) -> Path:
     """Fig. 8 of the paper (a)–(d) plus the actuator panel, one PNG."""
     t = cols["t"]
-    fig, axes = plt.subplots(5, 1, figsize=(10, 12), sharex=True)
+    fig, axes = plt.subplots(5, 1, figsize=(10, 12), sharex=True, dpi=DPI)
     ax = axes[0]
     ax.step(t, cols["mode"], where="post", color="k", lw=1, label="plant r(t)")
     believed = cols.get("sigma")
@@ -146,7 +157,7 @@ def phase_plane(cols: dict[str, np.ndarray], K: np.ndarray | None, P1: np.ndarra
     from arm_testbed.synthesis import ellipsoid
 
     x, mode = cols["x"], np.asarray(cols["mode"], dtype=int) - 1  # the log's mode is 1-based
-    fig, ax = plt.subplots(figsize=(7, 6))
+    fig, ax = plt.subplots(figsize=(7, 6), dpi=DPI)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     modes = sorted(set(int(m) for m in np.unique(mode))) if mode.size else []
     n = x.shape[1] if x.ndim == 2 else 0

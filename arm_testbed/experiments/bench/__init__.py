@@ -35,7 +35,9 @@ Rows (keys of the JSON object; modules in parentheses):
 - ``startup_s`` (``startup``): ``run --duration 0.01 --no-rrd --no-mcap --no-figure`` in a fresh
   process with a warm compile cache (target: the process in 1.0 s);
 - ``main_job_vs_episode`` (``startup``): the main job with its MCAP, RRD and PNG written, its
-  process time against its episode's ``wall_s`` (target 1.5).
+  process time against its episode's ``wall_s`` (target 1.5);
+- ``figures_vs_run_figure`` (``redraw``): ``figures LOG`` in a fresh process against the time
+  the ``run`` that wrote LOG spent drawing its PNG (its JSON's ``figure_s``; target 2).
 
 Timings of repeated measurements are the best of the repeats (the least disturbed by other
 load); every sample is kept in the JSON. Nothing here asserts a time: the targets are reported

@@ -16,7 +16,15 @@ import traceback
 from collections.abc import Callable
 from pathlib import Path
 
-from arm_testbed.experiments.bench import episodes, memory, replay, startup, sweeps, synthesis
+from arm_testbed.experiments.bench import (
+    episodes,
+    memory,
+    redraw,
+    replay,
+    startup,
+    sweeps,
+    synthesis,
+)
 from arm_testbed.experiments.bench.common import FULL, QUICK, Context, log, machine_info
 from arm_testbed.experiments.bench.row import BenchResult, BenchRow, RowFailure
 from arm_testbed.flags.bench import KEYS
@@ -38,6 +46,7 @@ ROWS: dict[str, Callable[[Context], BenchRow]] = {
     "cli_help_s": startup.cli_help_s,
     "startup_s": startup.startup_s,
     "main_job_vs_episode": startup.main_job_vs_episode,
+    "figures_vs_run_figure": redraw.figures_vs_run_figure,
 }
 
 

@@ -70,4 +70,5 @@ def main_job_vs_episode(ctx: Context) -> BenchRow:
         baseline=f"episode wall {js['wall_s']:.2f} s",
         target_text="process <= 1.5x the episode's wall_s",
         details={"process_s": wall, "episode_wall_s": js["wall_s"], "duration_s": dur,
+                 "figure_s": js.get("figure_s"),
                  "files": [k for k in ("mcap", "rrd", "png") if js.get(k)]})
