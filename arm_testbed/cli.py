@@ -103,12 +103,15 @@ def _exit_done(code: int) -> None:
     matplotlib's and Rerun's modules and their objects: ≈ 0.4 s of CPU, measured, after every
     command). The command's files are closed by then; the ``atexit`` handlers still run (the
     libraries' own flushes), and a command that left a non-daemon thread running exits the
-    usual way, which waits for it."""
+    usual way, which waits for it, and so does a process under a profiler or a tracer
+    (``python -m cProfile``, coverage), which write their results after the command returns."""
     import atexit
     import threading
 
     main = threading.main_thread()
     if any(t is not main and not t.daemon for t in threading.enumerate()):
+        return
+    if sys.getprofile() is not None or sys.gettrace() is not None:
         return
     atexit._run_exitfuncs()
     for stream in (sys.stdout, sys.stderr):
