@@ -215,6 +215,16 @@ def test_startup_rows_consistent(report):
     assert m["met"] == (m["ratio"] <= 1.5)
 
 
+def test_figures_row_is_the_redraw_over_the_runs_drawing(report):
+    f = report["figures_vs_run_figure"]
+    assert _finite_positive(f["figures_s"]) and _finite_positive(f["run_figure_s"])
+    assert f["figures_s"] == min(f["samples"]["figures_s"])
+    assert f["run_figure_s"] == min(f["samples"]["run_figure_s"])
+    assert f["ratio"] == pytest.approx(f["figures_s"] / f["run_figure_s"])
+    assert f["met"] == (f["ratio"] <= 2.0)
+    assert _finite_positive(report["main_job_vs_episode"]["figure_s"])
+
+
 def test_every_row_has_a_measuring_function_in_the_table_order():
     from arm_testbed.flags.bench import KEYS
 

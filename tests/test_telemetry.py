@@ -394,6 +394,7 @@ def test_run_writes_both_files_and_reports_them(tmp_path, capsys):
     s = json.loads(out)
     assert s["mcap"] == str(tmp_path / "a.mcap") and s["rrd"] == str(tmp_path / "a.rrd")
     assert s["png"] == str(tmp_path / "a.png")
+    assert s["figure_s"] > 0  # the time the PNG took after the episode
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.mcap", "a.png", "a.rrd"]  # no .part
     for key in ("x_rms", "status", "wall_s", "seed", "kind"):
         assert key in s
@@ -404,6 +405,7 @@ def test_run_writes_both_files_and_reports_them(tmp_path, capsys):
                          "--no-figure")
     s = json.loads(out)
     assert rc == 0 and s["mcap"] is None and s["rrd"] is None and s["png"] is None
+    assert s["figure_s"] is None
     assert not list(tmp_path.glob("c.*"))
 
 
