@@ -119,6 +119,10 @@ def _exit_done(code: int) -> None:
             stream.flush()
         except Exception:  # noqa: BLE001 - the usual exit would fail the same way: let it
             return
+    with contextlib.suppress(Exception):  # C libraries' buffered stdio, as exit() would
+        import ctypes
+
+        ctypes.CDLL(None).fflush(None)
     os._exit(code)
 
 
