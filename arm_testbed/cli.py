@@ -80,6 +80,8 @@ def _signalled_main(argv: list[str] | None) -> int:
             signalled = interrupt.pending() is not None
         if signalled and argv is None:  # stopped cleanly at a tick: files closed, summary out
             _exit_now(code)
+        if argv is None:  # the real command line: done, files closed
+            _exit_done(code)
         return code
     except interrupt.Interrupted as exc:
         print(f"arm-testbed: {exc}; stopped (a log being written is kept as <name>.part, "
@@ -96,6 +98,34 @@ def _exit_now(code: int) -> None:
     for stream in (sys.stdout, sys.stderr):
         with contextlib.suppress(Exception):
             stream.flush()
+    os._exit(code)
+
+
+def _exit_done(code: int) -> None:
+    """Exit a finished command without the interpreter's module teardown (numba's, MuJoCo's,
+    matplotlib's and Rerun's modules and their objects: ≈ 0.4 s of CPU, measured, after every
+    command). The command's files are closed by then; the ``atexit`` handlers still run (the
+    libraries' own flushes), and a command that left a non-daemon thread running exits the
+    usual way, which waits for it, and so does a process under a profiler or a tracer
+    (``python -m cProfile``, coverage), which write their results after the command returns."""
+    import atexit
+    import threading
+
+    main = threading.main_thread()
+    if any(t is not main and not t.daemon for t in threading.enumerate()):
+        return
+    if sys.getprofile() is not None or sys.gettrace() is not None:
+        return
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except Exception:  # noqa: BLE001 - the usual exit would fail the same way: let it
+            return
+    with contextlib.suppress(Exception):  # C libraries' buffered stdio, as exit() would
+        import ctypes
+
+        ctypes.CDLL(None).fflush(None)
     os._exit(code)
 
 
