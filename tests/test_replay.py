@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -81,6 +82,39 @@ def test_the_log_names_no_absolute_path(run_log):
     from arm_testbed.platform_fingerprint import fingerprint
 
     assert log.record["platform"] == fingerprint()
+
+
+def strings_in(value) -> list[str]:
+    """Every string in a JSON-like value (dict keys and values, list items), depth first."""
+    if isinstance(value, str):
+        return [value]
+    if isinstance(value, dict):
+        return [s for k, v in value.items() for s in (*strings_in(k), *strings_in(v))]
+    if isinstance(value, (list, tuple)):
+        return [s for v in value for s in strings_in(v)]
+    return []
+
+
+def absolute_paths(text: str) -> list[str]:
+    """The words of ``text`` that are absolute paths (quotes and punctuation around them cut)."""
+    words = (w.strip("\"'()[]{},;") for w in text.split())
+    return [w for w in words if os.path.isabs(w) or re.match(r"^[A-Za-z]:[\\/]", w)]
+
+
+def test_a_controller_given_by_absolute_path_is_logged_relative(tmp_path, capsys):
+    """The controller named by its absolute path inside the project: the run's first /run/log
+    line (the one a Log panel shows first) and every string of the run info name it relative to
+    the project, and no string names any absolute path."""
+    rc = main(["run", "--controller", str(paths.ROOT.resolve() / CONTROLLER), "--duration", "0.3",
+               "--out", str(tmp_path), "--name", "a", "--json", "--no-rrd", "--no-figure"])
+    capsys.readouterr()
+    assert rc == 0
+    log = read_log(tmp_path / "a.mcap")
+    first = log.logs[0][2]
+    assert first.startswith(f"arm-testbed run: scenario example2, controller {CONTROLLER} ")
+    assert log.run_info["controller"] == CONTROLLER
+    found = {s: absolute_paths(s) for s in [first, *strings_in(log.run_info)]}
+    assert not {s: p for s, p in found.items() if p}
 
 
 def test_verify_passes_on_an_untouched_log(run_log, capsys):
