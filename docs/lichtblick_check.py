@@ -159,6 +159,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--chromium", default="/usr/bin/chromium", help="Chromium executable")
     ap.add_argument("--wait-s", type=float, default=120.0,
                     help="at most this many seconds for the app to load the whole log")
+    ap.add_argument("--timeout-s", type=float, default=30.0,
+                    help="Playwright's limit for each click and screenshot (raise it on a busy machine)")
     ap.add_argument("--width", type=int, default=1600)
     ap.add_argument("--height", type=int, default=1000)
     ap.add_argument("--seek-end", action="store_true",
@@ -178,6 +180,7 @@ def main(argv: list[str] | None = None) -> int:
         browser = pw.chromium.launch(executable_path=args.chromium, headless=True,
                                      args=CHROMIUM_ARGS)
         page = browser.new_page(viewport={"width": args.width, "height": args.height})
+        page.set_default_timeout(args.timeout_s * 1000)
         page.on("console", lambda m: m.type == "error" and report["console_errors"].append(m.text))
         if args.via_url:  # one link: the app's remote-file source and its layoutUrl parameter
             server, base = serve_files([args.mcap, args.layout])
