@@ -58,6 +58,10 @@ def resimulate(record: dict, plugin_arg: str | None = None, plugin_params: Path 
         scen = d / "scenario.toml"
         scen.write_text(text, encoding="utf-8")
         sc = scenario.load(scen)
+        if record.get("randomize"):  # the same true plant: the logged distributions, the seed
+            from arm_testbed.model.randomize import from_dict
+
+            sc = scenario.with_randomize(sc, from_dict(record["randomize"], "record.randomize"))
         if record.get("controller_plugin"):
             spec = plugin_for_verify(record["controller_plugin"], plugin_arg, plugin_params,
                                      sc.physics_dt_s)

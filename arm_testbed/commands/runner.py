@@ -45,7 +45,8 @@ def setup_from_args(args) -> Setup:
     from_cli = getattr(args, "duration", None) is not None
     setup = _setup.resolve(args.scenario, args.controller, overrides=overrides_from_args(args),
                            controller_params=getattr(args, "controller_params", None),
-                           seed=args.seed, duration_s=args.duration if from_cli else None)
+                           seed=args.seed, duration_s=args.duration if from_cli else None,
+                           randomize=getattr(args, "randomize", None))
     _setup.require_ticks(setup, from_cli)
     return setup
 

@@ -135,6 +135,7 @@ def add_scenario_args(p: argparse.ArgumentParser, *, duration: bool = True) -> N
                        help="horizon in seconds (default: the scenario's)")
     p.add_argument("--seed", type=seed, default=None, metavar="N",
                    help="seed of the run's random Generator (default: the scenario's)")
+    add_randomize_arg(p)
     p.add_argument("--kind", choices=KINDS, default=None,
                    help="override the controller kind (baselines for ablation; default: the "
                    "controller file's)")
@@ -149,6 +150,13 @@ def add_scenario_args(p: argparse.ArgumentParser, *, duration: bool = True) -> N
                    "controller file's)")
     p.add_argument("--paper-sign", action="store_true",
                    help="use the paper's printed (wrong) adaptive-law sign, for comparison")
+
+
+def add_randomize_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--randomize", type=Path, default=None, metavar="FILE",
+                   help="TOML of distributions of the true plant, drawn per episode from its "
+                   "seed (payload_mass_kg = { kind = \"relative\", fraction = 0.3 }, ...; "
+                   "replaces the scenario's [randomize]; README 'Randomised plants')")
 
 
 def add_controller_args(p: argparse.ArgumentParser, default_help: str = "the scenario's") -> None:

@@ -42,6 +42,12 @@ class RunInfo:
         Which plug-in code ran (spec, sha256, source_path, params_file); additive.
     sweep_log : str or None
         The sweep episode log's name; additive.
+    disturbance : dict or None
+        A disturbance plug-in's record; additive.
+    randomize : dict or None
+        The distributions of the true plant (model/randomize.py), as JSON; additive.
+    randomized : dict or None
+        Per randomised parameter, its ``design`` and ``drawn`` values for this seed; additive.
     """
 
     scenario: str
@@ -58,11 +64,14 @@ class RunInfo:
     plugin: dict | None = None
     sweep_log: str | None = None
     disturbance: dict | None = None
+    randomize: dict | None = None
+    randomized: dict | None = None
 
     def as_dict(self) -> dict:
-        """The JSON object (``plugin``, ``sweep_log`` and ``disturbance`` only where set)."""
+        """The JSON object (``plugin``, ``sweep_log``, ``disturbance``, ``randomize`` and
+        ``randomized`` only where set)."""
         d = dataclasses.asdict(self)
-        for key in ("plugin", "sweep_log", "disturbance"):
+        for key in ("plugin", "sweep_log", "disturbance", "randomize", "randomized"):
             if d[key] is None:
                 del d[key]
         return d
@@ -83,6 +92,12 @@ class RunInfo:
             The sweep episode log's name.
         """
         sc, params = setup.scenario, setup.params
+        spec = sc.randomize
+        drawn = None
+        if spec is not None:
+            from arm_testbed.model.randomize import true_plant
+
+            drawn = true_plant(spec, sc, setup.seed)[1]
         return cls(
             scenario=sc.name,
             controller=controller if controller is not None else paths.portable(params.path),
@@ -92,7 +107,8 @@ class RunInfo:
             torque_limit=sc.system.torque_limit, gain_verdict=verdict["verdict"],
             gains_unverified=verdict["verdict"] == "rejected",
             plugin=setup.law.provenance(), sweep_log=sweep_log,
-            disturbance=setup.disturbance.record() if setup.disturbance is not None else None)
+            disturbance=setup.disturbance.record() if setup.disturbance is not None else None,
+            randomize=spec.as_dict() if spec is not None else None, randomized=drawn)
 
 
 @dataclass(frozen=True)

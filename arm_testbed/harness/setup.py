@@ -193,7 +193,8 @@ class Setup:
 
 def resolve(scenario_arg: Scenario | str | Path, controller=None, *,
             overrides: dict | None = None, controller_params: Path | None = None,
-            seed: int | None = None, duration_s: float | None = None) -> Setup:
+            seed: int | None = None, duration_s: float | None = None,
+            randomize=None) -> Setup:
     """The run's :class:`Setup` from user input.
 
     Parameters
@@ -207,8 +208,15 @@ def resolve(scenario_arg: Scenario | str | Path, controller=None, *,
         Default the scenario's seed.
     duration_s : float, optional
         Horizon (s); default the scenario's ``duration_s``.
+    randomize : Path, dict or RandomizeSpec, optional
+        Distributions of the true plant (``--randomize FILE``): replace the scenario's
+        ``[randomize]`` (:mod:`arm_testbed.model.randomize`).
     """
     sc = scenario_arg if isinstance(scenario_arg, Scenario) else scenario.load(scenario_arg)
+    if randomize is not None:
+        from arm_testbed.model.randomize import from_dict
+
+        sc = scenario.with_randomize(sc, from_dict(randomize))
     params = resolve_controller(sc, controller, overrides, controller_params)
     return Setup(sc, law_of(params), sc.seed if seed is None else int(seed),
                  sc.duration_s if duration_s is None else float(duration_s),

@@ -23,6 +23,7 @@ from arm_testbed.model.mode_observation import (
     KINDS,
     ModeObservationConfig,
 )
+from arm_testbed.model.randomize import RandomizeSpec, read_table
 from arm_testbed.model.synthesis_settings import read_synthesis
 from arm_testbed.model.system import MJSystem, load_arm_table, read_explicit_system, read_rates
 from arm_testbed.plant import actuation, sensing
@@ -54,6 +55,12 @@ class Scenario:
     sensing: sensing.SensingConfig = sensing.IDEAL  # [sensing]
     actuation: actuation.ActuationConfig = actuation.IDEAL  # [actuation]
     mode_observation: ModeObservationConfig = EXACT  # [mode_observation]
+    #: [randomize] (or ``--randomize FILE``): distributions of the true plant per episode
+    randomize: RandomizeSpec | None = None
+    #: Set on a drawn true plant (model/randomize.py): the design system the law is built from
+    design: MJSystem | None = None
+    #: Set on a drawn true plant: the design and drawn values (``randomized`` of ``run --json``)
+    randomized: dict | None = None
 
     @property
     def sha256(self) -> str:
@@ -134,15 +141,27 @@ def load(name_or_path: str | Path = "example2") -> Scenario:
     mode_obs = read_mode_observation(root.table("mode_observation"), system.s)
     if backend != "mujoco":
         _require_ideal_stages(root, sensing_cfg, actuation_cfg, mode_obs)
+    randomize = read_table(root.table("randomize"))
     root.done()
-    return Scenario(
+    sc = Scenario(
         name=name, path=path, text=text, backend=backend, system=system,
         disturbances=disturbances, duration_s=duration, physics_dt_s=dt, seed=seed,
         divergence_bound=bound, controller_path=controller_path, model_path=model_path,
         mode_table_path=mode_table_path, mode_table_text=mode_table_text, synthesis=synthesis,
         description=description, sensing=sensing_cfg, actuation=actuation_cfg,
-        mode_observation=mode_obs,
+        mode_observation=mode_obs, randomize=randomize,
     )
+    return with_randomize(sc, randomize)
+
+
+def with_randomize(sc: Scenario, spec: RandomizeSpec | None) -> Scenario:
+    """``sc`` with the randomisation ``spec`` (None: none), checked by one draw from the
+    scenario's seed (InputError naming the file and field when it cannot be drawn)."""
+    from arm_testbed.model import randomize
+
+    if spec is not None:
+        randomize.draw(spec, sc, sc.seed)
+    return replace(sc, randomize=spec)
 
 
 def _require_ideal_stages(root: Table, sensing_cfg, actuation_cfg, mode_obs) -> None:

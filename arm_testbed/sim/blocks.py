@@ -68,6 +68,7 @@ class EpisodeResult:
     signal_names: tuple[str, ...] = ()  # a Python controller's signals() (columns signals/NAME)
     kept: dict[str, np.ndarray] | None = None
     disturbance: dict | None = None  # a disturbance plug-in's record (spec, SHA-256), if any
+    randomized: dict | None = None  # a drawn plant's design and drawn values (model/randomize)
 
     @property
     def columns(self) -> dict[str, np.ndarray]:

@@ -16,7 +16,8 @@ fixed order: (1) the completion of the unknown rates, when the scenario gives no
 mode path, (3) the believed-mode schedule (``mode_observation``), (4) per block, the
 measurement noise and the stochastic signals, one standard-normal row per tick (the column
 order is arm_testbed/model/stochastic.py's; nothing is drawn for deterministic ones). The same
-seed therefore gives bit-identical logs.
+seed therefore gives bit-identical logs. A randomised plant (``[randomize]``) is drawn before
+all of these from a Generator of its own (arm_testbed/model/randomize.py).
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from arm_testbed import interrupt
 from arm_testbed.control.law import CompositeController
 from arm_testbed.control.params import ControllerParams
 from arm_testbed.errors import InputError
-from arm_testbed.model import markov
+from arm_testbed.model import markov, randomize
 from arm_testbed.model.mode_observation import believed_schedule
 from arm_testbed.model.scenario import Scenario
 from arm_testbed.plant import sensing
@@ -81,6 +82,9 @@ class Exogenous:
 
 def draw_exogenous(sc: Scenario, seed: int, duration_s: float, sample_rates: bool = False
                    ) -> Exogenous:
+    """The episode's exogenous draws; a randomised scenario's from its true plant of ``seed``
+    (its drawn transition rates, :mod:`arm_testbed.model.randomize`)."""
+    sc = randomize.episode_plant(sc, seed)
     rng = np.random.default_rng(seed)
     system = sc.system
     drawn = sample_rates or system.true_rates is None
@@ -153,7 +157,8 @@ class KernelEpisode:
         self.data = physics.data if data is None else data
         self.inputs = inputs or MatchedInputs(sc, Tc)
         self.signals = EpisodeSignals(sc, self.inputs)
-        law = law or CompositeController(params, system)
+        # the law keeps its design model; the plant may be a drawn one (model/randomize.py)
+        law = law or CompositeController(params, system if sc.design is None else sc.design)
         self.law_obj = law
         self.rng = exo.rng()
         seg_start, seg_mode = tick_schedule(exo.path, Tc)
@@ -319,6 +324,7 @@ def run_episode(
     """
     seed = sc.seed if seed is None else seed
     duration = sc.duration_s if duration_s is None else duration_s
+    sc = randomize.episode_plant(sc, seed)  # the true plant of a randomised scenario
     params, controller = _law(sc, params, controller)
     spt, n_ticks = control_ticks(sc, params, duration)
     Tc = params.period_s
@@ -338,7 +344,8 @@ def run_episode(
                                   keep_columns=keep_columns, settled_from_s=settled_from_s)
     ep = KernelEpisode(sc, params, plant, exo, n_ticks, B, builtin=controller is None)
     rec = ep.rec
-    result = EpisodeResult(sc.name, seed, duration, sc.physics_dt_s, Tc, exo, rec, 0.0)
+    result = EpisodeResult(sc.name, seed, duration, sc.physics_dt_s, Tc, exo, rec, 0.0,
+                           randomized=sc.randomized)
     switch_events(rec, exo.path)
     sink = BlockSink(result, sc.system.torque_limit, keep_columns, on_block, settled_from_s)
     dist = _disturbance_instance(disturbance, result)

@@ -36,10 +36,11 @@ def run_reference_loop(sc: Scenario, params: ControllerParams, plant, exo, seed:
     system = sc.system
     Tc = params.period_s
     plant.begin(exo.path, n_ticks * spt, spt)
-    ctrl = CompositeController(params, system)
+    ctrl = CompositeController(params, system if sc.design is None else sc.design)
     C1, C2 = system.stacked("C1"), system.stacked("C2")
     rec = Recorder(column_shapes(system.n, system.r, params.rbf.size, C1.shape[1]), B)
-    result = EpisodeResult(sc.name, seed, duration, sc.physics_dt_s, Tc, exo, rec, 0.0)
+    result = EpisodeResult(sc.name, seed, duration, sc.physics_dt_s, Tc, exo, rec, 0.0,
+                           randomized=sc.randomized)
     switch_events(rec, exo.path)
     sink = BlockSink(result, system.torque_limit, keep_columns, on_block,
                      *(() if settled_from_s is None else (settled_from_s,)))

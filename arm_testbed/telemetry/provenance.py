@@ -54,7 +54,7 @@ def portable_plugin(rec: dict) -> dict:
 def run_record(sc: Scenario, params: ControllerParams, seed: int, duration_s: float,
                generator, rates_drawn: bool, overrides: dict | None = None) -> dict:
     """A JSON-serialisable record; replay --verify re-simulates from it alone."""
-    return {
+    out = {
         "format": "arm-testbed-run/1",
         "scenario_name": sc.name,
         # files named relative to the project, else by name and SHA-256 (paths.portable): a
@@ -81,3 +81,6 @@ def run_record(sc: Scenario, params: ControllerParams, seed: int, duration_s: fl
         "platform": fingerprint(),
         "created_utc": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
     }
+    if getattr(sc, "randomize", None) is not None:  # the true plant's distributions (additive)
+        out["randomize"] = sc.randomize.as_dict()
+    return out
