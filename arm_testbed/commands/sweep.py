@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -13,7 +14,7 @@ from arm_testbed import interrupt, paths
 from arm_testbed.commands import runner
 from arm_testbed.errors import ClusterError
 from arm_testbed.harness.run import check_gains
-from arm_testbed.harness.sweep import sweep, sweep_summary
+from arm_testbed.harness.sweep import randomized_tables, sweep, sweep_summary
 from arm_testbed.interrupt import stop_on_signals
 from arm_testbed.telemetry.outputs import RunOutputs, check_writable
 
@@ -183,13 +184,18 @@ def _per_episode(args, res, setup) -> list[dict]:
     seed, duration, overrides = setup.seed, setup.duration_s, setup.overrides
     controller = setup.params if setup.law.is_plugin else args.controller
     out = []
+    drawn = randomized_tables(setup, res.episodes)
     for e, s in enumerate(episode_seeds(seed, args.episodes)[:res.episodes]):
         xf = float(res.x_final[e]) if e < len(res.x_final) else float("nan")
+        line = None if args.sample_rates else run_line(
+            args.scenario, controller, overrides, s, duration,
+            controller_params=getattr(args, "controller_params", None))
+        if line is not None and getattr(args, "randomize", None) is not None:
+            line += f" --randomize {shlex.quote(str(args.randomize))}"
         out.append({"row": f"episode {e}", "seed": s, "failed": e in failed,
-                    "x_final": xf if xf == xf else None,
-                    "run": None if args.sample_rates else
-                    run_line(args.scenario, controller, overrides, s, duration,
-                             controller_params=getattr(args, "controller_params", None))})
+                    "x_final": xf if xf == xf else None, "run": line})
+        if drawn:  # the episode's drawn plant (model/randomize.py)
+            out[-1]["randomized"] = {k: v["drawn"] for k, v in drawn[e].items()}
     return out
 
 

@@ -86,4 +86,22 @@ def sweep_summary(setup: Setup, res: montecarlo.SweepResult, *, verdict: dict,
     identity = setup.law.identity()
     if identity is not None:  # additive: which code ran
         out["plugin"] = identity
+    if setup.scenario.randomize is not None:  # additive: the drawn plants' spread
+        from arm_testbed.model.randomize import summary
+
+        out["randomize"] = setup.scenario.randomize.as_dict()
+        out["randomized_summary"] = summary(randomized_tables(setup, res.episodes))
     return out
+
+
+def randomized_tables(setup: Setup, episodes: int) -> list[dict]:
+    """The design and drawn values (model/randomize.py ``table``) of the sweep's first
+    ``episodes`` episodes, redrawn from their seeds (the draws are a function of the seed
+    alone, so local and cluster sweeps agree); empty without randomisation."""
+    sc = setup.scenario
+    if sc.randomize is None:
+        return []
+    from arm_testbed.model.randomize import true_plant
+
+    return [true_plant(sc.randomize, sc, montecarlo.episode_seed(setup.seed, e))[1]
+            for e in range(episodes)]

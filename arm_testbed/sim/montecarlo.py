@@ -93,8 +93,13 @@ def run_sweep(sc, params, overrides: dict, *, episodes: int, seed: int,
         if cluster is not None or client is not None:
             raise InputError("--cluster", None, "a ready controller object cannot run on a "
                              "cluster; name it as a plug-in (file.py:ClassName)")
+    randomized = getattr(sc, "randomize", None) is not None  # a plant per episode
     if engine == "auto":
-        engine = "batched" if sc.backend == "mujoco" and not plugin else "episodes"
+        engine = ("batched" if sc.backend == "mujoco" and not plugin and not randomized
+                  else "episodes")
+    if engine == "batched" and randomized:
+        raise ValueError("the batched engine steps one plant for all episodes; a randomised "
+                         "plant (randomize) runs per episode (engine='episodes')")
     if engine == "batched" and sc.backend != "mujoco":
         raise ValueError("the batched engine needs the MuJoCo backend")
     if engine == "batched" and plugin:

@@ -95,6 +95,9 @@ class SweepSpec:
     # the client's platform fields that can change a result (platform_fingerprint.RESULT_FIELDS:
     # machine, libc, python, numpy, numba, llvmlite, mujoco); a worker must match them
     platform: tuple[tuple[str, str], ...] = ()
+    # ``--randomize FILE``'s distributions (model/randomize.py) as JSON; b"" without (a
+    # scenario's own [randomize] travels in its text)
+    randomize: bytes = b""
 
     @functools.cached_property
     def sha256(self) -> str:
@@ -102,6 +105,8 @@ class SweepSpec:
         h = hashlib.sha256()
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
+            if f.name == "randomize" and not v:
+                continue  # a sweep without randomisation keeps its identity
             h.update(f.name.encode())
             if f.name == "refs":
                 for key, ref, data in v:
@@ -147,7 +152,15 @@ def make_spec(sc, params, overrides: dict, *, episodes: int, seed: int, duration
     from arm_testbed.synthesis.ellipsoid import certificate
 
     cert = certificate(params, sc.system.torque_limit)
-    return SweepSpec(
+    rand = b""
+    if getattr(sc, "randomize", None) is not None:  # shipped unless the text poses it as is
+        from arm_testbed.model.config import Table
+        from arm_testbed.model.randomize import read_table
+
+        own = read_table(Table(tomllib.loads(sc.text).get("randomize", {}), str(sc.path)))
+        if own is None or own.as_dict() != sc.randomize.as_dict():
+            rand = json.dumps(sc.randomize.as_dict(), sort_keys=True).encode()
+    return SweepSpec(randomize=rand,
         scenario_file=str(sc.path), scenario_bytes=sc.text.encode("utf-8"), refs=tuple(refs),
         controller_name=ctrl_file.name, controller_bytes=ctrl_file.read_bytes(),
         plugin=blob,
@@ -244,6 +257,11 @@ def _build(spec: SweepSpec):
         from arm_testbed.model import scenario
 
         sc = scenario.load(str(scen))
+        if spec.randomize:  # --randomize FILE's distributions, as the client read them
+            from arm_testbed.model.randomize import from_dict
+
+            sc = scenario.with_randomize(sc, from_dict(json.loads(spec.randomize),
+                                                       "--randomize"))
         params = resolve_controller(sc, ctrl, dict(spec.overrides))
         if spec.plugin:  # the plug-in rebuilt from its bytes, settings from ctrl
             from arm_testbed.control.plugin import from_blob

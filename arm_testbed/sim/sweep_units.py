@@ -9,6 +9,7 @@ import dataclasses
 import numpy as np
 
 from arm_testbed.interrupt import worker_should_stop
+from arm_testbed.model import randomize
 from arm_testbed.sim.episode import draw_exogenous, run_episode
 from arm_testbed.sim.sweep_spec import GRID_TICKS, SweepSpec, episode_seed, setup_from_spec
 from arm_testbed.sim.sweep_stats import UnitStats
@@ -35,9 +36,6 @@ def run_unit_on(sc, params, spec: SweepSpec, batch_index: int, should_stop=None,
 def _episodes_unit(sc, params, spec: SweepSpec, b: int, should_stop) -> UnitStats:
     """One episode at a time; the L2 run of each episode from the zero initial state."""
     duration, n_grid = spec.duration_s, spec.n_grid
-    zero = dataclasses.replace(
-        sc, system=dataclasses.replace(sc.system, x0=np.zeros(sc.system.n),
-                                       omega0=np.zeros(sc.system.r)))
     rho = sc.system.torque_limit
     from arm_testbed.synthesis import ellipsoid
 
@@ -45,8 +43,12 @@ def _episodes_unit(sc, params, spec: SweepSpec, b: int, should_stop) -> UnitStat
     st = UnitStats.empty(n_grid, batch=b)
     for e in spec.unit_range(b):
         seed = episode_seed(spec.seed, e)
-        exo = draw_exogenous(sc, seed, duration, sample_rates=spec.sample_rates)
-        res = run_episode(sc, params, seed=seed, duration_s=duration, exogenous=exo,
+        true = randomize.episode_plant(sc, seed)  # sc itself unless randomised
+        zero = dataclasses.replace(
+            true, system=dataclasses.replace(true.system, x0=np.zeros(true.system.n),
+                                             omega0=np.zeros(true.system.r)))
+        exo = draw_exogenous(true, seed, duration, sample_rates=spec.sample_rates)
+        res = run_episode(true, params, seed=seed, duration_s=duration, exogenous=exo,
                           should_stop=should_stop, keep_columns=True)
         z = run_episode(zero, params, seed=seed, duration_s=duration, exogenous=exo,
                         should_stop=should_stop, keep_columns=True)
