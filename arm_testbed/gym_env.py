@@ -37,6 +37,11 @@
 - **Seeds**: ``reset(seed=s)`` draws the mode path with :func:`arm_testbed.sim.episode.draw_exogenous`
   (seed s), exactly as ``run --seed s``; ``reset()`` without a seed continues the env's
   generator (``self.np_random``), which draws the next episode's seed.
+- **Domain randomisation**: ``randomize=`` a TOML file's path or a dict of distributions
+  (:mod:`arm_testbed.model.randomize`, as ``run --randomize``; a scenario's ``[randomize]``
+  too) draws a new true plant at each ``reset(seed=s)`` from s, exactly as ``run --seed s
+  --randomize FILE`` does; the action space keeps the design ρ, and
+  ``info["randomized"]`` gives the design and drawn values.
 - **Recording**: ``record_dir=DIR`` writes each episode as ``DIR/<record_name>_ep<NNNN>.mcap``
   (and ``.rrd`` with ``record_rrd=True``) through the same telemetry as ``run``; ``arm-testbed
   replay``/``figures``/``view`` read them (there is no plug-in to re-simulate: no --verify).
@@ -59,6 +64,7 @@ from arm_testbed.control.plugin import PluginSpec
 from arm_testbed.harness.run import close_telemetry, open_telemetry
 from arm_testbed.harness.run_info import NOT_APPLICABLE, RunInfo
 from arm_testbed.harness.setup import BuiltinLaw, Setup, resolve_controller
+from arm_testbed.model import randomize as _randomize
 from arm_testbed.model import scenario as _scenario
 from arm_testbed.model.portable_linalg import row_squared_norms
 from arm_testbed.sim import kernel
@@ -87,8 +93,12 @@ class MarkovArmEnv(gymnasium.Env):
                  record_rrd: bool = False, record_force: bool = False,
                  render_mode: str | None = None, width: int = 480, height: int = 360,
                  dtype: str | type = np.float64, normalize_action: bool = False,
-                 reward_scale: float = 1.0) -> None:
+                 reward_scale: float = 1.0, randomize=None) -> None:
         self.sc = _scenario.load(scenario)
+        if randomize is not None:  # domain randomisation: a true plant per reset(seed=...)
+            from arm_testbed.model.randomize import from_dict
+
+            self.sc = _scenario.with_randomize(self.sc, from_dict(randomize))
         sc = self.sc
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}")
@@ -141,6 +151,7 @@ class MarkovArmEnv(gymnasium.Env):
         self._x = np.asarray(sc.system.x0, dtype=np.float64)
         self._mode = int(sc.system.initial_mode)
         self.episode_seed: int | None = None
+        self.randomized: dict | None = None
 
     # -- Gymnasium API -----------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -148,14 +159,18 @@ class MarkovArmEnv(gymnasium.Env):
         self._finish_recording()
         ep_seed = int(seed) if seed is not None else int(self.np_random.integers(0, 2**32))
         self.episode_seed = ep_seed
-        sc = self.sc
+        sc = _randomize.episode_plant(self.sc, ep_seed)  # the scenario's own without [randomize]
+        if sc is not self.sc:  # a drawn plant: its own per-mode MuJoCo models
+            self.plant = make_plant(sc)
+        self.randomized = sc.randomized
         self.exo = draw_exogenous(sc, ep_seed, self.duration_s)
         # the episode kernel's stages, as a Python controller's episode runs them
         self.ep = KernelEpisode(sc, self.params, self.plant, self.exo, self.n_ticks, self.B,
                                 builtin=False)
         self.ep.warmup()
         self.result = EpisodeResult(sc.name, ep_seed, self.duration_s, sc.physics_dt_s,
-                                    self.period_s, self.exo, self.ep.rec, 0.0)
+                                    self.period_s, self.exo, self.ep.rec, 0.0,
+                                    randomized=sc.randomized)
         switch_events(self.ep.rec, self.exo.path)
         self._start_recording(ep_seed)
         self.sink = BlockSink(self.result, sc.system.torque_limit, False,
@@ -280,6 +295,8 @@ class MarkovArmEnv(gymnasium.Env):
     def _info(self, applied: float, stop) -> dict:
         info = {"t": self._k * self.period_s, "seed": self.episode_seed, "sat_u": applied,
                 "mode": self._mode, "mode_index": self._mode, "mode_number": self._mode + 1}
+        if self.randomized is not None:  # the episode's drawn plant: design and drawn values
+            info["randomized"] = self.randomized
         if stop is not None:
             info["stop_reason"], info["stop_detail"] = stop
         return info

@@ -23,6 +23,10 @@ from arm_testbed.sim.montecarlo import episode_seeds
 def main(args) -> int:
     sc, given = runner.load_setup(args.scenario, args.controller, None,
                                   args.controller_params)  # validate before running
+    if args.randomize is not None:  # a bad file: exit 2 before any episode
+        from arm_testbed.model import randomize, scenario
+
+        sc = scenario.with_randomize(sc, randomize.load_file(args.randomize))
     plugin = given if given.kind == "plugin" else None
     composite = None if plugin is not None else args.controller
     seed = sc.seed if args.seed is None else args.seed
@@ -34,7 +38,8 @@ def main(args) -> int:
                                            disable=None, desc="ablate") as bar:
         table = ablate(args.scenario, composite, episodes=args.episodes, seed=seed,
                        duration_s=duration, workers=args.workers, progress=bar.update,
-                       plugin=plugin, row_set=args.rows, settled_from_s=args.settled_from)
+                       plugin=plugin, row_set=args.rows, settled_from_s=args.settled_from,
+                       randomize=args.randomize)
     wall = time.perf_counter() - t0
     seeds = episode_seeds(seed, args.episodes)
     short = short_run_note(duration, args.settled_from)

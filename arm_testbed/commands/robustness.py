@@ -35,6 +35,10 @@ DEFAULT_DURATION_S = 30.0
 
 def main(args) -> int:
     sc, params = runner.load_setup(args.scenario, args.controller)  # validate before running
+    if args.randomize is not None:  # a bad file: exit 2 before any episode
+        from arm_testbed.model import randomize, scenario
+
+        sc = scenario.with_randomize(sc, randomize.load_file(args.randomize))
     if not isinstance(params, ControllerParams):
         raise InputError(str(args.controller), None, "--controller names the composite design "
                          "(a gain TOML); the plug-in baselines are already in the study")
@@ -63,7 +67,8 @@ def main(args) -> int:
     with stop_on_signals() as stop, interrupt.phase("episodes"), tqdm(
             total=n_jobs, unit="ep", file=sys.stderr, disable=None, desc="robustness") as bar:
         res = study(args.scenario, args.controller, episodes=args.episodes, seed=seed,
-                    duration_s=duration, workers=args.workers, progress=bar.update, stop=stop)
+                    duration_s=duration, workers=args.workers, progress=bar.update, stop=stop,
+                    randomize=args.randomize)
     wall = time.perf_counter() - t0
     png = None  # an interrupted study draws no figure: it is gone within a second
     if res["cells"] and not stop():

@@ -140,10 +140,16 @@ def row_spec(row_set: str, controller: Path | None, plugin=None) -> list[tuple[s
 
 
 def _job(args: tuple) -> dict:
-    scenario_arg, controller, overrides, seed, duration, settled_from = args
+    scenario_arg, controller, overrides, seed, duration, settled_from, *rest = args
+    randomize = rest[0] if rest else None  # a --randomize file (older callers give none)
     overrides = dict(overrides)
     q = overrides.pop("Q", None)
     sc, params = load_setup(scenario_arg, controller, overrides)
+    if randomize is not None:  # --randomize: each episode's true plant drawn from its seed
+        from arm_testbed.model import scenario
+        from arm_testbed.model.randomize import load_file
+
+        sc = scenario.with_randomize(sc, load_file(randomize))
     if q is not None:  # a scalar adaptation gain: Q·I
         params = dataclasses.replace(params, Q=float(q) * np.eye(params.Q.shape[0]))
     res = run_episode(sc, params, seed=seed, duration_s=duration, settled_from_s=settled_from)
@@ -155,10 +161,12 @@ def _job(args: tuple) -> dict:
 
 def ablate(scenario_arg: str, controller: Path | None, *, episodes: int, seed: int,
            duration_s: float, workers: int | None = None, progress=None, plugin=None,
-           row_set: str = "components", settled_from_s: float = SETTLED_FROM_S) -> list[dict]:
+           row_set: str = "components", settled_from_s: float = SETTLED_FROM_S,
+           randomize: str | None = None) -> list[dict]:
     seeds = episode_seeds(seed, episodes)
     spec = row_spec(row_set, controller, plugin)
-    jobs = [(scenario_arg, c, o, s, duration_s, settled_from_s) for (_, c, o) in spec
+    rand = None if randomize is None else str(randomize)
+    jobs = [(scenario_arg, c, o, s, duration_s, settled_from_s, rand) for (_, c, o) in spec
             for s in seeds]
     workers = workers or os.cpu_count() or 1
     if workers == 1:

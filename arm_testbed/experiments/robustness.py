@@ -154,9 +154,16 @@ def _settled_keys() -> tuple[str, ...]:
 
 
 @lru_cache(maxsize=4)
-def _setup(scenario_arg: str, controller: Path | None, overrides: tuple) -> tuple:
-    """The scenario and controller, read once per worker process (both are immutable)."""
-    return load_setup(scenario_arg, controller, dict(overrides))
+def _setup(scenario_arg: str, controller: Path | None, overrides: tuple,
+           randomize: str | None = None) -> tuple:
+    """The scenario and controller, read once per worker process (both are immutable);
+    ``randomize``: a ``--randomize`` file replacing the scenario's [randomize]."""
+    sc, params = load_setup(scenario_arg, controller, dict(overrides))
+    if randomize is not None:
+        from arm_testbed.model.randomize import load_file
+
+        sc = scenario.with_randomize(sc, load_file(randomize))
+    return sc, params
 
 
 def controllers_for(scenario_arg: str, controller: Path | None = None
@@ -187,10 +194,11 @@ def controllers_for(scenario_arg: str, controller: Path | None = None
 
 
 def _job(args: tuple, should_stop=worker_should_stop) -> dict:
-    scenario_arg, controller, overrides, imp_name, level, seed, duration = args
+    scenario_arg, controller, overrides, imp_name, level, seed, duration, *rest = args
+    randomize = rest[0] if rest else None  # a --randomize file (older callers give none)
     if should_stop():  # queued before the signal: skip it
         return {"stop_reason": "interrupted"}
-    sc, params = _setup(scenario_arg, controller, tuple(sorted(overrides.items())))
+    sc, params = _setup(scenario_arg, controller, tuple(sorted(overrides.items())), randomize)
     if imp_name is not None:
         sc = BY_NAME[imp_name].apply(sc, level)
     res = run_episode(sc, params, seed=seed, duration_s=duration, should_stop=should_stop)
@@ -230,12 +238,15 @@ def _stats(vals: list[float]) -> dict:
 
 
 def study(scenario_arg: str, controller: Path | None, *, episodes: int, seed: int,
-          duration_s: float, workers: int | None = None, progress=None, stop=None) -> dict:
-    """Run every cell on the same ``episodes`` seeds; the study's JSON-ready result."""
+          duration_s: float, workers: int | None = None, progress=None, stop=None,
+          randomize: str | None = None) -> dict:
+    """Run every cell on the same ``episodes`` seeds; the study's JSON-ready result.
+    ``randomize``: a ``--randomize`` file (each episode's true plant drawn from its seed)."""
     seeds = episode_seeds(seed, episodes)
     ctrls = {label: (c, o) for label, c, o in controllers_for(scenario_arg, controller)}
     spec = cells(list(ctrls))
-    jobs = [(scenario_arg, *ctrls[c.controller], c.imperfection, c.level, s, duration_s)
+    rand = None if randomize is None else str(randomize)
+    jobs = [(scenario_arg, *ctrls[c.controller], c.imperfection, c.level, s, duration_s, rand)
             for c in spec for s in seeds]
     stop = stop or (lambda: False)
     workers = workers or os.cpu_count() or 1

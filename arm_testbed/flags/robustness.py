@@ -36,6 +36,7 @@ def register(sub) -> None:
                    help=f"horizon per episode (default {DEFAULT_DURATION_S:g} s)")
     p.add_argument("--seed", type=common.seed, default=None, metavar="N",
                    help="seed the episode seeds are drawn from (default: the scenario's)")
+    common.add_randomize_arg(p)
     p.add_argument("--workers", type=common.positive_int, default=None, metavar="N",
                    help="threads running the episodes (default: all cores)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
