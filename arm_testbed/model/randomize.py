@@ -117,6 +117,11 @@ class RandomizeSpec:
 
     entries: tuple[tuple[str, tuple[Distribution, ...], bool], ...]  # (name, dists, per-entry)
     source: str = ""
+    key_path: str = ""  # the table's dotted key in its file ("randomize" in a scenario)
+
+    def key(self, name: str) -> str:
+        """The dotted key of parameter ``name`` in its file (for messages)."""
+        return f"{self.key_path}.{name}" if self.key_path else name
 
     def as_dict(self) -> dict:
         """The spec as JSON (the log's record; :func:`from_dict` reads it back)."""
@@ -172,7 +177,7 @@ def read_table(t: Table) -> RandomizeSpec | None:
         else:
             entries.append((name, (_distribution(t.table(name)),), False))
     t.done()
-    return RandomizeSpec(tuple(entries), t.source) if entries else None
+    return RandomizeSpec(tuple(entries), t.source, t.prefix) if entries else None
 
 
 def load_file(path: str | Path) -> RandomizeSpec:
@@ -268,18 +273,18 @@ def _draw(spec: RandomizeSpec, sc, seed: int):
     rng = rng_for(seed)
     nominal = _nominals(sc)
     values: dict[str, list[float]] = {}
-    for name, dists, _ in spec.entries:
-        shape, integer, needs_arm, _ = PARAMETERS[name]
+    for name, dists, each in spec.entries:
+        _, integer, needs_arm, _ = PARAMETERS[name]
         if needs_arm and sc.backend != "mujoco":
-            raise InputError(spec.source, f"randomize.{name}", "randomises the MuJoCo arm "
+            raise InputError(spec.source, spec.key(name), "randomises the MuJoCo arm "
                              "(backend = \"mujoco\")")
         nom = nominal[name]
-        if len(dists) > 1 and len(dists) != len(nom):
-            raise InputError(spec.source, f"randomize.{name}", f"{len(dists)} distributions "
+        if each and len(dists) != len(nom):
+            raise InputError(spec.source, spec.key(name), f"{len(dists)} distributions "
                              f"for {len(nom)} entries")
         out = []
         for i, v0 in enumerate(nom):
-            d = dists[i if len(dists) > 1 else 0]
+            d = dists[i if each else 0]
             for _ in range(MAX_TRIES):
                 v = d.sample(rng, v0)
                 if integer and math.isfinite(v):
@@ -287,7 +292,7 @@ def _draw(spec: RandomizeSpec, sc, seed: int):
                 if _admissible(name, v, sc, i):
                     break
             else:
-                raise InputError(spec.source, f"randomize.{name}", f"no admissible draw in "
+                raise InputError(spec.source, spec.key(name), f"no admissible draw in "
                                  f"{MAX_TRIES} tries (entry {i + 1}, nominal {v0:g}): the "
                                  "distribution lies outside what the plant accepts")
             out.append(v)
@@ -368,12 +373,13 @@ def _true_arm(sc, values: dict[str, list[float]]):
     J = values.get("inertia_kgm2", list(arm.inertia_kgm2))
     m_new = values.get("payload_mass_kg", list(arm.payload_mass_kg))
     L_new = values.get("payload_distance_m", [arm.payload_distance_m])[0]
-    link = [J[i] - _link_floor(sc, i) for i in range(len(J))]
-    top = max(m_new)
-    J_true = []
-    for i, m in enumerate(m_new):
-        radius = arm.payload_radius_m * (m / top) ** (1.0 / 3.0)
-        J_true.append(link[i] + m * L_new * L_new + 0.4 * m * radius * radius)
+    J_true = list(J)  # the payload as designed: J_i as drawn (or nominal), bit for bit
+    if m_new != list(arm.payload_mass_kg) or L_new != arm.payload_distance_m:
+        link = [J[i] - _link_floor(sc, i) for i in range(len(J))]
+        top = max(m_new)
+        for i, m in enumerate(m_new):
+            radius = arm.payload_radius_m * (m / top) ** (1.0 / 3.0)
+            J_true[i] = link[i] + m * L_new * L_new + 0.4 * m * radius * radius
     return dataclasses.replace(
         arm, payload_mass_kg=tuple(m_new), inertia_kgm2=tuple(J_true), payload_distance_m=L_new,
         damping_Nms_per_rad=values.get("damping_Nms_per_rad", [arm.damping_Nms_per_rad])[0])
