@@ -23,7 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-from arm_testbed.harness.setup import Setup, law_of, resolve_controller, run_name
+from arm_testbed.harness.setup import (
+    Setup,
+    law_of,
+    resolve_controller,
+    run_name,
+    scenario_disturbance,
+)
 from arm_testbed.model import scenario as _scenario
 from arm_testbed.model.scenario import Scenario
 from arm_testbed.sim.metrics import METRIC_KEYS
@@ -96,7 +102,8 @@ def _setup(scenario, controller, controller_params, seed, duration_s) -> Setup:
     sc = _as_scenario(scenario)
     return Setup(sc, law_of(load_controller(sc, controller, controller_params=controller_params)),
                  sc.seed if seed is None else int(seed),
-                 sc.duration_s if duration_s is None else float(duration_s))
+                 sc.duration_s if duration_s is None else float(duration_s),
+                 disturbance=scenario_disturbance(sc))
 
 
 def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,

@@ -63,7 +63,12 @@ from gymnasium import spaces
 from arm_testbed.control.plugin import PluginSpec
 from arm_testbed.harness.run import close_telemetry, open_telemetry
 from arm_testbed.harness.run_info import NOT_APPLICABLE, RunInfo
-from arm_testbed.harness.setup import BuiltinLaw, Setup, resolve_controller
+from arm_testbed.harness.setup import (
+    BuiltinLaw,
+    Setup,
+    refuse_disturbance_plugin,
+    resolve_controller,
+)
 from arm_testbed.model import randomize as _randomize
 from arm_testbed.model import scenario as _scenario
 from arm_testbed.model.portable_linalg import row_squared_norms
@@ -100,6 +105,7 @@ class MarkovArmEnv(gymnasium.Env):
 
             self.sc = _scenario.with_randomize(self.sc, from_dict(randomize))
         sc = self.sc
+        refuse_disturbance_plugin(sc, "the Gymnasium environment")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}")
         self.render_mode = render_mode

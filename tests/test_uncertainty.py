@@ -380,3 +380,32 @@ def test_bad_disturbance_plugins_exit_2(tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert rc == 2 and len(err.splitlines()) == 1 and phrase in err, (args, err)
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
+def test_a_disturbance_plugin_named_in_the_scenario(tmp_path, capsys):
+    """`[disturbance] plugin = "file.py:Class"` (relative to the scenario's folder) with
+    `plugin_params`: `run` imports it because the scenario names it and logs the same torque as
+    `--disturbance`; `sweep` refuses it with one line (not yet there)."""
+    import shutil
+
+    shutil.copy(PLUGINS, tmp_path / "plug.py")
+    (tmp_path / "p.toml").write_text("[params]\nc = 0.3\noffset_std = 0.1\n")
+    p = scenario_file(tmp_path, 'plugin = "plug.py:Viscous"\nplugin_params = "p.toml"')
+    rc, out = _cli(["run", "--scenario", str(p), "--duration", "0.5", "--seed", "5", "--out",
+                    str(tmp_path), "--name", "s", "--no-rrd", "--no-figure", "--json"])
+    s = json.loads(out)
+    assert rc == 0 and s["disturbance"]["kwargs"] == {"c": 0.3, "offset_std": 0.1}
+    rc, out = _cli(["run", "--scenario", str(p), "--duration", "0.5", "--seed", "5", "--out",
+                    str(tmp_path), "--name", "c", "--no-rrd", "--no-figure", "--json",
+                    "--disturbance", f"{tmp_path / 'plug.py'}:Viscous", "--disturbance-params",
+                    str(tmp_path / "p.toml")])
+    assert rc == 0 and json.loads(out)["d_load_rms"] == s["d_load_rms"] > 0
+    capsys.readouterr()
+    rc = main(["sweep", "--scenario", str(p), "--episodes", "2", "--duration", "0.1", "--out",
+               str(tmp_path / "sw")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "disturbance.plugin" in err and len(err.splitlines()) == 1, err
+    bad = scenario_file(tmp_path, 'plugin_params = "p.toml"', name="bad")
+    rc = main(["run", "--scenario", str(bad), "--duration", "0.1", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "bad.toml" in err and "disturbance.plugin_params" in err, err

@@ -17,12 +17,14 @@ from arm_testbed.experiments.ablation import (
     row_spec,
     short_run_note,
 )
+from arm_testbed.harness.setup import refuse_disturbance_plugin
 from arm_testbed.sim.montecarlo import episode_seeds
 
 
 def main(args) -> int:
     sc, given = runner.load_setup(args.scenario, args.controller, None,
                                   args.controller_params)  # validate before running
+    refuse_disturbance_plugin(sc, "ablate")
     if args.randomize is not None:  # a bad file: exit 2 before any episode
         from arm_testbed.model import randomize, scenario
 

@@ -24,6 +24,7 @@ from arm_testbed.experiments.robustness import (
     rerun_notes,
     study,
 )
+from arm_testbed.harness.setup import refuse_disturbance_plugin
 from arm_testbed.interrupt import stop_on_signals
 from arm_testbed.sim.metrics import SETTLED_FROM_S
 
@@ -35,6 +36,7 @@ DEFAULT_DURATION_S = 30.0
 
 def main(args) -> int:
     sc, params = runner.load_setup(args.scenario, args.controller)  # validate before running
+    refuse_disturbance_plugin(sc, "robustness")
     if args.randomize is not None:  # a bad file: exit 2 before any episode
         from arm_testbed.model import randomize, scenario
 

@@ -220,7 +220,25 @@ def resolve(scenario_arg: Scenario | str | Path, controller=None, *,
     params = resolve_controller(sc, controller, overrides, controller_params)
     return Setup(sc, law_of(params), sc.seed if seed is None else int(seed),
                  sc.duration_s if duration_s is None else float(duration_s),
-                 dict(overrides or {}))
+                 dict(overrides or {}), scenario_disturbance(sc))
+
+
+def scenario_disturbance(sc: Scenario):
+    """The disturbance plug-in the scenario names (``[disturbance] plugin``), loaded: its code
+    is imported because the scenario names it; None without one."""
+    if sc.disturbance_plugin is None:
+        return None
+    from arm_testbed.plant.disturbance_plugin import load_disturbance
+
+    return load_disturbance(*sc.disturbance_plugin)
+
+
+def refuse_disturbance_plugin(sc: Scenario, command: str) -> None:
+    """InputError when the scenario names a disturbance plug-in and ``command`` cannot run
+    one (yet: only ``run``, ``replay`` and ``simulate()`` do)."""
+    if sc.disturbance_plugin is not None:
+        raise InputError(str(sc.path), "disturbance.plugin", f"a disturbance plug-in runs in "
+                         f"`run` and simulate(), not yet in {command}")
 
 
 def require_ticks(setup: Setup, from_cli: bool) -> None:

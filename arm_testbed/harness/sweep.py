@@ -9,7 +9,7 @@ from pathlib import Path
 
 from arm_testbed.harness.run import RunOptions, run_one
 from arm_testbed.harness.run_info import RunInfo
-from arm_testbed.harness.setup import Setup
+from arm_testbed.harness.setup import Setup, refuse_disturbance_plugin
 from arm_testbed.sim import montecarlo
 
 #: How the episode seeds are drawn (the summary's ``episode_seeds_from``).
@@ -41,6 +41,7 @@ def sweep(setup: Setup, *, episodes: int, verdict: dict | None = None,
     -------
     SweepResult
     """
+    refuse_disturbance_plugin(setup.scenario, "sweep")
     log_episode = None
     if log is not None:
         folder, prefix, _ = log

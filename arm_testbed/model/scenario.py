@@ -61,6 +61,9 @@ class Scenario:
     design: MJSystem | None = None
     #: Set on a drawn true plant: the design and drawn values (``randomized`` of ``run --json``)
     randomized: dict | None = None
+    #: ``[disturbance] plugin`` (and ``plugin_params``): a disturbance plug-in the scenario
+    #: names, as (spec with its file resolved, params file or None); imported by the setup
+    disturbance_plugin: tuple[str, Path | None] | None = None
 
     @property
     def sha256(self) -> str:
@@ -134,7 +137,9 @@ def load(name_or_path: str | Path = "example2") -> Scenario:
         system = replace(system, rates=rates, true_rates=true)
     if root.has("initial"):
         system = _override_initial(system, root.table("initial"))
-    disturbances = read_disturbances(root.table("disturbance"), d1_is_gravity=backend == "mujoco")
+    dist_table = root.table("disturbance")
+    plugin = _disturbance_plugin(dist_table, path.parent)
+    disturbances = read_disturbances(dist_table, d1_is_gravity=backend == "mujoco")
     synthesis = read_synthesis(root.table("synthesis"), system.s)
     sensing_cfg = read_sensing(root.table("sensing"))
     actuation_cfg = read_actuation(root.table("actuation"), dt)
@@ -149,7 +154,7 @@ def load(name_or_path: str | Path = "example2") -> Scenario:
         divergence_bound=bound, controller_path=controller_path, model_path=model_path,
         mode_table_path=mode_table_path, mode_table_text=mode_table_text, synthesis=synthesis,
         description=description, sensing=sensing_cfg, actuation=actuation_cfg,
-        mode_observation=mode_obs, randomize=randomize,
+        mode_observation=mode_obs, randomize=randomize, disturbance_plugin=plugin,
     )
     return with_randomize(sc, randomize)
 
@@ -162,6 +167,28 @@ def with_randomize(sc: Scenario, spec: RandomizeSpec | None) -> Scenario:
     if spec is not None:
         randomize.draw(spec, sc, sc.seed)
     return replace(sc, randomize=spec)
+
+
+def _disturbance_plugin(t: Table, base: Path) -> tuple[str, Path | None] | None:
+    """``plugin = "file.py:Class"`` (a file relative to the scenario's folder, or
+    ``package.module:Class``) and optional ``plugin_params = "FILE"`` of ``[disturbance]``;
+    only read here: the code is imported when the run's setup is resolved."""
+    if not t.has("plugin"):
+        if t.has("plugin_params"):
+            raise t.error("plugin_params", "needs plugin = \"file.py:ClassName\"")
+        return None
+    from arm_testbed.control.plugin import _SPEC, is_plugin_spec
+
+    spec = t.str("plugin")
+    m = _SPEC.match(spec)
+    if m is None or not is_plugin_spec(spec):
+        raise t.error("plugin", f"not a plug-in spec (path/to/file.py:ClassName or "
+                      f"package.module:ClassName): {spec[:80]!r}")
+    if m.group("target").endswith(".py"):
+        target = paths.resolve(m.group("target"), base)
+        spec = f"{target}:{m.group('cls')}"
+    params = _path(t, "plugin_params", base) if t.has("plugin_params") else None
+    return spec, params
 
 
 def _require_ideal_stages(root: Table, sensing_cfg, actuation_cfg, mode_obs) -> None:
