@@ -262,3 +262,24 @@ def test_gym_reset_draws_a_new_plant():
     plain = MarkovArmEnv("example2", duration_s=0.05)
     assert "randomized" not in plain.reset(seed=1)[1]
     plain.close()
+
+
+# -- ablate, robustness ---------------------------------------------------------------------------
+def test_ablate_draws_each_episodes_plant_and_robustness_refuses_a_bad_file(tmp_path, capsys):
+    f = tmp_path / "r.toml"
+    f.write_text(RAND_TOML)
+    argv = ["ablate", "--rows", "network-layout", "--episodes", "2", "--duration", "0.3",
+            "--workers", "1", "--json"]
+    assert main(argv) == 0
+    plain = json.loads(capsys.readouterr().out)
+    assert main([*argv, "--randomize", str(f)]) == 0
+    rand = json.loads(capsys.readouterr().out)
+    a = [e["x_rms"] for r in plain["rows"] for e in r["per_episode"]]
+    b = [e["x_rms"] for r in rand["rows"] for e in r["per_episode"]]
+    assert len(a) == len(b) and all(x != y for x, y in zip(a, b, strict=True))
+    bad = tmp_path / "bad.toml"
+    bad.write_text('damping_Nms_per_rad = { kind = "uniform", low = 2, high = 1 }\n')
+    rc = main(["robustness", "--episodes", "1", "--duration", "0.1", "--randomize", str(bad),
+               "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "bad.toml" in err and "damping_Nms_per_rad.high" in err, err
