@@ -277,6 +277,10 @@ def test_ablate_draws_each_episodes_plant_and_robustness_refuses_a_bad_file(tmp_
     a = [e["x_rms"] for r in plain["rows"] for e in r["per_episode"]]
     b = [e["x_rms"] for r in rand["rows"] for e in r["per_episode"]]
     assert len(a) == len(b) and all(x != y for x, y in zip(a, b, strict=True))
+    eps = rand["rows"][0]["per_episode"]
+    assert "--randomize" in eps[0]["run"] and "randomized" not in plain["rows"][0]["per_episode"][0]
+    assert eps[0]["randomized"] != eps[1]["randomized"]  # each episode's seed, its own plant
+    assert rand["rows"][1]["per_episode"][0]["randomized"] == eps[0]["randomized"]  # same seeds
     bad = tmp_path / "bad.toml"
     bad.write_text('damping_Nms_per_rad = { kind = "uniform", low = 2, high = 1 }\n')
     rc = main(["robustness", "--episodes", "1", "--duration", "0.1", "--randomize", str(bad),

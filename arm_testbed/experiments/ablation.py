@@ -156,7 +156,17 @@ def _job(args: tuple) -> dict:
     m = res.metrics
     m["failed"] = res.stop_reason is not None
     m["stop_reason"] = res.stop_reason
+    m["randomized"] = res.randomized  # a drawn plant's values (model/randomize.py), or None
     return m
+
+
+def _with_randomize(line: str | None, randomize: str | None) -> str | None:
+    """A run line with ``--randomize FILE`` where the study had one."""
+    if line is None or randomize is None:
+        return line
+    import shlex
+
+    return f"{line} --randomize {shlex.quote(randomize)}"
 
 
 def ablate(scenario_arg: str, controller: Path | None, *, episodes: int, seed: int,
@@ -193,8 +203,12 @@ def ablate(scenario_arg: str, controller: Path | None, *, episodes: int, seed: i
                # each episode: its seed (as `run --seed` takes it), metrics and run line
                "per_episode": [{"row": label, "seed": s, "failed": m["failed"],
                                 **{k: m[k] for k in TABLE_KEYS},
-                                "run": run_line(scenario_arg, c, o, s, duration_s,
-                                                settled_from_s)}
+                                "run": _with_randomize(run_line(scenario_arg, c, o, s,
+                                                                duration_s, settled_from_s),
+                                                       rand),
+                                **({"randomized": {k: v["drawn"] for k, v in
+                                                   m["randomized"].items()}}
+                                   if m.get("randomized") else {})}
                                for s, m in zip(seeds, chunk, strict=True)]}
         for k in TABLE_KEYS:
             vals = np.array([np.nan if m[k] is None else m[k] for m in ok], dtype=float)

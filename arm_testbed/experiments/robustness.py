@@ -208,6 +208,7 @@ def _job(args: tuple, should_stop=worker_should_stop) -> dict:
             if k in m:
                 m[k] = None
     m["stop_reason"] = res.stop_reason
+    m["randomized"] = res.randomized  # a drawn plant's values (model/randomize.py), or None
     return m
 
 
@@ -285,7 +286,8 @@ def study(scenario_arg: str, controller: Path | None, *, episodes: int, seed: in
         for k in keys:
             row[k] = _stats([m[k] for m in ok])
         row["per_episode"] = [{"seed": sd, "failed": m["stop_reason"] is not None,
-                               "x_final": m.get("x_final")} for sd, m in zip(seeds, chunk, strict=True)]
+                               "x_final": m.get("x_final"), **_drawn(m)}
+                              for sd, m in zip(seeds, chunk, strict=True)]
         table.append(row)
     return {"seeds": seeds, "metrics": list(keys), "cells": table,
             "complete": len(table) == len(spec),
@@ -293,6 +295,12 @@ def study(scenario_arg: str, controller: Path | None, *, episodes: int, seed: in
                                "levels": [0.0, *imp.levels]} for imp in IMPERFECTIONS],
             "controllers": list(ctrls),
             "breaks_first": breaks_first(table)}
+
+
+def _drawn(m: dict) -> dict:
+    """An episode's ``randomized`` (its drawn plant's values) where it had one."""
+    r = m.get("randomized")
+    return {"randomized": {k: v["drawn"] for k, v in r.items()}} if r else {}
 
 
 def curve(table: list[dict], controller: str, imp: Imperfection, key: str) -> list[dict | None]:
