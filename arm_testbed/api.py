@@ -98,8 +98,13 @@ def load_controller(scenario: Scenario | str | Path, controller=None, *,
     return resolve_controller(sc, controller, None, _path(controller_params))
 
 
-def _setup(scenario, controller, controller_params, seed, duration_s) -> Setup:
+def _setup(scenario, controller, controller_params, seed, duration_s, randomize=None) -> Setup:
     sc = _as_scenario(scenario)
+    if randomize is not None:  # the true plant's distributions (model/randomize.py)
+        from arm_testbed.model.randomize import from_dict
+        from arm_testbed.model.scenario import with_randomize
+
+        sc = with_randomize(sc, from_dict(randomize))
     return Setup(sc, law_of(load_controller(sc, controller, controller_params=controller_params)),
                  sc.seed if seed is None else int(seed),
                  sc.duration_s if duration_s is None else float(duration_s),
@@ -111,7 +116,8 @@ def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,
              controller_params: str | Path | None = None, out: str | Path | None = None,
              name: str | None = None, mcap: bool = True, rrd: bool = True, force: bool = False,
              allow_unverified: bool = False, should_stop=None, keep_columns: bool = True,
-             disturbance=None, disturbance_params: str | Path | None = None) -> Result:
+             disturbance=None, disturbance_params: str | Path | None = None,
+             randomize=None) -> Result:
     """Run one episode, as ``arm-testbed run`` does (same seed → the same mode path and the
     same numbers).
 
@@ -147,6 +153,10 @@ def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,
         named here; with ``disturbance_params``, its ``[params]`` TOML), or an object with
         ``reset(seed, x0, mode)`` and ``torque(t, x, mode) -> float`` (N·m at the joint, unknown
         to the law; :mod:`arm_testbed.plant.disturbance_plugin`).
+    randomize : str, Path or dict, optional
+        Distributions of the true plant (``--randomize FILE``'s keys; README "Randomised
+        plants"), drawn from ``seed``; the law keeps its design model. The summary's
+        ``randomized`` gives the design and drawn values.
     disturbance_params : str or Path, optional
 
     Returns
@@ -157,7 +167,7 @@ def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,
     from arm_testbed.harness.run_info import RunInfo
     from arm_testbed.telemetry.outputs import RunOutputs
 
-    setup = _setup(scenario, controller, controller_params, seed, duration_s)
+    setup = _setup(scenario, controller, controller_params, seed, duration_s, randomize)
     setup = _with_disturbance(setup, disturbance, disturbance_params)
     info = RunInfo.of(setup, check_gains(setup, allow_unverified))
     outputs = None
@@ -209,20 +219,22 @@ def _result(report) -> Result:
 def sweep(scenario: Scenario | str | Path = "example2", controller=None, *, episodes: int = 100,
           seed: int | None = None, duration_s: float | None = None,
           controller_params: str | Path | None = None, sample_rates: bool = False,
-          workers: int | None = None, allow_unverified: bool = False) -> dict:
+          workers: int | None = None, allow_unverified: bool = False, randomize=None) -> dict:
     """Monte Carlo over ``episodes`` independent mode paths, as ``arm-testbed sweep --json``
     prints it (without the figure): ``ms_bound`` (sup_t E‖x(t)‖², rad²), ``x_final_p95`` (rad),
     ``x_final_quantiles``, ``saturation_fraction_mean``, ``l2_gain_p95`` (an estimate),
     ``failures``, ``failure_list``, ... plus ``t_grid`` (s), ``ms_mean``, ``ms_lo``, ``ms_hi``
     (lists: E‖x‖² and its 95 % band on the decimated grid). Episode seeds:
     ``numpy.random.SeedSequence(seed).spawn(episodes)``. The built-in law runs batched; a plug-in
-    runs episode by episode (``workers`` processes; a ready object in this process only)."""
+    runs episode by episode (``workers`` processes; a ready object in this process only).
+    ``randomize`` (a file or dict, as ``simulate``'s): a true plant per episode, drawn from its
+    seed (episode by episode); the summary adds ``randomized_summary``."""
     from arm_testbed.harness.run import check_gains
     from arm_testbed.harness.sweep import sweep as run_sweep
     from arm_testbed.harness.sweep import sweep_summary
     from arm_testbed.sim import montecarlo
 
-    setup = _setup(scenario, controller, controller_params, seed, duration_s)
+    setup = _setup(scenario, controller, controller_params, seed, duration_s, randomize)
     verdict = check_gains(setup, allow_unverified)
     t0 = time.perf_counter()
     res = run_sweep(setup, episodes=episodes, sample_rates=sample_rates, workers=workers)

@@ -287,3 +287,17 @@ def test_ablate_draws_each_episodes_plant_and_robustness_refuses_a_bad_file(tmp_
                "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and "bad.toml" in err and "damping_Nms_per_rad.high" in err, err
+
+
+# -- the API --------------------------------------------------------------------------------------
+def test_simulate_and_sweep_take_randomize():
+    import arm_testbed as at
+
+    spec = {"payload_mass_kg": {"kind": "relative", "fraction": 0.3}}
+    a = at.simulate("example2", seed=3, duration_s=0.2, randomize=spec, mcap=False, rrd=False)
+    b = at.simulate("example2", seed=3, duration_s=0.2, mcap=False, rrd=False)
+    assert a.summary["randomized"]["payload_mass_kg"]["design"] == [0.5, 0.2, 0.3]
+    assert "randomized" not in b.summary
+    assert a.columns["x"].tobytes() != b.columns["x"].tobytes()
+    s = at.sweep("example2", episodes=2, duration_s=0.2, workers=1, randomize=spec)
+    assert set(s["randomized_summary"]) == {f"payload_mass_kg[{i}]" for i in (1, 2, 3)}
