@@ -91,7 +91,7 @@ def main(args) -> int:
         if short:
             print(f"(no observer/network error columns: the {duration:g} s horizon ends before "
                   f"the settled window starts at {SETTLED_FROM_S:g} s)")
-        for line in rerun_notes(res, args.scenario, args.controller, duration):
+        for line in rerun_notes(res, args.scenario, args.controller, duration, args.randomize):
             print(line)
         print("\nfirst degraded level (x_final > 2x ideal, or a failure):")
         for ctrl, per in res["breaks_first"].items():

@@ -338,11 +338,12 @@ def _fmt(s: dict | None, pct: bool = False) -> str:
     return f"{s['mean']:.3g} ± {s['std']:.2g}"
 
 
-def rerun_notes(res: dict, scenario_arg: str, controller: Path | None, duration_s: float
-                ) -> list[str]:
+def rerun_notes(res: dict, scenario_arg: str, controller: Path | None, duration_s: float,
+                randomize: str | Path | None = None) -> list[str]:
     """The episodes' seeds and `run` lines for the worst and best episode (x_final) of the
     ideal cells: a cell with an imperfection changes the scenario in memory, which no `run`
-    flag does."""
+    flag does. ``randomize``: the study's ``--randomize`` file (added to the lines)."""
+    from arm_testbed.experiments.ablation import _with_randomize
     from arm_testbed.experiments.episode_lines import describe, extremes, run_line
 
     spec = {label: (c, o) for label, c, o in controllers_for(scenario_arg, controller)}
@@ -352,7 +353,8 @@ def rerun_notes(res: dict, scenario_arg: str, controller: Path | None, duration_
             continue
         c, o = spec[r["controller"]]
         ideal += [{**e, "row": f"{r['controller']}, ideal",
-                   "run": run_line(scenario_arg, c, o, e["seed"], duration_s)}
+                   "run": _with_randomize(run_line(scenario_arg, c, o, e["seed"], duration_s),
+                                          None if randomize is None else str(randomize))}
                   for e in r["per_episode"]]
     out = ["episode seeds (`run --seed S`, the same in every cell): "
            + ", ".join(str(s) for s in res["seeds"])]
