@@ -23,7 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-from arm_testbed.harness.setup import Setup, law_of, resolve_controller, run_name
+from arm_testbed.harness.setup import (
+    Setup,
+    law_of,
+    resolve_controller,
+    run_name,
+    scenario_disturbance,
+)
 from arm_testbed.model import scenario as _scenario
 from arm_testbed.model.scenario import Scenario
 from arm_testbed.sim.metrics import METRIC_KEYS
@@ -117,11 +123,17 @@ def load_controller(scenario: Scenario | str | Path, controller=None, *,
     return resolve_controller(sc, controller, None, _path(controller_params))
 
 
-def _setup(scenario, controller, controller_params, seed, duration_s) -> Setup:
+def _setup(scenario, controller, controller_params, seed, duration_s, randomize=None) -> Setup:
     sc = _as_scenario(scenario)
+    if randomize is not None:  # the true plant's distributions (model/randomize.py)
+        from arm_testbed.model.randomize import from_dict
+        from arm_testbed.model.scenario import with_randomize
+
+        sc = with_randomize(sc, from_dict(randomize))
     return Setup(sc, law_of(load_controller(sc, controller, controller_params=controller_params)),
                  sc.seed if seed is None else int(seed),
-                 sc.duration_s if duration_s is None else float(duration_s))
+                 sc.duration_s if duration_s is None else float(duration_s),
+                 disturbance=scenario_disturbance(sc))
 
 
 def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,
@@ -129,7 +141,8 @@ def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,
              controller_params: str | Path | None = None, out: str | Path | None = None,
              name: str | None = None, mcap: bool = True, rrd: bool = True, force: bool = False,
              allow_unverified: bool = False, should_stop=None, keep_columns: bool = True,
-             disturbance=None, disturbance_params: str | Path | None = None) -> Result:
+             disturbance=None, disturbance_params: str | Path | None = None,
+             randomize=None) -> Result:
     """Run one episode, as ``arm-testbed run`` does (same seed → the same mode path and the
     same numbers).
 
@@ -165,6 +178,10 @@ def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,
         named here; with ``disturbance_params``, its ``[params]`` TOML), or an object with
         ``reset(seed, x0, mode)`` and ``torque(t, x, mode) -> float`` (N·m at the joint, unknown
         to the law; :mod:`arm_testbed.plant.disturbance_plugin`).
+    randomize : str, Path or dict, optional
+        Distributions of the true plant (``--randomize FILE``'s keys; README "Randomised
+        plants"), drawn from ``seed``; the law keeps its design model. The summary's
+        ``randomized`` gives the design and drawn values.
     disturbance_params : str or Path, optional
 
     Returns
@@ -175,7 +192,7 @@ def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,
     from arm_testbed.harness.run_info import RunInfo
     from arm_testbed.telemetry.outputs import RunOutputs
 
-    setup = _setup(scenario, controller, controller_params, seed, duration_s)
+    setup = _setup(scenario, controller, controller_params, seed, duration_s, randomize)
     setup = _with_disturbance(setup, disturbance, disturbance_params)
     info = RunInfo.of(setup, check_gains(setup, allow_unverified))
     outputs = None
@@ -227,7 +244,7 @@ def _result(report) -> Result:
 def sweep(scenario: Scenario | str | Path = "example2", controller=None, *, episodes: int = 100,
           seed: int | None = None, duration_s: float | None = None,
           controller_params: str | Path | None = None, sample_rates: bool = False,
-          workers: int | None = None, allow_unverified: bool = False) -> dict:
+          workers: int | None = None, allow_unverified: bool = False, randomize=None) -> dict:
     """Monte Carlo over ``episodes`` independent mode paths, as ``arm-testbed sweep --json``
     prints it (without the figure): ``ms_bound`` (sup_t E‖x(t)‖², rad²), ``x_final_p95`` (rad),
     ``x_final_quantiles``, ``saturation_fraction_mean``, ``l2_gain_p95`` (an estimate),
@@ -256,6 +273,9 @@ def sweep(scenario: Scenario | str | Path = "example2", controller=None, *, epis
         Threads (batched) or processes (episode by episode); default: the CPUs.
     allow_unverified : bool
         Run gains the checker rejects.
+    randomize : str, Path or dict, optional
+        Distributions of the true plant (as :func:`simulate` takes them): a plant per episode,
+        drawn from its seed (episode by episode); the summary adds ``randomized_summary``.
 
     Returns
     -------
@@ -272,7 +292,7 @@ def sweep(scenario: Scenario | str | Path = "example2", controller=None, *, epis
     from arm_testbed.harness.sweep import sweep_summary
     from arm_testbed.sim import montecarlo
 
-    setup = _setup(scenario, controller, controller_params, seed, duration_s)
+    setup = _setup(scenario, controller, controller_params, seed, duration_s, randomize)
     verdict = check_gains(setup, allow_unverified)
     t0 = time.perf_counter()
     res = run_sweep(setup, episodes=episodes, sample_rates=sample_rates, workers=workers)

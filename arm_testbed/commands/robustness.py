@@ -24,6 +24,7 @@ from arm_testbed.experiments.robustness import (
     rerun_notes,
     study,
 )
+from arm_testbed.harness.setup import refuse_disturbance_plugin
 from arm_testbed.interrupt import stop_on_signals
 from arm_testbed.sim.metrics import SETTLED_FROM_S
 
@@ -35,6 +36,11 @@ DEFAULT_DURATION_S = 30.0
 
 def main(args) -> int:
     sc, params = runner.load_setup(args.scenario, args.controller)  # validate before running
+    refuse_disturbance_plugin(sc, "robustness")
+    if args.randomize is not None:  # a bad file: exit 2 before any episode
+        from arm_testbed.model import randomize, scenario
+
+        sc = scenario.with_randomize(sc, randomize.load_file(args.randomize))
     if not isinstance(params, ControllerParams):
         raise InputError(str(args.controller), None, "--controller names the composite design "
                          "(a gain TOML); the plug-in baselines are already in the study")
@@ -63,7 +69,8 @@ def main(args) -> int:
     with stop_on_signals() as stop, interrupt.phase("episodes"), tqdm(
             total=n_jobs, unit="ep", file=sys.stderr, disable=None, desc="robustness") as bar:
         res = study(args.scenario, args.controller, episodes=args.episodes, seed=seed,
-                    duration_s=duration, workers=args.workers, progress=bar.update, stop=stop)
+                    duration_s=duration, workers=args.workers, progress=bar.update, stop=stop,
+                    randomize=args.randomize)
     wall = time.perf_counter() - t0
     png = None  # an interrupted study draws no figure: it is gone within a second
     if res["cells"] and not stop():
@@ -84,7 +91,7 @@ def main(args) -> int:
         if short:
             print(f"(no observer/network error columns: the {duration:g} s horizon ends before "
                   f"the settled window starts at {SETTLED_FROM_S:g} s)")
-        for line in rerun_notes(res, args.scenario, args.controller, duration):
+        for line in rerun_notes(res, args.scenario, args.controller, duration, args.randomize):
             print(line)
         print("\nfirst degraded level (x_final > 2x ideal, or a failure):")
         for ctrl, per in res["breaks_first"].items():

@@ -157,9 +157,16 @@ def _settled_keys() -> tuple[str, ...]:
 
 
 @lru_cache(maxsize=4)
-def _setup(scenario_arg: str, controller: Path | None, overrides: tuple) -> tuple:
-    """The scenario and controller, read once per worker process (both are immutable)."""
-    return load_setup(scenario_arg, controller, dict(overrides))
+def _setup(scenario_arg: str, controller: Path | None, overrides: tuple,
+           randomize: str | None = None) -> tuple:
+    """The scenario and controller, read once per worker process (both are immutable);
+    ``randomize``: a ``--randomize`` file replacing the scenario's [randomize]."""
+    sc, params = load_setup(scenario_arg, controller, dict(overrides))
+    if randomize is not None:
+        from arm_testbed.model.randomize import load_file
+
+        sc = scenario.with_randomize(sc, load_file(randomize))
+    return sc, params
 
 
 def controllers_for(scenario_arg: str, controller: Path | None = None
@@ -190,10 +197,11 @@ def controllers_for(scenario_arg: str, controller: Path | None = None
 
 
 def _job(args: tuple, should_stop=worker_should_stop) -> dict:
-    scenario_arg, controller, overrides, imp_name, level, seed, duration = args
+    scenario_arg, controller, overrides, imp_name, level, seed, duration, *rest = args
+    randomize = rest[0] if rest else None  # a --randomize file (older callers give none)
     if should_stop():  # queued before the signal: skip it
         return {"stop_reason": "interrupted"}
-    sc, params = _setup(scenario_arg, controller, tuple(sorted(overrides.items())))
+    sc, params = _setup(scenario_arg, controller, tuple(sorted(overrides.items())), randomize)
     if imp_name is not None:
         sc = BY_NAME[imp_name].apply(sc, level)
     res = run_episode(sc, params, seed=seed, duration_s=duration, should_stop=should_stop)
@@ -203,6 +211,7 @@ def _job(args: tuple, should_stop=worker_should_stop) -> dict:
             if k in m:
                 m[k] = None
     m["stop_reason"] = res.stop_reason
+    m["randomized"] = res.randomized  # a drawn plant's values (model/randomize.py), or None
     return m
 
 
@@ -233,12 +242,15 @@ def _stats(vals: list[float]) -> dict:
 
 
 def study(scenario_arg: str, controller: Path | None, *, episodes: int, seed: int,
-          duration_s: float, workers: int | None = None, progress=None, stop=None) -> dict:
-    """Run every cell on the same ``episodes`` seeds; the study's JSON-ready result."""
+          duration_s: float, workers: int | None = None, progress=None, stop=None,
+          randomize: str | None = None) -> dict:
+    """Run every cell on the same ``episodes`` seeds; the study's JSON-ready result.
+    ``randomize``: a ``--randomize`` file (each episode's true plant drawn from its seed)."""
     seeds = episode_seeds(seed, episodes)
     ctrls = {label: (c, o) for label, c, o in controllers_for(scenario_arg, controller)}
     spec = cells(list(ctrls))
-    jobs = [(scenario_arg, *ctrls[c.controller], c.imperfection, c.level, s, duration_s)
+    rand = None if randomize is None else str(randomize)
+    jobs = [(scenario_arg, *ctrls[c.controller], c.imperfection, c.level, s, duration_s, rand)
             for c in spec for s in seeds]
     stop = stop or (lambda: False)
     workers = workers or os.cpu_count() or 1
@@ -277,7 +289,8 @@ def study(scenario_arg: str, controller: Path | None, *, episodes: int, seed: in
         for k in keys:
             row[k] = _stats([m[k] for m in ok])
         row["per_episode"] = [{"seed": sd, "failed": m["stop_reason"] is not None,
-                               "x_final": m.get("x_final")} for sd, m in zip(seeds, chunk, strict=True)]
+                               "x_final": m.get("x_final"), **_drawn(m)}
+                              for sd, m in zip(seeds, chunk, strict=True)]
         table.append(row)
     return {"seeds": seeds, "metrics": list(keys), "cells": table,
             "complete": len(table) == len(spec),
@@ -285,6 +298,12 @@ def study(scenario_arg: str, controller: Path | None, *, episodes: int, seed: in
                                "levels": [0.0, *imp.levels]} for imp in IMPERFECTIONS],
             "controllers": list(ctrls),
             "breaks_first": breaks_first(table)}
+
+
+def _drawn(m: dict) -> dict:
+    """An episode's ``randomized`` (its drawn plant's values) where it had one."""
+    r = m.get("randomized")
+    return {"randomized": {k: v["drawn"] for k, v in r.items()}} if r else {}
 
 
 def curve(table: list[dict], controller: str, imp: Imperfection, key: str) -> list[dict | None]:
@@ -322,11 +341,12 @@ def _fmt(s: dict | None, pct: bool = False) -> str:
     return f"{s['mean']:.3g} ± {s['std']:.2g}"
 
 
-def rerun_notes(res: dict, scenario_arg: str, controller: Path | None, duration_s: float
-                ) -> list[str]:
+def rerun_notes(res: dict, scenario_arg: str, controller: Path | None, duration_s: float,
+                randomize: str | Path | None = None) -> list[str]:
     """The episodes' seeds and `run` lines for the worst and best episode (x_final) of the
     ideal cells: a cell with an imperfection changes the scenario in memory, which no `run`
-    flag does."""
+    flag does. ``randomize``: the study's ``--randomize`` file (added to the lines)."""
+    from arm_testbed.experiments.ablation import _with_randomize
     from arm_testbed.experiments.episode_lines import describe, extremes, run_line
 
     spec = {label: (c, o) for label, c, o in controllers_for(scenario_arg, controller)}
@@ -336,7 +356,8 @@ def rerun_notes(res: dict, scenario_arg: str, controller: Path | None, duration_
             continue
         c, o = spec[r["controller"]]
         ideal += [{**e, "row": f"{r['controller']}, ideal",
-                   "run": run_line(scenario_arg, c, o, e["seed"], duration_s)}
+                   "run": _with_randomize(run_line(scenario_arg, c, o, e["seed"], duration_s),
+                                          None if randomize is None else str(randomize))}
                   for e in r["per_episode"]]
     out = ["episode seeds (`run --seed S`, the same in every cell): "
            + ", ".join(str(s) for s in res["seeds"])]

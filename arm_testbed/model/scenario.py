@@ -24,6 +24,7 @@ from arm_testbed.model.mode_observation import (
     KINDS,
     ModeObservationConfig,
 )
+from arm_testbed.model.randomize import RandomizeSpec, read_table
 from arm_testbed.model.reference import Reference, read_reference
 from arm_testbed.model.synthesis_settings import read_synthesis
 from arm_testbed.model.system import MJSystem, load_arm_table, read_explicit_system, read_rates
@@ -58,6 +59,15 @@ class Scenario:
     mode_observation: ModeObservationConfig = EXACT  # [mode_observation]
     reference: Reference = Reference()  # [reference]: zero = regulation
     limits: Limits = NO_LIMITS  # [limits]
+    #: [randomize] (or ``--randomize FILE``): distributions of the true plant per episode
+    randomize: RandomizeSpec | None = None
+    #: Set on a drawn true plant (model/randomize.py): the design system the law is built from
+    design: MJSystem | None = None
+    #: Set on a drawn true plant: the design and drawn values (``randomized`` of ``run --json``)
+    randomized: dict | None = None
+    #: ``[disturbance] plugin`` (and ``plugin_params``): a disturbance plug-in the scenario
+    #: names, as (spec with its file resolved, params file or None); imported by the setup
+    disturbance_plugin: tuple[str, Path | None] | None = None
 
     @property
     def sha256(self) -> str:
@@ -131,7 +141,9 @@ def load(name_or_path: str | Path = "example2") -> Scenario:
         system = replace(system, rates=rates, true_rates=true)
     if root.has("initial"):
         system = _override_initial(system, root.table("initial"))
-    disturbances = read_disturbances(root.table("disturbance"), d1_is_gravity=backend == "mujoco")
+    dist_table = root.table("disturbance")
+    plugin = _disturbance_plugin(dist_table, path.parent)
+    disturbances = read_disturbances(dist_table, d1_is_gravity=backend == "mujoco")
     synthesis = read_synthesis(root.table("synthesis"), system.s)
     sensing_cfg = read_sensing(root.table("sensing"))
     actuation_cfg = read_actuation(root.table("actuation"), dt)
@@ -144,15 +156,50 @@ def load(name_or_path: str | Path = "example2") -> Scenario:
             if posed:
                 raise root.error(key, "tracking and joint limits run on the MuJoCo arm only "
                                  "(backend = \"mujoco\")")
+    randomize = read_table(root.table("randomize"))
     root.done()
-    return Scenario(
+    sc = Scenario(
         name=name, path=path, text=text, backend=backend, system=system,
         disturbances=disturbances, duration_s=duration, physics_dt_s=dt, seed=seed,
         divergence_bound=bound, controller_path=controller_path, model_path=model_path,
         mode_table_path=mode_table_path, mode_table_text=mode_table_text, synthesis=synthesis,
         description=description, sensing=sensing_cfg, actuation=actuation_cfg,
-        mode_observation=mode_obs, reference=reference, limits=limits,
+        mode_observation=mode_obs, reference=reference, limits=limits, randomize=randomize,
+        disturbance_plugin=plugin,
     )
+    return with_randomize(sc, randomize)
+
+
+def with_randomize(sc: Scenario, spec: RandomizeSpec | None) -> Scenario:
+    """``sc`` with the randomisation ``spec`` (None: none), checked by one draw from the
+    scenario's seed (InputError naming the file and field when it cannot be drawn)."""
+    from arm_testbed.model import randomize
+
+    if spec is not None:
+        randomize.draw(spec, sc, sc.seed)
+    return replace(sc, randomize=spec)
+
+
+def _disturbance_plugin(t: Table, base: Path) -> tuple[str, Path | None] | None:
+    """``plugin = "file.py:Class"`` (a file relative to the scenario's folder, or
+    ``package.module:Class``) and optional ``plugin_params = "FILE"`` of ``[disturbance]``;
+    only read here: the code is imported when the run's setup is resolved."""
+    if not t.has("plugin"):
+        if t.has("plugin_params"):
+            raise t.error("plugin_params", "needs plugin = \"file.py:ClassName\"")
+        return None
+    from arm_testbed.control.plugin import _SPEC, is_plugin_spec
+
+    spec = t.str("plugin")
+    m = _SPEC.match(spec)
+    if m is None or not is_plugin_spec(spec):
+        raise t.error("plugin", f"not a plug-in spec (path/to/file.py:ClassName or "
+                      f"package.module:ClassName): {spec[:80]!r}")
+    if m.group("target").endswith(".py"):
+        target = paths.resolve(m.group("target"), base)
+        spec = f"{target}:{m.group('cls')}"
+    params = _path(t, "plugin_params", base) if t.has("plugin_params") else None
+    return spec, params
 
 
 def _require_ideal_stages(root: Table, sensing_cfg, actuation_cfg, mode_obs) -> None:
