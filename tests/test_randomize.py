@@ -20,7 +20,13 @@ from arm_testbed.control.law import CompositeController
 from arm_testbed.harness.setup import resolve
 from arm_testbed.model import randomize, scenario
 from arm_testbed.model.randomize import Distribution, from_dict
-from arm_testbed.sim.episode import KernelEpisode, draw_exogenous, make_plant, run_episode
+from arm_testbed.sim.episode import (
+    KernelEpisode,
+    draw_exogenous,
+    feedforward_model,
+    make_plant,
+    run_episode,
+)
 
 PHYSICAL = {
     "payload_mass_kg": {"kind": "relative", "fraction": 0.3},
@@ -103,6 +109,10 @@ def test_the_law_keeps_its_design_model():
     for name in ("hx", "hu", "K", "L", "rho"):
         np.testing.assert_array_equal(getattr(ep.law_obj, name), getattr(design, name))
     assert not np.array_equal(CompositeController(setup.params, true.system).hx, design.hx)
+    # the tracking feedforward's model (law bundle: A_i, B_i⁺, E_i) is the design's too
+    for got, want in zip(ep.law[11:14], feedforward_model(sc.system), strict=True):
+        np.testing.assert_array_equal(got, want)
+    assert not np.array_equal(feedforward_model(true.system)[1], feedforward_model(sc.system)[1])
 
 
 def test_a_zero_width_draw_is_the_nominal_plant_bit_for_bit():

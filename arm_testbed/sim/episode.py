@@ -230,7 +230,7 @@ class KernelEpisode:
         self.law = (law.K, law.L, law.V, law.phi_v, law.hx, law.hu, law.pb,
                     np.ascontiguousarray(law.rbf.centres, dtype=np.float64), law.phi_th,
                     law.gam_th, np.zeros(law.rbf.size),  # ξ scratch of the tick
-                    *feedforward_model(system),
+                    *feedforward_model(system if sc.design is None else sc.design),
                     np.zeros((1 if sc.reference.posed else 0, system.n)), np.zeros(1))
         inp = self.inputs
         C1 = np.ascontiguousarray(system.stacked("C1"), dtype=np.float64)
