@@ -173,3 +173,20 @@ def test_rank_ties():
     assert [(r["controller"], r["rank"]) for r in order] == [("b", 1), ("a", 2), ("c", 2),
                                                              ("d", 4)]
     assert order[1]["tied_with"] == ["c"]
+
+
+def test_a_tracking_cell_scores_track_err_rms(tmp_path):
+    """A cell on the tracking scenario reports track_err_rms per seed (the sweep's per-episode
+    RMS of x1 − r); v1's tracking cell reports it instead of x_final."""
+    p = _suite_copy(tmp_path, **{
+        'scenario = "example2_not_yet"\nmetrics = ["x_final"]\nmissing_reason = "not built yet"':
+        'scenario = "example2_tracking"\nmetrics = ["track_err_rms", "failed"]'})
+    s = suite.load(p)
+    cell = next(c for c in s.runnable() if c.name == "later")
+    pr = compute.run_pair(s, cell, s.entry("composite"), compute.Options(episodes=2))
+    assert pr.status == "done" and set(pr.per_episode) == {"track_err_rms", "failed"}
+    per = pr.per_episode["track_err_rms"]
+    assert len(per) == 2 and all(v is not None and 0 < v < 0.1 for v in per)
+    assert pr.stats["track_err_rms"]["n"] == 2
+    v1 = {c.name: c for c in suite.load("v1").cells}["tracking_limits"]
+    assert v1.metrics == ("track_err_rms", "saturation_fraction", "failed") and v1.missing is None

@@ -322,3 +322,39 @@ def test_x_ref_is_logged_read_back_and_verified(tmp_path, capsys):
                  "--no-figure"]) == 0
     assert "/reference" not in read_log(tmp_path / "reg.mcap").topic_counts
     assert "/signals/x/x1/ref" not in rrd_rows(tmp_path / "reg.rrd")
+
+
+def test_sweep_track_err_rms_on_both_engines_equals_the_run(tmp_path, capsys):
+    """Per-episode track_err_rms of a tracking sweep: the batched and the one-at-a-time engine
+    sum the same rows in the same order through the one accumulator (sim/episode_stats.py), so
+    they agree exactly; `run` sums x1 − r with numpy in groups of 1000 rows
+    (sim/task_metrics.py), a different order: equal to 1e-12 relative."""
+    from arm_testbed.sim.montecarlo import sweep
+
+    kw = dict(episodes=2, seed=5, duration_s=2.0)
+    a = sweep("example2_tracking", None, {}, engine="batched", **kw)
+    b = sweep("example2_tracking", None, {}, engine="episodes", workers=1, **kw)
+    assert a.track_err_rms is not None and len(a.track_err_rms) == 2
+    np.testing.assert_array_equal(a.track_err_rms, b.track_err_rms)
+    assert np.all(np.isfinite(a.track_err_rms)) and np.all(a.track_err_rms > 0)
+    assert main(["sweep", "--scenario", "example2_tracking", "--episodes", "2", "--seed", "5",
+                 "--duration", "2", "--out", str(tmp_path / "s"), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    per = [e["track_err_rms"] for e in d["per_episode"]]
+    assert per == a.track_err_rms.tolist()
+    assert (d["track_err_rms_mean"], d["track_err_rms_min"], d["track_err_rms_max"]) == (
+        float(np.mean(per)), min(per), max(per))
+    for e in d["per_episode"]:
+        assert main(["run", "--scenario", "example2_tracking", "--seed", str(e["seed"]),
+                     "--duration", "2", "--out", str(tmp_path / "r"), "--no-rrd", "--no-mcap",
+                     "--no-figure", "--json"]) == 0
+        run = json.loads(capsys.readouterr().out)
+        assert run["track_err_rms"] == pytest.approx(e["track_err_rms"], rel=1e-12, abs=0)
+
+
+def test_a_regulation_sweep_has_no_track_err_rms(tmp_path, capsys):
+    assert main(["sweep", "--scenario", "example2", "--episodes", "2", "--seed", "5",
+                 "--duration", "1", "--out", str(tmp_path), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert not [k for k in d if k.startswith("track_err")]
+    assert all("track_err_rms" not in e for e in d["per_episode"])

@@ -176,7 +176,8 @@ SHOWN_SEEDS = 10
 
 def _per_episode(args, res, setup) -> list[dict]:
     """Each finished episode: its seed (as `run --seed` takes it), x_final (mean ‖x‖ over the
-    last 5 s; None for a failure) and the `run` line that reruns it alone."""
+    last 5 s; None for a failure), with a ``[reference]`` track_err_rms (RMS of x1 − r over the
+    episode, rad; None for a failure) and the `run` line that reruns it alone."""
     from arm_testbed.experiments.episode_lines import run_line
     from arm_testbed.sim.montecarlo import episode_seeds
 
@@ -194,6 +195,9 @@ def _per_episode(args, res, setup) -> list[dict]:
             line += f" --randomize {shlex.quote(str(args.randomize))}"
         out.append({"row": f"episode {e}", "seed": s, "failed": e in failed,
                     "x_final": xf if xf == xf else None, "run": line})
+        if res.track_err_rms is not None:  # a tracking scenario only
+            te = float(res.track_err_rms[e]) if e < len(res.track_err_rms) else float("nan")
+            out[-1]["track_err_rms"] = te if te == te else None
         if drawn:  # the episode's drawn plant (model/randomize.py)
             out[-1]["randomized"] = {k: v["drawn"] for k, v in drawn[e].items()}
     return out

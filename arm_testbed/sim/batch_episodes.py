@@ -29,6 +29,8 @@ from arm_testbed.synthesis import ellipsoid
 
 TRACE = ("x", "u", "omega", "omega_hat", "mode")
 STATS = tuple(dict.fromkeys((*METRIC_COLUMNS, "z", "d1", "d2", "d3", *TRACE)))
+#: With a ``[reference]``: the reference state too (the tracking error's sum).
+STATS_TRACK = (*STATS, "x_ref")
 
 
 @dataclass
@@ -50,6 +52,9 @@ class BatchStats:
     left_certified: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     # (E,) bool: the episode ran to its end or to a fault (not stopped part-way, not skipped)
     finished: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    # (E,) RMS of x1 − r over the episode (rad; NaN for failed episodes); None without a
+    # [reference]
+    track_err_rms: np.ndarray | None = None
     ticks_run: int = 0
     interrupted: bool = False
     arm_steps: int = 0
@@ -97,6 +102,7 @@ def run_batch(sc: Scenario, params: ControllerParams, exos: list[Exogenous], dur
 
     rho = system.torque_limit
     cert = ellipsoid.certificate(params, rho)
+    track = sc.reference.posed
 
     def one(e: int) -> _Episode | None:
         if stop():
@@ -108,7 +114,7 @@ def run_batch(sc: Scenario, params: ControllerParams, exos: list[Exogenous], dur
             ep = KernelEpisode(sc, params, physics, exos[e], n_ticks, B, data=d, x0=x0,
                                omega0=w0, law=law, inputs=inputs)
             stats = EpisodeStats(rho, SETTLED_FROM_S, n_grid=n_grid, grid_ticks=grid_ticks,
-                                 l2=True)
+                                 l2=True, track=track)
             return _run_one(ep, n_ticks, B, stats, stop, trace, cert)
         finally:
             datas.put(d)
@@ -116,7 +122,8 @@ def run_batch(sc: Scenario, params: ControllerParams, exos: list[Exogenous], dur
     st = BatchStats(np.zeros(n_grid), np.zeros(n_grid), np.zeros(n_grid, dtype=np.int64),
                     np.full(E, np.nan), np.zeros(E), np.zeros(E), np.zeros(E),
                     np.zeros(E, dtype=bool), [None] * E, np.full(E, np.nan),
-                    left_certified=np.zeros(E, dtype=bool), finished=np.zeros(E, dtype=bool))
+                    left_certified=np.zeros(E, dtype=bool), finished=np.zeros(E, dtype=bool),
+                    track_err_rms=np.full(E, np.nan) if track else None)
     traces: list[dict] = []
     with ThreadPoolExecutor(max_workers=nthread) as pool:
         window = 2 * nthread  # episodes in flight; results are reduced in episode order
@@ -164,7 +171,7 @@ def _run_one(ep: KernelEpisode, n_ticks: int, B: int, stats: EpisodeStats, stop,
         ep.prepare_block(k, k1)
         out = ep.outcome(k, *ep.run_block(k, k1))  # the block's rows and stop (sim/blocks.py)
         rows = rec.block_rows = out.rows
-        cols = rec.view(STATS)
+        cols = rec.view(STATS_TRACK if stats.track else STATS)
         stats.update(cols, rows)
         if cert is not None and not left:  # mode column is 1-based
             left = ellipsoid.block_left(cols["x"], cols["mode"], 1, cert[0], cert[1])
@@ -195,5 +202,7 @@ def _reduce(st: BatchStats, e: int, res: _Episode, zero: bool, spt: int) -> None
         st.stop_time[e] = res.stop_time
     elif stats.rows > 0:
         st.x_final[e] = stats.x_final()
+        if st.track_err_rms is not None:
+            st.track_err_rms[e] = stats.track_err_rms()
     st.ticks_run = max(st.ticks_run, res.rows)
     st.arm_steps += res.rows * spt

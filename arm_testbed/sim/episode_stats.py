@@ -30,11 +30,13 @@ SETTLE_LEVEL = 0.1
 #: |u| > ρ; max |u|, max |sat(u)|, max ‖θ̂‖; mode switches, the last mode; the settled window's
 #: rows, Σ(d0 − d̂0)², Σ(f − θ̂ᵀξ)², max ‖x‖, max |d0 − d̂0|, max |f − θ̂ᵀξ|; the first row's t,
 #: whether the last row had ‖x‖ ≥ SETTLE_LEVEL, the settle time (NaN: not settled); the L2-gain
-#: sums Σ‖z‖², Σ(d1² + d2² + d3²); the tail ring's first index and length.
+#: sums Σ‖z‖², Σ(d1² + d2² + d3²); the tail ring's first index and length; the tracking sum
+#: Σ(x1 − r)² (rad²; 0 without a reference).
 (S_ROWS, S_X2, S_DOB2, S_NN2, S_LOAD2, S_SAT, S_U_MAX, S_APPLIED_MAX, S_THETA_MAX, S_SWITCHES,
  S_LAST_MODE, S_SET_N, S_SET_DOB2, S_SET_NN2, S_SET_X_PEAK, S_SET_DOB_PEAK, S_SET_NN_PEAK,
- S_T_FIRST, S_ABOVE_LAST, S_SETTLE_T, S_L2_NUM, S_L2_DEN, S_TAIL_START, S_TAIL_LEN) = range(24)
-N_STATE = 24
+ S_T_FIRST, S_ABOVE_LAST, S_SETTLE_T, S_L2_NUM, S_L2_DEN, S_TAIL_START, S_TAIL_LEN,
+ S_TRACK2) = range(25)
+N_STATE = 25
 #: Initial capacity of the tail ring (rows; it grows when the window holds more).
 TAIL_ROWS = 4096
 
@@ -49,7 +51,7 @@ def initial_state() -> np.ndarray:
 
 @njit(nogil=True, cache=True)
 def accumulate(state, tail_t, tail_x, x2grid, grid_ticks, j0, rows, t, x, mode, d0, d0_hat, f,
-               nn, u, sat_u, theta_norm, d_load, z, d1, d2, d3, rho, settled_from):
+               nn, u, sat_u, theta_norm, d_load, z, d1, d2, d3, rho, settled_from, x_ref):
     """Add rows j0 .. rows − 1 of a block (the next ticks of the episode, in order) to
     ``state``; returns the rows added: fewer than asked when the tail ring is full (the caller
     grows it with :meth:`EpisodeStats.grow_tail` and calls again from there).
@@ -59,9 +61,11 @@ def accumulate(state, tail_t, tail_x, x2grid, grid_ticks, j0, rows, t, x, mode, 
     ``theta_norm``, ``d_load`` (N·m); ``x2grid`` gets ‖x‖² at ticks k with k % grid_ticks = 0
     (an empty grid: none). With ``z`` of these rows (rows, p), the L2-gain sums over the
     recorded performance output z = C1_i x + C2_i (ω − ω̂) and the recorded d1, d2,
-    d3 = sat(u) − u (an empty ``z``: none)."""
+    d3 = sat(u) − u (an empty ``z``: none). With ``x_ref`` of these rows (rows, n) (r rad,
+    ṙ rad/s), the tracking sum Σ(x1 − r)² (an empty ``x_ref``: none)."""
     n = x.shape[1]
     l2 = z.shape[0] > 0
+    track = x_ref.shape[0] > 0
     n_grid = x2grid.shape[0]
     cap = tail_t.shape[0]
     for j in range(j0, rows):
@@ -131,6 +135,9 @@ def accumulate(state, tail_t, tail_x, x2grid, grid_ticks, j0, rows, t, x, mode, 
                 zz += z[j, q] * z[j, q]
             state[S_L2_NUM] += zz
             state[S_L2_DEN] += d1[j] * d1[j] + d2[j] * d2[j] + d3[j] * d3[j]
+        if track:
+            te = x[j, 0] - x_ref[j, 0]
+            state[S_TRACK2] += te * te
         state[S_ROWS] = k + 1
     return rows
 
@@ -185,10 +192,13 @@ class EpisodeStats:
         grid).
     l2 : bool
         Also the L2-gain sums, from the recorded ``z``, ``d1``, ``d2`` and ``d3`` columns.
+    track : bool
+        Also the tracking sum Σ(x1 − r)², from the recorded ``x_ref`` column (a scenario that
+        poses a ``[reference]``).
     """
 
     def __init__(self, rho: float, settled_from_s: float, *, n_grid: int = 0,
-                 grid_ticks: int = 1, l2: bool = False) -> None:
+                 grid_ticks: int = 1, l2: bool = False, track: bool = False) -> None:
         self.rho = float(rho)
         self.settled_from_s = float(settled_from_s)
         self.state = initial_state()
@@ -197,6 +207,7 @@ class EpisodeStats:
         self.grid_ticks = max(1, int(grid_ticks))
         self.x2grid = np.full(int(n_grid), np.nan)
         self.l2 = bool(l2)
+        self.track = bool(track)
 
     @property
     def rows(self) -> int:
@@ -228,7 +239,7 @@ class EpisodeStats:
         d = (col("z"), col("d1"), col("d2"), col("d3")) if self.l2 else (_NO_Z, load, load, load)
         args = (col("t"), col("x"), col("mode"), col("d0"), col("d0_hat"), col("f"), col("nn"),
                 col("u"), col("sat_u"), col("theta_norm"), load, *d, self.rho,
-                self.settled_from_s)
+                self.settled_from_s, col("x_ref") if self.track else _NO_Z)
         j = 0
         while j < n:
             j = accumulate(self.state, self.tail_t, self.tail_x, self.x2grid, self.grid_ticks,
@@ -252,6 +263,12 @@ class EpisodeStats:
         """The empirical L2 gain sqrt(Σ‖z‖² / Σ‖d‖²); NaN when Σ‖d‖² = 0."""
         num, den = self.l2_sums()
         return math.sqrt(num / den) if den > 0 else math.nan
+
+    def track_err_rms(self) -> float:
+        """RMS of x1 − r over the rows (rad); NaN without ``track`` or without rows."""
+        if not self.track or self.rows == 0:
+            return math.nan
+        return math.sqrt(float(self.state[S_TRACK2]) / self.rows)
 
     def merge_grid_into(self, sum_x2: np.ndarray, sum_x4: np.ndarray,
                         count: np.ndarray) -> None:

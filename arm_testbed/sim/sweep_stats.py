@@ -31,12 +31,15 @@ class UnitStats:
     # per finished episode: left the certified set ε(P1i, c_i) at some tick (empty without a
     # certificate)
     left_certified: list[bool] = field(default_factory=list)
+    # per finished episode: RMS of x1 − r (rad; NaN for a failure); None: the scenario poses
+    # no [reference]
+    track_err_rms: list[float] | None = None
 
     @classmethod
-    def empty(cls, n_grid: int, batch: int = 0) -> UnitStats:
-        """No episode yet, on a grid of ``n_grid`` points."""
+    def empty(cls, n_grid: int, batch: int = 0, track: bool = False) -> UnitStats:
+        """No episode yet, on a grid of ``n_grid`` points (``track``: with a reference)."""
         return cls(np.zeros(n_grid), np.zeros(n_grid), np.zeros(n_grid, dtype=np.int64),
-                   [], [], [], [], batch=batch)
+                   [], [], [], [], batch=batch, track_err_rms=[] if track else None)
 
     def merge(self, other: UnitStats) -> None:
         """Fold ``other`` (the next unit in batch order) into these totals, in place."""
@@ -48,6 +51,8 @@ class UnitStats:
         self.l2_gain += other.l2_gain
         self.failures += other.failures
         self.left_certified += other.left_certified
+        if other.track_err_rms is not None:
+            self.track_err_rms = (self.track_err_rms or []) + other.track_err_rms
         self.done += other.done
         self.arm_steps += other.arm_steps
         self.interrupted |= other.interrupted
@@ -62,15 +67,21 @@ class UnitStats:
 
         self.done += 1
         c = res.columns
-        run = EpisodeStats(rho, SETTLED_FROM_S, n_grid=len(self.count), grid_ticks=GRID_TICKS)
+        track = self.track_err_rms is not None
+        run = EpisodeStats(rho, SETTLED_FROM_S, n_grid=len(self.count), grid_ticks=GRID_TICKS,
+                           track=track)
         run.update(c)
         run.merge_grid_into(self.sum_x2, self.sum_x4, self.count)
         if res.stop_reason is not None:
             self.failures.append({"episode": e, "seed": seed, "reason": res.stop_reason,
                                   "t": res.stop_time_s})
             self.x_final.append(float("nan"))
+            if track:
+                self.track_err_rms.append(float("nan"))
         else:
             self.x_final.append(run.x_final())
+            if track:
+                self.track_err_rms.append(run.track_err_rms())
         self.saturation.append(run.saturation())
         if cert is not None:
             self.left_certified.append(bool(len(c["x"])) and
@@ -101,6 +112,8 @@ class SweepResult:
     left_certified: np.ndarray | None = None  # (episodes,) bool; None without a certificate
     certified_levels: tuple[float, ...] | None = None
     ms_count: np.ndarray | None = None  # episodes in E‖x(t)‖² at each grid point
+    # (episodes,) RMS of x1 − r (rad; NaN for a failure); None without a [reference]
+    track_err_rms: np.ndarray | None = None
 
     def summary(self) -> dict:
         def p95(a: np.ndarray) -> float | None:
@@ -110,7 +123,7 @@ class SweepResult:
         xf = self.x_final[np.isfinite(self.x_final)]
         covered = np.isfinite(self.ms_mean)
         counts = self.ms_count if self.ms_count is not None else np.zeros(0, dtype=np.int64)
-        return {
+        out = {
             "episodes": self.episodes,
             # E‖x(t)‖² averages the episodes that ran through t: all of them at t = 0 (those
             # stopped part-way by a signal too), the ones that got there at its last point
@@ -148,6 +161,11 @@ class SweepResult:
             "unit_episodes": self.unit_episodes,
             "failure_list": self.failures[:20],
         }
+        if self.track_err_rms is not None:  # a tracking scenario only: others as before
+            te = self.track_err_rms[np.isfinite(self.track_err_rms)]
+            out.update({f"track_err_rms_{k}": (float(f(te)) if te.size else None)
+                        for k, f in (("mean", np.mean), ("min", np.min), ("max", np.max))})
+        return out
 
 
 
@@ -195,7 +213,9 @@ class Merger:
                            unit_episodes=spec.unit_episodes,
                            left_certified=(None if spec.certified_levels is None else
                                            np.array(tot.left_certified, dtype=bool)),
-                           certified_levels=spec.certified_levels, ms_count=count.copy())
+                           certified_levels=spec.certified_levels, ms_count=count.copy(),
+                           track_err_rms=(None if tot.track_err_rms is None else
+                                          np.array(tot.track_err_rms, dtype=float)))
 
 
 def merge(spec: SweepSpec, units: list[UnitStats], interrupted: bool = False) -> SweepResult:

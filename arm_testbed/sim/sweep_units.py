@@ -40,7 +40,7 @@ def _episodes_unit(sc, params, spec: SweepSpec, b: int, should_stop) -> UnitStat
     from arm_testbed.synthesis import ellipsoid
 
     cert = ellipsoid.certificate(params, rho)
-    st = UnitStats.empty(n_grid, batch=b)
+    st = UnitStats.empty(n_grid, batch=b, track=sc.reference.posed)
     for e in spec.unit_range(b):
         seed = episode_seed(spec.seed, e)
         true = randomize.episode_plant(sc, seed)  # sc itself unless randomised
@@ -84,10 +84,12 @@ def _batched_unit(sc, params, spec: SweepSpec, b: int, stop, nthread: int) -> Un
     # a stopped unit: the per-episode numbers of the episodes that finished (the E‖x‖² sums
     # hold every episode up to where it ran: the summary says how many at each end)
     fin = r.finished[:m]
+    track = None if r.track_err_rms is None else r.track_err_rms[:m][fin].tolist()
     return UnitStats(r.sum_x2, r.sum_x4, r.count, r.x_final[:m][fin].tolist(),
                      r.saturation[:m][fin].tolist(), [v for v, ok in zip(l2, fin, strict=True)
                                                       if ok], fails,
                      done=int(fin.sum()), interrupted=r.interrupted, arm_steps=r.arm_steps,
-                     batch=b, left_certified=r.left_certified[:m][fin].tolist())
+                     batch=b, left_certified=r.left_certified[:m][fin].tolist(),
+                     track_err_rms=track)
 
 

@@ -134,7 +134,8 @@ def _stats(values: list[float | None]) -> dict:
 
 
 def _per_episode(res, episodes: int, l2: bool) -> dict:
-    """Per metric, one value per seed in seed order (None: failed or not measured)."""
+    """Per metric, one value per seed in seed order (None: failed or not measured;
+    ``track_err_rms`` None throughout where the cell's scenario poses no reference)."""
     failed = {f["episode"] for f in res.failures}
 
     def col(arr, e):
@@ -142,7 +143,9 @@ def _per_episode(res, episodes: int, l2: bool) -> dict:
         return v if math.isfinite(v) else None
 
     n = res.episodes
+    track = getattr(res, "track_err_rms", None)
     return {"x_final": [col(res.x_final, e) for e in range(n)],
+            "track_err_rms": [col(track, e) if track is not None else None for e in range(n)],
             "saturation_fraction": [col(res.saturation, e) for e in range(n)],
             "l2_gain": [col(res.l2_gain, e) if l2 else None for e in range(n)],
             "failed": [1.0 if e in failed else 0.0 for e in range(n)]}

@@ -26,6 +26,7 @@ METRICS: dict[str, tuple[str, str]] = {
     "x_final": ("rad", "mean ‖x‖ over the last 5 s of the episode"),
     "saturation_fraction": ("", "fraction of control ticks with |u| > ρ"),
     "l2_gain": ("", "empirical L2 gain from the zero initial state (an estimate)"),
+    "track_err_rms": ("rad", "RMS of x1 − r over the episode"),
     "failed": ("", "episode failed (diverged, non-finite, MuJoCo warning, controller error)"),
 }
 
