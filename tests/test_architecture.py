@@ -1,6 +1,6 @@
 """The package's layers, read from its source: every import (module level and inside
 functions) parsed with ``ast``; no import circle, and the core never imports a front end or
-the harness."""
+the harness; and every module and function stays small."""
 
 from __future__ import annotations
 
@@ -107,3 +107,26 @@ def test_the_core_imports_no_front_end_and_no_harness():
                  if m.split(".")[1:2] and m.split(".")[1] in CORE
                  for d in deps if any(d == a or d.startswith(a + ".") for a in ABOVE_CORE))
     assert bad == []
+
+
+#: Size limits of a module (lines) and of a function (lines, decorators excluded); compiled
+#: kernels (``@njit``) are exempt: numba inlines nothing across a call it cannot see.
+MODULE_LINES, FUNCTION_LINES = 500, 80
+
+
+def _compiled(node: ast.AST) -> bool:
+    return any("njit" in ast.unparse(d) for d in getattr(node, "decorator_list", ()))
+
+
+def test_modules_and_functions_stay_small():
+    too_long = []
+    for module, path in MODULES.items():
+        text = path.read_text(encoding="utf-8")
+        if text.count("\n") > MODULE_LINES:
+            too_long.append(f"{module}: {text.count(chr(10))} lines")
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef) and not _compiled(node):
+                lines = node.end_lineno - node.lineno + 1
+                if lines > FUNCTION_LINES:
+                    too_long.append(f"{module}.{node.name}: {lines} lines")
+    assert not too_long, too_long

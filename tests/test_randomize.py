@@ -16,17 +16,12 @@ import pytest
 from conftest import ROOT
 
 from arm_testbed.cli import main
+from arm_testbed.control.feedforward import feedforward_model
 from arm_testbed.control.law import CompositeController
 from arm_testbed.harness.setup import resolve
 from arm_testbed.model import randomize, scenario
 from arm_testbed.model.randomize import Distribution, from_dict
-from arm_testbed.sim.episode import (
-    KernelEpisode,
-    draw_exogenous,
-    feedforward_model,
-    make_plant,
-    run_episode,
-)
+from arm_testbed.sim.episode import KernelEpisode, draw_exogenous, make_plant, run_episode
 
 PHYSICAL = {
     "payload_mass_kg": {"kind": "relative", "fraction": 0.3},

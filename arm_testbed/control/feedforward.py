@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from arm_testbed.model.system import MJSystem
 
 
@@ -45,3 +47,19 @@ def reference_of(ref) -> tuple[float, float, float]:
     if ref is None:
         return 0.0, 0.0, 0.0
     return float(ref[0]), float(ref[1]), float(ref[2])
+
+
+def feedforward_model(system: MJSystem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per mode the design model's A_i (s, n, n), B_i⁺ = B_iᵀ/(B_iᵀB_i) (s, n) and E_i (s, n)
+    of the tracking feedforward (sim/kernel.py ``tick_law``), in plain arithmetic."""
+    A = np.ascontiguousarray(system.stacked("A"), dtype=np.float64)
+    B = system.stacked("B")[:, :, 0]
+    Bp = np.zeros_like(B, dtype=np.float64)
+    for i in range(B.shape[0]):
+        bb = 0.0
+        for c in range(B.shape[1]):
+            bb += float(B[i, c]) * float(B[i, c])
+        for c in range(B.shape[1]):
+            Bp[i, c] = float(B[i, c]) / bb if bb > 0.0 else 0.0
+    E = np.ascontiguousarray(system.stacked("E")[:, :, 0], dtype=np.float64)
+    return A, Bp, E

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from arm_testbed.control.feedforward import feedforward_model
 from arm_testbed.control.law import CompositeController
 from arm_testbed.control.params import ControllerParams
 from arm_testbed.errors import InputError
@@ -120,22 +121,6 @@ def _with_sentinel(start: np.ndarray, mode: np.ndarray) -> tuple[np.ndarray, np.
             np.concatenate([np.asarray(mode, dtype=np.int64), [mode[-1]]]))
 
 
-def feedforward_model(system) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per mode the design model's A_i (s, n, n), B_i⁺ = B_iᵀ/(B_iᵀB_i) (s, n) and E_i (s, n)
-    of the tracking feedforward (sim/kernel.py tick_law), in plain arithmetic."""
-    A = np.ascontiguousarray(system.stacked("A"), dtype=np.float64)
-    B = system.stacked("B")[:, :, 0]
-    Bp = np.zeros_like(B, dtype=np.float64)
-    for i in range(B.shape[0]):
-        bb = 0.0
-        for c in range(B.shape[1]):
-            bb += float(B[i, c]) * float(B[i, c])
-        for c in range(B.shape[1]):
-            Bp[i, c] = float(B[i, c]) / bb if bb > 0.0 else 0.0
-    E = np.ascontiguousarray(system.stacked("E")[:, :, 0], dtype=np.float64)
-    return A, Bp, E
-
-
 def make_plant(sc: Scenario):
     """The scenario's plant backend: the MuJoCo arm, or the scipy ODE reference."""
     if sc.backend == "mujoco":
@@ -156,6 +141,44 @@ def control_ticks(sc: Scenario, params: ControllerParams, duration_s: float) -> 
                          f"control period {Tc} s is not an integer multiple of the physics "
                          f"step {dt} s")
     return spt, int(math.floor(duration_s / Tc + 1e-9))
+
+
+def _int_params(sc: Scenario, law: CompositeController, physics, dptr: int, spt: int,
+                fcode: int, builtin: bool) -> np.ndarray:
+    """The kernel's int64 parameters (layout ``kernel.I_*``)."""
+    ip = np.zeros(kernel.N_IP, dtype=np.int64)
+    arm = physics.arm
+    ip[kernel.I_DATA] = dptr
+    ip[kernel.I_ADR_Q], ip[kernel.I_ADR_QD] = physics.sensor_adr
+    ip[kernel.I_PAYLOAD], ip[kernel.I_LINK] = arm.payload_id, arm.link_id
+    ip[kernel.I_SPT] = spt
+    ip[kernel.I_FCODE] = fcode
+    ip[kernel.I_DELAY] = sc.actuation.computation_delay_ticks
+    ip[kernel.I_USE_OBS] = law.use_obs
+    ip[kernel.I_USE_NN] = law.use_nn
+    ip[kernel.I_NORMALIZE] = law.rbf.normalize
+    ip[kernel.I_DIAG_Q] = law.diag_q
+    ip[kernel.I_APPLIED] = law.applied_input
+    ip[kernel.I_BUILTIN] = builtin
+    ip[kernel.I_TRACK] = sc.reference.posed
+    ip[kernel.I_LIMIT_STOP] = sc.limits.stop_on_violation
+    return ip
+
+
+def _float_params(sc: Scenario, law: CompositeController, Tc: float) -> np.ndarray:
+    """The kernel's float64 parameters (layout ``kernel.F_*``): T_c (s), the divergence bound,
+    ρ (N·m), the RBF width term, the projection bound, the joint range (rad) and the velocity
+    limit (rad/s; inf where not posed)."""
+    fp = np.zeros(kernel.N_FP)
+    fp[kernel.F_TC] = Tc
+    fp[kernel.F_BOUND] = sc.divergence_bound
+    fp[kernel.F_RHO] = law.rho
+    fp[kernel.F_NEG_INV_2S2] = law._neg_inv_2s2
+    fp[kernel.F_PROJ] = law.proj if law.proj is not None else 0.0
+    lo, hi = sc.limits.joint_range_rad or (-math.inf, math.inf)
+    fp[kernel.F_QLO], fp[kernel.F_QHI] = lo, hi
+    fp[kernel.F_VMAX] = sc.limits.max_velocity_rad_s or math.inf
+    return fp
 
 
 class KernelEpisode:
@@ -195,34 +218,9 @@ class KernelEpisode:
         physics.reset(self.x0, int(seg_mode[0]), self.data)
         dptr, mptr = physics.addresses(self.data)
         self.mptr = mptr
-        adr_q, adr_qd = physics.sensor_adr
-        arm = physics.arm
-        self.ip = np.zeros(kernel.N_IP, dtype=np.int64)
-        self.ip[kernel.I_DATA] = dptr
-        self.ip[kernel.I_ADR_Q], self.ip[kernel.I_ADR_QD] = adr_q, adr_qd
-        self.ip[kernel.I_PAYLOAD], self.ip[kernel.I_LINK] = arm.payload_id, arm.link_id
-        self.ip[kernel.I_SPT] = self.spt
-        self.ip[kernel.I_FCODE] = self.inputs.fcode
-        self.ip[kernel.I_DELAY] = sc.actuation.computation_delay_ticks
-        self.ip[kernel.I_USE_OBS] = law.use_obs
-        self.ip[kernel.I_USE_NN] = law.use_nn
-        self.ip[kernel.I_NORMALIZE] = law.rbf.normalize
-        self.ip[kernel.I_DIAG_Q] = law.diag_q
-        self.ip[kernel.I_APPLIED] = law.applied_input
-        self.ip[kernel.I_BUILTIN] = builtin
         self.reference = sc.reference
-        self.ip[kernel.I_TRACK] = sc.reference.posed
-        lim = sc.limits
-        self.ip[kernel.I_LIMIT_STOP] = lim.stop_on_violation
-        self.fp = np.zeros(kernel.N_FP)
-        self.fp[kernel.F_TC] = Tc
-        self.fp[kernel.F_BOUND] = sc.divergence_bound
-        self.fp[kernel.F_RHO] = law.rho
-        self.fp[kernel.F_NEG_INV_2S2] = law._neg_inv_2s2
-        self.fp[kernel.F_PROJ] = law.proj if law.proj is not None else 0.0
-        lo, hi = lim.joint_range_rad or (-math.inf, math.inf)
-        self.fp[kernel.F_QLO], self.fp[kernel.F_QHI] = lo, hi
-        self.fp[kernel.F_VMAX] = lim.max_velocity_rad_s or math.inf
+        self.ip = _int_params(sc, law, physics, dptr, self.spt, self.inputs.fcode, builtin)
+        self.fp = _float_params(sc, law, Tc)
         self.views = physics.views(self.data)
         self.sense = (sc.sensing.params(Tc), np.zeros(sc.sensing.state_size()),
                       np.zeros(sc.actuation.state_size()))
@@ -390,15 +388,10 @@ def run_episode(
     dist = _disturbance_instance(disturbance, result)
     if on_start is not None:
         on_start(result)
-    if n_ticks and controller is None:
+    if n_ticks:
         ep.warmup()
-    elif n_ticks:
-        ep.warmup()
-        from arm_testbed.control.protocol import give_limits, step_takes_reference
-
-        ep.takes_ref = step_takes_reference(controller)
-        give_limits(controller, sc.limits)
-        controller.reset(ep.x0.copy(), int(ep.sig[1][0]))
+        if controller is not None:
+            _start_controller(ep, controller, sc.limits)
     t0 = time.perf_counter()
     _step_blocks(ep, result, sink, controller, dist, n_ticks, should_stop)
     result.wall_s = time.perf_counter() - t0
@@ -406,6 +399,16 @@ def run_episode(
     result.signal_names = tuple(sink.signal_names)
     sink.finish()
     return result
+
+
+def _start_controller(ep: KernelEpisode, controller, limits) -> None:
+    """A Python controller's start: whether its ``step`` takes the reference (decided once),
+    the scenario's limits given to it, and its ``reset`` at the measured x_0 and believed mode."""
+    from arm_testbed.control.protocol import give_limits, step_takes_reference
+
+    ep.takes_ref = step_takes_reference(controller)
+    give_limits(controller, limits)
+    controller.reset(ep.x0.copy(), int(ep.sig[1][0]))
 
 
 def task_stream(sc: Scenario, period_s: float):
