@@ -215,7 +215,7 @@ def test_the_plug_in_gets_the_reference_and_three_argument_steps_still_run(tmp_p
     assert three.n == 500
 
 
-@pytest.mark.parametrize("name", ["lqr", "pid", "adrc", "smc"])
+@pytest.mark.parametrize("name", ["lqr", "pid", "adrc", "smc", "mpc", "hinf"])
 def test_shipped_baselines_run_the_tracking_scenario(name, tmp_path, capsys):
     rc = main(["run", "--scenario", "example2_tracking", "--controller",
                str(ROOT / "controllers" / f"{name}.toml"), "--duration", "5", "--out",
@@ -230,14 +230,16 @@ def test_shipped_baselines_run_the_tracking_scenario(name, tmp_path, capsys):
 
 def test_baselines_keep_their_regulation_bits_with_a_zero_reference():
     from arm_testbed.control.adrc import LinearADRC
+    from arm_testbed.control.hinf import HinfStateFeedback
     from arm_testbed.control.lqr import PerModeLQR
+    from arm_testbed.control.mpc import LinearMPC
     from arm_testbed.control.pid import AntiWindupPID
     from arm_testbed.control.plugin import read_params
     from arm_testbed.control.smc import BoundaryLayerSMC
 
     zero = np.zeros(3)
     for cls, f in ((PerModeLQR, "lqr"), (AntiWindupPID, "pid"), (LinearADRC, "adrc"),
-                   (BoundaryLayerSMC, "smc")):
+                   (BoundaryLayerSMC, "smc"), (LinearMPC, "mpc"), (HinfStateFeedback, "hinf")):
         kw = read_params(ROOT / "controllers" / f"{f}.toml")[0]
         a, b = cls(**kw), cls(**kw)
         x0 = np.array([0.8, 0.0])

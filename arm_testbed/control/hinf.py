@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import math
 
+from arm_testbed.control.feedforward import design_feedforward, reference_of
+
 
 class HinfStateFeedback:
     """u = −K x with one K for all modes."""
@@ -37,12 +39,23 @@ class HinfStateFeedback:
                        "max_gain": max_gain, "model": model,
                        "linearize_gravity": bool(linearize_gravity)}
         self.u = 0.0
+        self._system = None  # the design model, loaded for the first tracking tick
 
     def reset(self, x0, mode: int) -> None:
         self.u = 0.0
 
-    def step(self, t: float, x, mode: int) -> float:
-        self.u = -(self.K[0] * float(x[0]) + self.K[1] * float(x[1]))
+    def step(self, t: float, x, mode: int, ref=None) -> float:
+        """u = −K (x − x_ref), plus the feedforward of the believed mode's design model
+        (control/feedforward.py, from ``model``) where a reference ``ref`` = (r, ṙ, r̈) is not
+        zero: the one place the mode enters."""
+        r, rd, rdd = reference_of(ref)
+        self.u = -(self.K[0] * (float(x[0]) - r) + self.K[1] * (float(x[1]) - rd))
+        if (r or rd or rdd) and self.design["model"]:
+            if self._system is None:
+                from arm_testbed.control.lqr import load_model
+
+                self._system = load_model(self.design["model"])
+            self.u += design_feedforward(self._system, mode, r, rd, rdd)
         return self.u
 
     def signals(self) -> dict[str, float]:

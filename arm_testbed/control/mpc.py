@@ -36,6 +36,7 @@ import time
 
 import numpy as np
 
+from arm_testbed.control.feedforward import design_feedforward, reference_of
 from arm_testbed.control.lqr import design_model, load_model, lqr_gain
 from arm_testbed.model.discretize import zoh
 
@@ -126,6 +127,7 @@ class LinearMPC:
         self._solvers: list = []
         self.solve_times_s: list[float] = []  # wall time per solve (not logged: not reproducible)
         self.u, self.fallbacks, self.iterations = 0.0, 0, 0
+        self._shifted = False  # the bounds hold a reference's shift (control/mpc.py step)
 
     def _setup(self) -> None:
         import osqp  # here, not at import: loading a spec (the parent of a sweep) needs no solver
@@ -140,14 +142,27 @@ class LinearMPC:
             self._solvers.append(solver)
 
     def reset(self, x0, mode: int) -> None:
+        if self._shifted:
+            self._shift_bounds(0.0, 0.0, 0.0)
+            self._shifted = False
         self._setup()
         self.u, self.fallbacks, self.iterations = 0.0, 0, 0
 
-    def step(self, t: float, x, mode: int) -> float:
+    def step(self, t: float, x, mode: int, ref=None) -> float:
+        """The first move of the QP at x, or, with a reference ``ref`` = (r, ṙ, r̈) that is
+        not zero, of the QP in error coordinates e = x − (r, ṙ): the model's feedforward u_ff
+        (control/feedforward.py) held over the horizon, |v + u_ff| ≤ ρ, and the angle bounds
+        shifted by the reference extrapolated linearly (r + ṙ·kT); u = v_0 + u_ff."""
         if not self._solvers:
             self._setup()
         i = mode if self.use_mode else self.nominal
-        x1, x2 = float(x[0]), float(x[1])
+        r, rd, rdd = reference_of(ref)
+        track = bool(r or rd or rdd)
+        uff = design_feedforward(self.system, i, r, rd, rdd) if track else 0.0
+        if track or self._shifted:
+            self._shift_bounds(r, rd, uff)
+            self._shifted = track
+        x1, x2 = float(x[0]) - r, float(x[1]) - rd
         self._l[0], self._l[1] = -x1, -x2
         self._u[0], self._u[1] = -x1, -x2
         solver = self._solvers[i]
@@ -159,10 +174,19 @@ class LinearMPC:
         u0 = float(res.x[2 * (self.horizon + 1)]) if res.x is not None else math.nan
         if res.info.status_val != self._osqp_solved or not math.isfinite(u0):
             k1, k2 = self.K[i]
-            u0 = min(max(-(k1 * x1 + k2 * x2), -self.limit), self.limit)
+            u0 = min(max(-(k1 * x1 + k2 * x2), -self.limit - uff), self.limit - uff)
             self.fallbacks += 1
-        self.u = u0
-        return u0
+        self.u = u0 + uff if track else u0
+        return self.u
+
+    def _shift_bounds(self, r: float, rd: float, uff: float) -> None:
+        """The input and angle rows of the bounds for the error QP (zeros: regulation's)."""
+        N, nx, T = self.horizon, 2 * (self.horizon + 1), self.period_s
+        lo, hi = self.x1_bounds
+        for k in range(N):
+            self._l[nx + k], self._u[nx + k] = -self.limit - uff, self.limit - uff
+            rk = r + rd * (k + 1) * T
+            self._l[nx + N + k], self._u[nx + N + k] = lo - rk, hi - rk
 
     def signals(self) -> dict[str, float]:
         """The command (N·m), the last solve's OSQP iterations and the fallbacks so far."""
