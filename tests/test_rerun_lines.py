@@ -65,10 +65,15 @@ def test_robustness_ideal_cells_rerun_with_run_and_short_horizon_warns(tmp_path,
     assert res["settled_window_too_short"] is True
     assert res["episode_seeds"] == episode_seeds(res["seed"], 1)
     notes = rerun_notes(res, "example2", None, 0.3)
-    lines = [n.split("`")[1] for n in notes if "`arm-testbed run" in n]
-    assert len(lines) == 2
-    ideal = {e["seed"]: e for r in res["cells"] if r["imperfection"] == "ideal"
-             for e in r["per_episode"]}
-    for line in lines:
-        got = _run(line, tmp_path, capsys)
-        assert got["x_final"] in [e["x_final"] for e in ideal.values()], line
+    picked = [n for n in notes if "`arm-testbed run" in n]
+    assert len(picked) == 2
+    # every controller's ideal cell has the same seeds: each note names its controller and
+    # seed ("worst ideal-cell episode: MPC, ideal, seed S ..."), and its run line gives that
+    # cell's x_final
+    ideal = {(r["controller"], e["seed"]): e["x_final"] for r in res["cells"]
+             if r["imperfection"] == "ideal" for e in r["per_episode"]}
+    for note in picked:
+        controller = note.split(": ", 1)[1].split(",")[0]
+        seed = int(note.split(" seed ")[1].split(" ")[0])
+        got = _run(note.split("`")[1], tmp_path, capsys)
+        assert got["x_final"] == ideal[(controller, seed)], note
