@@ -229,9 +229,11 @@ def _with_disturbance(setup: Setup, disturbance, params_file) -> Setup:
 
 
 def _result(report) -> Result:
-    """The :class:`Result` of a harness ``RunReport`` (no figure: ``png`` None)."""
+    """The :class:`Result` of a harness ``RunReport`` (no figure: ``png`` and ``figure_s``
+    None, the keys `run --json` has)."""
     result, summary = report.result, report.summary
     summary["png"] = None
+    summary["figure_s"] = None
     return Result(
         metrics={k: summary[k] for k in METRIC_KEYS}, summary=summary,
         columns=dict(result.kept) if result.kept is not None else {},

@@ -156,7 +156,8 @@ def add_randomize_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--randomize", type=Path, default=None, metavar="FILE",
                    help="TOML of distributions of the true plant, drawn per episode from its "
                    "seed (payload_mass_kg = { kind = \"relative\", fraction = 0.3 }, ...; "
-                   "replaces the scenario's [randomize]; README 'Randomised plants')")
+                   "replaces the scenario's [randomize]; README 'Randomised plants'; "
+                   "default: the scenario's [randomize], none when it has none)")
 
 
 def add_controller_args(p: argparse.ArgumentParser, default_help: str = "the scenario's") -> None:
