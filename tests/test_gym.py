@@ -182,3 +182,15 @@ def test_subprocess_vector_env_resolves_the_id_in_its_workers(context):
             assert rew.shape == (2,) and not term.any()
         finally:
             envs.close()
+
+
+def test_ppo_example_help_needs_no_torch():
+    """examples/ppo.py --help works where stable-baselines3/torch are absent (not in the lock)."""
+    code = ("import runpy, sys\nsys.argv = ['ppo.py', '--help']\n"
+            "try:\n    runpy.run_path('examples/ppo.py', run_name='__main__')\n"
+            "except SystemExit as e:\n    assert e.code == 0, e.code\n"
+            "assert 'torch' not in sys.modules and 'stable_baselines3' not in sys.modules\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                       timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert "--timesteps" in p.stdout and "--eval-episodes" in p.stdout
