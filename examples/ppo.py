@@ -1,13 +1,18 @@
 """Train stable-baselines3's PPO on the arm and compare it with zero torque on the same seeds.
 
-    pip install torch==2.13.0 stable-baselines3 && pip install -e .     # not in uv.lock (see README)
-    python examples/ppo.py [--timesteps 20000] [--seed 0] [--eval-episodes 10] [--out logs/ppo]
+    # not in uv.lock (its torch would bring CUDA wheels): a separate venv with a CPU torch
+    pip install torch --index-url https://download.pytorch.org/whl/cpu && pip install stable-baselines3
+    pip install -e . && python examples/ppo.py [--timesteps 20000] [--seed 0] [--eval-episodes 10] [--out F]
 
 PPO (MlpPolicy, SB3's default hyper-parameters) on ``arm_testbed/MarkovArmNormalized-v0``
 (Example 2, actions in [−1, 1], reward × 100) with 5 s episodes and a 10 ms control period
 (500 steps an episode). Training episodes draw their seeds from ``--seed``; evaluation uses the
 seeds 1_000_000 + i (the deterministic policy and zero torque on each), checked disjoint.
-Measured budget: see the README's Gymnasium section.
+
+Measured (torch 2.13.0+cpu, SB3 2.9.2, a shared 2-core machine, ``nice -n 10``, 10 evaluation
+seeds, return mean ± std): zero torque −294.2 ± 50.0; 20 000 steps: PPO −211.5 ± 15.2 (seed 0,
+training 328 s), −202.9 ± 13.4 (seed 1, 373 s), better by more than the spread; 4 096 steps
+(seed 0): −287.3 ± 55.4, not. Budgets between were not tried.
 """
 
 import argparse
