@@ -9,6 +9,7 @@ import math
 import os
 import sys
 import time
+from dataclasses import replace
 
 from tqdm import tqdm
 
@@ -16,7 +17,11 @@ from arm_testbed import interrupt, paths
 from arm_testbed.commands import runner
 from arm_testbed.control.params import ControllerParams
 from arm_testbed.errors import InputError
+from arm_testbed.experiments import uncertainty_study
 from arm_testbed.experiments.robustness import (
+    BY_NAME,
+    IMPERFECTIONS,
+    Imperfection,
     cells,
     controllers_for,
     figure,
@@ -45,6 +50,7 @@ def main(args) -> int:
         raise InputError(str(args.controller), None, "--controller names the composite design "
                          "(a gain TOML); the plug-in baselines are already in the study")
     labels = [c[0] for c in controllers_for(args.scenario, args.controller)]
+    chosen = _imperfections(getattr(args, "only", None), getattr(args, "levels", None))
     out = runner.out_dir(args.out)
     seed = sc.seed if args.seed is None else args.seed
     duration = DEFAULT_DURATION_S if args.duration is None else args.duration
@@ -53,7 +59,7 @@ def main(args) -> int:
                          f"one control period ({params.period_s:g} s): no episode would tick")
     name = args.name or f"robustness_{sc.name}_seed{seed}_n{args.episodes}"
     paths.check_new(out / f"{name}.png", args.force, "pass --force to overwrite it, or --name")
-    n_jobs = len(cells(labels)) * args.episodes
+    n_jobs = len(cells(labels, chosen)) * args.episodes
     from arm_testbed.sim import budget
 
     estimate = budget.for_batch(sc, params, seed, duration, episodes=n_jobs,
@@ -70,12 +76,13 @@ def main(args) -> int:
             total=n_jobs, unit="ep", file=sys.stderr, disable=None, desc="robustness") as bar:
         res = study(args.scenario, args.controller, episodes=args.episodes, seed=seed,
                     duration_s=duration, workers=args.workers, progress=bar.update, stop=stop,
-                    randomize=args.randomize)
+                    randomize=args.randomize, imperfections=chosen)
     wall = time.perf_counter() - t0
     png = None  # an interrupted study draws no figure: it is gone within a second
     if res["cells"] and not stop():
-        png = figure(res, out / f"{name}.png",
-                     title=f"{sc.name}: degradation over {args.episodes} seeds, {duration:g} s")
+        draw = figure if args.only is None else uncertainty_study.figure
+        png = draw(res, out / f"{name}.png",
+                   title=f"{sc.name}: degradation over {args.episodes} seeds, {duration:g} s")
     summary = {"scenario": sc.name, "controller": str(params.path), "seed": seed,
                "duration_s": duration, "episodes": args.episodes,
                "episode_seeds_from": "numpy SeedSequence(seed).spawn(episodes)",
@@ -87,12 +94,16 @@ def main(args) -> int:
     else:
         print(f"robustness: {sc.name}, {args.episodes} seeds per cell from seed {seed}, "
               f"{duration:g} s each ({wall:.1f} s wall)\n")
-        print(markdown(res))
+        print(markdown(res) if args.only is None else uncertainty_study.markdown(res))
         if short:
             print(f"(no observer/network error columns: the {duration:g} s horizon ends before "
                   f"the settled window starts at {SETTLED_FROM_S:g} s)")
         for line in rerun_notes(res, args.scenario, args.controller, duration, args.randomize):
             print(line)
+        if args.only is not None and args.randomize is None:
+            for line in uncertainty_study.rerun_notes(res, args.scenario, args.controller,
+                                                      duration, out, name):
+                print(line)
         print("\nfirst degraded level (x_final > 2x ideal, or a failure):")
         for ctrl, per in res["breaks_first"].items():
             print(f"  {ctrl}: " + ", ".join(f"{k} {'—' if v is None else f'{v:g}'}"
@@ -100,6 +111,29 @@ def main(args) -> int:
         print(f"figure: {png}")
     if stop():
         print(f"robustness: interrupted by signal {stop.signum}: {len(res['cells'])} of "
-              f"{len(cells(labels))} cells complete", file=sys.stderr)
+              f"{len(cells(labels, chosen))} cells complete", file=sys.stderr)
         return stop.exit_code
     return 0
+
+
+def _imperfections(only: str | None, levels: str | None) -> tuple[Imperfection, ...]:
+    """The imperfections ``--only`` names (default: the physical ones), with ``--levels``."""
+    if only is None:
+        if levels is not None:
+            raise InputError("command line", "--levels", "needs --only naming one uncertainty "
+                             f"({', '.join(uncertainty_study.NAMES)})")
+        return IMPERFECTIONS
+    names = [n.strip() for n in only.split(",")]
+    for n in names:
+        if n not in BY_NAME:
+            raise InputError("command line", "--only", f"unknown imperfection {n!r} (one of "
+                             f"{', '.join(BY_NAME)})")
+    if len(set(names)) != len(names):
+        raise InputError("command line", "--only", f"names an imperfection twice: {only!r}")
+    chosen = tuple(BY_NAME[n] for n in names)
+    if levels is not None:
+        if len(names) != 1 or names[0] not in uncertainty_study.NAMES:
+            raise InputError("command line", "--levels", "applies to one uncertainty: --only "
+                             f"{' or '.join(uncertainty_study.NAMES)}")
+        chosen = (replace(chosen[0], levels=uncertainty_study.parse_levels(levels, names[0])),)
+    return chosen

@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from arm_testbed.control.params import ControllerParams
+from arm_testbed.experiments import uncertainty_study
 from arm_testbed.harness.setup import load_setup, resolve_controller
 from arm_testbed.interrupt import worker_should_stop
 from arm_testbed.model import scenario
@@ -112,7 +113,15 @@ IMPERFECTIONS: tuple[Imperfection, ...] = (
     Imperfection("mode_observation_error", "mode-observation error P(σ≠r)", "", (0.1, 0.3, 0.6),
                  _mode_error),
 )
-BY_NAME = {imp.name: imp for imp in IMPERFECTIONS}
+#: The world leaving the design model (experiments/uncertainty_study.py): not in the default
+#: study; ``--only`` selects them.
+UNCERTAINTIES: tuple[Imperfection, ...] = (
+    Imperfection("load_std", "load torque (colored noise, τ = 0.5 s)", "N·m std",
+                 (0.1, 0.2, 0.4), uncertainty_study.load_std),
+    Imperfection("payload_mismatch", "payload mass mismatch (± fraction)", "fraction",
+                 (0.1, 0.3, 0.5), uncertainty_study.payload_mismatch),
+)
+BY_NAME = {imp.name: imp for imp in IMPERFECTIONS + UNCERTAINTIES}
 
 #: (label, controller file, overrides) of the controllers compared, on the same seeds per cell.
 #: ``None``: the study's composite design (the scenario's default controller file, or the
@@ -196,6 +205,15 @@ def controllers_for(scenario_arg: str, controller: Path | None = None
     return out
 
 
+@lru_cache(maxsize=4)
+def _certificate(scenario_arg: str, design: Path | None, randomize: str | None) -> tuple | None:
+    """(P1, c) of the composite design's certified ellipsoids (the design model's ρ)."""
+    from arm_testbed.synthesis.ellipsoid import certificate
+
+    sc, params = _setup(scenario_arg, design, (("kind", "composite"),), randomize)
+    return certificate(params, sc.system.torque_limit)
+
+
 def _job(args: tuple, should_stop=worker_should_stop) -> dict:
     scenario_arg, controller, overrides, imp_name, level, seed, duration, *rest = args
     randomize = rest[0] if rest else None  # a --randomize file (older callers give none)
@@ -204,7 +222,11 @@ def _job(args: tuple, should_stop=worker_should_stop) -> dict:
     sc, params = _setup(scenario_arg, controller, tuple(sorted(overrides.items())), randomize)
     if imp_name is not None:
         sc = BY_NAME[imp_name].apply(sc, level)
-    res = run_episode(sc, params, seed=seed, duration_s=duration, should_stop=should_stop)
+    # rest[1]: the composite design, whose certified set every episode is checked against
+    held = uncertainty_study.Containment(
+        _certificate(scenario_arg, rest[1], randomize) if len(rest) > 1 else None)
+    res = run_episode(sc, params, seed=seed, duration_s=duration, should_stop=should_stop,
+                      on_block=held)
     m = dict(res.metrics)  # streamed over the kernel's blocks
     if not isinstance(params, ControllerParams):  # a plug-in has no d̂0 and no θ̂ᵀξ: its
         for k in ESTIMATE_METRICS:  # "errors" would be |d0|, |f| themselves, not estimates
@@ -212,6 +234,7 @@ def _job(args: tuple, should_stop=worker_should_stop) -> dict:
                 m[k] = None
     m["stop_reason"] = res.stop_reason
     m["randomized"] = res.randomized  # a drawn plant's values (model/randomize.py), or None
+    m["inside_certified"] = held.inside(res.stop_reason is not None)
     return m
 
 
@@ -222,12 +245,13 @@ class Cell:
     level: float
 
 
-def cells(labels: list[str] | None = None) -> list[Cell]:
+def cells(labels: list[str] | None = None,
+          imperfections: tuple[Imperfection, ...] = IMPERFECTIONS) -> list[Cell]:
     """The study's cells, per controller (default: all of CONTROLLERS) the ideal one first."""
     out = []
     for label in labels if labels is not None else [c[0] for c in CONTROLLERS]:
         out.append(Cell(label, None, 0.0))
-        for imp in IMPERFECTIONS:
+        for imp in imperfections:
             out.extend(Cell(label, imp.name, v) for v in imp.levels)
     return out
 
@@ -243,15 +267,17 @@ def _stats(vals: list[float]) -> dict:
 
 def study(scenario_arg: str, controller: Path | None, *, episodes: int, seed: int,
           duration_s: float, workers: int | None = None, progress=None, stop=None,
-          randomize: str | None = None) -> dict:
+          randomize: str | None = None,
+          imperfections: tuple[Imperfection, ...] = IMPERFECTIONS) -> dict:
     """Run every cell on the same ``episodes`` seeds; the study's JSON-ready result.
-    ``randomize``: a ``--randomize`` file (each episode's true plant drawn from its seed)."""
+    ``randomize``: a ``--randomize`` file (each episode's true plant drawn from its seed);
+    ``imperfections``: those studied (default: the physical ones; UNCERTAINTIES too)."""
     seeds = episode_seeds(seed, episodes)
     ctrls = {label: (c, o) for label, c, o in controllers_for(scenario_arg, controller)}
-    spec = cells(list(ctrls))
+    spec = cells(list(ctrls), imperfections)
     rand = None if randomize is None else str(randomize)
-    jobs = [(scenario_arg, *ctrls[c.controller], c.imperfection, c.level, s, duration_s, rand)
-            for c in spec for s in seeds]
+    jobs = [(scenario_arg, *ctrls[c.controller], c.imperfection, c.level, s, duration_s, rand,
+             controller) for c in spec for s in seeds]
     stop = stop or (lambda: False)
     workers = workers or os.cpu_count() or 1
     results: list[dict] = []
@@ -288,14 +314,19 @@ def study(scenario_arg: str, controller: Path | None, *, episodes: int, seed: in
                "failure_rate": len(failed) / episodes, "stop_reasons": sorted(set(failed))}
         for k in keys:
             row[k] = _stats([m[k] for m in ok])
+        inside = [m.get("inside_certified") for m in chunk]
+        # episodes inside the composite design's certified ellipsoids at every tick
+        row["inside_certified_fraction"] = (None if None in inside
+                                            else sum(inside) / episodes)
         row["per_episode"] = [{"seed": sd, "failed": m["stop_reason"] is not None,
-                               "x_final": m.get("x_final"), **_drawn(m)}
+                               "x_final": m.get("x_final"),
+                               "inside_certified": m.get("inside_certified"), **_drawn(m)}
                               for sd, m in zip(seeds, chunk, strict=True)]
         table.append(row)
     return {"seeds": seeds, "metrics": list(keys), "cells": table,
             "complete": len(table) == len(spec),
             "imperfections": [{"name": imp.name, "label": imp.label, "unit": imp.unit,
-                               "levels": [0.0, *imp.levels]} for imp in IMPERFECTIONS],
+                               "levels": [0.0, *imp.levels]} for imp in imperfections],
             "controllers": list(ctrls),
             "breaks_first": breaks_first(table)}
 

@@ -37,6 +37,15 @@ def register(sub) -> None:
     p.add_argument("--seed", type=common.seed, default=None, metavar="N",
                    help="seed the episode seeds are drawn from (default: the scenario's)")
     common.add_randomize_arg(p)
+    p.add_argument("--only", default=None, metavar="NAME[,NAME...]",
+                   help="study only these imperfections (their JSON names), and print each "
+                   "cell's spread and certified-set containment; also selects the "
+                   "uncertainties, which the default study leaves out: load_std (a colored-noise "
+                   "load torque, N·m std) and payload_mismatch (± fraction of the payload mass, "
+                   "drawn per episode); README 'Randomised plants'")
+    p.add_argument("--levels", default=None, metavar="V[,V...]",
+                   help="the harsh levels (increasing) of the one uncertainty --only names "
+                   "(default: load_std 0.1,0.2,0.4; payload_mismatch 0.1,0.3,0.5)")
     p.add_argument("--workers", type=common.positive_int, default=None, metavar="N",
                    help="threads running the episodes (default: all cores)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
