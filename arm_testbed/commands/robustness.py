@@ -49,7 +49,8 @@ def main(args) -> int:
     if not isinstance(params, ControllerParams):
         raise InputError(str(args.controller), None, "--controller names the composite design "
                          "(a gain TOML); the plug-in baselines are already in the study")
-    labels = [c[0] for c in controllers_for(args.scenario, args.controller)]
+    labels = _labels([c[0] for c in controllers_for(args.scenario, args.controller)],
+                     getattr(args, "controllers", None))
     chosen = _imperfections(getattr(args, "only", None), getattr(args, "levels", None))
     out = runner.out_dir(args.out)
     seed = sc.seed if args.seed is None else args.seed
@@ -76,7 +77,7 @@ def main(args) -> int:
             total=n_jobs, unit="ep", file=sys.stderr, disable=None, desc="robustness") as bar:
         res = study(args.scenario, args.controller, episodes=args.episodes, seed=seed,
                     duration_s=duration, workers=args.workers, progress=bar.update, stop=stop,
-                    randomize=args.randomize, imperfections=chosen)
+                    randomize=args.randomize, imperfections=chosen, labels=labels)
     wall = time.perf_counter() - t0
     png = None  # an interrupted study draws no figure: it is gone within a second
     if res["cells"] and not stop():
@@ -101,8 +102,9 @@ def main(args) -> int:
         for line in rerun_notes(res, args.scenario, args.controller, duration, args.randomize):
             print(line)
         if args.only is not None and args.randomize is None:
-            for line in uncertainty_study.rerun_notes(res, args.scenario, args.controller,
-                                                      duration, out, name):
+            spec = {lb: (c, o) for lb, c, o in controllers_for(args.scenario, args.controller)}
+            for line in uncertainty_study.rerun_notes(res, args.scenario, spec, duration, out,
+                                                      name):
                 print(line)
         print("\nfirst degraded level (x_final > 2x ideal, or a failure):")
         for ctrl, per in res["breaks_first"].items():
@@ -114,6 +116,18 @@ def main(args) -> int:
               f"{len(cells(labels, chosen))} cells complete", file=sys.stderr)
         return stop.exit_code
     return 0
+
+
+def _labels(known: list[str], given: str | None) -> list[str]:
+    """The controllers ``--controllers`` names (default: all ``known``), in the study's order."""
+    if given is None:
+        return known
+    names = [n.strip() for n in given.split(",")]
+    for n in names:
+        if n not in known:
+            raise InputError("command line", "--controllers", f"unknown controller {n!r} on "
+                             f"this scenario (one of {', '.join(known)})")
+    return [k for k in known if k in names]
 
 
 def _imperfections(only: str | None, levels: str | None) -> tuple[Imperfection, ...]:

@@ -268,12 +268,15 @@ def _stats(vals: list[float]) -> dict:
 def study(scenario_arg: str, controller: Path | None, *, episodes: int, seed: int,
           duration_s: float, workers: int | None = None, progress=None, stop=None,
           randomize: str | None = None,
-          imperfections: tuple[Imperfection, ...] = IMPERFECTIONS) -> dict:
+          imperfections: tuple[Imperfection, ...] = IMPERFECTIONS,
+          labels: list[str] | None = None) -> dict:
     """Run every cell on the same ``episodes`` seeds; the study's JSON-ready result.
     ``randomize``: a ``--randomize`` file (each episode's true plant drawn from its seed);
-    ``imperfections``: those studied (default: the physical ones; UNCERTAINTIES too)."""
+    ``imperfections``: those studied (default: the physical ones; UNCERTAINTIES too);
+    ``labels``: the controllers run (default: all of controllers_for's)."""
     seeds = episode_seeds(seed, episodes)
-    ctrls = {label: (c, o) for label, c, o in controllers_for(scenario_arg, controller)}
+    ctrls = {label: (c, o) for label, c, o in controllers_for(scenario_arg, controller)
+             if labels is None or label in labels}
     spec = cells(list(ctrls), imperfections)
     rand = None if randomize is None else str(randomize)
     jobs = [(scenario_arg, *ctrls[c.controller], c.imperfection, c.level, s, duration_s, rand,

@@ -132,16 +132,15 @@ def cell_scenario(sc: Scenario, name: str, level: float, path: Path) -> Path | N
     return path
 
 
-def rerun_notes(res: dict, scenario_arg: str, controller, duration_s: float,
+def rerun_notes(res: dict, scenario_arg: str, spec: dict, duration_s: float,
                 folder: Path, stem: str) -> list[str]:
     """Per cell of an uncertainty, the `run` lines of its worst and best episode (x_final),
-    on a scenario file posing the cell written into ``folder``."""
+    on a scenario file posing the cell written into ``folder``; ``spec``: label →
+    (controller, overrides), robustness.controllers_for's."""
     from arm_testbed.experiments.episode_lines import describe, extremes, run_line
-    from arm_testbed.experiments.robustness import controllers_for
     from arm_testbed.model import scenario
 
     base = scenario.load(scenario_arg)
-    spec = {label: (c, o) for label, c, o in controllers_for(scenario_arg, controller)}
     out = []
     for r in res["cells"]:
         name, v = r["imperfection"], r["level"]
@@ -183,26 +182,32 @@ def markdown(res: dict, key: str = "x_final") -> str:
     return "\n".join(lines)
 
 
+def _curves(res: dict, spec: dict, key: str) -> dict[str, list[dict | None]]:
+    """Per controller, the cells' ``key`` stats (the fraction as a stats dict) at the ideal
+    level and each level of imperfection ``spec`` (res["imperfections"]'s entry)."""
+    by = {(r["controller"], r["imperfection"], r["level"]): r for r in res["cells"]}
+    out = {}
+    for c in res["controllers"]:
+        got = [by.get((c, "ideal", 0.0))] + [by.get((c, spec["name"], v))
+                                             for v in spec["levels"][1:]]
+        if key == "x_final":
+            out[c] = [None if r is None else r[key] for r in got]
+            continue
+        fr = [None if r is None else r.get(key) for r in got]
+        out[c] = [None if f is None else {"mean": f, "min": f, "max": f} for f in fr]
+    return out
+
+
 def figure(res: dict, path: Path, title: str = "") -> Path:
     """Per selected imperfection: x_final (mean, min–max band over seeds) and the fraction of
-    episodes inside the certified ellipsoids, against the level, one line per controller."""
+    episodes that stayed in the certified ellipsoids, against the level, one line per
+    controller."""
     from arm_testbed.experiments import figures
-    from arm_testbed.experiments.robustness import BY_NAME, curve
-
-    def frac(table: list[dict], ctrl: str, imp) -> list[dict | None]:
-        by = {(r["controller"], r["imperfection"], r["level"]): r for r in table}
-        got = [by.get((ctrl, "ideal", 0.0))] + [by.get((ctrl, imp.name, v)) for v in imp.levels]
-        out = []
-        for r in got:
-            f = None if r is None else r.get("inside_certified_fraction")
-            out.append(None if f is None else {"mean": f, "min": f, "max": f})
-        return out
 
     curves = []
     for spec in res["imperfections"]:
-        imp = replace(BY_NAME[spec["name"]], levels=tuple(spec["levels"][1:]))
-        curves.append((imp.label, imp.unit, [0.0, *imp.levels], "x_final",
-                       {c: curve(res["cells"], c, imp, "x_final") for c in res["controllers"]}))
-        curves.append((imp.label, imp.unit, [0.0, *imp.levels], "stayed in certified set",
-                       {c: frac(res["cells"], c, imp) for c in res["controllers"]}))
+        for key, title_key in (("x_final", "x_final"),
+                               ("inside_certified_fraction", "stayed in certified set")):
+            curves.append((spec["label"], spec["unit"], spec["levels"], title_key,
+                           _curves(res, spec, key)))
     return figures.degradation_curves(curves, path, title=title)

@@ -43,6 +43,9 @@ def register(sub) -> None:
                    "uncertainties, which the default study leaves out: load_std (a colored-noise "
                    "load torque, N·m std) and payload_mismatch (± fraction of the payload mass, "
                    "drawn per episode); README 'Randomised plants'")
+    p.add_argument("--controllers", default=None, metavar="LABEL[,LABEL...]",
+                   help="run only these of the study's controllers (composite, DOBC, ADRC, SMC, "
+                   "LQR, PID, MPC, Hinf; default: all the scenario takes)")
     p.add_argument("--levels", default=None, metavar="V[,V...]",
                    help="the harsh levels (increasing) of the one uncertainty --only names "
                    "(default: load_std 0.1,0.2,0.4; payload_mismatch 0.1,0.3,0.5)")
