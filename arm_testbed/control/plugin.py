@@ -132,6 +132,23 @@ class PluginSpec:
         return construct(cls, self.kwargs, self)
 
 
+def parse_spec(spec: str, flag: str, what: str) -> tuple[str, str]:
+    """(target, class name) of ``path/to/file.py:ClassName`` or ``package.module:ClassName``,
+    a file's target resolved to an absolute path; InputError naming ``flag`` for a string that
+    is no plug-in spec, or the file for a ``what`` file (controller, disturbance) not found."""
+    m = _SPEC.match(spec)
+    if m is None or not is_plugin_spec(spec):
+        raise InputError(flag, None, f"not a plug-in spec (path/to/file.py:ClassName or "
+                         f"package.module:ClassName): {spec!r}")
+    target, class_name = m.group("target"), m.group("cls")
+    if target.endswith(".py"):
+        p = Path(target).expanduser()
+        if not p.is_file():
+            raise InputError(target, None, f"{what} file not found")
+        target = str(p.resolve())
+    return target, class_name
+
+
 def load_plugin(spec: str, params_file: Path | None = None, *, physics_dt_s: float | None = None,
                 kwargs: dict | None = None, expect_sha: str | None = None,
                 params_path: Path | None = None) -> PluginSpec:
@@ -142,16 +159,7 @@ def load_plugin(spec: str, params_file: Path | None = None, *, physics_dt_s: flo
     before any import). ``params_path``: the file the ``kwargs`` came from, named by an error
     in the constructor (a plug-in TOML's ``[params]``)."""
     spec = str(spec)
-    m = _SPEC.match(spec)
-    if m is None or not is_plugin_spec(spec):
-        raise InputError("--controller", None, f"not a plug-in spec (path/to/file.py:ClassName or "
-                         f"package.module:ClassName): {spec!r}")
-    target, class_name = m.group("target"), m.group("cls")
-    if target.endswith(".py"):
-        p = Path(target).expanduser()
-        if not p.is_file():
-            raise InputError(target, None, "controller file not found")
-        target = str(p.resolve())
+    target, class_name = parse_spec(spec, "--controller", "controller")
     cls, source, sha = _load_class(spec, target, class_name, expect_sha=expect_sha)
     params_text = ""
     if kwargs is None:

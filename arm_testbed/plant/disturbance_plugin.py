@@ -70,16 +70,7 @@ def load_disturbance(spec: str, params_file: Path | None = None) -> DisturbanceS
     """Load and check a disturbance plug-in: importable, the class builds with the ``[params]``
     arguments and has ``reset`` and ``torque``. Any problem is one line (InputError, exit 2)."""
     spec = str(spec)
-    m = _plugin._SPEC.match(spec)
-    if m is None or not _plugin.is_plugin_spec(spec):
-        raise InputError("--disturbance", None, "not a plug-in spec (path/to/file.py:ClassName "
-                         f"or package.module:ClassName): {spec!r}")
-    target, class_name = m.group("target"), m.group("cls")
-    if target.endswith(".py"):
-        p = Path(target).expanduser()
-        if not p.is_file():
-            raise InputError(target, None, "disturbance file not found")
-        target = str(p.resolve())
+    target, class_name = _plugin.parse_spec(spec, "--disturbance", "disturbance")
     cls, source, sha = _plugin._load_class(spec, target, class_name)
     kwargs, text = ({}, "") if params_file is None else _plugin.read_params(Path(params_file))
     ds = DisturbanceSpec(spec, target, class_name, source, sha, dict(kwargs),
