@@ -328,9 +328,8 @@ def test_x_ref_is_logged_read_back_and_verified(tmp_path, capsys):
 
 def test_sweep_track_err_rms_on_both_engines_equals_the_run(tmp_path, capsys):
     """Per-episode track_err_rms of a tracking sweep: the batched and the one-at-a-time engine
-    sum the same rows in the same order through the one accumulator (sim/episode_stats.py), so
-    they agree exactly; `run` sums x1 − r with numpy in groups of 1000 rows
-    (sim/task_metrics.py), a different order: equal to 1e-12 relative."""
+    sum the same rows in the same order through the one accumulator (sim/episode_stats.py), and
+    so does `run`'s metrics stream: all three agree exactly."""
     from arm_testbed.sim.montecarlo import sweep
 
     kw = dict(episodes=2, seed=5, duration_s=2.0)
@@ -351,7 +350,7 @@ def test_sweep_track_err_rms_on_both_engines_equals_the_run(tmp_path, capsys):
                      "--duration", "2", "--out", str(tmp_path / "r"), "--no-rrd", "--no-mcap",
                      "--no-figure", "--json"]) == 0
         run = json.loads(capsys.readouterr().out)
-        assert run["track_err_rms"] == pytest.approx(e["track_err_rms"], rel=1e-12, abs=0)
+        assert run["track_err_rms"] == e["track_err_rms"]
 
 
 def test_a_regulation_sweep_has_no_track_err_rms(tmp_path, capsys):

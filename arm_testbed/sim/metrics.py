@@ -65,15 +65,14 @@ class MetricsStream:
     def __init__(self, rho: float, settled_from_s: float = SETTLED_FROM_S, task=None) -> None:
         """``task``: a :class:`arm_testbed.sim.task_metrics.TaskStream` (a scenario with a
         ``[reference]`` or ``[limits]``): its metrics are added to the result; None adds
-        nothing. The task's numpy sums run over fixed groups of ``GROUP`` rows (held here until
-        a group is whole), so a log's chunks give the run's bits."""
+        nothing. ``track_err_rms`` is the accumulator's (the sum a sweep makes too, row by
+        row); the task's other metrics are maxima, counts and windows, which no split of the
+        rows changes."""
         self.rho = rho
         self.settled_from_s = float(settled_from_s)
-        self.stats = EpisodeStats(rho, self.settled_from_s)
         self.task = task
-        self._pending: list[dict[str, np.ndarray]] = []
-        self._pending_rows = 0
-        self._task_rows = 0
+        self.track = task is not None and task.ref.posed
+        self.stats = EpisodeStats(rho, self.settled_from_s, track=self.track)
 
     @property
     def rows(self) -> int:
@@ -83,37 +82,10 @@ class MetricsStream:
     def update(self, cols: dict[str, np.ndarray]) -> None:
         """Add the next rows (a dict of column arrays in tick order; ``d_load`` optional)."""
         self.stats.update(cols)
-        if self.task is None:
-            return
-        n = len(cols["t"])
-        if n == 0:
-            return
-        self._pending.append({k: np.asarray(cols[k]) if k in cols else np.zeros((n, 2))
+        if self.task is not None and len(cols["t"]):
+            n = len(cols["t"])
+            self.task.reduce({k: np.asarray(cols[k]) if k in cols else np.zeros((n, 2))
                               for k in TASK_COLUMNS})
-        self._pending_rows += n
-        while self._pending_rows >= GROUP - self._task_rows % GROUP:
-            self._reduce_task(GROUP - self._task_rows % GROUP)
-
-    def _reduce_task(self, n: int) -> None:
-        """The next ``n`` pending rows into the task's stream."""
-        out: dict[str, list[np.ndarray]] = {k: [] for k in TASK_COLUMNS}
-        need = n
-        while need:
-            blk = self._pending[0]
-            m = len(blk["t"])
-            if m <= need:
-                self._pending.pop(0)
-                part = blk
-            else:
-                part = {k: v[:need] for k, v in blk.items()}
-                self._pending[0] = {k: v[need:] for k, v in blk.items()}
-                m = need
-            for k in TASK_COLUMNS:
-                out[k].append(part[k])
-            need -= m
-        self._pending_rows -= n
-        self._task_rows += n
-        self.task.reduce({k: np.concatenate(v) for k, v in out.items()})
 
     def result(self) -> dict[str, float | int | None]:
         """The metrics of every row seen so far."""
@@ -121,14 +93,10 @@ class MetricsStream:
             out = {k: (0 if k == "mode_switches" else float("nan")) for k in METRIC_KEYS}
             out.update({k: None for k in SETTLED_KEYS}, settled_from_s=self.settled_from_s,
                        settled_window_too_short=True, d_load_rms=float("nan"))
-            if self.task is not None:
-                out.update(self.task.result())
-            return out
-        out = self.stats.metrics()
+        else:
+            out = self.stats.metrics()
         if self.task is not None:  # tracking and limits (sim/task_metrics.py)
-            if self._pending_rows:
-                self._reduce_task(self._pending_rows)  # a last, partial group
-            out.update(self.task.result())
+            out.update(self.task.result(self.stats.track_err_rms()))
         return out
 
 

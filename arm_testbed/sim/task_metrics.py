@@ -1,6 +1,7 @@
 """Metrics of the tracking task and of the joint limits, from the per-tick columns ``t``, ``x``
-and ``x_ref`` alone (reduced in :class:`arm_testbed.sim.metrics.MetricsStream`'s fixed groups
-of ticks, so a replayed log gives the run's numbers).
+and ``x_ref`` alone, streamed in blocks of any size (maxima, counts and windows: no split of the
+rows changes them, so a replayed log gives the run's numbers); ``track_err_rms`` is the episode
+accumulator's sum (:mod:`arm_testbed.sim.episode_stats`, the one a sweep uses), passed in.
 
 Tracking (a scenario with a ``[reference]``), e = x1 − r (rad):
 
@@ -38,7 +39,6 @@ class TaskStream:
     def __init__(self, reference: Reference, limits: Limits, period_s: float) -> None:
         self.ref, self.lim, self.Tc = reference, limits, float(period_s)
         self.n = 0
-        self.e2 = 0.0
         self.e_peak = 0.0
         self.steps = tuple(reference.step_times())
         self.ends = (*self.steps[1:], math.inf)
@@ -58,7 +58,6 @@ class TaskStream:
         self.n += n
         if self.ref.posed:
             e = np.abs(x[:, 0] - c["x_ref"][:, 0])
-            self.e2 += float(np.sum(np.square(e)))
             self.e_peak = max(self.e_peak, float(np.max(e)))
             for k, (t0, t1) in enumerate(zip(self.steps, self.ends, strict=True)):
                 w = (t >= t0) & (t < t1)
@@ -94,10 +93,11 @@ class TaskStream:
         elif st[2]:
             st[1], st[2] = float(t[0]), False
 
-    def result(self) -> dict:
+    def result(self, track_err_rms: float) -> dict:
+        """The metrics; ``track_err_rms`` (rad) the accumulator's RMS of x1 − r."""
         out: dict = {}
         if self.ref.posed:
-            out.update(track_err_rms=math.sqrt(self.e2 / self.n) if self.n else float("nan"),
+            out.update(track_err_rms=track_err_rms if self.n else float("nan"),
                        track_err_peak=self.e_peak if self.n else float("nan"),
                        settle_times_s=[st[1] - t0 if st[0] and st[1] is not None else None
                                        for st, t0 in zip(self.settle, self.steps, strict=True)],
