@@ -83,12 +83,25 @@ def _signalled_main(argv: list[str] | None) -> int:
         if argv is None:  # the real command line: done, files closed
             _exit_done(code)
         return code
-    except interrupt.Interrupted as exc:
+    except BaseException as exc:  # re-raised unless a signal caused it
+        exc = _signal_cause(exc)
         print(f"arm-testbed: {exc}; stopped (a log being written is kept as <name>.part, "
               "readable by replay)", file=sys.stderr)
         if argv is None:  # the real command line: be gone within a second of the signal
             _exit_now(exc.exit_code)
         return exc.exit_code
+
+
+def _signal_cause(exc: BaseException) -> interrupt.Interrupted:
+    """The :class:`~arm_testbed.interrupt.Interrupted` behind ``exc``: itself, or the cause an
+    extension module's import wraps it in (a signal during a C initialisation surfaces as
+    ``ImportError: initialization failed`` raised from it); re-raises ``exc`` otherwise."""
+    seen = exc
+    while seen is not None:
+        if isinstance(seen, interrupt.Interrupted):
+            return seen
+        seen = seen.__cause__ or seen.__context__
+    raise exc
 
 
 def _exit_now(code: int) -> None:

@@ -533,3 +533,25 @@ def test_out_folder_that_cannot_be_written(where, tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 1 and len(err.strip().splitlines()) == 1, err
     assert str(out) in err and "Traceback" not in err
+
+
+def test_a_signal_during_an_extension_import_is_the_signal_not_an_import_error():
+    """A signal that lands in a C extension's initialisation (matplotlib's Agg backend, seen in
+    a `run` stopped while drawing the figure) surfaces as ``ImportError: initialization failed``
+    raised from the Interrupted: the CLI answers the signal (its exit code), and any other
+    error is re-raised as it was."""
+    import pytest
+
+    from arm_testbed import cli, interrupt
+
+    sig = interrupt.Interrupted(signal.SIGTERM, "drawing the figure")
+    try:
+        try:
+            raise sig
+        except interrupt.Interrupted as exc:
+            raise ImportError("initialization failed") from exc
+    except ImportError as wrapped:
+        assert cli._signal_cause(wrapped) is sig
+    other = ValueError("not a signal")
+    with pytest.raises(ValueError, match="not a signal"):
+        cli._signal_cause(other)
