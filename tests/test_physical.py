@@ -467,29 +467,18 @@ def test_robustness_composite_and_dobc_are_the_scenarios_design_with_the_same_ga
 def test_signal_stops_the_robustness_study_with_the_complete_cells(tmp_path, workers):
     import json
     import signal
-    import subprocess
-    import sys
-    import time
 
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "arm_testbed.cli", "robustness", "--episodes", "1", "--duration",
-         "6000", "--workers", workers, "--out", str(tmp_path), "--json"],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        time.sleep(6.0)  # imports, then the first episodes are running
-        assert proc.poll() is None, proc.communicate()
-        t0 = time.monotonic()
-        proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=60)
-        stopped_s = time.monotonic() - t0
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 130, err
+    from tests.phases import signal_at_phase
+
+    # the signal lands 4 s into the episodes phase: its start-up (plants, kernels; stopped by
+    # raising, with no JSON) is over and the first cell's episodes are polling
+    rc, stopped_s, out, err = signal_at_phase(
+        ["robustness", "--episodes", "1", "--duration", "6000", "--workers", workers,
+         "--out", str(tmp_path), "--json"], "episodes", signal.SIGINT, after_s=4.0)
+    assert rc == 130, err
     res = json.loads(out)
     assert res["interrupted"] is True and res["complete"] is False
-    # the 6000-s episodes of the first cell never finished (600 s now take ≈ 3.5 s: the kernel is
-    # faster than the 6 s this test waits)
+    # the 6000-s episodes of the first cell never finished (600 s take ≈ 3.5 s)
     assert res["cells"] == []
     assert "interrupted by signal" in err and "Traceback" not in err
     assert stopped_s < 3.0, stopped_s

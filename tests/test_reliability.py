@@ -6,12 +6,10 @@ from __future__ import annotations
 
 import json
 import os
-import queue
 import resource
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -24,6 +22,7 @@ from arm_testbed.cli import main
 from arm_testbed.sim.montecarlo import episode_seeds
 from arm_testbed.telemetry.mcap_read import read_log
 from tests.conftest import ROOT, controller_file, inertia_matrix
+from tests.phases import signal_at_phase
 
 I3 = [[[1.0, 0.0], [0.0, 1.0]]] * 3
 ZERO_L = [[0.0, 0.0], [0.0, 0.0]]
@@ -211,19 +210,11 @@ def test_same_seed_same_data_alone_in_sweep_and_any_worker_count(tmp_path, capsy
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_signal_stops_a_sweep_with_partial_statistics(tmp_path, sig, code):
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "arm_testbed.cli", "sweep", "--episodes", "50", "--duration", "600",
-         "--out", str(tmp_path), "--json"],
-        cwd=paths.ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        time.sleep(6.0)  # imports, the gain check, then the batch is running
-        assert proc.poll() is None, proc.communicate()
-        proc.send_signal(sig)
-        out, err = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == code, err
+    # the signal lands 2 s into the batch (its first blocks are done), however slow the start-up
+    rc, _, out, err = signal_at_phase(["sweep", "--episodes", "50", "--duration", "600",
+                                       "--out", str(tmp_path), "--json"], "sweep episodes", sig,
+                                      after_s=2.0)
+    assert rc == code, err
     summary = json.loads(out)
     assert summary["interrupted"] is True
     assert 0 < summary["ms_covers_until_s"] < 600 and summary["ms_bound"] > 0
@@ -232,49 +223,6 @@ def test_signal_stops_a_sweep_with_partial_statistics(tmp_path, sig, code):
 
 
 # -- issue 16: reliability gaps found from outside ------------------------------------------------
-def _phases_env() -> dict:
-    return dict(os.environ, ARM_TESTBED_PHASES="1")
-
-
-def signal_at_phase(argv: list[str], phase: str, sig: int, timeout: float = 180
-                    ) -> tuple[int, float, str, str]:
-    """Start the real CLI, send ``sig`` as soon as it announces ``phase`` on stderr; returns
-    (exit code, seconds from the signal to the process's end, stdout, stderr)."""
-    proc = subprocess.Popen([sys.executable, "-m", "arm_testbed.cli", *argv], cwd=paths.ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=_phases_env())
-    lines: queue.Queue = queue.Queue()
-
-    def pump() -> None:
-        for line in proc.stderr:
-            lines.put(line)
-        lines.put(None)
-
-    reader = threading.Thread(target=pump, daemon=True)
-    reader.start()
-    seen: list[str] = []
-    try:
-        while True:
-            line = lines.get(timeout=timeout)
-            assert line is not None, f"ended before phase {phase!r}: {''.join(seen)}"
-            seen.append(line)
-            if line.strip() == f"arm-testbed: phase: {phase}":
-                break
-        sent = time.monotonic()
-        proc.send_signal(sig)
-        proc.wait(timeout=60)
-        elapsed = time.monotonic() - sent
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    reader.join(10)
-    while not lines.empty():
-        line = lines.get()
-        if line:
-            seen.append(line)
-    return proc.returncode, elapsed, proc.stdout.read(), "".join(seen)
-
-
 def _assert_stopped(rc: int, elapsed: float, err: str, sig: int, phase: str) -> None:
     assert rc == 128 + sig, err
     assert elapsed < 1.0, f"{elapsed:.2f} s from the signal to the exit during {phase}"
