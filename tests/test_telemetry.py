@@ -305,10 +305,12 @@ def test_writer_threads_do_not_change_the_bytes(tmp_path, monkeypatch):
     assert sum(isinstance(r, Chunk) for r in logs[True]) == 4  # 3 whole blocks and the rest
     assert logs[True] == logs[False]
 
-def test_small_chunk_that_lz4_cannot_shrink_is_written_uncompressed(logged, tmp_path):
-    """A block of ticks is LZ4-compressed; an events-only chunk (the closing log line) that LZ4
-    would not shrink is stored uncompressed (pymcap-cli doctor: CHUNK_COMPRESSION_INEFFICIENT),
-    and every message reads back either way."""
+@pytest.mark.parametrize("compression", ["lz4", "zstd"])
+def test_small_chunk_that_lz4_cannot_shrink_is_written_uncompressed(logged, tmp_path, compression):
+    """A block of ticks is compressed (zstd, or LZ4 as logs were before); an events-only chunk
+    (the closing log line) that LZ4 would not shrink is stored uncompressed (pymcap-cli doctor:
+    CHUNK_COMPRESSION_INEFFICIENT), zstd's smaller frame does shrink it, and every message reads
+    back either way."""
     from mcap.records import Chunk
     from mcap.stream_reader import StreamReader
 
@@ -317,15 +319,19 @@ def test_small_chunk_that_lz4_cannot_shrink_is_written_uncompressed(logged, tmp_
     log = mcap_log.McapLog(path, record={"format": "test"}, run_info={},
                            shapes=result.recorder.shapes,
                            geometry={"link_length_m": 0.2, "payload_radius_m": [0.05]},
-                           create_time_ns=0)
+                           create_time_ns=0, compression=compression)
     log.write(result.columns, 0, 1000, [log.scene_message(0.0, 1)])
     log.write(result.columns, 1000, 1000, [log.log_message(1.0, "end")])
     log.close({"status": "ok"})
     with open(path, "rb") as f:
         chunks = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
-    assert [c.compression for c in chunks] == ["lz4", ""]
+    small = "" if compression == "lz4" else "zstd"
+    assert [c.compression for c in chunks] == [compression, small]
     assert len(chunks[0].data) < chunks[0].uncompressed_size
-    assert len(chunks[1].data) == chunks[1].uncompressed_size
+    if compression == "lz4":
+        assert len(chunks[1].data) == chunks[1].uncompressed_size
+    else:
+        assert len(chunks[1].data) < chunks[1].uncompressed_size
     with open(path, "rb") as f:
         topics = Counter(ch.topic for _, ch, _ in make_reader(f).iter_messages())
     assert topics[mcap_log.LOG_TOPIC] == 1 and topics[mcap_log.SCENE_TOPIC] == 1
