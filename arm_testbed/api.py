@@ -142,7 +142,7 @@ def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,
              name: str | None = None, mcap: bool = True, rrd: bool = True, force: bool = False,
              allow_unverified: bool = False, should_stop=None, keep_columns: bool = True,
              disturbance=None, disturbance_params: str | Path | None = None,
-             randomize=None) -> Result:
+             randomize=None, log_rate: str | float = "full") -> Result:
     """Run one episode, as ``arm-testbed run`` does (same seed → the same mode path and the
     same numbers).
 
@@ -183,6 +183,10 @@ def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,
         plants"), drawn from ``seed``; the law keeps its design model. The summary's
         ``randomized`` gives the design and drawn values.
     disturbance_params : str or Path, optional
+    log_rate : "full" or float
+        The rate (Hz) the MCAP's tick channels are written at, as ``run --log-rate``: every
+        channel sampled (not averaged) at every k-th control tick, k = control rate / log_rate
+        a whole number; "full": every tick.
 
     Returns
     -------
@@ -190,10 +194,12 @@ def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,
     """
     from arm_testbed.harness.run import RunOptions, check_gains, run_one, size_estimate
     from arm_testbed.harness.run_info import RunInfo
+    from arm_testbed.telemetry.log_rate import parse_stride
     from arm_testbed.telemetry.outputs import RunOutputs
 
     setup = _setup(scenario, controller, controller_params, seed, duration_s, randomize)
     setup = _with_disturbance(setup, disturbance, disturbance_params)
+    stride = parse_stride(log_rate, 1.0 / setup.period_s, "log_rate")
     info = RunInfo.of(setup, check_gains(setup, allow_unverified))
     outputs = None
     writes = out is not None and (mcap or rrd)
@@ -209,7 +215,8 @@ def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,
         report = run_one(setup, outputs, RunOptions(should_stop=should_stop,
                                                     keep_columns=keep_columns,
                                                     open_at_start=False,
-                                                    estimate=estimate.as_dict()), info)
+                                                    estimate=estimate.as_dict(),
+                                                    log_stride=stride), info)
     finally:
         if outputs is not None:
             outputs.release()

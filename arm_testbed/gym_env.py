@@ -44,7 +44,8 @@
   ``info["randomized"]`` gives the design and drawn values.
 - **Recording**: ``record_dir=DIR`` writes each episode as ``DIR/<record_name>_ep<NNNN>.mcap``
   (and ``.rrd`` with ``record_rrd=True``) through the same telemetry as ``run``; ``arm-testbed
-  replay``/``figures``/``view`` read them (there is no plug-in to re-simulate: no --verify).
+  replay``/``figures``/``view`` read them (there is no plug-in to re-simulate: no --verify);
+  ``record_log_rate`` ("full" or Hz, as ``run --log-rate``) decimates them.
 - **Rendering**: ``render_mode="rgb_array"`` renders MuJoCo's scene offscreen (``mujoco.Renderer``);
   headless machines need an OpenGL backend: ``MUJOCO_GL=osmesa`` with ``libosmesa6`` installed
   or ``MUJOCO_GL=egl`` (with a GPU driver's EGL, or Mesa's).
@@ -96,6 +97,7 @@ class MarkovArmEnv(gymnasium.Env):
                  control_period_s: float | None = None,
                  record_dir: str | Path | None = None, record_name: str = "gym",
                  record_rrd: bool = False, record_force: bool = False,
+                 record_log_rate: str | float = "full",
                  render_mode: str | None = None, width: int = 480, height: int = 360,
                  dtype: str | type = np.float64, normalize_action: bool = False,
                  reward_scale: float = 1.0, randomize=None) -> None:
@@ -148,6 +150,9 @@ class MarkovArmEnv(gymnasium.Env):
         self.sink = None
         self.record_dir = Path(record_dir) if record_dir is not None else None
         self.record_name, self.record_rrd, self.record_force = record_name, record_rrd, record_force
+        from arm_testbed.telemetry.log_rate import parse_stride
+
+        self.record_stride = parse_stride(record_log_rate, 1.0 / self.period_s, "record_log_rate")
         self.width, self.height = int(width), int(height)
         self._renderer = None
         self._telemetry = None
@@ -328,7 +333,8 @@ class MarkovArmEnv(gymnasium.Env):
         setup = Setup(self.sc, BuiltinLaw(self.params), ep_seed, self.duration_s)
         self._run_info = RunInfo.of(setup, {"verdict": NOT_APPLICABLE}, controller=spec.spec,
                                     kind="gymnasium")
-        self._telemetry = open_telemetry(setup, outputs, self._run_info, params=spec)
+        self._telemetry = open_telemetry(setup, outputs, self._run_info, params=spec,
+                                         log_stride=self.record_stride)
 
     def _finish_recording(self) -> None:
         tel = self._telemetry

@@ -114,10 +114,14 @@ def main(args) -> int:
     phase = draw_phase(phase.cols, log.record, log.run_info, out / f"{stem}_phase.png")
     if args.json:
         print(json.dumps({"log": str(args.log), "png": str(png), "phase_png": str(phase),
-                          "ticks": log.ticks, "complete": log.complete}))
+                          "ticks": log.ticks, "complete": log.complete,
+                          "log_rate_hz": log.log_rate_hz, "log_stride": log.log_stride}))
     else:
+        from arm_testbed.commands.replay import rate_line
+
         print(f"figure: {png}" + ("" if log.complete else f" (partial log: {log.how_much()})"))
         print(f"phase plane: {phase}")
+        print(rate_line(log))
     if not log.complete:  # the same rule as replay: drawn from what was read, exit 1
         print(f"arm-testbed: {args.log}: damaged or incomplete MCAP log "
               f"({'; '.join(log.problems)}); figures drawn from {log.how_much()}",

@@ -79,7 +79,9 @@ def main(args) -> int:
     match = None
     compared = [k for k in METRIC_KEYS if k in ran]  # older logs lack the settled metrics
     compared += [k for k in TASK_KEYS if k in ran and k in metrics]  # tracking, limits
-    if log.summary is not None and all(k in ran for k in METRIC_KEYS if k not in SETTLED_KEYS):
+    # a decimated log's metrics are of its samples: not comparable with the run's
+    if log.summary is not None and log.log_stride == 1 \
+            and all(k in ran for k in METRIC_KEYS if k not in SETTLED_KEYS):
         match = all(_same(metrics[k], ran[k]) for k in compared)
     out: dict = {k: log.run_info.get(k, ran.get(k)) for k in RUN_KEYS}
     out.update(metrics)
@@ -93,6 +95,9 @@ def main(args) -> int:
         "problems": log.problems,
         "messages": log.messages,
         "ticks": log.ticks,
+        # the rate the ticks were read at (Hz; a log without the record: full rate)
+        "log_rate_hz": log.log_rate_hz,
+        "log_stride": log.log_stride,
         "time_span_s": list(log.time_span_s) if log.time_span_s else None,
         "metrics_match_run": match,
         "rrd": str(args.rrd) if args.rrd is not None else None,
@@ -177,12 +182,15 @@ def _print(s: dict, log) -> None:
           f"seed {s['seed']}, {f(s['duration_s'], 'g')} s; status {s['status']}")
     print(f"  read {log.how_much()} ({log.reader} read); "
           + ("complete" if log.complete else "INCOMPLETE: " + "; ".join(log.problems)))
+    print(f"  {rate_line(log)}")
     print(f"  x_rms {f(s['x_rms'])}   x_final {f(s['x_final'])}   dob_err_rms {f(s['dob_err_rms'])}   "
           f"nn_err_rms {f(s['nn_err_rms'])}")
     print(f"  {settled_line(s)}")
     print(f"  saturation {f(100 * s['saturation_fraction'], '.1f')} % of ticks, "
           f"u_max {f(s['u_max'], '.3g')}, applied_max {f(s['applied_max'], '.3g')}, "
           f"max |theta| {f(s['theta_norm_max'], '.3g')}; {s['mode_switches']} mode switches")
+    if s["metrics_match_run"] is None and log.log_stride > 1:
+        print("  metrics are of the logged samples (not compared with the run's)")
     if s["metrics_match_run"] is not None:
         print("  metrics identical to the run's" if s["metrics_match_run"]
               else "  metrics DIFFER from the run's")
@@ -198,3 +206,13 @@ def _print(s: dict, log) -> None:
         print(f"  verify: {'identical' if v['identical'] else 'DIFFERENT'} "
               f"({v['compared_ticks']} ticks compared bit for bit)"
               + ("" if v["identical"] else f": {_describe_diff(v['first_difference'])}"))
+
+
+def rate_line(log) -> str:
+    """Which rate a log's ticks were read at, in words (``replay``, ``figures``)."""
+    hz = log.log_rate_hz
+    rate = f"{hz:g} Hz" if hz else "?"
+    if log.log_stride == 1:
+        return f"log rate: full ({rate}, every control tick)"
+    return (f"log rate: {rate}, every {log.log_stride}th control tick (sampled, events at full "
+            "rate)")

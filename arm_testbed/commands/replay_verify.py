@@ -200,10 +200,23 @@ class _Comparison:
 
         for c in plugin_signals.signal_columns(sim):
             self.fields.setdefault(c, (plugin_signals.SIGNALS_TOPIC, plugin_signals.field_name(c)))
-        logged = self.passage.take(n)
+        stride = self.passage.log.log_stride  # a decimated log: its ticks only (log_rate.py)
+        rows_at = None
+        if stride > 1:
+            from arm_testbed.telemetry import log_rate
+
+            rows_at = log_rate.sampled_rows(k0, n, stride)
+            sim = {k: np.asarray(v)[rows_at] for k, v in sim.items()}
+            if not len(rows_at):
+                return
+        logged = self.passage.take(len(sim["t"]))
         if logged is None:
             return
         m = len(logged["t"])
+
+        def tick(r: int) -> int:
+            return k0 + (int(rows_at[r]) if rows_at is not None else r)
+
         best = None
         for col, (topic, fld) in self.fields.items():
             if col not in logged or col not in sim:
@@ -221,12 +234,12 @@ class _Comparison:
             rel = _rel_diff(a[rows], b[rows])
             j = int(np.argmax(rel))
             if rel[j] > self.max_rel[0] or self.max_rel[1] is None:
-                self.max_rel = (float(rel[j]), col, k0 + int(rows[j]))
+                self.max_rel = (float(rel[j]), col, tick(int(rows[j])))
             if self.first is None and (best is None or rows[0] < best[0]):
                 best = (int(rows[0]), topic, fld, col, float(rel[0]))
         if best is not None:
             r, topic, fld, col, rel0 = best
-            self.first = {"topic": topic, "field": fld, "tick": k0 + r, "t": float(sim["t"][r]),
+            self.first = {"topic": topic, "field": fld, "tick": tick(r), "t": float(sim["t"][r]),
                           "logged": _jsonable(logged[col][r]), "resimulated": _jsonable(sim[col][r]),
                           "column": col, "rel_diff": _finite(rel0)}
         self.compared += m
@@ -261,8 +274,10 @@ def verify(passage: LogPass, plugin_arg: str | None = None, plugin_params: Path 
         return not_verified(str(exc), exc.flag)
     cmp.sim_known(result.recorder.events)
     passage.drain()  # the rest of a log longer than the re-simulation
-    n_log, n_sim = log.ticks, cmp.sim_rows
-    diff = _first_difference(cmp, log, result, record, min(n_log, n_sim), n_log, n_sim)
+    stride = log.log_stride
+    n_log, n_sim = log.ticks, -(-cmp.sim_rows // stride)  # the ticks a log at its rate holds
+    diff = _first_difference(cmp, log, result, record, min(n_log * stride, cmp.sim_rows),
+                             n_log, n_sim)
     if diff is not None and cmp.max_rel[1] is not None:
         diff.update(max_rel_diff=_finite(cmp.max_rel[0]), max_rel_diff_column=cmp.max_rel[1],
                     max_rel_diff_tick=cmp.max_rel[2])

@@ -29,6 +29,9 @@ def main(args) -> int:
     sc, params, seed, duration = setup.scenario, setup.params, setup.seed, setup.duration_s
     out_dir = runner.out_dir(args.out)
     name = runner.run_name(sc, params, seed, args.name)
+    from arm_testbed.telemetry import log_rate
+
+    stride = log_rate.parse_stride(args.log_rate, 1.0 / setup.period_s)
     outputs = RunOutputs(out_dir, name, mcap=not args.no_mcap, rrd=not args.no_rrd,
                          force=args.force)
     outputs.check()  # an existing target: one-line InputError, nothing written
@@ -46,7 +49,7 @@ def main(args) -> int:
               f"({params.path}); --allow-unverified given, recorded in the log", file=sys.stderr)
     outputs, png = _claim(args, outputs, sc, params, seed)  # the name is ours until the end
     try:
-        return _run(args, setup, outputs, png, info, estimate)
+        return _run(args, setup, outputs, png, info, estimate, stride)
     finally:
         outputs.release()
 
@@ -82,7 +85,7 @@ def _claim(args, outputs: RunOutputs, sc, params, seed: int) -> tuple[RunOutputs
     raise AssertionError("unreachable")
 
 
-def _run(args, setup, outputs, png, info: RunInfo, estimate) -> int:
+def _run(args, setup, outputs, png, info: RunInfo, estimate, stride: int = 1) -> int:
     if png is not None:  # matplotlib loads on a thread while the episode's kernel (nogil) runs
         from arm_testbed.commands.figures import preload_figures
 
@@ -91,7 +94,7 @@ def _run(args, setup, outputs, png, info: RunInfo, estimate) -> int:
         with interrupt.phase("episode"):
             options = RunOptions(should_stop=stop, settled_from_s=args.settled_from,
                                  spawn=args.spawn, estimate=estimate.as_dict(),
-                                 phases=True)
+                                 phases=True, log_stride=stride)
             report = run_one(setup, outputs, options, info)
     result, summary = report.result, report.summary
     summary["png"] = None

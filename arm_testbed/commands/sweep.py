@@ -29,6 +29,9 @@ def main(args) -> int:
         verdict = check_gains(setup, args.allow_unverified)
     name = args.name or f"sweep_{sc.name}_{params.path.stem}_seed{seed}_n{args.episodes}"
     paths.check_new(out / f"{name}.png", args.force, "pass --force to overwrite it, or --name")
+    from arm_testbed.telemetry import log_rate
+
+    stride = log_rate.parse_stride(args.log_rate, 1.0 / setup.period_s)  # exit 2 before running
     log = None
     claimed = [RunOutputs(out, name, mcap=False, rrd=False)]  # the figure's name
     if args.log_episodes:
@@ -43,20 +46,20 @@ def main(args) -> int:
     try:  # another live sweep of these names: exit 2 before anything runs
         for o in claimed:
             o.claim()
-        return _sweep(args, setup, out, name, verdict, log, estimate)
+        return _sweep(args, setup, out, name, verdict, log, estimate, stride)
     finally:
         for o in claimed:
             o.release()
 
 
-def _sweep(args, setup, out, name, verdict, log, estimate) -> int:
+def _sweep(args, setup, out, name, verdict, log, estimate, stride: int = 1) -> int:
     sc, params, seed, duration = setup.scenario, setup.params, setup.seed, setup.duration_s
     t0 = time.perf_counter()
     with stop_on_signals() as stop, interrupt.phase("sweep"), tqdm(
             total=args.episodes, unit="ep", file=sys.stderr, disable=None, desc="sweep") as bar:
         try:
             res = sweep(setup, episodes=args.episodes, verdict=verdict,
-                        sample_rates=args.sample_rates,
+                        sample_rates=args.sample_rates, log_stride=stride,
                         workers=args.workers, progress=bar.update, stop=stop, log=log,
                         cluster=args.cluster, connect_timeout_s=args.connect_timeout,
                         jobs=args.jobs, unit_episodes=args.unit_episodes)

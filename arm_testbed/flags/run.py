@@ -22,6 +22,10 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--no-mcap", action="store_true", help="do not write <name>.mcap")
     p.add_argument("--no-rrd", action="store_true", help="do not write <name>.rrd")
+    p.add_argument("--log-rate", default="full", metavar="full|HZ",
+                   help="the rate the log's tick channels are written at: full (every control tick, "
+                   "the default) or HZ, every channel sampled (not averaged) at every k-th tick, "
+                   "k = control rate / HZ a whole number; events at full rate (default: full)")
     p.add_argument("--spawn", action="store_true",
                    help="stream live to a spawned Rerun viewer (besides the .rrd unless --no-rrd)")
     p.add_argument("--force", action="store_true",

@@ -34,6 +34,10 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--log-episodes", type=common.positive_int, default=None, metavar="K",
                    help="also write the MCAP log of the first K episodes into --out (default: none)")
+    p.add_argument("--log-rate", default="full", metavar="full|HZ",
+                   help="the rate the episode logs' tick channels are written at: full (every control tick, "
+                   "the default) or HZ, every channel sampled (not averaged) at every k-th tick, "
+                   "k = control rate / HZ a whole number; events at full rate (default: full)")
     p.add_argument("--allow-unverified", action="store_true",
                    help="sweep even when the gain checker rejects the controller's gains")
     p.add_argument("--cluster", nargs="?", const="", default=None, metavar="ADDR",

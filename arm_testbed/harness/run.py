@@ -45,6 +45,8 @@ class RunOptions:
         The size estimate, the summary's ``estimate`` key.
     phases : bool
         Name the closing phase (``closing the logs``) for the interrupted message (a command).
+    log_stride : int
+        Control ticks per logged tick (telemetry/log_rate.py; 1: every tick).
     """
 
     should_stop: Callable[[], bool] | None = None
@@ -55,6 +57,7 @@ class RunOptions:
     open_at_start: bool = True
     estimate: dict | None = None
     phases: bool = False
+    log_stride: int = 1
 
 
 @dataclass
@@ -116,7 +119,8 @@ def episode_summary(info: RunInfo | dict, result, sc) -> dict:
     }
 
 
-def open_telemetry(setup: Setup, outputs, info: RunInfo, *, params=None, spawn: bool = False):
+def open_telemetry(setup: Setup, outputs, info: RunInfo, *, params=None, spawn: bool = False,
+                   log_stride: int = 1):
     """The run's :class:`~arm_testbed.telemetry.outputs.Telemetry` on ``outputs``.
 
     Parameters
@@ -130,12 +134,14 @@ def open_telemetry(setup: Setup, outputs, info: RunInfo, *, params=None, spawn: 
         What the log records as the controller, instead of the setup's (a Gymnasium agent).
     spawn : bool
         Stream to a spawned Rerun viewer.
+    log_stride : int
+        Control ticks per logged tick (telemetry/log_rate.py; 1: every tick).
     """
     from arm_testbed.telemetry.outputs import Telemetry
 
     return Telemetry(outputs, sc=setup.scenario, params=setup.params if params is None else params,
                      seed=setup.seed, duration_s=setup.duration_s, overrides=setup.overrides,
-                     run_info=info.as_dict(), spawn=spawn)
+                     run_info=info.as_dict(), spawn=spawn, log_stride=log_stride)
 
 
 def close_telemetry(telemetry, info: RunInfo, result, sc, estimate: dict | None = None) -> dict:
@@ -186,7 +192,8 @@ def run_one(setup: Setup, outputs, options: RunOptions, info: RunInfo) -> RunRep
     telemetry = None
     try:
         if outputs is not None:
-            telemetry = open_telemetry(setup, outputs, info, spawn=options.spawn)
+            telemetry = open_telemetry(setup, outputs, info, spawn=options.spawn,
+                                       log_stride=options.log_stride)
         sc = setup.scenario
         seed = sc.seed if setup.seed is None else setup.seed
         duration = sc.duration_s if setup.duration_s is None else setup.duration_s

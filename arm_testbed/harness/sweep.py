@@ -17,7 +17,8 @@ SEEDS_FROM = "numpy SeedSequence(seed).spawn(episodes)"
 
 
 def sweep(setup: Setup, *, episodes: int, verdict: dict | None = None,
-          log: tuple[Path, str, int] | None = None, **kw) -> montecarlo.SweepResult:
+          log: tuple[Path, str, int] | None = None, log_stride: int = 1,
+          **kw) -> montecarlo.SweepResult:
     """Run the sweep of ``setup`` (its scenario object as it is, its law, seed and horizon).
 
     Parameters
@@ -32,6 +33,8 @@ def sweep(setup: Setup, *, episodes: int, verdict: dict | None = None,
     log : (folder, prefix, k), optional
         Write the first k episodes' MCAP logs as ``run`` writes them
         (``<folder>/<prefix>_ep<NNNN>.mcap``).
+    log_stride : int
+        Control ticks per logged tick of those logs (telemetry/log_rate.py; 1: every tick).
     **kw
         :func:`arm_testbed.sim.montecarlo.run_sweep`'s options (sample_rates, workers,
         progress, stop, l2_episodes, engine, cluster, client, connect_timeout_s, jobs,
@@ -53,7 +56,7 @@ def sweep(setup: Setup, *, episodes: int, verdict: dict | None = None,
             one = Setup(setup.scenario, setup.law, seed, setup.duration_s, setup.overrides)
             info = RunInfo.of(one, verdict or {"verdict": None}, sweep_log=name)
             run_one(one, RunOutputs(folder, name, mcap=True, rrd=False),
-                    RunOptions(should_stop=stop, exogenous=exo), info)
+                    RunOptions(should_stop=stop, exogenous=exo, log_stride=log_stride), info)
 
     return montecarlo.run_sweep(setup.scenario, setup.params, setup.overrides, episodes=episodes,
                                 seed=setup.seed, duration_s=setup.duration_s,

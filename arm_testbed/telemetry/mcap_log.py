@@ -203,7 +203,7 @@ class McapLog:
 
     def __init__(self, path: Path, *, record: dict, run_info: dict, shapes: dict[str, tuple],
                  geometry: dict, bulk: bool = True, create_time_ns: int | None = None,
-                 compression: str = COMPRESSION) -> None:
+                 compression: str = COMPRESSION, log_stride: int = 1) -> None:
         self.path = Path(path)
         kind = _COMPRESSION_TYPES[compression]
         if kind == CompressionType.ZSTD:
@@ -252,6 +252,14 @@ class McapLog:
         # the platform the numbers were computed on (arm_testbed/platform_fingerprint.py)
         meta["platform"] = json.dumps(record.get("platform", {}))
         self._w.add_metadata(RUN_METADATA, meta)
+        dt = record.get("control_dt_s")
+        if dt:  # the rate of each channel (telemetry/log_rate.py)
+            from arm_testbed.telemetry import log_rate
+
+            ticks = [t for t in (*TICK_TOPICS, *(spec[0] for spec, _ in OPTIONAL_TOPICS))
+                     if t in self._channels]
+            self._w.add_metadata(log_rate.LOG_RATE_METADATA, log_rate.metadata(
+                log_stride, 1.0 / float(dt), ticks, (MODE_TOPIC, SCENE_TOPIC, LOG_TOPIC)))
         now = time.time_ns() if create_time_ns is None else int(create_time_ns)
         for name, media, text in (
             ("scenario.toml", "application/toml", record.get("scenario_toml", "")),

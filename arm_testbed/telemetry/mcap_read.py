@@ -135,6 +135,17 @@ class LogStream(_ReadExtent):
         self.summary: dict | None = _json(summ, "summary", None) if summ is not None else None
         self.stop: dict = _json(summ, "stop", {}) if summ is not None else {}
         self.shapes = {k: tuple(v) for k, v in self.layout.get("columns", {}).items()}
+        # the rate the ticks were logged at (telemetry/log_rate.py; logs before it: full rate)
+        from arm_testbed.telemetry import log_rate
+
+        dt = (self.record or {}).get("control_dt_s")
+        try:
+            dt = float(dt) if dt else float(meta.get("control_dt_s", "nan"))
+        except ValueError:
+            dt = float("nan")
+        dt = dt if dt == dt and dt > 0 else None
+        self.log_stride, self.log_rate_hz = log_rate.read(
+            self.metadata.get(log_rate.LOG_RATE_METADATA), dt)
         self.messages = 0
         self.ticks = 0
         self.topic_counts: dict[str, int] = {ch.topic: 0 for ch in self.channels.values()}

@@ -39,6 +39,7 @@ import numpy as np
 
 from arm_testbed import interrupt
 from arm_testbed.errors import InputError, OutputError
+from arm_testbed.telemetry import log_rate
 from arm_testbed.telemetry.sinks import (
     McapSink,
     RerunSink,
@@ -234,8 +235,10 @@ class Telemetry:
 
     def __init__(self, outputs: RunOutputs, *, sc, params, seed: int, duration_s: float,
                  overrides: dict | None = None, run_info: dict | None = None, spawn: bool = False,
-                 flush_every_s: float = 1.0, overlap: bool | None = None) -> None:
+                 flush_every_s: float = 1.0, overlap: bool | None = None,
+                 log_stride: int = 1) -> None:
         self.outputs = outputs
+        self.log_stride = max(1, int(log_stride))  # control ticks per logged tick (log_rate.py)
         self.overlap = writer_threads_default() if overlap is None else overlap
         self.sc, self.params = sc, params
         self.seed, self.duration_s = seed, duration_s
@@ -299,7 +302,7 @@ class Telemetry:
             try:
                 self._add(McapSink(part_path(out.mcap), out.mcap, record=self.record,
                                    run_info=self.run_info, shapes=shapes, geometry=self.geometry,
-                                   overlap=self.overlap))
+                                   overlap=self.overlap, log_stride=self.log_stride))
             except SinkFailed as f:
                 self._fail(McapSink.name, part_path(out.mcap), f.message)
         if out.rrd is not None or self.spawn:
@@ -353,7 +356,10 @@ class Telemetry:
             self._ev = len(evs)
         if n:
             self._last_t = float(cols["t"][n - 1])
-        block = TelemetryBlock(cols, n, events, self.written * self.Tc, b * self.Tc,
+        # the sinks get the logged ticks only (telemetry/log_rate.py: sampled, not averaged);
+        # the events all
+        logged, m = log_rate.sample(cols, self.written, n, self.log_stride)
+        block = TelemetryBlock(logged, m, events, self.written * self.Tc, b * self.Tc,
                                first=self.written == 0 and n > 0, start_text=self._start_text(),
                                final=final, end_summary=summary if final else None,
                                last_t=self._last_t)

@@ -184,14 +184,15 @@ class McapSink:
     name = "mcap"
 
     def __init__(self, part: Path, target: Path, *, record: dict, run_info: dict,
-                 shapes: dict, geometry: dict, overlap: bool) -> None:
+                 shapes: dict, geometry: dict, overlap: bool, log_stride: int = 1) -> None:
         from arm_testbed.telemetry.mcap_log import McapLog
 
         self.part, self.target = part, target
         self._kept_t = 0.0  # simulated time up to which the file is complete (s)
         try:
             self.log: McapLog | None = McapLog(part, record=record, run_info=run_info,
-                                               shapes=shapes, geometry=geometry)
+                                               shapes=shapes, geometry=geometry,
+                                               log_stride=log_stride)
         except OSError as exc:
             self.log = None
             raise SinkFailed(write_failed(exc, 0.0)) from None
