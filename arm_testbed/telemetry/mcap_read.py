@@ -76,6 +76,8 @@ class LogData(_ReadExtent):
     reader: str = "indexed"  # or "stream" (prefix recovery)
     scenes: int = 0
     log_times: dict[str, np.ndarray] = field(default_factory=dict)  # per tick topic
+    log_stride: int = 1  # control ticks per logged tick (telemetry/log_rate.py)
+    log_rate_hz: float | None = None  # the rate the ticks were logged at (Hz)
 
     @property
     def ticks(self) -> int:
@@ -315,6 +317,7 @@ def read_log(path: str | Path) -> LogData:
         problems=log.problems, reader=log.reader, scenes=log.scenes,
         log_times={t: (np.concatenate(v) if v else np.zeros(0, dtype=np.uint64))
                    for t, v in times.items()},
+        log_stride=log.log_stride, log_rate_hz=log.log_rate_hz,
     )
 
 
