@@ -228,3 +228,14 @@ def test_an_old_lz4_log_without_the_rate_reads_as_full_rate(logs, tmp_path, caps
     out = json.loads(capsys.readouterr().out)
     assert out["log_rate_hz"] == 1000.0 and out["log_stride"] == 1
     assert out["verify"]["outcome"] == "identical" and out["verify"]["compared_ticks"] == 2000
+
+
+def test_bench_row_log_bytes_per_sim_s(tmp_path):
+    """The row at the quick sizes: bytes per simulated second of both files, both rates."""
+    from arm_testbed.experiments.bench.common import QUICK, Context
+    from arm_testbed.experiments.bench.log_size import log_bytes_per_sim_s
+
+    row = log_bytes_per_sim_s(Context(QUICK, True, tmp_path)).to_json()
+    assert row["mcap"] > row["mcap_100hz"] > 0 and row["rrd"] > row["rrd_100hz"] > 0
+    assert row["ratio"] == max(row["mcap"], row["rrd"]) / 1e3
+    assert row["met"] == (row["ratio"] <= 150.0)

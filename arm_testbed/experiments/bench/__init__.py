@@ -16,6 +16,7 @@ Rows (keys of the JSON object; modules in parentheses):
 - ``episode_vs_ode`` (``episodes``): the same episode against the scipy ODE reference plant
   (:class:`arm_testbed.plant.ode.OdePlant`) of the same closed loop and controller;
 - ``telemetry_overhead`` (``episodes``): the same episode with and without recording;
+- ``log_bytes_per_sim_s`` (``log_size``): bytes per simulated second of each file;
 - ``montecarlo_vs_rollout`` (``sweeps``): ``arm-testbed sweep`` (streamed statistics) against
   ``mujoco.rollout`` of the same number of arm-steps on all cores (``baselines``);
 - ``montecarlo_vs_serial`` (``sweeps``): the same sweep against the single-episode path,

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from arm_testbed.experiments.bench import (
     episodes,
+    log_size,
     memory,
     redraw,
     replay,
@@ -34,6 +35,7 @@ ROWS: dict[str, Callable[[Context], BenchRow]] = {
     "episode_vs_physics": episodes.episode_vs_physics,
     "episode_vs_ode": episodes.episode_vs_ode,
     "telemetry_overhead": episodes.telemetry_overhead,
+    "log_bytes_per_sim_s": log_size.log_bytes_per_sim_s,
     "montecarlo_vs_rollout": sweeps.montecarlo_vs_rollout,
     "montecarlo_vs_serial": sweeps.montecarlo_vs_serial,
     "sweep_thread_scaling": sweeps.sweep_thread_scaling,
