@@ -76,6 +76,8 @@ class LogData(_ReadExtent):
     reader: str = "indexed"  # or "stream" (prefix recovery)
     scenes: int = 0
     log_times: dict[str, np.ndarray] = field(default_factory=dict)  # per tick topic
+    log_stride: int = 1  # control ticks per logged tick (telemetry/log_rate.py)
+    log_rate_hz: float | None = None  # the rate the ticks were logged at (Hz)
 
     @property
     def ticks(self) -> int:
@@ -135,6 +137,17 @@ class LogStream(_ReadExtent):
         self.summary: dict | None = _json(summ, "summary", None) if summ is not None else None
         self.stop: dict = _json(summ, "stop", {}) if summ is not None else {}
         self.shapes = {k: tuple(v) for k, v in self.layout.get("columns", {}).items()}
+        # the rate the ticks were logged at (telemetry/log_rate.py; logs before it: full rate)
+        from arm_testbed.telemetry import log_rate
+
+        dt = (self.record or {}).get("control_dt_s")
+        try:
+            dt = float(dt) if dt else float(meta.get("control_dt_s", "nan"))
+        except ValueError:
+            dt = float("nan")
+        dt = dt if dt == dt and dt > 0 else None
+        self.log_stride, self.log_rate_hz = log_rate.read(
+            self.metadata.get(log_rate.LOG_RATE_METADATA), dt)
         self.messages = 0
         self.ticks = 0
         self.topic_counts: dict[str, int] = {ch.topic: 0 for ch in self.channels.values()}
@@ -304,6 +317,7 @@ def read_log(path: str | Path) -> LogData:
         problems=log.problems, reader=log.reader, scenes=log.scenes,
         log_times={t: (np.concatenate(v) if v else np.zeros(0, dtype=np.uint64))
                    for t, v in times.items()},
+        log_stride=log.log_stride, log_rate_hz=log.log_rate_hz,
     )
 
 
