@@ -246,7 +246,8 @@ def _result(report) -> Result:
 def sweep(scenario: Scenario | str | Path = "example2", controller=None, *, episodes: int = 100,
           seed: int | None = None, duration_s: float | None = None,
           controller_params: str | Path | None = None, sample_rates: bool = False,
-          workers: int | None = None, allow_unverified: bool = False, randomize=None) -> dict:
+          workers: int | None = None, allow_unverified: bool = False, randomize=None,
+          disturbance=None, disturbance_params: str | Path | None = None) -> dict:
     """Monte Carlo over ``episodes`` independent mode paths, as ``arm-testbed sweep --json``
     prints it (without the figure): ``ms_bound`` (sup_t E‖x(t)‖², rad²), ``x_final_p95`` (rad),
     ``x_final_quantiles``, ``saturation_fraction_mean``, ``l2_gain_p95`` (an estimate),
@@ -278,6 +279,10 @@ def sweep(scenario: Scenario | str | Path = "example2", controller=None, *, epis
     randomize : str, Path or dict, optional
         Distributions of the true plant (as :func:`simulate` takes them): a plant per episode,
         drawn from its seed (episode by episode); the summary adds ``randomized_summary``.
+    disturbance, disturbance_params : optional
+        A disturbance plug-in, as :func:`simulate` takes it: a fresh instance per episode
+        (``reset`` with the episode's seed), episode by episode; a ready object runs in this
+        process only. The summary adds ``disturbance`` (spec, SHA-256).
 
     Returns
     -------
@@ -295,6 +300,7 @@ def sweep(scenario: Scenario | str | Path = "example2", controller=None, *, epis
     from arm_testbed.sim import montecarlo
 
     setup = _setup(scenario, controller, controller_params, seed, duration_s, randomize)
+    setup = _with_disturbance(setup, disturbance, disturbance_params)
     verdict = check_gains(setup, allow_unverified)
     t0 = time.perf_counter()
     res = run_sweep(setup, episodes=episodes, sample_rates=sample_rates, workers=workers)

@@ -66,8 +66,8 @@ from arm_testbed.harness.run_info import NOT_APPLICABLE, RunInfo
 from arm_testbed.harness.setup import (
     BuiltinLaw,
     Setup,
-    refuse_disturbance_plugin,
     resolve_controller,
+    scenario_disturbance,
 )
 from arm_testbed.model import randomize as _randomize
 from arm_testbed.model import scenario as _scenario
@@ -98,14 +98,17 @@ class MarkovArmEnv(gymnasium.Env):
                  record_rrd: bool = False, record_force: bool = False,
                  render_mode: str | None = None, width: int = 480, height: int = 360,
                  dtype: str | type = np.float64, normalize_action: bool = False,
-                 reward_scale: float = 1.0, randomize=None) -> None:
+                 reward_scale: float = 1.0, randomize=None, disturbance=None,
+                 disturbance_params: str | Path | None = None) -> None:
         self.sc = _scenario.load(scenario)
         if randomize is not None:  # domain randomisation: a true plant per reset(seed=...)
             from arm_testbed.model.randomize import from_dict
 
             self.sc = _scenario.with_randomize(self.sc, from_dict(randomize))
         sc = self.sc
-        refuse_disturbance_plugin(sc, "the Gymnasium environment")
+        # a disturbance plug-in (``disturbance=`` a spec or an object; else the scenario's)
+        self.disturbance = _disturbance_spec(sc, disturbance, disturbance_params)
+        self._dist = None
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}")
         self.render_mode = render_mode
@@ -184,11 +187,14 @@ class MarkovArmEnv(gymnasium.Env):
         self._k = 0
         self._blk = 0
         self._done = self.n_ticks == 0
+        failed = self._start_disturbance(ep_seed)
         self._x = self.ep.x0.copy()
         self._mode = int(self.ep.sig[1][0])
         if self.n_ticks:
             self.ep.prepare_block(0, min(self.B, self.n_ticks))
             self._sense(0)
+        if failed is not None:  # the plug-in's reset raised: the episode ends at t = 0
+            return self._observation(), self._info(0.0, self._end(failed))
         return self._observation(), self._info(0.0, None)
 
     def step(self, action):
@@ -201,6 +207,10 @@ class MarkovArmEnv(gymnasium.Env):
             raise ValueError(f"action must be a finite torque (N·m), got {u}")
         ep, k, Tc = self.ep, self._k, self.period_s
         j = k - self._blk
+        if self._dist is not None:  # its torque on the true state, added to the tick's load
+            failed = self._disturb(k, j)
+            if failed is not None:
+                return self._observation(), 0.0, True, False, self._info(0.0, self._end(failed))
         code = ep.act_tick(k, j, u)
         applied = float(ep.rec.columns["sat_u"][j])
         self._k = k = k + 1
@@ -307,6 +317,43 @@ class MarkovArmEnv(gymnasium.Env):
             info["stop_reason"], info["stop_detail"] = stop
         return info
 
+    # -- a disturbance plug-in (plant/disturbance_plugin.py), as sim/tick_loop.py ticks it --
+    def _start_disturbance(self, ep_seed: int) -> tuple[str, float, str] | None:
+        """A fresh instance for the episode, ``reset(seed, x0, mode)``; the stop when it raises."""
+        self._dist = None
+        if self.disturbance is None:
+            return None
+        from arm_testbed.sim.tick_loop import reset_disturbance
+
+        self.result.disturbance = self.disturbance.record()
+        self._dist = self.disturbance.make()
+        failed = reset_disturbance(self._dist, ep_seed, self.ep.x0, int(self.ep.seg[1][0]))
+        return None if failed is None else (failed[0], 0.0, failed[1])
+
+    def _disturb(self, k: int, j: int) -> tuple[str, float, str] | None:
+        """Add the plug-in's ``torque(t_k, x_k, r_k)`` (N·m) to tick k's load; the stop when it
+        raises or returns no finite number."""
+        from arm_testbed.plant.disturbance_plugin import torque_value
+        from arm_testbed.sim.blocks import DISTURBANCE_ERROR
+
+        ep, t = self.ep, k * self.period_s
+        try:
+            tau = torque_value(self._dist.torque(t, ep.st[kernel.S_X][0].copy(),
+                                                 int(ep.st[kernel.S_MODE][0])))
+        except Exception as exc:  # noqa: BLE001 - the plug-in's failure ends its episode
+            return DISTURBANCE_ERROR, t, f"{type(exc).__name__}: {exc}"
+        load = ep.blk[3]
+        load[j] = load[j] + tau
+        return None
+
+    def _end(self, stop: tuple[str, float, str]) -> tuple[str, str]:
+        """End the episode at the un-acted tick with ``stop``; (reason, detail) for info."""
+        self._done = True
+        self._flush(self._k - self._blk)
+        record_stop(self.result, *stop)
+        self._finish_recording()
+        return stop[0], stop[2]
+
     # -- recording (the run's telemetry; arm_testbed/telemetry/outputs.py) -------------------
     def _agent_spec(self) -> PluginSpec:
         return PluginSpec(f"gymnasium agent ({ENV_ID})", "gymnasium", "agent", None, "",
@@ -325,7 +372,8 @@ class MarkovArmEnv(gymnasium.Env):
         outputs.check()
         outputs.claim()  # released when the recording is finished (_finish_recording)
         spec = self._agent_spec()
-        setup = Setup(self.sc, BuiltinLaw(self.params), ep_seed, self.duration_s)
+        setup = Setup(self.sc, BuiltinLaw(self.params), ep_seed, self.duration_s,
+                      disturbance=self.disturbance)
         self._run_info = RunInfo.of(setup, {"verdict": NOT_APPLICABLE}, controller=spec.spec,
                                     kind="gymnasium")
         self._telemetry = open_telemetry(setup, outputs, self._run_info, params=spec)
@@ -349,6 +397,20 @@ class MarkovArmEnv(gymnasium.Env):
         finally:
             tel.outputs.release()
         self.last_recording = summary
+
+
+def _disturbance_spec(sc, disturbance, params_file):
+    """The env's disturbance plug-in: ``disturbance`` a spec string (imported because it is
+    named here, ``params_file`` its ``[params]`` TOML) or an object with reset/torque; without
+    it the scenario's ``[disturbance] plugin``; None when neither."""
+    if disturbance is None:
+        return scenario_disturbance(sc)
+    from arm_testbed.plant import disturbance_plugin as dp
+
+    if isinstance(disturbance, str | Path):
+        return dp.load_disturbance(str(disturbance), None if params_file is None
+                                   else Path(params_file))
+    return dp.from_instance(disturbance)
 
 
 def register() -> None:

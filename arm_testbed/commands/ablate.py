@@ -17,14 +17,15 @@ from arm_testbed.experiments.ablation import (
     row_spec,
     short_run_note,
 )
-from arm_testbed.harness.setup import refuse_disturbance_plugin
+from arm_testbed.experiments.episode_lines import disturbance_flags
+from arm_testbed.harness.setup import command_disturbance
 from arm_testbed.sim.montecarlo import episode_seeds
 
 
 def main(args) -> int:
     sc, given = runner.load_setup(args.scenario, args.controller, None,
                                   args.controller_params)  # validate before running
-    refuse_disturbance_plugin(sc, "ablate")
+    dist = command_disturbance(sc, args)  # imported: the user named it (or its scenario)
     if args.randomize is not None:  # a bad file: exit 2 before any episode
         from arm_testbed.model import randomize, scenario
 
@@ -41,8 +42,11 @@ def main(args) -> int:
         table = ablate(args.scenario, composite, episodes=args.episodes, seed=seed,
                        duration_s=duration, workers=args.workers, progress=bar.update,
                        plugin=plugin, row_set=args.rows, settled_from_s=args.settled_from,
-                       randomize=args.randomize)
+                       randomize=args.randomize, disturbance=dist)
     wall = time.perf_counter() - t0
+    for row in table:  # the run lines take the study's --disturbance
+        for e in row["per_episode"]:
+            e["run"] = disturbance_flags(e["run"], args.disturbance, args.disturbance_params)
     seeds = episode_seeds(seed, args.episodes)
     short = short_run_note(duration, args.settled_from)
     if args.json:
@@ -51,7 +55,8 @@ def main(args) -> int:
                           "settled_from_s": args.settled_from, "episode_seeds": seeds,
                           "episode_seeds_from": "numpy SeedSequence(seed).spawn(episodes)",
                           "settled_window_too_short": short is not None, "rows": table,
-                          "estimate": estimate.as_dict(), "wall_s": wall}))
+                          "estimate": estimate.as_dict(), "wall_s": wall,
+                          **({"disturbance": dist.record()} if dist is not None else {})}))
     else:
         print(f"ablation: {sc.name}, {args.episodes} episodes per row on the same seeds, drawn "
               f"from --seed {seed}; {duration:g} s each ({wall:.1f} s wall)\n")

@@ -50,6 +50,13 @@ def main(args) -> int:
             and not record.get("controller_plugin"):
         raise InputError("--controller", None, "the log is not a plug-in run; --verify "
                          "re-simulates it from the log alone")
+    dist_arg = getattr(args, "disturbance", None)
+    if getattr(args, "disturbance_params", None) is not None and dist_arg is None:
+        raise InputError("--disturbance-params", None, "needs --disturbance")
+    if args.verify and dist_arg is not None and log.record is not None \
+            and not (log.run_info or {}).get("disturbance"):
+        raise InputError("--disturbance", None, "the log's run had no disturbance plug-in; "
+                         "--verify re-simulates it from the log alone")
     rho = LoggedRun.read(record, log.run_info).rho(math.inf)
     ran = log.summary or {}
     # the settled window the run used (logs written before it existed: the default)
@@ -66,7 +73,8 @@ def main(args) -> int:
     verdict = None
     try:
         if args.verify and log.record is not None:
-            verdict = verify(passage, args.controller, args.controller_params)
+            verdict = verify(passage, args.controller, args.controller_params, dist_arg,
+                             getattr(args, "disturbance_params", None))
         else:
             passage.drain()
             if args.verify:

@@ -25,12 +25,13 @@ def not_verified(reason: str, flag: str | None) -> dict:
 
 
 def resimulate(record: dict, plugin_arg: str | None = None, plugin_params: Path | None = None,
-               on_block=None, keep_columns: bool = False):
+               on_block=None, keep_columns: bool = False, disturbance=None):
     """Run the recorded episode again from the record alone (scenario, mode table, MJCF and
     controller texts, overrides, seed, horizon); a plug-in run with the plug-in the user names
     (``plugin_arg``), with the logged constructor arguments unless ``plugin_params`` is given.
     ``on_block(result, cols)`` gets each block of rows (``run_episode``'s); whole columns are
-    kept only with ``keep_columns``."""
+    kept only with ``keep_columns``. ``disturbance``: the run's disturbance plug-in (a
+    DisturbanceSpec the user named again: :func:`disturbance_for_verify`)."""
     from arm_testbed.control.params import load_controller
     from arm_testbed.model import scenario
     from arm_testbed.sim.episode import run_episode
@@ -67,7 +68,7 @@ def resimulate(record: dict, plugin_arg: str | None = None, plugin_params: Path 
                                      sc.physics_dt_s)
             return run_episode(sc, spec, seed=int(record["seed"]),
                                duration_s=float(record["duration_s"]), on_block=on_block,
-                               keep_columns=keep_columns)
+                               keep_columns=keep_columns, disturbance=disturbance)
         ctrl = d / "controller.toml"
         ctrl.write_text(record["controller_toml"], encoding="utf-8")
         params = load_controller(ctrl, sc.system, sc.physics_dt_s)
@@ -75,7 +76,7 @@ def resimulate(record: dict, plugin_arg: str | None = None, plugin_params: Path 
         if overrides:
             params = dataclasses.replace(params, **overrides)
         return run_episode(sc, params, seed=int(record["seed"]), duration_s=float(record["duration_s"]),
-                           on_block=on_block, keep_columns=keep_columns)
+                           on_block=on_block, keep_columns=keep_columns, disturbance=disturbance)
 
 
 def plugin_for_verify(logged: dict, plugin_arg: str | None, plugin_params: Path | None,
@@ -100,6 +101,29 @@ def plugin_for_verify(logged: dict, plugin_arg: str | None, plugin_params: Path 
                              f"logged {exc.expected_sha[:16]}… (not the file that ran; not "
                              "imported)", f"--controller with the file that ran (SHA-256 "
                              f"{exc.expected_sha[:16]}…)") from None
+
+
+def disturbance_for_verify(logged: dict, dist_arg: str | None, dist_params: Path | None):
+    """The disturbance plug-in the user named, checked against the log (same file: SHA-256,
+    checked before any of its code runs); the logged constructor arguments unless
+    ``dist_params`` is given."""
+    from arm_testbed.control import plugin
+    from arm_testbed.plant.disturbance_plugin import load_disturbance
+
+    spec = logged.get("spec")
+    if dist_arg is None:
+        raise PluginNotGiven(f"a run with the disturbance plug-in {spec}: re-simulating it "
+                             "imports its code, which replay does only when asked: give "
+                             f"--disturbance {spec} again", f"--disturbance {spec}")
+    kwargs = None if dist_params is not None else dict(logged.get("kwargs") or {})
+    try:
+        return load_disturbance(str(dist_arg), dist_params, kwargs=kwargs,
+                                expect_sha=logged.get("sha256") or None)
+    except plugin.PluginChanged as exc:
+        raise PluginNotGiven(f"{exc.source}: SHA-256 {exc.found_sha[:16]}… differs from the "
+                             f"logged {exc.expected_sha[:16]}… (not the disturbance file that "
+                             "ran; not imported)", f"--disturbance with the file that ran "
+                             f"(SHA-256 {exc.expected_sha[:16]}…)") from None
 
 
 class PluginNotGiven(Exception):
@@ -236,26 +260,25 @@ def _finite(v: float):
     return v if math.isfinite(v) else repr(v)
 
 
-def verify(passage: LogPass, plugin_arg: str | None = None, plugin_params: Path | None = None
-           ) -> dict:
+def verify(passage: LogPass, plugin_arg: str | None = None, plugin_params: Path | None = None,
+           dist_arg: str | None = None, dist_params: Path | None = None) -> dict:
     """Re-simulate the logged run and compare every logged value with it bit for bit, block
     by block as both are produced (bounded memory), reading the whole log through ``passage``.
     The verdict: ``outcome`` "identical", "different" (``first_difference``: topic, field,
     tick, t, both values, column, its relative difference and the largest one over the run)
-    or "not_verified" (``reason``, ``flag``)."""
+    or "not_verified" (``reason``, ``flag``). A disturbance plug-in's run needs the plug-in
+    named again (``dist_arg``: ``--disturbance``; ``dist_params``: ``--disturbance-params``)."""
     from arm_testbed.telemetry.mcap_log import COLUMN_FIELDS
 
     log = passage.log
     record = log.record
-    dist = (log.run_info or {}).get("disturbance")
-    if dist:  # a disturbance plug-in's run (plant/disturbance_plugin.py): not re-created here
-        passage.drain()
-        return not_verified(f"the run had the disturbance plug-in {dist.get('spec')} (SHA-256 "
-                            f"{str(dist.get('sha256'))[:16]}…), which --verify does not "
-                            "re-create", None)
+    logged_dist = (log.run_info or {}).get("disturbance")
     cmp = _Comparison(passage, COLUMN_FIELDS)
-    try:
-        result = resimulate(record, plugin_arg, plugin_params, on_block=cmp.on_block)
+    try:  # a disturbance plug-in's run (plant/disturbance_plugin.py): the user names it again
+        dist = (disturbance_for_verify(logged_dist, dist_arg, dist_params) if logged_dist
+                else None)
+        result = resimulate(record, plugin_arg, plugin_params, on_block=cmp.on_block,
+                            disturbance=dist)
     except PluginNotGiven as exc:
         passage.drain()
         return not_verified(str(exc), exc.flag)

@@ -29,7 +29,7 @@ from arm_testbed.experiments.robustness import (
     rerun_notes,
     study,
 )
-from arm_testbed.harness.setup import refuse_disturbance_plugin
+from arm_testbed.harness.setup import command_disturbance
 from arm_testbed.interrupt import stop_on_signals
 from arm_testbed.sim.metrics import SETTLED_FROM_S
 
@@ -41,7 +41,7 @@ DEFAULT_DURATION_S = 30.0
 
 def main(args) -> int:
     sc, params = runner.load_setup(args.scenario, args.controller)  # validate before running
-    refuse_disturbance_plugin(sc, "robustness")
+    dist = command_disturbance(sc, args)  # imported: the user named it (or its scenario)
     if args.randomize is not None:  # a bad file: exit 2 before any episode
         from arm_testbed.model import randomize, scenario
 
@@ -77,7 +77,8 @@ def main(args) -> int:
             total=n_jobs, unit="ep", file=sys.stderr, disable=None, desc="robustness") as bar:
         res = study(args.scenario, args.controller, episodes=args.episodes, seed=seed,
                     duration_s=duration, workers=args.workers, progress=bar.update, stop=stop,
-                    randomize=args.randomize, imperfections=chosen, labels=labels)
+                    randomize=args.randomize, imperfections=chosen, labels=labels,
+                    disturbance=dist)
     wall = time.perf_counter() - t0
     png = None  # an interrupted study draws no figure: it is gone within a second
     if res["cells"] and not stop():
@@ -90,6 +91,8 @@ def main(args) -> int:
                "episode_seeds": res["seeds"], "settled_window_too_short": short, **res,
                "png": str(png) if png else None, "wall_s": wall, "interrupted": stop(),
                "estimate": estimate.as_dict()}
+    if dist is not None:  # additive: the disturbance plug-in's code
+        summary["disturbance"] = dist.record()
     if args.json:
         print(json.dumps(summary))
     else:
@@ -99,9 +102,10 @@ def main(args) -> int:
         if short:
             print(f"(no observer/network error columns: the {duration:g} s horizon ends before "
                   f"the settled window starts at {SETTLED_FROM_S:g} s)")
-        for line in rerun_notes(res, args.scenario, args.controller, duration, args.randomize):
+        for line in rerun_notes(res, args.scenario, args.controller, duration, args.randomize,
+                                (args.disturbance, args.disturbance_params)):
             print(line)
-        if args.only is not None and args.randomize is None:
+        if args.only is not None and args.randomize is None and args.disturbance is None:
             spec = {lb: (c, o) for lb, c, o in controllers_for(args.scenario, args.controller)}
             for line in uncertainty_study.rerun_notes(res, args.scenario, spec, duration, out,
                                                       name):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import sys
 import time
@@ -22,10 +21,7 @@ EXIT_NUMERICAL_FAULT = 3
 
 
 def main(args) -> int:
-    setup = runner.setup_from_args(args)
-    disturbance = _disturbance(args)  # imported here: the user named it
-    if disturbance is not None:
-        setup = dataclasses.replace(setup, disturbance=disturbance)
+    setup = runner.setup_from_args(args)  # --disturbance imported there: the user named it
     sc, params, seed, duration = setup.scenario, setup.params, setup.seed, setup.duration_s
     out_dir = runner.out_dir(args.out)
     name = runner.run_name(sc, params, seed, args.name)
@@ -49,18 +45,6 @@ def main(args) -> int:
         return _run(args, setup, outputs, png, info, estimate)
     finally:
         outputs.release()
-
-
-def _disturbance(args):
-    """The ``--disturbance`` plug-in, loaded (imported) because the user named it; or None."""
-    spec = getattr(args, "disturbance", None)
-    if spec is None:
-        if getattr(args, "disturbance_params", None) is not None:
-            raise InputError("--disturbance-params", None, "needs --disturbance")
-        return None
-    from arm_testbed.plant.disturbance_plugin import load_disturbance
-
-    return load_disturbance(spec, args.disturbance_params)
 
 
 def _claim(args, outputs: RunOutputs, sc, params, seed: int) -> tuple[RunOutputs, Path | None]:

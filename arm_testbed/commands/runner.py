@@ -41,12 +41,14 @@ def overrides_from_args(args) -> dict:
 
 def setup_from_args(args) -> Setup:
     """The run's Setup from the common flags (--scenario, --controller, --controller-params,
-    --seed, --duration, the law's overrides); exit 2 when the horizon has no tick."""
+    --seed, --duration, the law's overrides, --randomize, --disturbance); exit 2 when the
+    horizon has no tick."""
     from_cli = getattr(args, "duration", None) is not None
     setup = _setup.resolve(args.scenario, args.controller, overrides=overrides_from_args(args),
                            controller_params=getattr(args, "controller_params", None),
                            seed=args.seed, duration_s=args.duration if from_cli else None,
-                           randomize=getattr(args, "randomize", None))
+                           randomize=getattr(args, "randomize", None),
+                           disturbance=_setup.disturbance_from_args(args))
     _setup.require_ticks(setup, from_cli)
     return setup
 

@@ -146,7 +146,7 @@ def _estimate(args, setup, out: Path):
     from arm_testbed.sim.montecarlo import GRID_TICKS
 
     sc, sized, duration = setup.scenario, setup.settings(), setup.duration_s
-    batched = sc.backend == "mujoco" and not setup.law.is_plugin
+    batched = sc.backend == "mujoco" and not setup.law.is_plugin and setup.disturbance is None
     workers = args.workers or os.cpu_count() or 1
     ticks = budget.ticks_of(duration, sized.period_s)
     return budget.for_batch(sc, sized, setup.seed, duration, episodes=args.episodes,
@@ -178,7 +178,7 @@ def _per_episode(args, res, setup) -> list[dict]:
     """Each finished episode: its seed (as `run --seed` takes it), x_final (mean ‖x‖ over the
     last 5 s; None for a failure), with a ``[reference]`` track_err_rms (RMS of x1 − r over the
     episode, rad; None for a failure) and the `run` line that reruns it alone."""
-    from arm_testbed.experiments.episode_lines import run_line
+    from arm_testbed.experiments.episode_lines import disturbance_flags, run_line
     from arm_testbed.sim.montecarlo import episode_seeds
 
     failed = {f["episode"] for f in res.failures}
@@ -193,6 +193,8 @@ def _per_episode(args, res, setup) -> list[dict]:
             controller_params=getattr(args, "controller_params", None))
         if line is not None and getattr(args, "randomize", None) is not None:
             line += f" --randomize {shlex.quote(str(args.randomize))}"
+        line = disturbance_flags(line, getattr(args, "disturbance", None),
+                                 getattr(args, "disturbance_params", None))
         out.append({"row": f"episode {e}", "seed": s, "failed": e in failed,
                     "x_final": xf if xf == xf else None, "run": line})
         if res.track_err_rms is not None:  # a tracking scenario only

@@ -144,6 +144,8 @@ def row_spec(row_set: str, controller: Path | None, plugin=None) -> list[tuple[s
 def _job(args: tuple) -> dict:
     scenario_arg, controller, overrides, seed, duration, settled_from, *rest = args
     randomize = rest[0] if rest else None  # a --randomize file (older callers give none)
+    # rest[1]: a disturbance plug-in (DisturbanceSpec), a fresh instance per episode
+    disturbance = rest[1] if len(rest) > 1 else None
     overrides = dict(overrides)
     q = overrides.pop("Q", None)
     sc, params = load_setup(scenario_arg, controller, overrides)
@@ -154,7 +156,8 @@ def _job(args: tuple) -> dict:
         sc = scenario.with_randomize(sc, load_file(randomize))
     if q is not None:  # a scalar adaptation gain: Q·I
         params = dataclasses.replace(params, Q=float(q) * np.eye(params.Q.shape[0]))
-    res = run_episode(sc, params, seed=seed, duration_s=duration, settled_from_s=settled_from)
+    res = run_episode(sc, params, seed=seed, duration_s=duration, settled_from_s=settled_from,
+                      disturbance=disturbance)
     m = res.metrics
     m["failed"] = res.stop_reason is not None
     m["stop_reason"] = res.stop_reason
@@ -174,12 +177,15 @@ def _with_randomize(line: str | None, randomize: str | None) -> str | None:
 def ablate(scenario_arg: str, controller: Path | None, *, episodes: int, seed: int,
            duration_s: float, workers: int | None = None, progress=None, plugin=None,
            row_set: str = "components", settled_from_s: float = SETTLED_FROM_S,
-           randomize: str | None = None) -> list[dict]:
+           randomize: str | None = None, disturbance=None) -> list[dict]:
+    """The rows of ``row_set`` on the same ``episodes`` seeds (JSON-ready). ``randomize``: a
+    ``--randomize`` file; ``disturbance``: a disturbance plug-in (DisturbanceSpec) in every
+    episode, a fresh instance each, ``reset`` with the episode's seed."""
     seeds = episode_seeds(seed, episodes)
     spec = row_spec(row_set, controller, plugin)
     rand = None if randomize is None else str(randomize)
-    jobs = [(scenario_arg, c, o, s, duration_s, settled_from_s, rand) for (_, c, o) in spec
-            for s in seeds]
+    jobs = [(scenario_arg, c, o, s, duration_s, settled_from_s, rand, disturbance)
+            for (_, c, o) in spec for s in seeds]
     workers = workers or os.cpu_count() or 1
     if workers == 1:
         results = []

@@ -54,6 +54,16 @@ def run_line(scenario: str, controller, overrides: dict | None, seed: int,
     return shlex.join(argv)
 
 
+def disturbance_flags(line: str | None, spec: str | None, params=None) -> str | None:
+    """A run line with the command's ``--disturbance spec`` (and ``--disturbance-params
+    params``) where it had them (a scenario's own ``[disturbance] plugin`` is in ``--scenario``
+    already)."""
+    if line is None or spec is None:
+        return line
+    line += f" --disturbance {shlex.quote(str(spec))}"
+    return line if params is None else f"{line} --disturbance-params {shlex.quote(str(params))}"
+
+
 def extremes(episodes: list[dict], key: str = "x_final") -> tuple[dict, dict] | None:
     """(worst, best) of ``episodes`` (dicts holding ``key``) by ``key``, smaller better; a
     failed episode (``failed`` true, or ``key`` None/non-finite) is the worst. None when

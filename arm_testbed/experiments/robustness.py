@@ -217,6 +217,8 @@ def _certificate(scenario_arg: str, design: Path | None, randomize: str | None) 
 def _job(args: tuple, should_stop=worker_should_stop) -> dict:
     scenario_arg, controller, overrides, imp_name, level, seed, duration, *rest = args
     randomize = rest[0] if rest else None  # a --randomize file (older callers give none)
+    # rest[2]: a disturbance plug-in (DisturbanceSpec), a fresh instance per episode
+    disturbance = rest[2] if len(rest) > 2 else None
     if should_stop():  # queued before the signal: skip it
         return {"stop_reason": "interrupted"}
     sc, params = _setup(scenario_arg, controller, tuple(sorted(overrides.items())), randomize)
@@ -226,7 +228,7 @@ def _job(args: tuple, should_stop=worker_should_stop) -> dict:
     held = uncertainty_study.Containment(
         _certificate(scenario_arg, rest[1], randomize) if len(rest) > 1 else None)
     res = run_episode(sc, params, seed=seed, duration_s=duration, should_stop=should_stop,
-                      on_block=held)
+                      on_block=held, disturbance=disturbance)
     m = dict(res.metrics)  # streamed over the kernel's blocks
     if not isinstance(params, ControllerParams):  # a plug-in has no d̂0 and no θ̂ᵀξ: its
         for k in ESTIMATE_METRICS:  # "errors" would be |d0|, |f| themselves, not estimates
@@ -269,18 +271,20 @@ def study(scenario_arg: str, controller: Path | None, *, episodes: int, seed: in
           duration_s: float, workers: int | None = None, progress=None, stop=None,
           randomize: str | None = None,
           imperfections: tuple[Imperfection, ...] = IMPERFECTIONS,
-          labels: list[str] | None = None) -> dict:
+          labels: list[str] | None = None, disturbance=None) -> dict:
     """Run every cell on the same ``episodes`` seeds; the study's JSON-ready result.
     ``randomize``: a ``--randomize`` file (each episode's true plant drawn from its seed);
     ``imperfections``: those studied (default: the physical ones; UNCERTAINTIES too);
-    ``labels``: the controllers run (default: all of controllers_for's)."""
+    ``labels``: the controllers run (default: all of controllers_for's);
+    ``disturbance``: a disturbance plug-in (DisturbanceSpec) in every episode, a fresh instance
+    each, ``reset`` with the episode's seed (its code loaded again in each worker)."""
     seeds = episode_seeds(seed, episodes)
     ctrls = {label: (c, o) for label, c, o in controllers_for(scenario_arg, controller)
              if labels is None or label in labels}
     spec = cells(list(ctrls), imperfections)
     rand = None if randomize is None else str(randomize)
     jobs = [(scenario_arg, *ctrls[c.controller], c.imperfection, c.level, s, duration_s, rand,
-             controller) for c in spec for s in seeds]
+             controller, disturbance) for c in spec for s in seeds]
     stop = stop or (lambda: False)
     workers = workers or os.cpu_count() or 1
     results: list[dict] = []
@@ -376,12 +380,19 @@ def _fmt(s: dict | None, pct: bool = False) -> str:
 
 
 def rerun_notes(res: dict, scenario_arg: str, controller: Path | None, duration_s: float,
-                randomize: str | Path | None = None) -> list[str]:
+                randomize: str | Path | None = None,
+                disturbance: tuple[str, Path | None] | None = None) -> list[str]:
     """The episodes' seeds and `run` lines for the worst and best episode (x_final) of the
     ideal cells: a cell with an imperfection changes the scenario in memory, which no `run`
-    flag does. ``randomize``: the study's ``--randomize`` file (added to the lines)."""
+    flag does. ``randomize``: the study's ``--randomize`` file (added to the lines);
+    ``disturbance``: its ``--disturbance`` spec and ``--disturbance-params`` file, likewise."""
     from arm_testbed.experiments.ablation import _with_randomize
-    from arm_testbed.experiments.episode_lines import describe, extremes, run_line
+    from arm_testbed.experiments.episode_lines import (
+        describe,
+        disturbance_flags,
+        extremes,
+        run_line,
+    )
 
     spec = {label: (c, o) for label, c, o in controllers_for(scenario_arg, controller)}
     ideal = []
@@ -390,8 +401,9 @@ def rerun_notes(res: dict, scenario_arg: str, controller: Path | None, duration_
             continue
         c, o = spec[r["controller"]]
         ideal += [{**e, "row": f"{r['controller']}, ideal",
-                   "run": _with_randomize(run_line(scenario_arg, c, o, e["seed"], duration_s),
-                                          None if randomize is None else str(randomize))}
+                   "run": disturbance_flags(_with_randomize(
+                       run_line(scenario_arg, c, o, e["seed"], duration_s),
+                       None if randomize is None else str(randomize)), *(disturbance or (None,)))}
                   for e in r["per_episode"]]
     out = ["episode seeds (`run --seed S`, the same in every cell): "
            + ", ".join(str(s) for s in res["seeds"])]

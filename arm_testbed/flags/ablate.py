@@ -35,6 +35,7 @@ def register(sub) -> None:
     p.add_argument("--seed", type=common.seed, default=None, metavar="N",
                    help="seed the episode seeds are drawn from (default: the scenario's)")
     common.add_randomize_arg(p)
+    common.add_disturbance_args(p)
     p.add_argument("--workers", type=common.positive_int, default=None, metavar="N",
                    help="threads running the episodes (default: all cores)")
     p.add_argument("--settled-from", type=common.positive_float, default=common.SETTLED_FROM_S,

@@ -160,6 +160,18 @@ def add_randomize_arg(p: argparse.ArgumentParser) -> None:
                    "default: the scenario's [randomize], none when it has none)")
 
 
+def add_disturbance_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--disturbance", default=None, metavar="SPEC",
+                   help="a disturbance plug-in, file.py:ClassName or package.module:ClassName "
+                   "(reset(seed, x0, mode), torque(t, x, mode) -> N·m at the joint, added to the "
+                   "scenario's load; a fresh instance per episode; imported because it is named "
+                   "here; replaces the scenario's [disturbance] plugin; default: the scenario's, "
+                   "none when it has none)")
+    p.add_argument("--disturbance-params", type=Path, default=None, metavar="FILE",
+                   help="constructor arguments of --disturbance: the [params] table of a TOML "
+                   "file (default: none)")
+
+
 def add_controller_args(p: argparse.ArgumentParser, default_help: str = "the scenario's") -> None:
     p.add_argument("--controller", type=controller_arg, default=None, metavar="FILE|SPEC",
                    help=f"controller: a gain/parameter TOML (default: {default_help}; shipped in "

@@ -33,3 +33,10 @@ def register(sub) -> None:
     p.add_argument("--controller-params", type=Path, default=None, metavar="FILE",
                    help="with --verify of a plug-in run: constructor arguments ([params]) instead "
                    "of the logged ones (default: the logged ones)")
+    p.add_argument("--disturbance", default=None, metavar="SPEC",
+                   help="with --verify of a run with a disturbance plug-in: the plug-in again "
+                   "(file.py:ClassName or package.module:ClassName); its file's SHA-256 must "
+                   "match the logged one (default: none)")
+    p.add_argument("--disturbance-params", type=Path, default=None, metavar="FILE",
+                   help="with --verify and --disturbance: constructor arguments ([params]) "
+                   "instead of the logged ones (default: the logged ones)")

@@ -37,6 +37,7 @@ def register(sub) -> None:
     p.add_argument("--seed", type=common.seed, default=None, metavar="N",
                    help="seed the episode seeds are drawn from (default: the scenario's)")
     common.add_randomize_arg(p)
+    common.add_disturbance_args(p)
     p.add_argument("--only", default=None, metavar="NAME[,NAME...]",
                    help="study only these imperfections (their JSON names), and print each "
                    "cell's spread and certified-set containment; also selects the "

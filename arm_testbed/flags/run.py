@@ -31,13 +31,7 @@ def register(sub) -> None:
     p.add_argument("--settled-from", type=common.positive_float, default=common.SETTLED_FROM_S,
                    metavar="S", help="start of the settled window of the *_settled metrics, s "
                    "(default %(default)g; replay uses the run's value)")
-    p.add_argument("--disturbance", default=None, metavar="SPEC",
-                   help="a disturbance plug-in, file.py:ClassName or package.module:ClassName "
-                   "(reset(seed, x0, mode), torque(t, x, mode) -> N·m at the joint, added to the "
-                   "scenario's load; imported because it is named here; default: none)")
-    p.add_argument("--disturbance-params", type=Path, default=None, metavar="FILE",
-                   help="constructor arguments of --disturbance: the [params] table of a TOML "
-                   "file (default: none)")
+    common.add_disturbance_args(p)
     p.add_argument("--allow-unverified", action="store_true",
                    help="run even when the gain checker rejects the controller's gains "
                    "(the run's log says so)")

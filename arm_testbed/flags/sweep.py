@@ -17,6 +17,7 @@ def register(sub) -> None:
         "reruns that episode alone.",
     )
     common.add_scenario_args(p)
+    common.add_disturbance_args(p)
     p.add_argument("--episodes", type=common.positive_int, default=100, metavar="N",
                    help="number of episodes, one mode path each")
     p.add_argument("--sample-rates", action="store_true",

@@ -206,7 +206,7 @@ class Setup:
 def resolve(scenario_arg: Scenario | str | Path, controller=None, *,
             overrides: dict | None = None, controller_params: Path | None = None,
             seed: int | None = None, duration_s: float | None = None,
-            randomize=None) -> Setup:
+            randomize=None, disturbance=None) -> Setup:
     """The run's :class:`Setup` from user input.
 
     Parameters
@@ -223,6 +223,9 @@ def resolve(scenario_arg: Scenario | str | Path, controller=None, *,
     randomize : Path, dict or RandomizeSpec, optional
         Distributions of the true plant (``--randomize FILE``): replace the scenario's
         ``[randomize]`` (:mod:`arm_testbed.model.randomize`).
+    disturbance : DisturbanceSpec, optional
+        A disturbance plug-in loaded from ``--disturbance``: replaces the scenario's
+        ``[disturbance] plugin`` (which is then not imported).
     """
     sc = scenario_arg if isinstance(scenario_arg, Scenario) else scenario.load(scenario_arg)
     if randomize is not None:
@@ -232,7 +235,8 @@ def resolve(scenario_arg: Scenario | str | Path, controller=None, *,
     params = resolve_controller(sc, controller, overrides, controller_params)
     return Setup(sc, law_of(params), sc.seed if seed is None else int(seed),
                  sc.duration_s if duration_s is None else float(duration_s),
-                 dict(overrides or {}), scenario_disturbance(sc))
+                 dict(overrides or {}),
+                 disturbance if disturbance is not None else scenario_disturbance(sc))
 
 
 def scenario_disturbance(sc: Scenario):
@@ -245,12 +249,24 @@ def scenario_disturbance(sc: Scenario):
     return load_disturbance(*sc.disturbance_plugin)
 
 
-def refuse_disturbance_plugin(sc: Scenario, command: str) -> None:
-    """InputError when the scenario names a disturbance plug-in and ``command`` cannot run
-    one (yet: only ``run``, ``replay`` and ``simulate()`` do)."""
-    if sc.disturbance_plugin is not None:
-        raise InputError(str(sc.path), "disturbance.plugin", f"a disturbance plug-in runs in "
-                         f"`run` and simulate(), not yet in {command}")
+def disturbance_from_args(args):
+    """The ``--disturbance`` plug-in (with ``--disturbance-params``), loaded (imported) because
+    the user named it; None without the flag (InputError for --disturbance-params alone)."""
+    spec = getattr(args, "disturbance", None)
+    if spec is None:
+        if getattr(args, "disturbance_params", None) is not None:
+            raise InputError("--disturbance-params", None, "needs --disturbance")
+        return None
+    from arm_testbed.plant.disturbance_plugin import load_disturbance
+
+    return load_disturbance(spec, args.disturbance_params)
+
+
+def command_disturbance(sc: Scenario, args):
+    """The disturbance plug-in of a command's episodes: ``--disturbance`` when given, else the
+    scenario's ``[disturbance] plugin`` (the user named that scenario), else None."""
+    given = disturbance_from_args(args)
+    return given if given is not None else scenario_disturbance(sc)
 
 
 def require_ticks(setup: Setup, from_cli: bool) -> None:

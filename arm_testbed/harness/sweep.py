@@ -9,7 +9,7 @@ from pathlib import Path
 
 from arm_testbed.harness.run import RunOptions, run_one
 from arm_testbed.harness.run_info import RunInfo
-from arm_testbed.harness.setup import Setup, refuse_disturbance_plugin
+from arm_testbed.harness.setup import Setup
 from arm_testbed.sim import montecarlo
 
 #: How the episode seeds are drawn (the summary's ``episode_seeds_from``).
@@ -24,7 +24,8 @@ def sweep(setup: Setup, *, episodes: int, verdict: dict | None = None,
     ----------
     setup : Setup
         Scenario, law, seed (the sweep's: episode e's seed is
-        ``SeedSequence(seed).spawn(episodes)[e]``), horizon (s), overrides.
+        ``SeedSequence(seed).spawn(episodes)[e]``), horizon (s), overrides and disturbance
+        plug-in (a fresh instance per episode, on the one-at-a-time engine).
     episodes : int
         Mode paths to run.
     verdict : dict, optional
@@ -41,7 +42,6 @@ def sweep(setup: Setup, *, episodes: int, verdict: dict | None = None,
     -------
     SweepResult
     """
-    refuse_disturbance_plugin(setup.scenario, "sweep")
     log_episode = None
     if log is not None:
         folder, prefix, _ = log
@@ -50,7 +50,8 @@ def sweep(setup: Setup, *, episodes: int, verdict: dict | None = None,
             from arm_testbed.telemetry.outputs import RunOutputs
 
             name = montecarlo.episode_log_name(prefix, e)
-            one = Setup(setup.scenario, setup.law, seed, setup.duration_s, setup.overrides)
+            one = Setup(setup.scenario, setup.law, seed, setup.duration_s, setup.overrides,
+                        setup.disturbance)
             info = RunInfo.of(one, verdict or {"verdict": None}, sweep_log=name)
             run_one(one, RunOutputs(folder, name, mcap=True, rrd=False),
                     RunOptions(should_stop=stop, exogenous=exo), info)
@@ -58,7 +59,7 @@ def sweep(setup: Setup, *, episodes: int, verdict: dict | None = None,
     return montecarlo.run_sweep(setup.scenario, setup.params, setup.overrides, episodes=episodes,
                                 seed=setup.seed, duration_s=setup.duration_s,
                                 log_episodes=log[2] if log is not None else 0,
-                                log_episode=log_episode, **kw)
+                                log_episode=log_episode, disturbance=setup.disturbance, **kw)
 
 
 def sweep_summary(setup: Setup, res: montecarlo.SweepResult, *, verdict: dict,
@@ -87,6 +88,8 @@ def sweep_summary(setup: Setup, res: montecarlo.SweepResult, *, verdict: dict,
     identity = setup.law.identity()
     if identity is not None:  # additive: which code ran
         out["plugin"] = identity
+    if setup.disturbance is not None:  # additive: the disturbance plug-in's code
+        out["disturbance"] = setup.disturbance.record()
     if setup.scenario.randomize is not None:  # additive: the drawn plants' spread
         from arm_testbed.model.randomize import summary
 

@@ -66,16 +66,68 @@ class DisturbanceSpec:
         return _plugin.construct(cls, self.kwargs, self)
 
 
-def load_disturbance(spec: str, params_file: Path | None = None) -> DisturbanceSpec:
+def load_disturbance(spec: str, params_file: Path | None = None, *, kwargs: dict | None = None,
+                     expect_sha: str | None = None) -> DisturbanceSpec:
     """Load and check a disturbance plug-in: importable, the class builds with the ``[params]``
-    arguments and has ``reset`` and ``torque``. Any problem is one line (InputError, exit 2)."""
+    arguments (or ``kwargs``, e.g. a log's) and has ``reset`` and ``torque``. ``expect_sha``: the
+    SHA-256 the file must have, checked on the bytes that are then executed (PluginChanged
+    before any import). Any problem is one line (InputError, exit 2)."""
     spec = str(spec)
     target, class_name = _plugin.parse_spec(spec, "--disturbance", "disturbance")
-    cls, source, sha = _plugin._load_class(spec, target, class_name)
-    kwargs, text = ({}, "") if params_file is None else _plugin.read_params(Path(params_file))
+    cls, source, sha = _plugin._load_class(spec, target, class_name, expect_sha=expect_sha)
+    if kwargs is not None:
+        text = ""
+    else:
+        kwargs, text = ({}, "") if params_file is None else _plugin.read_params(Path(params_file))
     ds = DisturbanceSpec(spec, target, class_name, source, sha, dict(kwargs),
                          Path(params_file) if params_file else None, text)
     check_disturbance(_plugin.construct(cls, kwargs, ds), str(source or target))
+    return ds
+
+
+def to_blob(ds: DisturbanceSpec) -> bytes:
+    """The plug-in as content for a worker without this filesystem (a sweep's work unit): the
+    spec, the arguments and, for a file plug-in, the file's bytes (hex) and SHA-256 (an API
+    caller's ready object: its name only; :func:`from_blob` refuses it)."""
+    import hashlib
+    import json
+
+    if ds.instance is not None:
+        return json.dumps({"instance": ds.spec}).encode()
+    source = None
+    if ds.target.endswith(".py"):
+        data = Path(ds.target).read_bytes()
+        if hashlib.sha256(data).hexdigest() != ds.sha256:
+            raise InputError(ds.target, None, "the disturbance file changed since it was loaded")
+        source = data.hex()
+    return json.dumps({"spec": ds.spec, "target": ds.target, "class": ds.class_name,
+                       "kwargs": ds.kwargs, "sha256": ds.sha256, "source": source,
+                       "params_path": str(ds.params_path) if ds.params_path else None,
+                       "params_text": ds.params_text}, sort_keys=True).encode()
+
+
+def from_blob(blob: bytes, folder: Path) -> DisturbanceSpec:
+    """The DisturbanceSpec a worker rebuilds from :func:`to_blob`'s bytes: a file plug-in is
+    written into ``folder`` and imported from there (its SHA-256 checked on the bytes that are
+    executed); the record keeps the client's spec."""
+    import json
+
+    d = json.loads(blob.decode())
+    if "instance" in d:
+        raise InputError(d["instance"], None, "a ready disturbance object cannot run in another "
+                         "process; name it as a plug-in (--disturbance file.py:ClassName)")
+    target = d["target"]
+    if d["source"] is not None:
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        path = folder / Path(target).name
+        path.write_bytes(bytes.fromhex(d["source"]))
+        target = str(path)
+    cls, source, sha = _plugin._load_class(d["spec"], target, d["class"],
+                                           expect_sha=d["sha256"] or None)
+    ds = DisturbanceSpec(d["spec"], target, d["class"], source, sha, dict(d["kwargs"]),
+                         Path(d["params_path"]) if d["params_path"] else None, d["params_text"])
+    check_disturbance(_plugin.construct(cls, ds.kwargs, ds), str(source or target))
     return ds
 
 

@@ -74,7 +74,7 @@ def run_sweep(sc, params, overrides: dict, *, episodes: int, seed: int,
               progress=None, stop=None, log_episodes: int = 0, log_episode=None,
               l2_episodes: int = L2_EPISODES, engine: str = "auto", cluster: str | None = None,
               client=None, connect_timeout_s: float = 10.0, jobs: int | None = None,
-              unit_episodes: int | None = None) -> SweepResult:
+              unit_episodes: int | None = None, disturbance=None) -> SweepResult:
     """Run the sweep of the loaded scenario ``sc`` with ``params`` (ControllerParams or a
     PluginSpec); ``stop`` (a StopFlag) ends it early with the episodes finished so far.
 
@@ -86,7 +86,20 @@ def run_sweep(sc, params, overrides: dict, *, episodes: int, seed: int,
     ``cluster`` (``local:N``, ``tcp://HOST:PORT``, ``slurm``, ``pbs``) or ``client`` (a
     ``distributed.Client``) runs the work units on Dask (arm_testbed.sim.cluster); without
     either, Dask is not imported. ``unit_episodes``: see make_spec.
+    ``disturbance``: a disturbance plug-in (plant/disturbance_plugin.py: a DisturbanceSpec, or an
+    object with ``reset``/``torque``), a fresh instance per episode: it runs on the episodes
+    engine (the batched one cannot call Python per tick); its code travels in the spec.
     """
+    if disturbance is not None:
+        from arm_testbed.plant.disturbance_plugin import DisturbanceSpec, from_instance
+
+        if not isinstance(disturbance, DisturbanceSpec):
+            disturbance = from_instance(disturbance)
+    if disturbance is not None and disturbance.instance is not None:
+        workers = 1  # the API's ready object lives in this process only
+        if cluster is not None or client is not None:
+            raise InputError("--cluster", None, "a ready disturbance object cannot run on a "
+                             "cluster; name it as a plug-in (--disturbance file.py:ClassName)")
     plugin = params.is_plugin  # a Python controller: episode by episode
     if plugin and params.instance is not None:
         workers = 1  # the API's ready object lives in this process only
@@ -94,9 +107,13 @@ def run_sweep(sc, params, overrides: dict, *, episodes: int, seed: int,
             raise InputError("--cluster", None, "a ready controller object cannot run on a "
                              "cluster; name it as a plug-in (file.py:ClassName)")
     randomized = getattr(sc, "randomize", None) is not None  # a plant per episode
+    disturbed = disturbance is not None  # a Python call per tick: episode by episode
     if engine == "auto":
         engine = ("batched" if sc.backend == "mujoco" and not plugin and not randomized
-                  else "episodes")
+                  and not disturbed else "episodes")
+    if engine == "batched" and disturbed:
+        raise ValueError("the batched engine cannot call a disturbance plug-in per tick; it "
+                         "runs per episode (engine='episodes')")
     if engine == "batched" and randomized:
         raise ValueError("the batched engine steps one plant for all episodes; a randomised "
                          "plant (randomize) runs per episode (engine='episodes')")
@@ -106,7 +123,8 @@ def run_sweep(sc, params, overrides: dict, *, episodes: int, seed: int,
         raise ValueError("the batched engine runs the built-in law; a plug-in runs per episode")
     spec = make_spec(sc, params, overrides, episodes=episodes, seed=seed, duration_s=duration_s,
                      sample_rates=sample_rates, l2_episodes=l2_episodes, engine=engine,
-                     unit_episodes=unit_episodes)
+                     unit_episodes=unit_episodes,
+                     disturbance=disturbance)
     workers = workers or os.cpu_count() or 1
     if cluster is not None or client is not None or (
             engine == "episodes" and workers > 1 and spec.n_units > 1):
@@ -124,7 +142,7 @@ def run_sweep(sc, params, overrides: dict, *, episodes: int, seed: int,
         return Merger(spec).result(interrupted=True)
     with interrupt.phase("sweep episodes"):
         merger = _run_units(sc, params, spec, workers, stop, progress, cluster, client,
-                            connect_timeout_s, jobs)
+                            connect_timeout_s, jobs, disturbance)
     return merger.result(interrupted=stop())
 
 
@@ -140,7 +158,7 @@ def _require_rebuildable(sc, spec: SweepSpec) -> None:
 
 
 def _run_units(sc, params, spec: SweepSpec, workers: int, stop, progress, cluster, client,
-               connect_timeout_s: float, jobs: int | None) -> Merger:
+               connect_timeout_s: float, jobs: int | None, disturbance=None) -> Merger:
     """The sweep's work units: on Dask, in this process, or on worker processes."""
     if cluster is not None or client is not None:
         from arm_testbed.sim import cluster as dask_cluster
@@ -150,7 +168,8 @@ def _run_units(sc, params, spec: SweepSpec, workers: int, stop, progress, cluste
     elif spec.engine == "batched" or workers == 1 or spec.n_units == 1:
         merger = Merger(spec)
         for b in range(spec.n_units):
-            u = run_unit_on(sc, params, spec, b, stop, nthread=workers)
+            u = run_unit_on(sc, params, spec, b, stop, nthread=workers,
+                            disturbance=disturbance)
             merger.add(u)
             if progress:
                 progress(u.done)

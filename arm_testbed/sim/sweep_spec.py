@@ -98,6 +98,9 @@ class SweepSpec:
     # ``--randomize FILE``'s distributions (model/randomize.py) as JSON; b"" without (a
     # scenario's own [randomize] travels in its text)
     randomize: bytes = b""
+    # a disturbance plug-in (plant/disturbance_plugin.py ``to_blob``: spec, arguments, the
+    # file's bytes and SHA-256) as JSON, shipped because the user named it; b"" without
+    disturbance: bytes = b""
 
     @functools.cached_property
     def sha256(self) -> str:
@@ -105,8 +108,8 @@ class SweepSpec:
         h = hashlib.sha256()
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            if f.name == "randomize" and not v:
-                continue  # a sweep without randomisation keeps its identity
+            if f.name in ("randomize", "disturbance") and not v:
+                continue  # a sweep without randomisation or plug-in keeps its identity
             h.update(f.name.encode())
             if f.name == "refs":
                 for key, ref, data in v:
@@ -131,8 +134,10 @@ class SweepSpec:
 
 def make_spec(sc, params, overrides: dict, *, episodes: int, seed: int, duration_s: float,
               sample_rates: bool = False, l2_episodes: int = L2_EPISODES,
-              engine: str = "batched", unit_episodes: int | None = None) -> SweepSpec:
+              engine: str = "batched", unit_episodes: int | None = None,
+              disturbance=None) -> SweepSpec:
     """The content spec of a sweep of ``sc`` with ``params`` (as loaded by load_setup).
+    ``disturbance``: a DisturbanceSpec (plant/disturbance_plugin.py), shipped as content.
     ``unit_episodes``: episodes per work unit (default: UNIT_EPISODES batched, CHUNK episodes);
     part of the sweep's identity, since the grid sums are added unit by unit."""
     if unit_episodes is None:
@@ -160,7 +165,12 @@ def make_spec(sc, params, overrides: dict, *, episodes: int, seed: int, duration
         own = read_table(Table(tomllib.loads(sc.text).get("randomize", {}), str(sc.path)))
         if own is None or own.as_dict() != sc.randomize.as_dict():
             rand = json.dumps(sc.randomize.as_dict(), sort_keys=True).encode()
-    return SweepSpec(randomize=rand,
+    dist = b""
+    if disturbance is not None:
+        from arm_testbed.plant.disturbance_plugin import to_blob as dist_blob
+
+        dist = dist_blob(disturbance)
+    return SweepSpec(randomize=rand, disturbance=dist,
         scenario_file=str(sc.path), scenario_bytes=sc.text.encode("utf-8"), refs=tuple(refs),
         controller_name=ctrl_file.name, controller_bytes=ctrl_file.read_bytes(),
         plugin=blob,
@@ -200,7 +210,8 @@ def check_portable(spec: SweepSpec) -> None:
                              "texture): a cluster sweep ships only the MJCF itself")
 
 
-#: Setups rebuilt from specs' content in this process: sha256 -> [temp dir, sc, params, users].
+#: Setups rebuilt from specs' content in this process: sha256 -> [temp dir, sc, params,
+#: disturbance, users].
 _BUILT: OrderedDict[str, list] = OrderedDict()
 _BUILT_LOCK = threading.Lock()
 #: Setups kept for later units (a worker may serve several sweeps); in-use ones are never removed.
@@ -212,20 +223,28 @@ def setup_from_spec(spec: SweepSpec):
     """``with setup_from_spec(spec) as (sc, params)``: the scenario and controller rebuilt from
     the spec's bytes in a temporary folder (the plant reads the MJCF from it), shared by the
     units of the same sweep that run in this process, on any thread."""
+    with built_from_spec(spec) as (sc, params, _):
+        yield sc, params
+
+
+@contextmanager
+def built_from_spec(spec: SweepSpec):
+    """``with built_from_spec(spec) as (sc, params, disturbance)``: :func:`setup_from_spec`'s
+    setup and the disturbance plug-in rebuilt from the spec's bytes (None without one)."""
     key = spec.sha256
     with _BUILT_LOCK:
         entry = _BUILT.get(key)
         if entry is None:
             entry = _BUILT[key] = [*_build(spec), 0]
         _BUILT.move_to_end(key)
-        entry[3] += 1
-        for old in [k for k, e in _BUILT.items() if e[3] == 0][:max(0, len(_BUILT) - KEEP_SETUPS)]:
+        entry[4] += 1
+        for old in [k for k, e in _BUILT.items() if e[4] == 0][:max(0, len(_BUILT) - KEEP_SETUPS)]:
             _BUILT.pop(old)[0].cleanup()
     try:
-        yield entry[1], entry[2]
+        yield entry[1], entry[2], entry[3]
     finally:
         with _BUILT_LOCK:
-            entry[3] -= 1
+            entry[4] -= 1
 
 
 def _build(spec: SweepSpec):
@@ -268,10 +287,15 @@ def _build(spec: SweepSpec):
 
             sc = dataclasses.replace(sc, controller_path=ctrl)
             params = from_blob(spec.plugin, root / "plugin", sc.physics_dt_s)
+        dist = None
+        if spec.disturbance:  # the disturbance plug-in rebuilt from its bytes
+            from arm_testbed.plant.disturbance_plugin import from_blob as dist_from_blob
+
+            dist = dist_from_blob(spec.disturbance, root / "disturbance")
     except BaseException:
         tmp.cleanup()
         raise
-    return tmp, dataclasses.replace(sc, text=original), params
+    return tmp, dataclasses.replace(sc, text=original), params, dist
 
 
 def episode_log_name(prefix: str, e: int) -> str:
@@ -283,12 +307,13 @@ def episode_log_name(prefix: str, e: int) -> str:
 def same_content(a, b) -> bool:
     """Whether two loaded objects (a Scenario and the one rebuilt from its spec) hold the same
     numbers and texts; file paths (which differ on a worker: ``*path`` fields and a system's
-    ``source``, the file it was read from) are not compared."""
+    ``source``, the file it was read from; ``disturbance_plugin``, a file named relative to the
+    scenario, whose code travels as the spec's ``disturbance``) are not compared."""
     if isinstance(a, Path) or isinstance(b, Path):
         return True
     if dataclasses.is_dataclass(a) and not isinstance(a, type):
         return type(a) is type(b) and all(
-            f.name.endswith("path") or f.name == "source"
+            f.name.endswith("path") or f.name in ("source", "disturbance_plugin")
             or same_content(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a))
     if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
         a, b = np.asarray(a), np.asarray(b)

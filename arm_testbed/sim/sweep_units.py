@@ -11,7 +11,7 @@ import numpy as np
 from arm_testbed.interrupt import worker_should_stop
 from arm_testbed.model import randomize
 from arm_testbed.sim.episode import draw_exogenous, run_episode
-from arm_testbed.sim.sweep_spec import GRID_TICKS, SweepSpec, episode_seed, setup_from_spec
+from arm_testbed.sim.sweep_spec import GRID_TICKS, SweepSpec, built_from_spec, episode_seed
 from arm_testbed.sim.sweep_stats import UnitStats
 
 
@@ -20,21 +20,29 @@ def run_unit(spec: SweepSpec, batch_index: int, should_stop=worker_should_stop, 
     """Work unit ``batch_index`` of the sweep, rebuilt from the spec's content: a pure function
     of (spec, batch_index) unless ``should_stop`` ends it early (then ``interrupted``).
     ``nthread``: mujoco.rollout threads (speed only; the numbers do not depend on it)."""
-    with setup_from_spec(spec) as (sc, params):
-        return run_unit_on(sc, params, spec, batch_index, should_stop, nthread=nthread)
+    with built_from_spec(spec) as (sc, params, disturbance):
+        return run_unit_on(sc, params, spec, batch_index, should_stop, nthread=nthread,
+                           disturbance=disturbance)
 
 
 def run_unit_on(sc, params, spec: SweepSpec, batch_index: int, should_stop=None, *,
-                nthread: int = 1) -> UnitStats:
-    """Work unit ``batch_index`` with the scenario and controller already loaded."""
+                nthread: int = 1, disturbance=None) -> UnitStats:
+    """Work unit ``batch_index`` with the scenario and controller already loaded;
+    ``disturbance``: the sweep's disturbance plug-in (a DisturbanceSpec), loaded here too."""
     stop = should_stop or (lambda: False)
     if spec.engine == "batched":
+        if disturbance is not None:
+            raise ValueError("the batched engine cannot call a disturbance plug-in per tick; "
+                             "it runs per episode (engine='episodes')")
         return _batched_unit(sc, params, spec, batch_index, stop, nthread)
-    return _episodes_unit(sc, params, spec, batch_index, stop)
+    return _episodes_unit(sc, params, spec, batch_index, stop, disturbance)
 
 
-def _episodes_unit(sc, params, spec: SweepSpec, b: int, should_stop) -> UnitStats:
-    """One episode at a time; the L2 run of each episode from the zero initial state."""
+def _episodes_unit(sc, params, spec: SweepSpec, b: int, should_stop,
+                   disturbance=None) -> UnitStats:
+    """One episode at a time; the L2 run of each episode from the zero initial state. A
+    disturbance plug-in: a fresh instance for each of the two runs, ``reset`` with the
+    episode's seed and the run's x(0)."""
     duration, n_grid = spec.duration_s, spec.n_grid
     rho = sc.system.torque_limit
     from arm_testbed.synthesis import ellipsoid
@@ -49,9 +57,9 @@ def _episodes_unit(sc, params, spec: SweepSpec, b: int, should_stop) -> UnitStat
                                              omega0=np.zeros(true.system.r)))
         exo = draw_exogenous(true, seed, duration, sample_rates=spec.sample_rates)
         res = run_episode(true, params, seed=seed, duration_s=duration, exogenous=exo,
-                          should_stop=should_stop, keep_columns=True)
+                          should_stop=should_stop, keep_columns=True, disturbance=disturbance)
         z = run_episode(zero, params, seed=seed, duration_s=duration, exogenous=exo,
-                        should_stop=should_stop, keep_columns=True)
+                        should_stop=should_stop, keep_columns=True, disturbance=disturbance)
         if "interrupted" in (res.stop_reason, z.stop_reason):
             st.interrupted = True
             break  # an interrupted episode is not counted at all
