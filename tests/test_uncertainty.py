@@ -329,9 +329,10 @@ def test_disturbance_plugin_applies_its_torque_and_is_recorded(tmp_path):
     assert a.columns["d_load"].tobytes() == d.tobytes()
     assert a.columns["x"].tobytes() == log.columns["x"].tobytes()
     assert np.max(np.abs(a.columns["x"] - b.columns["x"])) > 1e-4
-    # replay --verify says plainly that it does not re-create a plug-in disturbance
+    # replay --verify asks for the plug-in again (tests/test_disturbance_plugins.py)
     rc, out = _cli(["replay", str(tmp_path / "d.mcap"), "--verify", "--json"])
-    assert json.loads(out)["verify"]["outcome"] == "not_verified"
+    v = json.loads(out)["verify"]
+    assert v["outcome"] == "not_verified" and v["flag"].startswith("--disturbance")
 
 
 def test_disturbance_object_in_the_api(tmp_path):
@@ -385,7 +386,7 @@ def test_bad_disturbance_plugins_exit_2(tmp_path, capsys):
 def test_a_disturbance_plugin_named_in_the_scenario(tmp_path, capsys):
     """`[disturbance] plugin = "file.py:Class"` (relative to the scenario's folder) with
     `plugin_params`: `run` imports it because the scenario names it and logs the same torque as
-    `--disturbance`; `sweep` refuses it with one line (not yet there)."""
+    `--disturbance`; `sweep` runs it too (tests/test_disturbance_plugins.py: every command)."""
     import shutil
 
     shutil.copy(PLUGINS, tmp_path / "plug.py")
@@ -401,10 +402,9 @@ def test_a_disturbance_plugin_named_in_the_scenario(tmp_path, capsys):
                     str(tmp_path / "p.toml")])
     assert rc == 0 and json.loads(out)["d_load_rms"] == s["d_load_rms"] > 0
     capsys.readouterr()
-    rc = main(["sweep", "--scenario", str(p), "--episodes", "2", "--duration", "0.1", "--out",
-               str(tmp_path / "sw")])
-    err = capsys.readouterr().err.strip()
-    assert rc == 2 and "disturbance.plugin" in err and len(err.splitlines()) == 1, err
+    rc, out = _cli(["sweep", "--scenario", str(p), "--episodes", "2", "--duration", "0.1",
+                    "--out", str(tmp_path / "sw"), "--json"])
+    assert rc == 0 and json.loads(out)["disturbance"]["kwargs"] == {"c": 0.3, "offset_std": 0.1}
     bad = scenario_file(tmp_path, 'plugin_params = "p.toml"', name="bad")
     rc = main(["run", "--scenario", str(bad), "--duration", "0.1", "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err.strip()

@@ -150,7 +150,8 @@ CELL_METRICS = ("x_final", "dob_err_rms", "nn_err_rms", "saturation_fraction", "
 #: A cell is "degraded" when its mean x_final exceeds this factor times the ideal cell's, or
 #: any episode failed.
 DEGRADED_FACTOR = 2.0
-FAILURE_REASONS = ("diverged", "nonfinite", "mujoco_warning", "controller_error")
+FAILURE_REASONS = ("diverged", "nonfinite", "mujoco_warning", "controller_error",
+                   "disturbance_error")
 #: The composite law's estimation errors (whole-run and settled), undefined for a plug-in.
 ESTIMATE_METRICS = ("dob_err_rms", "nn_err_rms", "dob_err_rms_settled", "nn_err_rms_settled")
 
