@@ -115,8 +115,11 @@ def test_robustness_and_ablate_run_the_plugin_in_every_episode(tmp_path):
     want = _episode(e["seed"], 0.2, {"kind": "composite", "observer_input": "applied"})
     assert e["x_final"] == want.metrics["x_final"] and "--disturbance" in e["run"]
     assert a["disturbance"]["class"] == "Viscous"
+    at = tmp_path / "at.toml"
+    at.write_text("[params]\nat_s = 0.1\n")
     rc, out = _cli(["ablate", "--rows", "network", "--episodes", "1", "--duration", "0.2",
-                    "--workers", "1", "--disturbance", f"{PLUGINS}:RaisesAt", "--json"])
+                    "--workers", "1", "--disturbance", f"{PLUGINS}:RaisesAt",
+                    "--disturbance-params", str(at), "--json"])
     rows = json.loads(out)["rows"]
     assert rc == 0 and all(r["failures"] == 1 for r in rows)
 
