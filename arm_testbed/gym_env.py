@@ -42,6 +42,12 @@
   too) draws a new true plant at each ``reset(seed=s)`` from s, exactly as ``run --seed s
   --randomize FILE`` does; the action space keeps the design ρ, and
   ``info["randomized"]`` gives the design and drawn values.
+- **Disturbance plug-ins**: ``disturbance=`` ``"file.py:Class"`` / ``"module:Class"`` (imported
+  because it is named here; ``disturbance_params=`` its ``[params]`` TOML) or an object with
+  ``reset``/``torque`` (plant/disturbance_plugin.py; default: the scenario's ``[disturbance]
+  plugin``): a fresh instance at each ``reset(seed=s)``, ``reset(s, x0, mode)``, and its
+  ``torque(t_k, x_k, r_k)`` on the true state added to the load before each action; one that
+  raises or returns NaN ends the episode (``info["stop_reason"] = "disturbance_error"``).
 - **Recording**: ``record_dir=DIR`` writes each episode as ``DIR/<record_name>_ep<NNNN>.mcap``
   (and ``.rrd`` with ``record_rrd=True``) through the same telemetry as ``run``; ``arm-testbed
   replay``/``figures``/``view`` read them (there is no plug-in to re-simulate: no --verify).
