@@ -134,6 +134,10 @@ def test_bad_disturbance_input_exits_2_in_every_command(tmp_path, capsys):
                       if cmd[0] != "ablate" else [*cmd, "--duration", "0.1", *args])
             err = capsys.readouterr().err.strip()
             assert rc == 2 and len(err.splitlines()) == 1 and phrase in err, (cmd, args, err)
+    rc = main(["sweep", "--scenario", "example1", "--episodes", "2", "--duration", "0.1",
+               "--out", str(tmp_path / "o"), "--disturbance", VISCOUS])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1 and "MuJoCo arm" in err, err
 
 
 def test_the_gym_env_ticks_the_plugin_on_the_true_state():

@@ -108,6 +108,9 @@ def run_sweep(sc, params, overrides: dict, *, episodes: int, seed: int,
                              "cluster; name it as a plug-in (file.py:ClassName)")
     randomized = getattr(sc, "randomize", None) is not None  # a plant per episode
     disturbed = disturbance is not None  # a Python call per tick: episode by episode
+    if disturbed and sc.backend != "mujoco":  # before any unit leaves this process
+        raise InputError(str(sc.path), "backend", "a Python controller or disturbance needs "
+                         "the MuJoCo arm")
     if engine == "auto":
         engine = ("batched" if sc.backend == "mujoco" and not plugin and not randomized
                   and not disturbed else "episodes")
