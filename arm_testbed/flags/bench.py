@@ -8,7 +8,8 @@ from arm_testbed.flags import common
 
 #: The benchmark rows, in the order of the table (experiments.bench.KEYS is this tuple).
 KEYS = ("episode_vs_physics", "episode_vs_ode", "telemetry_overhead", "montecarlo_vs_rollout",
-        "montecarlo_vs_serial", "sweep_thread_scaling", "synth_scaling", "memory",
+        "montecarlo_vs_serial", "sweep_thread_scaling", "sweep_physics_floor",
+        "physics_thread_scaling", "synth_scaling", "memory",
         "memory_long_run", "memory_replay", "replay_vs_run", "cluster_vs_local", "cli_help_s",
         "startup_s", "main_job_vs_episode", "figures_vs_run_figure")
 

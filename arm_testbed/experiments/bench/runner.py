@@ -18,6 +18,7 @@ from pathlib import Path
 
 from arm_testbed.experiments.bench import (
     episodes,
+    floor,
     memory,
     redraw,
     replay,
@@ -37,6 +38,8 @@ ROWS: dict[str, Callable[[Context], BenchRow]] = {
     "montecarlo_vs_rollout": sweeps.montecarlo_vs_rollout,
     "montecarlo_vs_serial": sweeps.montecarlo_vs_serial,
     "sweep_thread_scaling": sweeps.sweep_thread_scaling,
+    "sweep_physics_floor": floor.sweep_physics_floor,
+    "physics_thread_scaling": floor.physics_thread_scaling,
     "synth_scaling": synthesis.synth_scaling,
     "memory": sweeps.memory,
     "memory_long_run": memory.memory_long_run,
