@@ -15,6 +15,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from arm_testbed.control.law import CompositeController
 from arm_testbed.control.params import ControllerParams
@@ -22,7 +23,7 @@ from arm_testbed.model.scenario import Scenario
 from arm_testbed.plant.matched import MatchedInputs
 from arm_testbed.plant.mujoco_arm import ArmPhysics
 from arm_testbed.sim.episode import BLOCK_S, Exogenous, KernelEpisode, control_ticks
-from arm_testbed.sim.episode_stats import EpisodeStats
+from arm_testbed.sim.episode_stats import EpisodeStats, accumulate
 from arm_testbed.sim.metrics import COLUMNS as METRIC_COLUMNS
 from arm_testbed.sim.metrics import SETTLED_FROM_S
 from arm_testbed.synthesis import ellipsoid
@@ -31,6 +32,42 @@ TRACE = ("x", "u", "omega", "omega_hat", "mode")
 STATS = tuple(dict.fromkeys((*METRIC_COLUMNS, "z", "d1", "d2", "d3", *TRACE)))
 #: With a ``[reference]``: the reference state too (the tracking error's sum).
 STATS_TRACK = (*STATS, "x_ref")
+#: The block buffer's columns :func:`block_stats` reads, in the order of its ``at`` argument.
+BLOCK_STATS = ("t", "x", "mode", "d0", "d0_hat", "f", "nn", "u", "sat_u", "theta_norm",
+               "d_load", "z", "d1", "d2", "d3", "x_ref")
+
+
+@njit(nogil=True, cache=True)
+def block_stats(buf, rows, at, n, p, track, state, tail_t, tail_x, x2grid, grid_ticks, j0, rho,
+                settled_from, P1, level, check_left):
+    """Rows j0 .. rows − 1 of the block buffer ``buf`` (rows, width) into an episode's
+    statistics (:func:`arm_testbed.sim.episode_stats.accumulate`, the same sums in the same
+    order, read in place instead of from column copies), and, with ``check_left``, whether a
+    row of the block left the certified set ε(P1_i, level_i) (``mode`` is 1-based; a NaN row
+    is outside, as ``ellipsoid.block_left``). ``at`` holds the first index of each column of
+    :data:`BLOCK_STATS`; ``n``, ``p`` the widths of x and z; ``track``: with the tracking sum.
+    Returns (rows added, left): fewer rows than asked when the tail ring is full (the caller
+    grows it and calls again from there)."""
+    b = buf[:rows]
+    x = b[:, at[1]:at[1] + n]
+    mode = b[:, at[2]]
+    left = False
+    if check_left:
+        for k in range(rows):
+            i = int(mode[k]) - 1
+            v = 0.0
+            for a in range(n):
+                for c in range(n):
+                    v += x[k, a] * P1[i, a, c] * x[k, c]
+            if not v <= level[i]:
+                left = True
+                break
+    x_ref = b[:, at[15]:at[15] + n] if track else b[:0, at[15]:at[15] + n]
+    j = accumulate(state, tail_t, tail_x, x2grid, grid_ticks, j0, rows, b[:, at[0]], x, mode,
+                   b[:, at[3]], b[:, at[4]], b[:, at[5]], b[:, at[6]], b[:, at[7]], b[:, at[8]],
+                   b[:, at[9]], b[:, at[10]], b[:, at[11]:at[11] + p], b[:, at[12]],
+                   b[:, at[13]], b[:, at[14]], rho, settled_from, x_ref)
+    return j, left
 
 
 @dataclass
@@ -154,14 +191,17 @@ def run_batch(sc: Scenario, params: ControllerParams, exos: list[Exogenous], dur
 
 def _run_one(ep: KernelEpisode, n_ticks: int, B: int, stats: EpisodeStats, stop, trace: bool,
              cert: tuple[np.ndarray, np.ndarray] | None = None) -> _Episode:
-    """One episode, block by block, its rows into ``stats``; ``cert`` = (P1, c): whether it
-    ever left ε(P1i, c_i), checked once per block on the block's rows (compiled; stops checking
-    once it has left)."""
+    """One episode, block by block, its rows into ``stats`` (:func:`block_stats`, compiled,
+    without the GIL); ``cert`` = (P1, c): whether it ever left ε(P1i, c_i), checked once per
+    block on the block's rows (in the same call; stops checking once it has left)."""
     ep.warmup()
     rec = ep.rec
     kept: dict[str, list] = {k: [] for k in TRACE} if trace else {}
     reason, t_stop, interrupted = None, math.nan, False
     left = False
+    at = np.array([rec.offsets[c][0] for c in BLOCK_STATS], dtype=np.int64)
+    n, p = rec.offsets["x"][1], rec.offsets["z"][1]
+    P1, level = cert if cert is not None else (np.zeros((1, n, n)), np.zeros(1))
     k = 0
     while k < n_ticks:
         if stop():
@@ -171,11 +211,19 @@ def _run_one(ep: KernelEpisode, n_ticks: int, B: int, stats: EpisodeStats, stop,
         ep.prepare_block(k, k1)
         out = ep.outcome(k, *ep.run_block(k, k1))  # the block's rows and stop (sim/blocks.py)
         rows = rec.block_rows = out.rows
-        cols = rec.view(STATS_TRACK if stats.track else STATS)
-        stats.update(cols, rows)
-        if cert is not None and not left:  # mode column is 1-based
-            left = ellipsoid.block_left(cols["x"], cols["mode"], 1, cert[0], cert[1])
+        check = cert is not None and not left  # stops checking once it has left
+        j = 0
+        while True:  # the block's rows into the statistics, in place, without the GIL
+            j, gone = block_stats(rec.buffer, rows, at, n, p, stats.track, stats.state,
+                                  stats.tail_t, stats.tail_x, stats.x2grid, stats.grid_ticks,
+                                  j, stats.rho, stats.settled_from_s, P1, level, check)
+            left = left or gone
+            check = False
+            if j >= rows:
+                break
+            stats.grow_tail()
         if trace:
+            cols = rec.view(TRACE)
             for name in TRACE:
                 v = cols[name]
                 kept[name].append(v - 1 if name == "mode" else v)
