@@ -103,7 +103,22 @@ def test_thread_scaling_row_consistent(report):
     r = report["sweep_thread_scaling"]
     assert r["identical_results"] is True  # the threads change the time, never the numbers
     assert r["ratio"] == pytest.approx(r["one_thread_s"] / r["two_threads_s"])
-    assert r["met"] == (r["ratio"] >= 1.7)
+    assert r["met"] == (r["ratio"] >= 1.8)
+    assert _finite_positive(r["two_threads_cpu_per_wall"])
+
+
+def test_physics_floor_rows_consistent(report):
+    f = report["sweep_physics_floor"]
+    for k in ("engine_us_per_tick", "kernel_us_per_tick", "bare_mj_step_us_per_tick",
+              "rollout_us_per_tick"):
+        assert _finite_positive(f[k]), k
+    assert f["ratio"] == pytest.approx(f["engine_us_per_tick"] / f["bare_mj_step_us_per_tick"])
+    left = f["left_us_per_tick"]
+    assert left["total"] == pytest.approx(left["law_inputs_row"] + left["draws_stats_bookkeeping"])
+    assert left["total"] == pytest.approx(f["engine_us_per_tick"] - f["bare_mj_step_us_per_tick"])
+    p = report["physics_thread_scaling"]
+    assert p["ratio"] == pytest.approx(p["one_thread_s"] / p["two_threads_s"])
+    assert p["met"] == (p["ratio"] >= 1.8)
 
 
 def test_long_run_memory_row_consistent(report):

@@ -172,29 +172,36 @@ def sweep_thread_scaling(ctx: Context) -> BenchRow:
     n_grid = (n_ticks + GRID_TICKS - 1) // GRID_TICKS
     run_batch(sc, params, exos[:1], 0.1, 10, GRID_TICKS, nthread=2)  # compile / load
     times: dict[int, list[float]] = {1: [], 2: []}
+    cpu: dict[int, list[float]] = {1: [], 2: []}  # CPU seconds of the process in each sample
     sums = {}
     for _ in range(z.repeats):
         for nthread in (1, 2):
             log(f"sweep_thread_scaling: {z.scaling_episodes} episodes x {z.scaling_s:g} s "
                 f"on {nthread} thread(s)")
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             b = run_batch(sc, params, exos, z.scaling_s, n_grid, GRID_TICKS, nthread=nthread)
             times[nthread].append(time.perf_counter() - t0)
+            cpu[nthread].append(time.process_time() - c0)
             sums[nthread] = b.sum_x2.tobytes() + b.l2_num.tobytes()
     t1, t2 = min(times[1]), min(times[2])
+    i2 = times[2].index(t2)
     r = ratio(t1, t2)
     return BenchRow(
-        "sweep_thread_scaling", value=r, target=1.7, met=r >= 1.7,
+        "sweep_thread_scaling", value=r, target=1.8, met=r >= 1.8,
         measured=f"2 threads {t2:.3g} s", baseline=f"1 thread {t1:.3g} s",
-        target_text=">= 1.7 (ratio = 1 thread / 2 threads)",
-        note="the sweep's engine (arm_testbed.sim.batch_episodes.run_batch): one MjData "
-             "and one nogil kernel call per running episode; on a shared machine the "
-             "second core may be busy with other work",
+        target_text=">= 1.8 (ratio = 1 thread / 2 threads)",
+        note="the sweep's engine (arm_testbed.sim.batch_episodes.run_batch): whole episodes "
+             "per thread, one MjData and one nogil kernel call and one nogil statistics call "
+             "per block; on a shared machine the second core may be busy with other work: "
+             "two_threads_cpu_per_wall near 2 says both cores ran it (physics_thread_scaling "
+             "is the same for bare mj_step)",
         details={
             "episodes": z.scaling_episodes, "episode_s": z.scaling_s,
             "one_thread_s": t1, "two_threads_s": t2, "cores_usable": len(os.sched_getaffinity(0)),
             "identical_results": sums[1] == sums[2],
-            "samples": {"one_thread_s": times[1], "two_threads_s": times[2]},
+            "two_threads_cpu_per_wall": ratio(cpu[2][i2], t2),
+            "samples": {"one_thread_s": times[1], "two_threads_s": times[2],
+                        "one_thread_cpu_s": cpu[1], "two_threads_cpu_s": cpu[2]},
         })
 
 
