@@ -9,8 +9,9 @@ numbers do not depend on where the units ran: in this process (the default), on 
 (the ODE backend) or on a Dask cluster (:mod:`arm_testbed.sim.cluster`, ``--cluster``).
 
 Two engines, one set of statistics:
-- **batched** (the MuJoCo arm): a unit of ``UNIT_EPISODES`` episodes in lockstep through
-  :func:`arm_testbed.sim.batch_episodes.run_batch` (``workers`` threads);
+- **batched** (the MuJoCo arm): a unit of ``UNIT_EPISODES`` episodes through
+  :func:`arm_testbed.sim.batch_episodes.run_batch`, whole episodes on ``workers`` threads
+  (the compiled kernel and the block's statistics without the GIL);
 - **episodes** (the ODE backend): one episode at a time, units of ``CHUNK`` episodes on
   ``workers`` processes.
 
@@ -80,8 +81,8 @@ def run_sweep(sc, params, overrides: dict, *, episodes: int, seed: int,
 
     ``log_episode(e, seed, exogenous, stop)`` runs episode e of the first ``log_episodes``
     with its log (the harness writes it as `run` would), before the sweep's units.
-    ``engine``: "batched" (MuJoCo episodes in lockstep through mujoco.rollout; the default on
-    the MuJoCo backend), "episodes" (one episode at a time per worker process; the ODE
+    ``engine``: "batched" (MuJoCo episodes on threads through the compiled kernel; the default
+    on the MuJoCo backend), "episodes" (one episode at a time per worker process; the ODE
     backend's), or "auto".
     ``cluster`` (``local:N``, ``tcp://HOST:PORT``, ``slurm``, ``pbs``) or ``client`` (a
     ``distributed.Client``) runs the work units on Dask (arm_testbed.sim.cluster); without

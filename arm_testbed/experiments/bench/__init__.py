@@ -23,6 +23,11 @@ Rows (keys of the JSON object; modules in parentheses):
 - ``synth_scaling`` (``synthesis``): Theorem 4 end to end (build + solve + numpy check),
   Clarabel against SCS, on the arm and on random stabilisable systems (``random_problems``);
 - ``sweep_thread_scaling`` (``sweeps``): the sweep's engine on 1 and 2 threads;
+- ``sweep_physics_floor`` (``floor``): the sweep's engine and its compiled kernel per control
+  tick on one thread against bare ``mj_step`` per tick through the kernel's own ctypes path and
+  ``mujoco.rollout`` per tick (CPU time), and what is left that is not physics;
+- ``physics_thread_scaling`` (``floor``): bare ``mj_step`` on 1 and 2 threads (the ceiling of
+  ``sweep_thread_scaling`` on the machine);
 - ``memory`` (``sweeps``): peak RSS of the large sweep against that of a 10-episode sweep;
 - ``memory_long_run`` (``memory``): peak RSS of ``run --duration 86400 --no-rrd`` (24 h
   simulated, MCAP read back) beside a 10 s run;
