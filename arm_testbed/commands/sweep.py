@@ -110,6 +110,12 @@ def _sweep(args, setup, out, name, verdict, log, estimate) -> int:
             left = "n/a" if left is None else f"{100 * left:.1f} %"
             print(f"  left the certified set x'P1i x <= c_i (c = [{lv}]) at some tick: {left} "
                   "of the episodes from x(0)")
+        if "limit_violations_mean" in summary:  # a scenario with [limits]
+            print(f"  joint limits: violations per episode mean "
+                  f"{_fmt(summary['limit_violations_mean'])} (max "
+                  f"{_fmt(summary['limit_violations_max'])})   max excess "
+                  f"{_fmt(summary['limit_violation_max_rad_max'])} rad   time at a limit mean "
+                  f"{_fmt(summary['time_at_limit_s_mean'])} s")
         print(f"  failures: {summary['failures']}   figure: "
               f"{png or 'none (interrupted: drawn only for a finished sweep)'}")
         for line in _rerun_notes(per_episode, args.sample_rates):
@@ -177,7 +183,9 @@ SHOWN_SEEDS = 10
 def _per_episode(args, res, setup) -> list[dict]:
     """Each finished episode: its seed (as `run --seed` takes it), x_final (mean ‖x‖ over the
     last 5 s; None for a failure), with a ``[reference]`` track_err_rms (RMS of x1 − r over the
-    episode, rad; None for a failure) and the `run` line that reruns it alone."""
+    episode, rad; None for a failure), with ``[limits]`` limit_violations,
+    limit_violation_max_rad (rad) and time_at_limit_s (s) (a failure's too, up to its stop), and
+    the `run` line that reruns it alone."""
     from arm_testbed.experiments.episode_lines import run_line
     from arm_testbed.sim.montecarlo import episode_seeds
 
@@ -198,6 +206,10 @@ def _per_episode(args, res, setup) -> list[dict]:
         if res.track_err_rms is not None:  # a tracking scenario only
             te = float(res.track_err_rms[e]) if e < len(res.track_err_rms) else float("nan")
             out[-1]["track_err_rms"] = te if te == te else None
+        if res.limits is not None:  # a scenario with [limits] only
+            for k, v in res.limits.items():
+                lv = float(v[e]) if e < len(v) else float("nan")
+                out[-1][k] = None if lv != lv else (int(lv) if k == "limit_violations" else lv)
         if drawn:  # the episode's drawn plant (model/randomize.py)
             out[-1]["randomized"] = {k: v["drawn"] for k, v in drawn[e].items()}
     return out

@@ -22,7 +22,7 @@ from arm_testbed.model.scenario import Scenario
 from arm_testbed.plant.matched import MatchedInputs
 from arm_testbed.plant.mujoco_arm import ArmPhysics
 from arm_testbed.sim.episode import BLOCK_S, Exogenous, KernelEpisode, control_ticks
-from arm_testbed.sim.episode_stats import EpisodeStats
+from arm_testbed.sim.episode_stats import LIMIT_KEYS, EpisodeStats
 from arm_testbed.sim.metrics import COLUMNS as METRIC_COLUMNS
 from arm_testbed.sim.metrics import SETTLED_FROM_S
 from arm_testbed.synthesis import ellipsoid
@@ -55,6 +55,9 @@ class BatchStats:
     # (E,) RMS of x1 − r over the episode (rad; NaN for failed episodes); None without a
     # [reference]
     track_err_rms: np.ndarray | None = None
+    # episode_stats.LIMIT_KEYS → (E,) the joint limits' metrics (failures too); None without
+    # [limits]
+    limits: dict[str, np.ndarray] | None = None
     ticks_run: int = 0
     interrupted: bool = False
     arm_steps: int = 0
@@ -103,6 +106,7 @@ def run_batch(sc: Scenario, params: ControllerParams, exos: list[Exogenous], dur
     rho = system.torque_limit
     cert = ellipsoid.certificate(params, rho)
     track = sc.reference.posed
+    limits = sc.limits if sc.limits.posed else None
 
     def one(e: int) -> _Episode | None:
         if stop():
@@ -114,7 +118,7 @@ def run_batch(sc: Scenario, params: ControllerParams, exos: list[Exogenous], dur
             ep = KernelEpisode(sc, params, physics, exos[e], n_ticks, B, data=d, x0=x0,
                                omega0=w0, law=law, inputs=inputs)
             stats = EpisodeStats(rho, SETTLED_FROM_S, n_grid=n_grid, grid_ticks=grid_ticks,
-                                 l2=True, track=track)
+                                 l2=True, track=track, limits=limits, period_s=Tc)
             return _run_one(ep, n_ticks, B, stats, stop, trace, cert)
         finally:
             datas.put(d)
@@ -123,7 +127,9 @@ def run_batch(sc: Scenario, params: ControllerParams, exos: list[Exogenous], dur
                     np.full(E, np.nan), np.zeros(E), np.zeros(E), np.zeros(E),
                     np.zeros(E, dtype=bool), [None] * E, np.full(E, np.nan),
                     left_certified=np.zeros(E, dtype=bool), finished=np.zeros(E, dtype=bool),
-                    track_err_rms=np.full(E, np.nan) if track else None)
+                    track_err_rms=np.full(E, np.nan) if track else None,
+                    limits=None if limits is None else {k: np.full(E, np.nan)
+                                                        for k in LIMIT_KEYS})
     traces: list[dict] = []
     with ThreadPoolExecutor(max_workers=nthread) as pool:
         window = 2 * nthread  # episodes in flight; results are reduced in episode order
@@ -198,6 +204,9 @@ def _reduce(st: BatchStats, e: int, res: _Episode, zero: bool, spt: int) -> None
     st.stop_reason[e] = res.stop_reason
     st.left_certified[e] = res.left_certified
     st.failed[e] = res.stop_reason is not None
+    if st.limits is not None:
+        for k, v in stats.limit_metrics().items():
+            st.limits[k][e] = v
     if res.stop_reason is not None:
         st.stop_time[e] = res.stop_time
     elif stats.rows > 0:

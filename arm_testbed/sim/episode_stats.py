@@ -21,6 +21,8 @@ import math
 import numpy as np
 from numba import njit
 
+from arm_testbed.model.limits import Limits
+
 #: Window at the end of an episode over which x_final averages ‖x‖ (s).
 FINAL_WINDOW_S = 5.0
 #: ‖x‖ level that settle_time_s refers to (the time after which ‖x‖ stays below it).
@@ -31,12 +33,18 @@ SETTLE_LEVEL = 0.1
 #: rows, Σ(d0 − d̂0)², Σ(f − θ̂ᵀξ)², max ‖x‖, max |d0 − d̂0|, max |f − θ̂ᵀξ|; the first row's t,
 #: whether the last row had ‖x‖ ≥ SETTLE_LEVEL, the settle time (NaN: not settled); the L2-gain
 #: sums Σ‖z‖², Σ(d1² + d2² + d3²); the tail ring's first index and length; the tracking sum
-#: Σ(x1 − r)² (rad²; 0 without a reference).
+#: Σ(x1 − r)² (rad²; 0 without a reference); the joint limits' entries into violation, the
+#: largest excess of x1 beyond the range (rad), the ticks at a range end (within
+#: AT_LIMIT_TOL_RAD) or beyond, whether the last row violated (all 0 without limits).
 (S_ROWS, S_X2, S_DOB2, S_NN2, S_LOAD2, S_SAT, S_U_MAX, S_APPLIED_MAX, S_THETA_MAX, S_SWITCHES,
  S_LAST_MODE, S_SET_N, S_SET_DOB2, S_SET_NN2, S_SET_X_PEAK, S_SET_DOB_PEAK, S_SET_NN_PEAK,
  S_T_FIRST, S_ABOVE_LAST, S_SETTLE_T, S_L2_NUM, S_L2_DEN, S_TAIL_START, S_TAIL_LEN,
- S_TRACK2) = range(25)
-N_STATE = 25
+ S_TRACK2, S_LIM_VIOL, S_LIM_MAX, S_LIM_AT, S_LIM_WAS) = range(29)
+N_STATE = 29
+#: x1 this close to a range end (rad) counts as at the limit (time_at_limit_s).
+AT_LIMIT_TOL_RAD = 1e-3
+#: The metrics of the joint limits (a scenario that poses ``[limits]``).
+LIMIT_KEYS = ("limit_violations", "limit_violation_max_rad", "time_at_limit_s")
 #: Initial capacity of the tail ring (rows; it grows when the window holds more).
 TAIL_ROWS = 4096
 
@@ -51,7 +59,8 @@ def initial_state() -> np.ndarray:
 
 @njit(nogil=True, cache=True)
 def accumulate(state, tail_t, tail_x, x2grid, grid_ticks, j0, rows, t, x, mode, d0, d0_hat, f,
-               nn, u, sat_u, theta_norm, d_load, z, d1, d2, d3, rho, settled_from, x_ref):
+               nn, u, sat_u, theta_norm, d_load, z, d1, d2, d3, rho, settled_from, x_ref,
+               lim, lo, hi, vmax):
     """Add rows j0 .. rows − 1 of a block (the next ticks of the episode, in order) to
     ``state``; returns the rows added: fewer than asked when the tail ring is full (the caller
     grows it with :meth:`EpisodeStats.grow_tail` and calls again from there).
@@ -62,7 +71,11 @@ def accumulate(state, tail_t, tail_x, x2grid, grid_ticks, j0, rows, t, x, mode, 
     (an empty grid: none). With ``z`` of these rows (rows, p), the L2-gain sums over the
     recorded performance output z = C1_i x + C2_i (ω − ω̂) and the recorded d1, d2,
     d3 = sat(u) − u (an empty ``z``: none). With ``x_ref`` of these rows (rows, n) (r rad,
-    ṙ rad/s), the tracking sum Σ(x1 − r)² (an empty ``x_ref``: none)."""
+    ṙ rad/s), the tracking sum Σ(x1 − r)² (an empty ``x_ref``: none). With ``lim``, the
+    joint limits' counts: x1 outside [lo, hi] (rad; ±inf: no range) or |x2| > vmax (rad/s;
+    inf: no velocity limit) is a violation, counted once per entry (a first row outside
+    counts one); the largest x1 excess beyond the range; rows with x1 within
+    AT_LIMIT_TOL_RAD of a range end or beyond."""
     n = x.shape[1]
     l2 = z.shape[0] > 0
     track = x_ref.shape[0] > 0
@@ -138,6 +151,21 @@ def accumulate(state, tail_t, tail_x, x2grid, grid_ticks, j0, rows, t, x, mode, 
         if track:
             te = x[j, 0] - x_ref[j, 0]
             state[S_TRACK2] += te * te
+        if lim:
+            q = x[j, 0]
+            ex = lo - q
+            if q - hi > ex:
+                ex = q - hi
+            if not ex > 0.0:
+                ex = 0.0
+            bad = ex > 0.0 or abs(x[j, 1]) > vmax
+            if bad and state[S_LIM_WAS] == 0.0:
+                state[S_LIM_VIOL] += 1
+            state[S_LIM_WAS] = 1.0 if bad else 0.0
+            if ex > state[S_LIM_MAX]:
+                state[S_LIM_MAX] = ex
+            if q <= lo + AT_LIMIT_TOL_RAD or q >= hi - AT_LIMIT_TOL_RAD:
+                state[S_LIM_AT] += 1
         state[S_ROWS] = k + 1
     return rows
 
@@ -195,10 +223,16 @@ class EpisodeStats:
     track : bool
         Also the tracking sum Σ(x1 − r)², from the recorded ``x_ref`` column (a scenario that
         poses a ``[reference]``).
+    limits : Limits or None
+        The scenario's joint limits (:class:`arm_testbed.model.limits.Limits`): with posed
+        ones, also their counts (:meth:`limit_metrics`); None or unposed: none.
+    period_s : float
+        Control period T_c (s): ``time_at_limit_s`` is the ticks at the limit × T_c.
     """
 
     def __init__(self, rho: float, settled_from_s: float, *, n_grid: int = 0,
-                 grid_ticks: int = 1, l2: bool = False, track: bool = False) -> None:
+                 grid_ticks: int = 1, l2: bool = False, track: bool = False,
+                 limits: Limits | None = None, period_s: float = 0.0) -> None:
         self.rho = float(rho)
         self.settled_from_s = float(settled_from_s)
         self.state = initial_state()
@@ -208,6 +242,12 @@ class EpisodeStats:
         self.x2grid = np.full(int(n_grid), np.nan)
         self.l2 = bool(l2)
         self.track = bool(track)
+        self.lim = limits is not None and limits.posed
+        rng = limits.joint_range_rad if self.lim and limits.joint_range_rad else None
+        vmax = limits.max_velocity_rad_s if self.lim else None
+        self._lim_args = (self.lim, *(rng or (-math.inf, math.inf)),
+                          math.inf if vmax is None else float(vmax))
+        self.period_s = float(period_s)
 
     @property
     def rows(self) -> int:
@@ -239,7 +279,7 @@ class EpisodeStats:
         d = (col("z"), col("d1"), col("d2"), col("d3")) if self.l2 else (_NO_Z, load, load, load)
         args = (col("t"), col("x"), col("mode"), col("d0"), col("d0_hat"), col("f"), col("nn"),
                 col("u"), col("sat_u"), col("theta_norm"), load, *d, self.rho,
-                self.settled_from_s, col("x_ref") if self.track else _NO_Z)
+                self.settled_from_s, col("x_ref") if self.track else _NO_Z, *self._lim_args)
         j = 0
         while j < n:
             j = accumulate(self.state, self.tail_t, self.tail_x, self.x2grid, self.grid_ticks,
@@ -269,6 +309,17 @@ class EpisodeStats:
         if not self.track or self.rows == 0:
             return math.nan
         return math.sqrt(float(self.state[S_TRACK2]) / self.rows)
+
+    def limit_metrics(self) -> dict[str, float | int]:
+        """``limit_violations`` (entries into violation), ``limit_violation_max_rad`` (largest
+        excess of x1 beyond the range, rad; 0 inside), ``time_at_limit_s`` (ticks with x1
+        within AT_LIMIT_TOL_RAD of a range end or beyond × T_c, s); {} without limits."""
+        if not self.lim:
+            return {}
+        st = self.state
+        return {"limit_violations": int(st[S_LIM_VIOL]),
+                "limit_violation_max_rad": float(st[S_LIM_MAX]),
+                "time_at_limit_s": int(st[S_LIM_AT]) * self.period_s}
 
     def merge_grid_into(self, sum_x2: np.ndarray, sum_x4: np.ndarray,
                         count: np.ndarray) -> None:

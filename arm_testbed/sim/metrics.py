@@ -65,14 +65,16 @@ class MetricsStream:
     def __init__(self, rho: float, settled_from_s: float = SETTLED_FROM_S, task=None) -> None:
         """``task``: a :class:`arm_testbed.sim.task_metrics.TaskStream` (a scenario with a
         ``[reference]`` or ``[limits]``): its metrics are added to the result; None adds
-        nothing. ``track_err_rms`` is the accumulator's (the sum a sweep makes too, row by
-        row); the task's other metrics are maxima, counts and windows, which no split of the
-        rows changes."""
+        nothing. ``track_err_rms`` and the limit metrics are the accumulator's (the sums and
+        counts a sweep makes too, row by row); the task's other metrics are maxima and windows,
+        which no split of the rows changes."""
         self.rho = rho
         self.settled_from_s = float(settled_from_s)
         self.task = task
         self.track = task is not None and task.ref.posed
-        self.stats = EpisodeStats(rho, self.settled_from_s, track=self.track)
+        lim = task.lim if task is not None and task.lim.posed else None
+        self.stats = EpisodeStats(rho, self.settled_from_s, track=self.track, limits=lim,
+                                  period_s=task.Tc if task is not None else 0.0)
 
     @property
     def rows(self) -> int:
@@ -96,7 +98,7 @@ class MetricsStream:
         else:
             out = self.stats.metrics()
         if self.task is not None:  # tracking and limits (sim/task_metrics.py)
-            out.update(self.task.result(self.stats.track_err_rms()))
+            out.update(self.task.result(self.stats.track_err_rms(), self.stats.limit_metrics()))
         return out
 
 

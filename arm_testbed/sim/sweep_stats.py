@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from arm_testbed.sim.episode_stats import EpisodeStats
+from arm_testbed.sim.episode_stats import LIMIT_KEYS, EpisodeStats
 from arm_testbed.sim.metrics import SETTLED_FROM_S
 from arm_testbed.sim.sweep_spec import GRID_TICKS, SweepSpec
 
@@ -34,12 +34,19 @@ class UnitStats:
     # per finished episode: RMS of x1 − r (rad; NaN for a failure); None: the scenario poses
     # no [reference]
     track_err_rms: list[float] | None = None
+    # per finished episode (failures too: a stop_on_violation episode is counted up to its
+    # stop), each of LIMIT_KEYS: limit_violations, limit_violation_max_rad (rad),
+    # time_at_limit_s (s); None: the scenario poses no [limits]
+    limits: dict[str, list[float]] | None = None
 
     @classmethod
-    def empty(cls, n_grid: int, batch: int = 0, track: bool = False) -> UnitStats:
-        """No episode yet, on a grid of ``n_grid`` points (``track``: with a reference)."""
+    def empty(cls, n_grid: int, batch: int = 0, track: bool = False,
+              limits: bool = False) -> UnitStats:
+        """No episode yet, on a grid of ``n_grid`` points (``track``: with a reference,
+        ``limits``: with posed joint limits)."""
         return cls(np.zeros(n_grid), np.zeros(n_grid), np.zeros(n_grid, dtype=np.int64),
-                   [], [], [], [], batch=batch, track_err_rms=[] if track else None)
+                   [], [], [], [], batch=batch, track_err_rms=[] if track else None,
+                   limits={k: [] for k in LIMIT_KEYS} if limits else None)
 
     def merge(self, other: UnitStats) -> None:
         """Fold ``other`` (the next unit in batch order) into these totals, in place."""
@@ -53,24 +60,33 @@ class UnitStats:
         self.left_certified += other.left_certified
         if other.track_err_rms is not None:
             self.track_err_rms = (self.track_err_rms or []) + other.track_err_rms
+        if other.limits is not None:
+            mine = self.limits or {k: [] for k in LIMIT_KEYS}
+            self.limits = {k: mine[k] + other.limits[k] for k in LIMIT_KEYS}
         self.done += other.done
         self.arm_steps += other.arm_steps
         self.interrupted |= other.interrupted
 
-    def add_episode(self, e: int, seed: int, res, z, rho: float, cert) -> None:
+    def add_episode(self, e: int, seed: int, res, z, rho: float, cert, limits=None) -> None:
         """Episode e (the episodes engine), through the accumulator the batched engine uses
         (arm_testbed.sim.episode_stats): its E‖x‖² grid sums, x_final (mean ‖x‖ over the
         last FINAL_WINDOW_S, rad; NaN for a failure), saturation fraction (|u| > ρ, ρ in
-        N·m), left-the-certified-set flag and the empirical L2 gain of its zero-start run
-        ``z`` (its recorded z, d1, d2, d3); ``res`` and ``z`` kept their columns."""
+        N·m), left-the-certified-set flag, with ``limits`` (the scenario's posed
+        :class:`~arm_testbed.model.limits.Limits`) their metrics, and the empirical L2 gain of
+        its zero-start run ``z`` (its recorded z, d1, d2, d3); ``res`` and ``z`` kept their
+        columns."""
         from arm_testbed.synthesis import ellipsoid
 
         self.done += 1
         c = res.columns
         track = self.track_err_rms is not None
         run = EpisodeStats(rho, SETTLED_FROM_S, n_grid=len(self.count), grid_ticks=GRID_TICKS,
-                           track=track)
+                           track=track, limits=limits if self.limits is not None else None,
+                           period_s=res.control_dt_s)
         run.update(c)
+        if self.limits is not None:
+            for k, v in run.limit_metrics().items():
+                self.limits[k].append(v)
         run.merge_grid_into(self.sum_x2, self.sum_x4, self.count)
         if res.stop_reason is not None:
             self.failures.append({"episode": e, "seed": seed, "reason": res.stop_reason,
@@ -114,6 +130,8 @@ class SweepResult:
     ms_count: np.ndarray | None = None  # episodes in E‖x(t)‖² at each grid point
     # (episodes,) RMS of x1 − r (rad; NaN for a failure); None without a [reference]
     track_err_rms: np.ndarray | None = None
+    # LIMIT_KEYS → (episodes,) values (failures too); None without [limits]
+    limits: dict[str, np.ndarray] | None = None
 
     def summary(self) -> dict:
         def p95(a: np.ndarray) -> float | None:
@@ -165,6 +183,12 @@ class SweepResult:
             te = self.track_err_rms[np.isfinite(self.track_err_rms)]
             out.update({f"track_err_rms_{k}": (float(f(te)) if te.size else None)
                         for k, f in (("mean", np.mean), ("min", np.min), ("max", np.max))})
+        if self.limits is not None:  # a scenario with [limits] only: others as before
+            for name in LIMIT_KEYS:
+                a = self.limits[name][np.isfinite(self.limits[name])]
+                out.update({f"{name}_{k}": (float(f(a)) if a.size else None)
+                            for k, f in (("mean", np.mean), ("std", np.std), ("min", np.min),
+                                         ("max", np.max))})
         return out
 
 
@@ -215,7 +239,9 @@ class Merger:
                                            np.array(tot.left_certified, dtype=bool)),
                            certified_levels=spec.certified_levels, ms_count=count.copy(),
                            track_err_rms=(None if tot.track_err_rms is None else
-                                          np.array(tot.track_err_rms, dtype=float)))
+                                          np.array(tot.track_err_rms, dtype=float)),
+                           limits=(None if tot.limits is None else
+                                   {k: np.array(v, dtype=float) for k, v in tot.limits.items()}))
 
 
 def merge(spec: SweepSpec, units: list[UnitStats], interrupted: bool = False) -> SweepResult:

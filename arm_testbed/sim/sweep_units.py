@@ -40,7 +40,7 @@ def _episodes_unit(sc, params, spec: SweepSpec, b: int, should_stop) -> UnitStat
     from arm_testbed.synthesis import ellipsoid
 
     cert = ellipsoid.certificate(params, rho)
-    st = UnitStats.empty(n_grid, batch=b, track=sc.reference.posed)
+    st = UnitStats.empty(n_grid, batch=b, track=sc.reference.posed, limits=sc.limits.posed)
     for e in spec.unit_range(b):
         seed = episode_seed(spec.seed, e)
         true = randomize.episode_plant(sc, seed)  # sc itself unless randomised
@@ -55,7 +55,7 @@ def _episodes_unit(sc, params, spec: SweepSpec, b: int, should_stop) -> UnitStat
         if "interrupted" in (res.stop_reason, z.stop_reason):
             st.interrupted = True
             break  # an interrupted episode is not counted at all
-        st.add_episode(e, seed, res, z, rho, cert)
+        st.add_episode(e, seed, res, z, rho, cert, true.limits)
     return st
 
 
@@ -85,11 +85,12 @@ def _batched_unit(sc, params, spec: SweepSpec, b: int, stop, nthread: int) -> Un
     # hold every episode up to where it ran: the summary says how many at each end)
     fin = r.finished[:m]
     track = None if r.track_err_rms is None else r.track_err_rms[:m][fin].tolist()
+    lim = None if r.limits is None else {k: v[:m][fin].tolist() for k, v in r.limits.items()}
     return UnitStats(r.sum_x2, r.sum_x4, r.count, r.x_final[:m][fin].tolist(),
                      r.saturation[:m][fin].tolist(), [v for v, ok in zip(l2, fin, strict=True)
                                                       if ok], fails,
                      done=int(fin.sum()), interrupted=r.interrupted, arm_steps=r.arm_steps,
                      batch=b, left_certified=r.left_certified[:m][fin].tolist(),
-                     track_err_rms=track)
+                     track_err_rms=track, limits=lim)
 
 

@@ -16,7 +16,8 @@ Limits (a scenario with ``[limits]``):
 - ``limit_violations``: the number of entries into violation (x1 outside ``joint_range_rad`` or
   |x2| > ``max_velocity_rad_s``; a run that starts outside counts one);
 - ``limit_violation_max_rad``: the largest excess of x1 beyond the range (rad; 0 inside);
-- ``time_at_limit_s``: time with x1 within 1 mrad of a range end or beyond it (s).
+- ``time_at_limit_s``: time with x1 within 1 mrad of a range end or beyond it (s): the ticks
+  there × T_c.
 """
 
 from __future__ import annotations
@@ -29,12 +30,11 @@ from arm_testbed.model.limits import Limits
 from arm_testbed.model.reference import Reference
 
 TRACK_SETTLE_TOL_RAD = 0.05
-#: x1 this close to a range end (rad) counts as at the limit.
-AT_LIMIT_TOL_RAD = 1e-3
 
 
 class TaskStream:
-    """Streamed tracking and limit metrics; ``reduce(cols)`` takes rows in tick order."""
+    """Streamed tracking metrics; ``reduce(cols)`` takes rows in tick order. The limit
+    metrics are counted by the episode accumulator (``lim``: the limits it is given)."""
 
     def __init__(self, reference: Reference, limits: Limits, period_s: float) -> None:
         self.ref, self.lim, self.Tc = reference, limits, float(period_s)
@@ -45,10 +45,6 @@ class TaskStream:
         # per step window: [seen a row, time of the first row after the last row at or above
         # the tolerance (None while the last row seen is above), the last row seen is above]
         self.settle: list[list] = [[False, None, False] for _ in self.steps]
-        self.violations = 0
-        self.viol_max = 0.0
-        self.at_limit = 0
-        self._was_violating = False
 
     def reduce(self, c: dict[str, np.ndarray]) -> None:
         t, x = c["t"], c["x"]
@@ -63,23 +59,6 @@ class TaskStream:
                 w = (t >= t0) & (t < t1)
                 if np.any(w):
                     self._settle_window(self.settle[k], t[w], e[w])
-        if self.lim.posed:
-            q, qd = x[:, 0], x[:, 1]
-            ex = np.zeros(n)
-            near = np.zeros(n, dtype=bool)
-            if self.lim.joint_range_rad is not None:
-                lo, hi = self.lim.joint_range_rad
-                ex = np.maximum(np.maximum(lo - q, q - hi), 0.0)
-                near = (q <= lo + AT_LIMIT_TOL_RAD) | (q >= hi - AT_LIMIT_TOL_RAD)
-            bad = ex > 0.0
-            if self.lim.max_velocity_rad_s is not None:
-                bad = bad | (np.abs(qd) > self.lim.max_velocity_rad_s)
-            prev = np.concatenate([[self._was_violating], bad[:-1]])
-            self.violations += int(np.count_nonzero(bad & ~prev))
-            self._was_violating = bool(bad[-1])
-            self.viol_max = max(self.viol_max, float(np.max(ex)))
-            self.at_limit += int(np.count_nonzero(near))
-
     @staticmethod
     def _settle_window(st: list, t: np.ndarray, e: np.ndarray) -> None:
         """The next rows (t, |e|) of one step's window into its state ``st``."""
@@ -93,8 +72,9 @@ class TaskStream:
         elif st[2]:
             st[1], st[2] = float(t[0]), False
 
-    def result(self, track_err_rms: float) -> dict:
-        """The metrics; ``track_err_rms`` (rad) the accumulator's RMS of x1 − r."""
+    def result(self, track_err_rms: float, limits: dict | None = None) -> dict:
+        """The metrics; ``track_err_rms`` (rad) the accumulator's RMS of x1 − r, ``limits``
+        its limit metrics (:meth:`arm_testbed.sim.episode_stats.EpisodeStats.limit_metrics`)."""
         out: dict = {}
         if self.ref.posed:
             out.update(track_err_rms=track_err_rms if self.n else float("nan"),
@@ -103,8 +83,7 @@ class TaskStream:
                                        for st, t0 in zip(self.settle, self.steps, strict=True)],
                        track_settle_tol_rad=TRACK_SETTLE_TOL_RAD)
         if self.lim.posed:
-            out.update(limit_violations=self.violations, limit_violation_max_rad=self.viol_max,
-                       time_at_limit_s=self.at_limit * self.Tc)
+            out.update(limits or {})
         return out
 
 
