@@ -359,3 +359,78 @@ def test_a_regulation_sweep_has_no_track_err_rms(tmp_path, capsys):
     d = json.loads(capsys.readouterr().out)
     assert not [k for k in d if k.startswith("track_err")]
     assert all("track_err_rms" not in e for e in d["per_episode"])
+    assert not [k for k in d if k.startswith(("limit_violation", "time_at_limit"))]
+    assert not [k for e in d["per_episode"] for k in e if "limit" in k]
+
+
+LIMIT_KEYS = ("limit_violations", "limit_violation_max_rad", "time_at_limit_s")
+
+
+def _tight_limits(tmp_path, extra: str = "", x1: float = 0.8) -> str:
+    """example2_tracking started at ``x1`` (0.8 rad: beyond a range end at 0.75 rad, MuJoCo
+    pushes it back in), with a velocity limit the regulation exceeds."""
+    text = TRACK.replace("x = [0.0, 0.0]", f"x = [{x1!r}, 0.0]", 1)
+    text = _table(text, "limits", "joint_range_rad = [-1.2, 0.75]\nmax_velocity_rad_s = 0.05"
+                  + extra)
+    return str(write(tmp_path, "tight.toml", text))
+
+
+def test_sweep_limit_metrics_on_both_engines_and_a_cluster_equal_the_run(tmp_path, capsys):
+    """Per-episode limit metrics of a sweep: both engines and `--cluster local:2` count the
+    same rows through the one accumulator (sim/episode_stats.py), and `run` of each episode's
+    seed gives the same numbers bit for bit; the summary has their mean/std/min/max."""
+    from arm_testbed.sim.montecarlo import sweep
+
+    path = _tight_limits(tmp_path)
+    kw = dict(episodes=3, seed=5, duration_s=1.5)
+    a = sweep(path, None, {}, engine="batched", **kw)
+    b = sweep(path, None, {}, engine="episodes", workers=1, **kw)
+    assert a.limits is not None and set(a.limits) == set(LIMIT_KEYS)
+    for k in LIMIT_KEYS:
+        np.testing.assert_array_equal(a.limits[k], b.limits[k], err_msg=k)
+    assert np.all(a.limits["limit_violations"] >= 1)  # it starts beyond the range end
+    assert np.all(a.limits["limit_violation_max_rad"] > 0.04)
+    assert np.all(a.limits["time_at_limit_s"] > 0)
+    sa, sb = a.summary(), b.summary()
+    lim = [k for k in sa if k.startswith(LIMIT_KEYS)]
+    assert len(lim) == 12 and {k: sa[k] for k in lim} == {k: sb[k] for k in lim}
+    cli = ["sweep", "--scenario", path, "--episodes", "3", "--seed", "5", "--duration", "1.5",
+           "--json"]
+    assert main([*cli, "--out", str(tmp_path / "s")]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert main([*cli, "--out", str(tmp_path / "c"), "--cluster", "local:2"]) == 0
+    dc = json.loads(capsys.readouterr().out)
+    for k in LIMIT_KEYS:
+        per = [e[k] for e in d["per_episode"]]
+        assert per == a.limits[k].tolist() == [e[k] for e in dc["per_episode"]], k
+        want = (float(np.mean(per)), float(np.std(per)), min(per), max(per))
+        assert tuple(d[f"{k}_{s}"] for s in ("mean", "std", "min", "max")) == want, k
+        assert tuple(dc[f"{k}_{s}"] for s in ("mean", "std", "min", "max")) == want, k
+    assert all(isinstance(e["limit_violations"], int) for e in d["per_episode"])
+    for e in d["per_episode"]:
+        assert main(["run", "--scenario", path, "--seed", str(e["seed"]), "--duration", "1.5",
+                     "--out", str(tmp_path / "r"), "--no-rrd", "--no-mcap", "--no-figure",
+                     "--json"]) == 0
+        run = json.loads(capsys.readouterr().out)
+        for k in LIMIT_KEYS:
+            assert run[k] == e[k], k
+    assert main([*cli[:-1], "--out", str(tmp_path / "t")]) == 0
+    assert "joint limits: violations per episode mean" in capsys.readouterr().out
+
+
+def test_a_sweep_stopped_on_violation_counts_the_failed_episodes(tmp_path, capsys):
+    """stop_on_violation: every episode fails (reason limit_violation) and its limit metrics,
+    counted over the rows before the stop (the violating tick is not a row: no violation is
+    counted), are still reported, as `run` reports them."""
+    path = _tight_limits(tmp_path, "\nstop_on_violation = true", x1=0.7495)
+    assert main(["sweep", "--scenario", path, "--episodes", "2", "--seed", "5", "--duration",
+                 "1", "--out", str(tmp_path / "s"), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["failures"] == 2 and {f["reason"] for f in d["failure_list"]} == {"limit_violation"}
+    for e in d["per_episode"]:
+        assert e["failed"] and e["limit_violations"] == 0 and e["time_at_limit_s"] > 0
+        rc = main(["run", "--scenario", path, "--seed", str(e["seed"]), "--duration", "1",
+                   "--out", str(tmp_path / "r"), "--no-rrd", "--no-mcap", "--no-figure", "--json"])
+        run = json.loads(capsys.readouterr().out)
+        assert rc == 3 and run["status"] == "limit_violation"  # a failed run's exit code
+        assert [run[k] for k in LIMIT_KEYS] == [e[k] for k in LIMIT_KEYS]
