@@ -434,3 +434,30 @@ def test_a_sweep_stopped_on_violation_counts_the_failed_episodes(tmp_path, capsy
         run = json.loads(capsys.readouterr().out)
         assert rc == 3 and run["status"] == "limit_violation"  # a failed run's exit code
         assert [run[k] for k in LIMIT_KEYS] == [e[k] for k in LIMIT_KEYS]
+
+
+def test_mpc_takes_its_angle_bounds_from_the_scenarios_limits(tmp_path):
+    """MPC's x1 bounds: the scenario's joint_range_rad when posed (given before reset, in a real
+    run), else its file's x1_min/x1_max; a range that equals the file's keeps the run's bits."""
+    from arm_testbed.control.mpc import LinearMPC
+    from arm_testbed.control.plugin import read_params
+
+    kw = read_params(ROOT / "controllers" / "mpc.toml")[0]
+    _, params = load_setup("example2_tracking", None)
+    tight = _steps_scenario(tmp_path, "joint_range_rad = [-0.5, 0.25]")
+    ctrl = LinearMPC(**kw)
+    assert ctrl.limits is None and ctrl.x1_bounds == (-1.2, 1.2)
+    res = run_episode(tight, params, duration_s=1.0, controller=ctrl, keep_columns=True)
+    assert ctrl.limits is tight.limits and ctrl.x1_bounds == (-0.5, 0.25)
+    N = ctrl.horizon
+    assert np.all(ctrl._l[-N:] <= -0.5 + 1e-12) and np.all(ctrl._u[-N:] <= 0.25 + 1e-12)
+    assert np.all(res.columns["x"][:, 0] <= 0.25)  # the step to 0.3 is held below the bound
+    free = _steps_scenario(tmp_path, "max_velocity_rad_s = 10.0")  # no range: the file's
+    run_episode(free, params, duration_s=0.1, controller=ctrl)
+    assert ctrl.x1_bounds == (-1.2, 1.2)
+    sc = scenario.load("example2_tracking")  # range ±1.2 = the file's: the same bits
+    a = run_episode(sc, params, duration_s=1.0, controller=LinearMPC(**kw), keep_columns=True)
+    plain = LinearMPC(**kw)
+    plain.__dict__.pop("limits")  # a controller that does not declare limits
+    b = run_episode(sc, params, duration_s=1.0, controller=plain, keep_columns=True)
+    assert a.columns["u"].tobytes() == b.columns["u"].tobytes()

@@ -24,7 +24,13 @@ operations per build of the library.
 
 A solve that OSQP does not report as solved (primal infeasible — the angle bounds cannot be kept
 from x with |u| ≤ ρ — or the iteration limit) falls back to the saturated LQR command
-sat_ρ(−K_i x) and is counted (signal ``mpc_fallbacks``). Units: angles in rad, rates in rad/s,
+sat_ρ(−K_i x) and is counted (signal ``mpc_fallbacks``).
+
+Joint limits: the angle bounds are the scenario's ``[limits] joint_range_rad`` when it poses one
+(the episode assigns the scenario's limits to the ``limits`` attribute before ``reset``,
+control/protocol.py), else ``x1_min``/``x1_max`` of the parameters. A velocity limit
+(``max_velocity_rad_s``) is not a constraint of the QP: the scenario measures it.
+Units: angles in rad, rates in rad/s,
 torques in N·m, periods in s; q_x1 in 1/rad², q_x2 in s²/rad², r in 1/(N·m)².
 Parameters: controllers/mpc.toml; tuning measured in controllers/README.md.
 """
@@ -106,6 +112,10 @@ class LinearMPC:
             raise ValueError("torque_limit_Nm must be positive (N·m)")
         self.period_s, self.horizon = float(period_s), int(horizon)
         self.x1_bounds = (float(x1_min), float(x1_max))
+        self._own_bounds = self.x1_bounds  # used where the scenario poses no joint range
+        #: The scenario's :class:`arm_testbed.model.limits.Limits`, assigned by the episode
+        #: before ``reset``; its ``joint_range_rad`` replaces (x1_min, x1_max).
+        self.limits = None
         self.use_mode, self.nominal = bool(use_mode), int(nominal_mode) - 1
         self.settings = {**OSQP_SETTINGS, "eps_abs": float(eps_abs), "eps_rel": float(eps_rel),
                          "max_iter": int(max_iter)}
@@ -142,7 +152,10 @@ class LinearMPC:
             self._solvers.append(solver)
 
     def reset(self, x0, mode: int) -> None:
-        if self._shifted:
+        rng = getattr(getattr(self, "limits", None), "joint_range_rad", None)
+        bounds = (float(rng[0]), float(rng[1])) if rng is not None else self._own_bounds
+        if self._shifted or bounds != self.x1_bounds:
+            self.x1_bounds = bounds
             self._shift_bounds(0.0, 0.0, 0.0)
             self._shifted = False
         self._setup()

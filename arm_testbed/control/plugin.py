@@ -16,6 +16,10 @@ Every instance is built fresh per episode from a :class:`PluginSpec` (picklable 
 the file's SHA-256, the arguments), so worker processes rebuild it by importing the same file,
 and a file that changed while a run was going is refused.
 
+The scenario reaches an instance through the episode, not the constructor: ``step`` gets the
+reference, and an instance with a ``limits`` attribute is given the scenario's joint limits
+before each ``reset`` (:func:`arm_testbed.control.protocol.give_limits`).
+
 Where a hash is expected (a worker rebuilding a spec, ``replay --verify`` against the log's
 record), the file's bytes are read once, hashed, and the module is executed from those same
 bytes (``compile`` + ``exec`` into a fresh module): a file that differs is refused
