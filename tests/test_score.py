@@ -190,3 +190,44 @@ def test_a_tracking_cell_scores_track_err_rms(tmp_path):
     assert pr.stats["track_err_rms"]["n"] == 2
     v1 = {c.name: c for c in suite.load("v1").cells}["tracking_limits"]
     assert v1.metrics == ("track_err_rms", "saturation_fraction", "failed") and v1.missing is None
+
+
+def test_a_limits_cell_reports_the_limit_metrics_beside_its_ranked_ones(tmp_path):
+    """``report``: the joint-limit metrics of the sweep's episodes (their statistics, per seed)
+    beside the ranked metrics, with no rank; v1's tracking_limits cell reports them and ranks
+    what it ranked before (version 1 kept); a metric both ranked and reported is refused."""
+    lim = ["limit_violations", "limit_violation_max_rad", "time_at_limit_s"]
+    p = _suite_copy(tmp_path, **{
+        'scenario = "example2_not_yet"\nmetrics = ["x_final"]\nmissing_reason = "not built yet"':
+        'scenario = "example2_tracking"\nmetrics = ["track_err_rms"]\nreport = '
+        + json.dumps(lim)})
+    s = suite.load(p)
+    cell = next(c for c in s.runnable() if c.name == "later")
+    assert cell.metrics == ("track_err_rms",) and cell.report == tuple(lim)
+    pr = compute.run_pair(s, cell, s.entry("composite"), compute.Options(episodes=2))
+    assert pr.status == "done" and set(pr.per_episode) == {"track_err_rms", *lim}
+    assert pr.per_episode["limit_violations"] == [0, 0]  # ±0.6 rad moves, range ±1.2 rad
+    assert pr.stats["time_at_limit_s"] == {"mean": 0.0, "std": 0.0, "min": 0.0, "max": 0.0,
+                                           "n": 2}
+    assert pr.identity["reported"] == lim
+    other = next(c for c in s.runnable() if c.name == "nominal")
+    ident = compute.run_pair(s, other, s.entry("composite"), compute.Options(episodes=2)).identity
+    assert "reported" not in ident  # a cell without `report` keeps its stored pairs' identity
+    ranks = compute.ranks_of(s, {(cell.name, "composite"): pr}, [s.entry("composite")], None)
+    assert set(ranks["later"]) == {"track_err_rms"}
+    from arm_testbed.experiments.scorecard import render
+
+    card = compute.Scorecard(s, None, [s.entry("composite")], [1, 2], 2,
+                             {(cell.name, "composite"): pr}, ranks, False, None, 0.0)
+    md = render.markdown(card)
+    assert "`limit_violations` (reported, not ranked)" in md
+    row = next(r for r in render.to_json(card)["cells"] if r["name"] == "later")
+    assert row["reported"] == lim and row["metrics"] == ["track_err_rms"]
+    v1 = {c.name: c for c in suite.load("v1").cells}
+    assert suite.load("v1").version == 1 and v1["tracking_limits"].report == tuple(lim)
+    assert v1["tracking_limits"].metrics == ("track_err_rms", "saturation_fraction", "failed")
+    assert all(not c.report for n, c in v1.items() if n != "tracking_limits")
+    bad = _suite_copy(tmp_path, **{'metrics = ["x_final", "failed"]':
+                                   'metrics = ["x_final", "failed"]\nreport = ["failed"]'})
+    r = cli("score", "--suite", str(bad), "--controller", "composite", "--out", str(tmp_path))
+    assert r.returncode == 2 and "report" in r.stderr and "Traceback" not in r.stderr

@@ -1,7 +1,8 @@
 """Compute a scorecard: every runnable cell of a suite for the scored controller and the
 shipped ones, each (cell, controller) a sweep of the harness (:func:`arm_testbed.harness.sweep.
 sweep`) over the suite's episode seeds (the same seeds for every controller), reduced per
-metric to mean, std, min and max, then ranked per cell and metric (higher is worse)."""
+metric to mean, std, min and max, then ranked per cell and ranked metric (higher is worse); a
+cell's reported metrics (``report``) get the same statistics and no rank."""
 
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ from arm_testbed.experiments.scorecard import store
 from arm_testbed.experiments.scorecard.suite import Cell, Entry, Suite
 from arm_testbed.harness import setup as harness_setup
 from arm_testbed.harness.sweep import sweep
+from arm_testbed.sim.episode_stats import LIMIT_KEYS
 from arm_testbed.sim.montecarlo import episode_seeds
 
 #: Two means rank as a tie when they agree to this relative tolerance.
@@ -121,7 +123,10 @@ def _identity(suite: Suite, cell: Cell, entry: Entry, setup, episodes: int) -> d
             "controller_sha256": _sha(ctrl_file),
             "code_sha256": law.params.sha256 if law.is_plugin else None,
             "overrides": dict(entry.overrides), "seed": suite.seed, "episodes": episodes,
-            "duration_s": suite.duration_s, "l2_gain": suite.l2_gain}
+            "duration_s": suite.duration_s, "l2_gain": suite.l2_gain,
+            # a cell that reports metrics beside its ranked ones: a stored pair without them
+            # is not resumed (the key is absent for the other cells: their pairs resume)
+            **({"reported": list(cell.report)} if cell.report else {})}
 
 
 def _stats(values: list[float | None]) -> dict:
@@ -135,7 +140,8 @@ def _stats(values: list[float | None]) -> dict:
 
 def _per_episode(res, episodes: int, l2: bool) -> dict:
     """Per metric, one value per seed in seed order (None: failed or not measured;
-    ``track_err_rms`` None throughout where the cell's scenario poses no reference)."""
+    ``track_err_rms`` None throughout where the cell's scenario poses no reference, the limit
+    metrics where it poses no [limits]; they are a failed episode's too, up to its stop)."""
     failed = {f["episode"] for f in res.failures}
 
     def col(arr, e):
@@ -144,7 +150,10 @@ def _per_episode(res, episodes: int, l2: bool) -> dict:
 
     n = res.episodes
     track = getattr(res, "track_err_rms", None)
-    return {"x_final": [col(res.x_final, e) for e in range(n)],
+    limits = getattr(res, "limits", None) or {}
+    lim = {k: [col(limits[k], e) if k in limits else None for e in range(n)]
+           for k in LIMIT_KEYS}
+    return {**lim, "x_final": [col(res.x_final, e) for e in range(n)],
             "track_err_rms": [col(track, e) if track is not None else None for e in range(n)],
             "saturation_fraction": [col(res.saturation, e) for e in range(n)],
             "l2_gain": [col(res.l2_gain, e) if l2 else None for e in range(n)],
@@ -175,9 +184,9 @@ def run_pair(suite: Suite, cell: Cell, entry: Entry, opts: Options) -> PairResul
     wall = time.perf_counter() - t0
     per = _per_episode(res, opts.episodes, suite.l2_gain)
     done = not res.interrupted and res.episodes == opts.episodes
-    stats = {m: _stats(per[m]) for m in cell.metrics}
+    stats = {m: _stats(per[m]) for m in cell.columns}
     out = PairResult(cell.name, entry.name, "done" if done else "interrupted", stats,
-                     {m: per[m] for m in cell.metrics}, ident, wall)
+                     {m: per[m] for m in cell.columns}, ident, wall)
     if done and where is not None:
         with interrupt.deferred():  # a whole file or none
             store.save(where, out.as_dict())

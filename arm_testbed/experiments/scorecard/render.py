@@ -1,5 +1,6 @@
 """A scorecard as JSON (``suite``, ``suite_version``, ``cells``, ``ranks``, ``episode_seeds``),
-as Markdown (per cell a table: controllers × metrics, mean ± std (min–max) and the rank) and as
+as Markdown (per cell a table: controllers × metrics, mean ± std (min–max) and the rank; a
+cell's reported metrics after its ranked ones, without a rank) and as
 a figure (per metric, the controllers' means over the cells with their min–max)."""
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ def to_json(sc: Scorecard) -> dict:
     for cell in s.cells:
         row = {"name": cell.name, "task": cell.task, "scenario": cell.scenario,
                "description": cell.description, "metrics": list(cell.metrics),
+               "reported": list(cell.report),
                "status": "missing" if cell.missing else "run", "missing": cell.missing,
                "results": {}}
         for e in sc.controllers:
@@ -93,14 +95,16 @@ def markdown(sc: Scorecard, *, note: str = "") -> str:
             lines += [f"*Missing*: {cell.missing}.", ""]
             continue
         ranks = sc.ranks.get(cell.name, {})
-        lines.append("| controller | " + " | ".join(f"`{m}`" for m in cell.metrics) + " |")
-        lines.append("|---|" + "---|" * len(cell.metrics))
+        lines.append("| controller | " + " | ".join(
+            f"`{m}`" + (" (reported, not ranked)" if m in cell.report else "")
+            for m in cell.columns) + " |")
+        lines.append("|---|" + "---|" * len(cell.columns))
         for e in sc.controllers:
             pr = sc.pairs.get((cell.name, e.name))
             label = f"**{e.name}**" if e.name == sc.scored else e.name
             if pr is None or pr.status != "done":
                 lines.append(f"| {label} | " + " | ".join(
-                    "not run" if pr is None else "interrupted" for _ in cell.metrics) + " |")
+                    "not run" if pr is None else "interrupted" for _ in cell.columns) + " |")
                 continue
             texts = []
             for m in cell.metrics:
@@ -108,6 +112,8 @@ def markdown(sc: Scorecard, *, note: str = "") -> str:
                             if r["controller"] == e.name), None)
                 texts.append(_cell_text(pr.stats[m], m)
                              + _rank_text(row, ranks.get(m, {}).get("of", 0)))
+            texts += ["—" if m not in pr.stats else _cell_text(pr.stats[m], m)
+                      for m in cell.report]  # beside the ranked ones, no rank
             lines.append(f"| {label} | " + " | ".join(texts) + " |")
         lines.append("")
     lines += ["## Controllers", ""]

@@ -1,5 +1,6 @@
 """A scorecard suite, as data (``suites/v1.toml``): its name and version, the episode seeds, the
-cells (a task on a scenario, the metrics it reports) and the shipped controllers it ranks.
+cells (a task on a scenario, the metrics it ranks and those it only reports) and the shipped
+controllers it ranks.
 
 A cell whose scenario does not exist yet is kept as *missing* (with the suite's reason): the
 cell runs as soon as the scenario file is there, with no change to the suite or the code. The
@@ -28,13 +29,17 @@ METRICS: dict[str, tuple[str, str]] = {
     "l2_gain": ("", "empirical L2 gain from the zero initial state (an estimate)"),
     "track_err_rms": ("rad", "RMS of x1 − r over the episode"),
     "failed": ("", "episode failed (diverged, non-finite, MuJoCo warning, controller error)"),
+    "limit_violations": ("", "entries into a violation of the scenario's [limits]"),
+    "limit_violation_max_rad": ("rad", "largest excess of x1 beyond the joint range"),
+    "time_at_limit_s": ("s", "time with x1 within 1 mrad of a range end or beyond"),
 }
 
 
 @dataclass(frozen=True)
 class Cell:
-    """One task × condition: ``scenario`` (a shipped name or a path), the metrics it reports,
-    and why it cannot run yet (``missing``: None when its scenario exists)."""
+    """One task × condition: ``scenario`` (a shipped name or a path), the metrics it ranks,
+    the metrics it reports beside them without a rank (``report``: they change no score), and
+    why it cannot run yet (``missing``: None when its scenario exists)."""
 
     name: str
     task: str
@@ -42,6 +47,12 @@ class Cell:
     metrics: tuple[str, ...]
     description: str = ""
     missing: str | None = None
+    report: tuple[str, ...] = ()
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        """The ranked metrics, then the reported ones."""
+        return (*self.metrics, *self.report)
 
 
 @dataclass(frozen=True)
@@ -138,13 +149,22 @@ def _cell(t: Table) -> Cell:
     for m in raw:
         if m not in METRICS:
             raise t.error("metrics", f"unknown metric {m!r} (known: {', '.join(METRICS)})")
+    report = t._raw("report", [])
+    if not isinstance(report, list) or not all(isinstance(m, str) for m in report):
+        raise t.error("report", "must be a list of metric names "
+                      f"({', '.join(METRICS)})")
+    for m in report:
+        if m not in METRICS:
+            raise t.error("report", f"unknown metric {m!r} (known: {', '.join(METRICS)})")
+        if m in raw or report.count(m) > 1:
+            raise t.error("report", f"{m!r} is listed twice (a metric is ranked or reported)")
     description = t.str("description", "")
     reason = t.str("missing_reason", "")
     t.done()
     missing = None
     if not _scenario_exists(scen):
         missing = f"scenario {scen!r} does not exist yet" + (f": {reason}" if reason else "")
-    return Cell(name, task, scen, tuple(raw), description, missing)
+    return Cell(name, task, scen, tuple(raw), description, missing, tuple(report))
 
 
 def _scenario_exists(scen: str) -> bool:
