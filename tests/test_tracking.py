@@ -461,3 +461,45 @@ def test_mpc_takes_its_angle_bounds_from_the_scenarios_limits(tmp_path):
     plain.__dict__.pop("limits")  # a controller that does not declare limits
     b = run_episode(sc, params, duration_s=1.0, controller=plain, keep_columns=True)
     assert a.columns["u"].tobytes() == b.columns["u"].tobytes()
+
+
+def test_ablate_and_robustness_tables_list_the_limit_metrics(tmp_path, capsys):
+    """On a scenario with [limits] the ablation rows and the robustness cells carry the
+    joint-limit metrics (statistics and per episode, equal to each episode's run) and their
+    tables a column for them; the regulation scenario's have none (test_experiments.py's
+    digests of their keys unchanged)."""
+    from arm_testbed.experiments import ablation, robustness
+
+    path = _tight_limits(tmp_path)
+    import shlex
+
+    rows = ablation.ablate(path, None, episodes=2, seed=5, duration_s=0.5, workers=1,
+                           row_set="network")
+    want = []
+    for e in rows[0]["per_episode"]:  # each episode's `run` line, run
+        argv = shlex.split(e["run"])
+        assert argv[:2] == ["arm-testbed", "run"]
+        assert main([*argv[1:], "--out", str(tmp_path / "r"), "--no-rrd", "--no-mcap",
+                     "--no-figure", "--json"]) == 0
+        want.append(json.loads(capsys.readouterr().out))
+    for k in LIMIT_KEYS:
+        assert [e[k] for e in rows[0]["per_episode"]] == [m[k] for m in want], k
+        assert rows[0][f"{k}_min"] <= rows[0][k] <= rows[0][f"{k}_max"]
+    assert rows[0]["limit_violations"] >= 1
+    assert "limit violations" in ablation.markdown(rows)
+    res = robustness.study(path, None, episodes=2, seed=5, duration_s=0.5, workers=1,
+                           imperfections=(robustness.BY_NAME["coulomb_friction_Nm"],),
+                           labels=["composite"])
+    ideal = next(c for c in res["cells"] if c["imperfection"] == "ideal")
+    _, params = load_setup(path, None)
+    runs = [run_episode(scenario.load(path), params, seed=e["seed"], duration_s=0.5).metrics
+            for e in ideal["per_episode"]]
+    for k in LIMIT_KEYS:
+        assert [e[k] for e in ideal["per_episode"]] == [m[k] for m in runs], k
+    assert ideal["limit_violation_max_rad"]["max"] == max(m["limit_violation_max_rad"]
+                                                          for m in runs)
+    assert "limit violations composite" in robustness.markdown(res)
+    plain = ablation.ablate("example2", None, episodes=1, seed=5, duration_s=0.2, workers=1,
+                            row_set="network")
+    assert not [k for r in plain for k in r if "limit" in k]
+    assert "limit violations" not in ablation.markdown(plain)

@@ -23,6 +23,7 @@ from arm_testbed import paths
 from arm_testbed.experiments.episode_lines import describe, extremes, run_line
 from arm_testbed.harness.setup import load_setup
 from arm_testbed.sim.episode import run_episode
+from arm_testbed.sim.episode_stats import LIMIT_KEYS
 from arm_testbed.sim.metrics import SETTLED_FROM_S
 from arm_testbed.sim.montecarlo import episode_seeds
 from arm_testbed.sim.workers import in_order, process_pool
@@ -199,12 +200,13 @@ def ablate(scenario_arg: str, controller: Path | None, *, episodes: int, seed: i
     for r, (label, c, o) in enumerate(spec):
         chunk = results[r * episodes : (r + 1) * episodes]
         ok = [m for m in chunk if not m["failed"]]
+        lim = [k for k in LIMIT_KEYS if all(k in m for m in chunk)]  # a scenario with [limits]
         name = getattr(c, "spec", None) or (str(c) if c else None)
         row = {"row": label, "controller": name, "overrides": o,
                "episodes": episodes, "failures": len(chunk) - len(ok),
                # each episode: its seed (as `run --seed` takes it), metrics and run line
                "per_episode": [{"row": label, "seed": s, "failed": m["failed"],
-                                **{k: m[k] for k in TABLE_KEYS},
+                                **{k: m[k] for k in (*TABLE_KEYS, *lim)},
                                 "run": _with_randomize(run_line(scenario_arg, c, o, s,
                                                                 duration_s, settled_from_s),
                                                        rand),
@@ -212,8 +214,9 @@ def ablate(scenario_arg: str, controller: Path | None, *, episodes: int, seed: i
                                                    m["randomized"].items()}}
                                    if m.get("randomized") else {})}
                                for s, m in zip(seeds, chunk, strict=True)]}
-        for k in TABLE_KEYS:
-            vals = np.array([np.nan if m[k] is None else m[k] for m in ok], dtype=float)
+        for k in (*TABLE_KEYS, *lim):  # the limits' over every episode (a stop's up to it)
+            vals = np.array([np.nan if m[k] is None else m[k] for m in
+                             (chunk if k in LIMIT_KEYS else ok)], dtype=float)
             vals = vals[np.isfinite(vals)]
             row[k] = float(np.mean(vals)) if vals.size else None  # the mean, as before
             row[f"{k}_std"] = float(np.std(vals)) if vals.size else None
@@ -256,8 +259,13 @@ def markdown(table: list[dict], settled_from_s: float = SETTLED_FROM_S) -> str:
     w = f"t ≥ {settled_from_s:g} s"
     head = (f"| controller | x_final | observer err RMS, {w} | network err RMS, {w} "
             f"| max ‖x‖, {w} | settle time ‖x‖ < 0.1 (s) | saturation | failures |")
-    lines = [head, "|---|---|---|---|---|---|---|---|"]
+    lim = bool(table) and all("limit_violations" in r for r in table)  # [limits] posed
+    if lim:
+        head += " limit violations | time at a limit (s) |"
+    lines = [head, "|---|---|---|---|---|---|---|---|" + ("---|---|" if lim else "")]
     for r in table:
         cells = [r["row"], *(_cell(r, k) for k in SHOWN_KEYS), f"{r['failures']}/{r['episodes']}"]
+        if lim:
+            cells += [_cell(r, "limit_violations"), _cell(r, "time_at_limit_s")]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)

@@ -6,8 +6,9 @@ scenario gives it — the ideal paper setting for ``example2``); level 0 is that
 scenario, run once per controller and shared by every imperfection's curve. Per cell: the
 episodes' metrics (sim/metrics.py) reduced to mean, standard deviation, min and max over the
 seeds that ran to the end, and the failure rate (episodes that diverged, went non-finite or
-tripped a MuJoCo warning). Results are reduced in job order, so they do not depend on the
-number of worker processes.
+tripped a MuJoCo warning); on a scenario with ``[limits]`` also the joint-limit metrics
+(``limit_violations``, ``limit_violation_max_rad``, ``time_at_limit_s``) over every episode.
+Results are reduced in job order, so they do not depend on the number of worker processes.
 
 Levels (ideal → harsh) and why:
 - encoder: counts per revolution; the velocity then comes from the encoder by a finite
@@ -44,6 +45,7 @@ from arm_testbed.model.mode_observation import ModeObservationConfig
 from arm_testbed.model.scenario import Scenario
 from arm_testbed.sim import metrics
 from arm_testbed.sim.episode import run_episode
+from arm_testbed.sim.episode_stats import LIMIT_KEYS
 from arm_testbed.sim.montecarlo import episode_seeds
 from arm_testbed.sim.workers import in_order, kill, process_pool
 
@@ -321,9 +323,13 @@ def study(scenario_arg: str, controller: Path | None, *, episodes: int, seed: in
         # episodes inside the composite design's certified ellipsoids at every tick
         row["inside_certified_fraction"] = (None if None in inside
                                             else sum(inside) / episodes)
+        lim = [k for k in LIMIT_KEYS if all(k in m for m in chunk)]  # a scenario with [limits]
+        for k in lim:  # every episode's, a stopped one's up to its stop
+            row[k] = _stats([m[k] for m in chunk])
         row["per_episode"] = [{"seed": sd, "failed": m["stop_reason"] is not None,
                                "x_final": m.get("x_final"),
-                               "inside_certified": m.get("inside_certified"), **_drawn(m)}
+                               "inside_certified": m.get("inside_certified"),
+                               **{k: m[k] for k in lim}, **_drawn(m)}
                               for sd, m in zip(seeds, chunk, strict=True)]
         table.append(row)
     return {"seeds": seeds, "metrics": list(keys), "cells": table,
@@ -416,8 +422,12 @@ def markdown(res: dict) -> str:
 
     cols = [("x_final", c) for c in ctrls] + [(k, c) for k in (dob, nn) for c in ctrls
                                               if has(c, k)]
+    # a scenario with [limits]: the joint-limit violations per episode, per controller
+    lim = [c for c in ctrls if any("limit_violations" in r for (cc, _, _), r in by.items()
+                                   if cc == c)]
     head = ["imperfection", "level", *(f"{k} {c}" for k, c in cols),
-            *(f"saturation {c}" for c in ctrls), "failures " + " / ".join(ctrls)]
+            *(f"saturation {c}" for c in ctrls), *(f"limit violations {c}" for c in lim),
+            "failures " + " / ".join(ctrls)]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     rows = [("ideal", "ideal", 0.0, "")]
     for imp in res["imperfections"]:
@@ -430,6 +440,7 @@ def markdown(res: dict) -> str:
         cells_ += [_fmt(got[c][k]) if got[c] else "—" for k, c in cols]
         cells_ += [_fmt(got[c]["saturation_fraction"], pct=True) if got[c] else "—"
                    for c in ctrls]
+        cells_ += [_fmt(got[c].get("limit_violations")) if got[c] else "—" for c in lim]
         cells_.append(" / ".join(f"{g['failures']}" if g else "—" for g in got.values())
                       + f" of {next(g for g in got.values() if g)['episodes']}")
         lines.append("| " + " | ".join(cells_) + " |")
