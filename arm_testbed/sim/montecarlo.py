@@ -27,7 +27,10 @@ Estimates:
 - the fraction of episodes (from the scenario's x(0); the zero-start L2 runs excluded) that
   ever left the certified invariant ellipsoid ε(P1i, c_i), c_i = ρ² / (K_i X1i K_iᵀ)
   (arm_testbed.synthesis.ellipsoid), at any control tick they ran; None for a plug-in
-  controller, which has no certificate.
+  controller, which has no certificate;
+- with a ``[reference]``, track_err_rms per episode; with ``[limits]``, limit_violations,
+  limit_violation_max_rad and time_at_limit_s per episode (a failed one's too), from the same
+  per-episode accumulator as a single run's (sim/episode_stats.py).
 """
 
 from __future__ import annotations
