@@ -23,7 +23,7 @@ from arm_testbed.model.scenario import Scenario
 from arm_testbed.plant.matched import MatchedInputs
 from arm_testbed.plant.mujoco_arm import ArmPhysics
 from arm_testbed.sim.episode import BLOCK_S, Exogenous, KernelEpisode, control_ticks
-from arm_testbed.sim.episode_stats import EpisodeStats, accumulate
+from arm_testbed.sim.episode_stats import LIMIT_KEYS, EpisodeStats, accumulate
 from arm_testbed.sim.metrics import COLUMNS as METRIC_COLUMNS
 from arm_testbed.sim.metrics import SETTLED_FROM_S
 from arm_testbed.synthesis import ellipsoid
@@ -39,13 +39,14 @@ BLOCK_STATS = ("t", "x", "mode", "d0", "d0_hat", "f", "nn", "u", "sat_u", "theta
 
 @njit(nogil=True, cache=True)
 def block_stats(buf, rows, at, n, p, track, state, tail_t, tail_x, x2grid, grid_ticks, j0, rho,
-                settled_from, P1, level, check_left):
+                settled_from, P1, level, check_left, lim, lo, hi, vmax):
     """Rows j0 .. rows − 1 of the block buffer ``buf`` (rows, width) into an episode's
     statistics (:func:`arm_testbed.sim.episode_stats.accumulate`, the same sums in the same
     order, read in place instead of from column copies), and, with ``check_left``, whether a
     row of the block left the certified set ε(P1_i, level_i) (``mode`` is 1-based; a NaN row
     is outside, as ``ellipsoid.block_left``). ``at`` holds the first index of each column of
-    :data:`BLOCK_STATS`; ``n``, ``p`` the widths of x and z; ``track``: with the tracking sum.
+    :data:`BLOCK_STATS`; ``n``, ``p`` the widths of x and z; ``track``: with the tracking sum;
+    ``lim``, ``lo``, ``hi`` (rad), ``vmax`` (rad/s): the joint-limit counts, as ``accumulate``.
     Returns (rows added, left): fewer rows than asked when the tail ring is full (the caller
     grows it and calls again from there)."""
     b = buf[:rows]
@@ -66,7 +67,7 @@ def block_stats(buf, rows, at, n, p, track, state, tail_t, tail_x, x2grid, grid_
     j = accumulate(state, tail_t, tail_x, x2grid, grid_ticks, j0, rows, b[:, at[0]], x, mode,
                    b[:, at[3]], b[:, at[4]], b[:, at[5]], b[:, at[6]], b[:, at[7]], b[:, at[8]],
                    b[:, at[9]], b[:, at[10]], b[:, at[11]:at[11] + p], b[:, at[12]],
-                   b[:, at[13]], b[:, at[14]], rho, settled_from, x_ref)
+                   b[:, at[13]], b[:, at[14]], rho, settled_from, x_ref, lim, lo, hi, vmax)
     return j, left
 
 
@@ -92,6 +93,9 @@ class BatchStats:
     # (E,) RMS of x1 − r over the episode (rad; NaN for failed episodes); None without a
     # [reference]
     track_err_rms: np.ndarray | None = None
+    # episode_stats.LIMIT_KEYS → (E,) the joint limits' metrics (failures too); None without
+    # [limits]
+    limits: dict[str, np.ndarray] | None = None
     ticks_run: int = 0
     interrupted: bool = False
     arm_steps: int = 0
@@ -140,6 +144,7 @@ def run_batch(sc: Scenario, params: ControllerParams, exos: list[Exogenous], dur
     rho = system.torque_limit
     cert = ellipsoid.certificate(params, rho)
     track = sc.reference.posed
+    limits = sc.limits if sc.limits.posed else None
 
     def one(e: int) -> _Episode | None:
         if stop():
@@ -151,7 +156,7 @@ def run_batch(sc: Scenario, params: ControllerParams, exos: list[Exogenous], dur
             ep = KernelEpisode(sc, params, physics, exos[e], n_ticks, B, data=d, x0=x0,
                                omega0=w0, law=law, inputs=inputs)
             stats = EpisodeStats(rho, SETTLED_FROM_S, n_grid=n_grid, grid_ticks=grid_ticks,
-                                 l2=True, track=track)
+                                 l2=True, track=track, limits=limits, period_s=Tc)
             return _run_one(ep, n_ticks, B, stats, stop, trace, cert)
         finally:
             datas.put(d)
@@ -160,7 +165,9 @@ def run_batch(sc: Scenario, params: ControllerParams, exos: list[Exogenous], dur
                     np.full(E, np.nan), np.zeros(E), np.zeros(E), np.zeros(E),
                     np.zeros(E, dtype=bool), [None] * E, np.full(E, np.nan),
                     left_certified=np.zeros(E, dtype=bool), finished=np.zeros(E, dtype=bool),
-                    track_err_rms=np.full(E, np.nan) if track else None)
+                    track_err_rms=np.full(E, np.nan) if track else None,
+                    limits=None if limits is None else {k: np.full(E, np.nan)
+                                                        for k in LIMIT_KEYS})
     traces: list[dict] = []
     with ThreadPoolExecutor(max_workers=nthread) as pool:
         window = 2 * nthread  # episodes in flight; results are reduced in episode order
@@ -216,7 +223,8 @@ def _run_one(ep: KernelEpisode, n_ticks: int, B: int, stats: EpisodeStats, stop,
         while True:  # the block's rows into the statistics, in place, without the GIL
             j, gone = block_stats(rec.buffer, rows, at, n, p, stats.track, stats.state,
                                   stats.tail_t, stats.tail_x, stats.x2grid, stats.grid_ticks,
-                                  j, stats.rho, stats.settled_from_s, P1, level, check)
+                                  j, stats.rho, stats.settled_from_s, P1, level, check,
+                                  *stats.lim_args)
             left = left or gone
             check = False
             if j >= rows:
@@ -246,6 +254,9 @@ def _reduce(st: BatchStats, e: int, res: _Episode, zero: bool, spt: int) -> None
     st.stop_reason[e] = res.stop_reason
     st.left_certified[e] = res.left_certified
     st.failed[e] = res.stop_reason is not None
+    if st.limits is not None:
+        for k, v in stats.limit_metrics().items():
+            st.limits[k][e] = v
     if res.stop_reason is not None:
         st.stop_time[e] = res.stop_time
     elif stats.rows > 0:
