@@ -71,8 +71,7 @@ from arm_testbed.harness.setup import (
 )
 from arm_testbed.model import randomize as _randomize
 from arm_testbed.model import scenario as _scenario
-from arm_testbed.model.portable_linalg import row_squared_norms
-from arm_testbed.sim import kernel
+from arm_testbed.sim import env_step, kernel
 from arm_testbed.sim.blocks import INTERRUPTED, BlockSink, EpisodeResult, record_stop, switch_events
 from arm_testbed.sim.episode import KernelEpisode, draw_exogenous, make_plant
 
@@ -80,10 +79,20 @@ ENV_ID = "arm_testbed/MarkovArm-v0"
 #: The same env for RL libraries: float32 spaces, actions in [−1, 1] (torque ρ·a), reward × 100.
 NORMALIZED_ID = "arm_testbed/MarkovArmNormalized-v0"
 NORMALIZED_KWARGS = {"dtype": "float32", "normalize_action": True, "reward_scale": 100.0}
+#: N arms in one compiled call (``gym.make_vec(VEC_ENV_ID, num_envs=N)``; arm_testbed/gym_vector.py).
+VEC_ENV_ID = "arm_testbed/MarkovArmVec-v0"
 #: ``gym.make`` ids that import this module first, so they resolve in any process (a subprocess
 #: vector env's workers under forkserver or spawn, which never ran the parent's imports).
 ENV_ID_ANY_PROCESS = f"arm_testbed.gym_env:{ENV_ID}"
 NORMALIZED_ID_ANY_PROCESS = f"arm_testbed.gym_env:{NORMALIZED_ID}"
+
+
+def action_torque(action) -> float:
+    """The first coordinate of an action as a Python float (an array of shape (1,) the fast
+    way; anything array-like as numpy reads it)."""
+    if type(action) is np.ndarray and action.ndim == 1:
+        return float(action[0])
+    return float(np.asarray(action, dtype=np.float64).reshape(-1)[0])
 
 
 class MarkovArmEnv(gymnasium.Env):
@@ -154,7 +163,6 @@ class MarkovArmEnv(gymnasium.Env):
         self._episodes = 0
         self._k = 0
         self._done = True
-        self._x = np.asarray(sc.system.x0, dtype=np.float64)
         self._mode = int(sc.system.initial_mode)
         self.episode_seed: int | None = None
         self.randomized: dict | None = None
@@ -184,55 +192,36 @@ class MarkovArmEnv(gymnasium.Env):
         self._k = 0
         self._blk = 0
         self._done = self.n_ticks == 0
-        self._x = self.ep.x0.copy()
-        self._mode = int(self.ep.sig[1][0])
-        if self.n_ticks:
-            self.ep.prepare_block(0, min(self.B, self.n_ticks))
-            self._sense(0)
+        self._start_stepping()
         return self._observation(), self._info(0.0, None)
 
     def step(self, action):
         if self._done:
             raise RuntimeError("step() after the episode ended: call reset()")
-        u = float(np.asarray(action, dtype=np.float64).reshape(-1)[0])
+        u = action_torque(action)
         if self.normalize_action:
             u *= self.rho
         if not math.isfinite(u):
             raise ValueError(f"action must be a finite torque (N·m), got {u}")
-        ep, k, Tc = self.ep, self._k, self.period_s
-        j = k - self._blk
-        code = ep.act_tick(k, j, u)
-        applied = float(ep.rec.columns["sat_u"][j])
-        self._k = k = k + 1
-        stop = None
-        if code != kernel.OK:
-            stop = ep.stop_detail(code, (k - 1) * Tc)
-        block_end = min(self._blk + self.B, self.n_ticks)
-        if stop is None and k < self.n_ticks:
-            if k == block_end:
-                self._flush(k - self._blk)
-                self._blk = k
-                ep.prepare_block(k, min(k + self.B, self.n_ticks))
-            code = self._sense(k)
-            if code != kernel.OK:
-                stop = ep.stop_detail(code, k * Tc)
-        elif k >= self.n_ticks:  # the horizon: the state after the last period
-            self._x = self._plant_state()
-        x = self._x
-        sq = float(row_squared_norms(x[None, :])[0])
+        k = self._k
+        nxt = self._next_stage(k)
+        env_step.step(self._bundles, 0, k, k - self._blk, u, nxt, self._rp, self._out)
+        out = self._out
+        stop = self._after_tick(k, u, nxt, int(out[env_step.O_CODE]))
+        k = self._k
         terminated = stop is not None
         truncated = not terminated and k >= self.n_ticks
-        reward = -(sq + self.u_weight * u * u) * Tc if math.isfinite(sq) else -math.inf
-        if self.reward_scale != 1.0:
-            reward *= self.reward_scale
         if terminated or truncated:
-            self._done = True
-            self._flush(k - self._blk)
-            if stop is not None:
-                record_stop(self.result, *stop)
-            self._finish_recording()
-        info = self._info(applied, None if stop is None else (stop[0], stop[2]))
-        return self._observation(), float(reward), terminated, truncated, info
+            self._end(stop)
+        self._mode = mode = int(out[env_step.O_MODE])
+        info = {"t": k * self.period_s, "seed": self.episode_seed,
+                "sat_u": float(out[env_step.O_SAT_U]), "mode": mode, "mode_index": mode,
+                "mode_number": mode + 1}
+        if self.randomized is not None:  # the episode's drawn plant: design and drawn values
+            info["randomized"] = self.randomized
+        if stop is not None:
+            info["stop_reason"], info["stop_detail"] = stop[0], stop[2]
+        return self._observation(), float(out[env_step.O_REWARD]), terminated, truncated, info
 
     def render(self):
         if self.render_mode != "rgb_array":
@@ -268,19 +257,57 @@ class MarkovArmEnv(gymnasium.Env):
         self._renderer = None
 
     # -- helpers -----------------------------------------------------------------------------
-    def _sense(self, k: int) -> int:
-        code = self.ep.sense_tick(k, k - self._blk)
-        if code == kernel.OK:
-            self._x = self.ep.y.copy()  # as the sensing stage measured it
-            self._mode = self.ep.sigma  # as the mode observation stage reports it
-        else:
-            self._x = self._plant_state()
-        return code
+    def _start_stepping(self) -> None:
+        """The compiled step's bundles, reward parameters and observation row, and tick 0's
+        sensing stage (the first observation)."""
+        ep = self.ep
+        self._out = np.zeros(env_step.W_OUT)
+        self._obs_row = self._out[: self.setup.n + (1 if self.observe_mode else 0)]
+        self._rp = env_step.reward_params(self.u_weight, self.period_s, self.reward_scale)
+        self._out[env_step.O_X1], self._out[env_step.O_X2] = ep.x0[0], ep.x0[1]
+        self._out[env_step.O_MODE] = self._mode = int(ep.sig[1][0])
+        self._block_end = min(self.B, self.n_ticks)
+        if self.n_ticks:
+            ep.prepare_block(0, self._block_end)
+            self._bundles = env_step.bundles([ep])
+            env_step.sense(self._bundles, 0, 0, 0, 0.0, self._rp, self._out)
+            self._mode = int(self._out[env_step.O_MODE])
 
-    def _plant_state(self) -> np.ndarray:
-        """MuJoCo's state x = (joint angles rad, joint rates rad/s), n wide."""
-        d, half = self.ep.data, self.setup.n // 2
-        return np.array([float(v) for v in (*d.qpos[:half], *d.qvel[:half])])
+    def _next_stage(self, k: int) -> int:
+        """What follows tick k's act stage (env_step.NEXT_*)."""
+        if k + 1 >= self.n_ticks:
+            return env_step.NEXT_HORIZON
+        return env_step.NEXT_BLOCK if k + 1 == self._block_end else env_step.NEXT_SENSE
+
+    def _after_tick(self, k: int, u: float, nxt: int, code: int):
+        """After the compiled step of tick k: the tick counted; at a block's end the block
+        handed on, the next one drawn and tick k + 1 sensed; the stop (reason, t, detail) or
+        None."""
+        self._k = k + 1
+        if code == 0:
+            if nxt != env_step.NEXT_BLOCK:
+                return None
+            ep, k1 = self.ep, k + 1
+            self._flush(k1 - self._blk)
+            self._blk = k1
+            self._block_end = min(k1 + self.B, self.n_ticks)
+            ep.prepare_block(k1, self._block_end)
+            self._bundles[0] = env_step.bundle(ep)
+            code = env_step.sense(self._bundles, 0, k1, 0, u, self._rp, self._out)
+            if code == kernel.OK:
+                return None
+            code += env_step.CODE_SENSE
+        if code >= env_step.CODE_SENSE:
+            return self.ep.stop_detail(code - env_step.CODE_SENSE, (k + 1) * self.period_s)
+        return self.ep.stop_detail(code - env_step.CODE_ACT, k * self.period_s)
+
+    def _end(self, stop) -> None:
+        """The episode's end (horizon or stop): its last rows handed on, the recording closed."""
+        self._done = True
+        self._flush(self._k - self._blk)
+        if stop is not None:
+            record_stop(self.result, *stop)
+        self._finish_recording()
 
     def _true_mode(self) -> int:
         start, mode = self.ep.seg
@@ -294,9 +321,8 @@ class MarkovArmEnv(gymnasium.Env):
         self.sink.block(self._blk)
 
     def _observation(self) -> np.ndarray:
-        head = [float(v) for v in self._x[: self.setup.n]]
-        return np.array(head + ([float(self._mode)] if self.observe_mode else []),
-                        dtype=self.dtype)
+        """A copy of the observation row (x as sensed, σ; ``dtype``)."""
+        return np.array(self._obs_row, dtype=self.dtype)
 
     def _info(self, applied: float, stop) -> dict:
         info = {"t": self._k * self.period_s, "seed": self.episode_seed, "sat_u": applied,
@@ -352,8 +378,12 @@ class MarkovArmEnv(gymnasium.Env):
 
 
 def register() -> None:
-    """Register ``arm_testbed/MarkovArm-v0`` and ``arm_testbed/MarkovArmNormalized-v0`` with
-    Gymnasium (idempotent)."""
+    """Register ``arm_testbed/MarkovArm-v0``, ``arm_testbed/MarkovArmNormalized-v0`` and the
+    vector form ``arm_testbed/MarkovArmVec-v0`` with Gymnasium (idempotent)."""
+    if VEC_ENV_ID not in gymnasium.registry:
+        gymnasium.register(id=VEC_ENV_ID, entry_point="arm_testbed.gym_env:MarkovArmEnv",
+                           vector_entry_point="arm_testbed.gym_vector:MarkovArmVecEnv",
+                           disable_env_checker=False)
     if ENV_ID not in gymnasium.registry:
         gymnasium.register(id=ENV_ID, entry_point="arm_testbed.gym_env:MarkovArmEnv",
                            disable_env_checker=False)
