@@ -18,6 +18,7 @@ from pathlib import Path
 
 from arm_testbed.experiments.bench import (
     episodes,
+    gymnasium_envs,
     memory,
     redraw,
     replay,
@@ -47,6 +48,8 @@ ROWS: dict[str, Callable[[Context], BenchRow]] = {
     "startup_s": startup.startup_s,
     "main_job_vs_episode": startup.main_job_vs_episode,
     "figures_vs_run_figure": redraw.figures_vs_run_figure,
+    "gym_vs_inverted_pendulum": gymnasium_envs.gym_vs_inverted_pendulum,
+    "gym_vector_steps_per_s": gymnasium_envs.gym_vector_steps_per_s,
 }
 
 
