@@ -53,7 +53,7 @@ def gym_vs_inverted_pendulum(ctx: Context) -> BenchRow:
     zero_p = np.zeros(pend.action_space.shape, dtype=pend.action_space.dtype)
     zero_a = np.zeros(arm.action_space.shape, dtype=arm.action_space.dtype)
     _steps_per_s(pend, 200, zero_p)  # warm: compile cache, first-step checks
-    _steps_per_s(arm, 200, zero_a)
+    _steps_per_s(arm, 1100, zero_a)  # across a block's end: the metrics' compiled code loaded
     p_samples, a_samples, p_resets, a_resets = [], [], 0, 0
     for r in range(repeats):
         sp, rp = _steps_per_s(pend, steps, zero_p)
