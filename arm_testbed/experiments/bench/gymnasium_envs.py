@@ -97,7 +97,7 @@ def gym_vector_steps_per_s(ctx: Context) -> BenchRow:
 
     from arm_testbed.gym_env import ENV_ID, VEC_ENV_ID
 
-    N = N_VECTOR
+    N = 8 if ctx.quick else N_VECTOR  # quick: a smoke test of the row (not judged)
     steps = 200 if ctx.quick else 6000  # > one 5 s episode: every arm autoresets once
     sync_steps = 100 if ctx.quick else 1000
     vec = gym.make_vec(VEC_ENV_ID, num_envs=N, scenario=SCENARIO, duration_s=EPISODE_S)
