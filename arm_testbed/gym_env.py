@@ -12,7 +12,9 @@
   period, 1 ms on Example 2): the torque is held and the arm advanced by the episode kernel's
   own stages (:class:`arm_testbed.sim.episode.KernelEpisode`: ``sense_tick`` / ``act_tick``,
   as a Python controller's episode runs them), disturbances, uncertainty, sensing, actuation
-  and mode switches included. MuJoCo scenarios only.
+  and mode switches included. MuJoCo scenarios only. The act stage of tick k and the sensing
+  stage of tick k + 1 run in one compiled call (:mod:`arm_testbed.sim.env_step`); N arms in
+  one call: ``arm_testbed/MarkovArmVec-v0`` (:mod:`arm_testbed.gym_vector`).
 - **Observation** ``[x1 (rad), x2 (rad/s), mode_index]`` (``dtype``, default float64): the
   state as the sensing stage measures it and the mode as the mode-observation stage reports it
   (what a plug-in's ``step`` gets), as a 0-based index 0 … s−1 (a Box coordinate, as RL code
