@@ -1,6 +1,6 @@
-"""Ticks stepped from Python over the episode's compiled stages: a Python controller's ``step``
-and/or a disturbance plug-in's ``torque`` (arm_testbed/plant/disturbance_plugin.py) between
-them. The compiled built-in law without a plug-in runs a whole block in one kernel call
+"""Ticks stepped with Python in the loop: a Python controller's ``step`` and/or a disturbance
+plug-in's ``torque`` (arm_testbed/plant/disturbance_plugin.py) between the episode's compiled
+stages. The compiled built-in law without a plug-in runs a whole block in one kernel call
 (``KernelEpisode.run_block``) instead; both record the same rows.
 
 Per tick k: ``tick_sense`` (compiled); the law — a Python controller's ``step(t, y, σ, ref)``
@@ -8,11 +8,15 @@ Per tick k: ``tick_sense`` (compiled); the law — a Python controller's ``step(
 controller's ``step`` takes three arguments, decided once per episode), or the
 built-in composite law's compiled ``tick_law`` —; with a disturbance plug-in, its
 ``torque(t_k, x_k, r_k)`` on the TRUE state and mode, added to the scenario's load torque of the
-tick; ``tick_act`` (compiled). The built-in law keeps its compiled tick: a disturbance plug-in
-costs its own call plus three compiled calls from Python per tick instead of one per block.
+tick; ``tick_act`` (compiled). A block is one compiled call
+(:func:`arm_testbed.sim.callback_kernel.callback_block`) that calls back into Python once a
+tick for the plug-in(s): the plug-in path costs the plug-in's own calls, one ctypes callback and
+a fresh copy of y_k (and of the reference row) a tick, not a Python loop over compiled calls.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -25,10 +29,13 @@ from arm_testbed.sim.blocks import (
     SIGNAL_DETAIL,
     BlockOutcome,
 )
+from arm_testbed.sim.callback_kernel import CALLBACK_STOP, POLL, TICK, callback_block
 
 
 def python_block(ep, controller, dist, k0: int, k1: int, sink, should_stop) -> BlockOutcome:
-    """Ticks k0 .. k1 − 1 of the KernelEpisode ``ep``.
+    """Ticks k0 .. k1 − 1 of the KernelEpisode ``ep``, in one compiled call
+    (:func:`arm_testbed.sim.callback_kernel.callback_block`) that calls back into Python once a
+    tick for the plug-in(s).
 
     Parameters
     ----------
@@ -45,48 +52,122 @@ def python_block(ep, controller, dist, k0: int, k1: int, sink, should_stop) -> B
     should_stop : callable or None
         Polled every 100 ticks.
     """
-    from arm_testbed.plant.disturbance_plugin import torque_value
+    cb = _Callbacks(ep, controller, dist, sink, should_stop)
+    rows, code = callback_block(k0, k1, controller is None, POLL_TICKS if should_stop else 0,
+                                cb.tick_fn, cb.poll_fn, ep.ip, ep.fp, ep.mptr, ep.views, ep.sched,
+                                ep.sense, ep.law, ep.plant, ep.st, ep.blk, ep.cols)
+    if cb.raised is not None:  # a signal's Interrupted (or the like) inside a callback
+        raise cb.raised
+    if code == CALLBACK_STOP:  # rows: j for a failed plug-in, j + 1 after a poll
+        return BlockOutcome(int(rows), cb.stop)
+    return ep.outcome(k0, int(rows), int(code))
 
-    Tc = ep.Tc
-    load = ep.blk[3]
-    x_true = ep.st[kernel.S_X]
-    mode = ep.st[kernel.S_MODE]
-    takes_ref = ep.takes_ref
-    for k in range(k0, k1):
-        j = k - k0
-        code = ep.sense_tick(k, j)
-        if code != kernel.OK:
-            return ep.outcome(k0, j, code)
-        t = k * Tc
+
+#: Ticks between two polls of ``should_stop`` (signals).
+POLL_TICKS = 100
+
+
+class _Callbacks:
+    """The Python side of one block's callbacks: the plug-in's ``step`` (bound once; called
+    with a fresh copy of y_k and of the reference row, as a plug-in may keep them), its
+    ``signals()``, the disturbance's ``torque``; the stop a callback met (``stop``), or the
+    BaseException it caught (``raised``: a ctypes callback cannot raise through the compiled
+    block)."""
+
+    def __init__(self, ep, controller, dist, sink, should_stop) -> None:
+        self.stop: tuple[str, float, str] | None = None
+        self.raised: BaseException | None = None
+        self.should_stop = should_stop
+        self.Tc = ep.Tc
         if controller is None:
-            code = int(kernel.tick_law(j, ep.ip, ep.fp, ep.law, ep.st, ep.blk))
-            if code != kernel.OK:
-                return ep.outcome(k0, j, code)
-            u = float(ep.st[kernel.S_U][0])
+            tick = self._dist_only(ep, dist)
         else:
+            tick = self._plugin(ep, controller, dist, sink)
+        self.tick_fn = TICK(tick)
+        self.poll_fn = POLL(self._poll)
+
+    def _plugin(self, ep, controller, dist, sink):
+        step = controller.step
+        y = ep.y
+        ref_rows = ep.ref_rows
+        sig = getattr(controller, "signals", None)
+        signals = sink.signals if callable(sig) else None
+        B = ep.B
+        torque = self._torque(ep, dist) if dist is not None else None
+        fail = self._fail
+        if ep.takes_ref:
+            def call(t, j, sigma):
+                return step(t, y.copy(), sigma, ref_rows[j].copy())
+        else:
+            def call(t, j, sigma):
+                return step(t, y.copy(), sigma)
+
+        def tick(k: int, j: int, t: float, sigma: int) -> float:
             try:
-                if takes_ref:
-                    u = controller.step(t, ep.y.copy(), ep.sigma, ep.ref_rows[j].copy())
-                else:
-                    u = controller.step(t, ep.y.copy(), ep.sigma)
-                u = command_value(u)  # m = 1
-                sig = getattr(controller, "signals", None)
-                if callable(sig):
-                    sink.signals(j, dict(sig()), ep.B)
-            except Exception as exc:  # noqa: BLE001 - a plug-in's failure stops its episode
-                return BlockOutcome(j, (CONTROLLER_ERROR, t, f"{type(exc).__name__}: {exc}"))
-        if dist is not None:
+                try:
+                    u = call(t, j, sigma)
+                    if type(u) is not float or u - u != 0.0:  # not a finite float: the check
+                        u = command_value(u)  # m = 1
+                    if signals is not None:
+                        signals(j, dict(sig()), B)
+                except Exception as exc:  # noqa: BLE001 - a plug-in's failure stops its episode
+                    return fail(j, CONTROLLER_ERROR, t, exc)
+                if torque is not None and torque(k, j, t) != 0.0:
+                    return math.nan
+                return u
+            except BaseException as exc:  # a signal's Interrupted: raised after the block
+                self.raised = exc
+                return math.nan
+
+        return tick
+
+    def _dist_only(self, ep, dist):
+        torque = self._torque(ep, dist)
+
+        def tick(k: int, j: int, t: float, sigma: int) -> float:
             try:
-                tau = torque_value(dist.torque(t, x_true[0].copy(), int(mode[0])))
+                return math.nan if torque(k, j, t) != 0.0 else 0.0
+            except BaseException as exc:  # a signal's Interrupted: raised after the block
+                self.raised = exc
+                return math.nan
+
+        return tick
+
+    def _torque(self, ep, dist):
+        """The disturbance's tick: its torque on the TRUE state and mode added to the load
+        torque of row j; 0, or 1 when it failed (``stop`` set)."""
+        from arm_testbed.plant.disturbance_plugin import torque_value
+
+        load = ep.blk[3]
+        x_true = ep.st[kernel.S_X]
+        mode = ep.st[kernel.S_MODE]
+        fn = dist.torque
+        fail = self._fail
+
+        def torque(k: int, j: int, t: float) -> int:
+            try:
+                tau = torque_value(fn(t, x_true[0].copy(), int(mode[0])))
             except Exception as exc:  # noqa: BLE001 - the disturbance's failure stops it
-                return BlockOutcome(j, (DISTURBANCE_ERROR, t, f"{type(exc).__name__}: {exc}"))
+                fail(j, DISTURBANCE_ERROR, t, exc)
+                return 1
             load[j] = load[j] + tau
-        code = ep.act_tick(k, j, u)
-        if code != kernel.OK:
-            return ep.outcome(k0, j + 1, code)
-        if should_stop is not None and j % 100 == 99 and should_stop():
-            return BlockOutcome(j + 1, (INTERRUPTED, t + Tc, SIGNAL_DETAIL))
-    return BlockOutcome(k1 - k0)
+            return 0
+
+        return torque
+
+    def _fail(self, j: int, reason: str, t: float, exc: Exception) -> float:
+        self.stop = (reason, t, f"{type(exc).__name__}: {exc}")
+        return math.nan
+
+    def _poll(self, k: int) -> int:
+        try:
+            if self.should_stop():
+                self.stop = (INTERRUPTED, k * self.Tc + self.Tc, SIGNAL_DETAIL)
+                return 1
+        except BaseException as exc:  # noqa: BLE001 - raised after the block
+            self.raised = exc
+            return 1
+        return 0
 
 
 def reset_disturbance(dist, seed: int, x0: np.ndarray, mode: int) -> tuple[str, str] | None:
