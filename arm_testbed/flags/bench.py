@@ -10,7 +10,7 @@ from arm_testbed.flags import common
 KEYS = ("episode_vs_physics", "episode_vs_ode", "telemetry_overhead", "montecarlo_vs_rollout",
         "montecarlo_vs_serial", "sweep_thread_scaling", "synth_scaling", "memory",
         "memory_long_run", "memory_replay", "replay_vs_run", "cluster_vs_local", "cli_help_s",
-        "startup_s", "main_job_vs_episode", "figures_vs_run_figure")
+        "startup_s", "main_job_vs_episode", "figures_vs_run_figure", "plugin_tick_overhead_us")
 
 
 def register(sub) -> None:

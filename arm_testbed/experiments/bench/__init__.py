@@ -37,7 +37,10 @@ Rows (keys of the JSON object; modules in parentheses):
 - ``main_job_vs_episode`` (``startup``): the main job with its MCAP, RRD and PNG written, its
   process time against its episode's ``wall_s`` (target 1.5);
 - ``figures_vs_run_figure`` (``redraw``): ``figures LOG`` in a fresh process against the time
-  the ``run`` that wrote LOG spent drawing its PNG (its JSON's ``figure_s``; target 2).
+  the ``run`` that wrote LOG spent drawing its PNG (its JSON's ``figure_s``; target 2);
+- ``plugin_tick_overhead_us`` (``plugins``): a plug-in episode whose ``step`` returns a constant
+  (``constant_plugin``), µs a control tick beyond that ``step`` called alone (target 10), beside
+  the built-in law's tick.
 
 Timings of repeated measurements are the best of the repeats (the least disturbed by other
 load); every sample is kept in the JSON. Nothing here asserts a time: the targets are reported

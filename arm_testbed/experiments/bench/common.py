@@ -44,6 +44,7 @@ class Sizes:
     long_run_s: float = 86400.0  # memory_long_run: `run --no-rrd` horizon (24 h simulated)
     replay_short_s: float = 60.0  # memory_replay: horizons of the two logs replayed
     replay_long_s: float = 900.0
+    plugin_s: float = 20.0  # plugin_tick_overhead_us: horizon of the plug-in episodes
 
 
 FULL = Sizes(episode_s=70.0, ode_s=70.0, repeats=3, sweep_episodes=1000, sweep_s=70.0,
@@ -53,7 +54,7 @@ FULL = Sizes(episode_s=70.0, ode_s=70.0, repeats=3, sweep_episodes=1000, sweep_s
 QUICK = Sizes(episode_s=2.0, ode_s=2.0, repeats=1, sweep_episodes=8, sweep_s=2.0,
               memory_small=2, serial_episodes=2, serial_budget_s=10.0, rollout_budget_s=10.0,
               synth_modes=(2, 3), synth_states=(2,), scaling_episodes=4, scaling_s=2.0,
-              long_run_s=30.0, replay_short_s=3.0, replay_long_s=12.0)
+              long_run_s=30.0, replay_short_s=3.0, replay_long_s=12.0, plugin_s=2.0)
 
 
 @dataclass

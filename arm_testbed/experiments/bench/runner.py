@@ -19,6 +19,7 @@ from pathlib import Path
 from arm_testbed.experiments.bench import (
     episodes,
     memory,
+    plugins,
     redraw,
     replay,
     startup,
@@ -47,6 +48,7 @@ ROWS: dict[str, Callable[[Context], BenchRow]] = {
     "startup_s": startup.startup_s,
     "main_job_vs_episode": startup.main_job_vs_episode,
     "figures_vs_run_figure": redraw.figures_vs_run_figure,
+    "plugin_tick_overhead_us": plugins.plugin_tick_overhead_us,
 }
 
 
