@@ -111,9 +111,11 @@ class BlockSink:
         if not self.signal_names and values:
             self.signal_names = [str(n) for n in values]
             self.extra = {n: np.full(B, np.nan) for n in self.signal_names}
+        extra = self.extra
         for n in self.signal_names:
             v = values.get(n, math.nan)
-            self.extra[n][j] = float(v) if isinstance(v, int | float | np.number) else math.nan
+            extra[n][j] = v if type(v) is float else (
+                float(v) if isinstance(v, int | float | np.number) else math.nan)
 
     def block(self, k0: int) -> None:
         """Hand the recorder's block (``block_rows`` rows from tick k0) on."""

@@ -89,30 +89,36 @@ class _Callbacks:
     def _plugin(self, ep, controller, dist, sink):
         step = controller.step
         y = ep.y
+        takes_ref = ep.takes_ref
         ref_rows = ep.ref_rows
+        # without a [reference] every row is zeros: a copy of one zero row (no row view a tick)
+        zeros = None if ep.reference.posed else np.zeros(ref_rows.shape[1])
         sig = getattr(controller, "signals", None)
         signals = sink.signals if callable(sig) else None
         B = ep.B
         torque = self._torque(ep, dist) if dist is not None else None
         fail = self._fail
-        if ep.takes_ref:
-            def call(t, j, sigma):
-                return step(t, y.copy(), sigma, ref_rows[j].copy())
-        else:
-            def call(t, j, sigma):
-                return step(t, y.copy(), sigma)
+        f64 = np.float64
 
         def tick(k: int, j: int, t: float, sigma: int) -> float:
             try:
                 try:
-                    u = call(t, j, sigma)
+                    if not takes_ref:
+                        u = step(t, y.copy(), sigma)
+                    elif zeros is not None:
+                        u = step(t, y.copy(), sigma, zeros.copy())
+                    else:
+                        u = step(t, y.copy(), sigma, ref_rows[j].copy())
+                    if type(u) is f64:  # x[0] arithmetic gives numpy's float64, a float
+                        u = float(u)
                     if type(u) is not float or u - u != 0.0:  # not a finite float: the check
                         u = command_value(u)  # m = 1
                     if signals is not None:
-                        signals(j, dict(sig()), B)
+                        values = sig()
+                        signals(j, values if type(values) is dict else dict(values), B)
                 except Exception as exc:  # noqa: BLE001 - a plug-in's failure stops its episode
                     return fail(j, CONTROLLER_ERROR, t, exc)
-                if torque is not None and torque(k, j, t) != 0.0:
+                if torque is not None and torque(k, j, t) != 0:
                     return math.nan
                 return u
             except BaseException as exc:  # a signal's Interrupted: raised after the block
@@ -126,7 +132,7 @@ class _Callbacks:
 
         def tick(k: int, j: int, t: float, sigma: int) -> float:
             try:
-                return math.nan if torque(k, j, t) != 0.0 else 0.0
+                return math.nan if torque(k, j, t) != 0 else 0.0
             except BaseException as exc:  # a signal's Interrupted: raised after the block
                 self.raised = exc
                 return math.nan
