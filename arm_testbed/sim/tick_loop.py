@@ -53,9 +53,10 @@ def python_block(ep, controller, dist, k0: int, k1: int, sink, should_stop) -> B
         Polled every 100 ticks.
     """
     cb = _Callbacks(ep, controller, dist, sink, should_stop)
-    rows, code = callback_block(k0, k1, controller is None, POLL_TICKS if should_stop else 0,
-                                cb.tick_fn, cb.poll_fn, ep.ip, ep.fp, ep.mptr, ep.views, ep.sched,
-                                ep.sense, ep.law, ep.plant, ep.st, ep.blk, ep.cols)
+    poll_every = POLL_TICKS if should_stop is not None else 0
+    rows, code = callback_block(k0, k1, controller is None, poll_every, cb.tick_fn, cb.poll_fn,
+                                ep.ip, ep.fp, ep.mptr, ep.views, ep.sched, ep.sense, ep.law,
+                                ep.plant, ep.st, ep.blk, ep.cols)
     if cb.raised is not None:  # a signal's Interrupted (or the like) inside a callback
         raise cb.raised
     if code == CALLBACK_STOP:  # rows: j for a failed plug-in, j + 1 after a poll
