@@ -48,6 +48,9 @@ Rows (keys of the JSON object; modules in parentheses):
   own ``InvertedPendulum-v5`` (both 2 MuJoCo steps a step), same loop, zero action (target ≥ 1);
 - ``gym_vector_steps_per_s`` (``gymnasium_envs``): ``MarkovArmVec-v0`` at N = 64, arm-steps/s,
   against Gymnasium's ``SyncVectorEnv`` of 64 ``MarkovArm-v0`` (the same bits).
+- ``plugin_tick_overhead_us`` (``plugins``): a plug-in episode whose ``step`` returns a constant
+  (``constant_plugin``), µs a control tick beyond that ``step`` called alone (target 10), beside
+  the built-in law's tick.
 
 Timings of repeated measurements are the best of the repeats (the least disturbed by other
 load); every sample is kept in the JSON. Nothing here asserts a time: the targets are reported

@@ -22,6 +22,7 @@ from arm_testbed.experiments.bench import (
     gymnasium_envs,
     log_size,
     memory,
+    plugins,
     redraw,
     replay,
     startup,
@@ -55,6 +56,7 @@ ROWS: dict[str, Callable[[Context], BenchRow]] = {
     "figures_vs_run_figure": redraw.figures_vs_run_figure,
     "gym_vs_inverted_pendulum": gymnasium_envs.gym_vs_inverted_pendulum,
     "gym_vector_steps_per_s": gymnasium_envs.gym_vector_steps_per_s,
+    "plugin_tick_overhead_us": plugins.plugin_tick_overhead_us,
 }
 
 
