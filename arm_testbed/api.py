@@ -183,6 +183,7 @@ def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,
         plants"), drawn from ``seed``; the law keeps its design model. The summary's
         ``randomized`` gives the design and drawn values.
     disturbance_params : str or Path, optional
+        The disturbance plug-in's ``[params]`` TOML.
     log_rate : "full" or float
         The rate (Hz) the MCAP's tick channels are written at, as ``run --log-rate``: every
         channel sampled (not averaged) at every k-th control tick, k = control rate / log_rate
@@ -195,10 +196,9 @@ def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,
     from arm_testbed.harness.run import RunOptions, check_gains, run_one, size_estimate
     from arm_testbed.harness.run_info import RunInfo
     from arm_testbed.telemetry.log_rate import parse_stride
-    from arm_testbed.telemetry.outputs import RunOutputs
 
-    setup = _setup(scenario, controller, controller_params, seed, duration_s, randomize)
-    setup = _with_disturbance(setup, disturbance, disturbance_params)
+    setup = _with_disturbance(_setup(scenario, controller, controller_params, seed, duration_s,
+                                     randomize), disturbance, disturbance_params)
     stride = parse_stride(log_rate, 1.0 / setup.period_s, "log_rate")
     info = RunInfo.of(setup, check_gains(setup, allow_unverified))
     outputs = None
@@ -207,20 +207,27 @@ def simulate(scenario: Scenario | str | Path = "example2", controller=None, *,
                              out_dir=Path(out) if out is not None else None, force=force,
                              keep_columns=keep_columns)  # InputError when it cannot fit
     if writes:
-        outputs = RunOutputs(Path(out), run_name(setup.scenario, setup.params, setup.seed, name),
-                             mcap=mcap, rrd=rrd, force=force)
-        outputs.check()
-        outputs.claim()  # the name is this call's until it returns (RunOutputs.claim)
+        outputs = _claimed_outputs(setup, Path(out), name, mcap, rrd, force)
+    options = RunOptions(should_stop=should_stop, keep_columns=keep_columns, open_at_start=False,
+                         estimate=estimate.as_dict(), log_stride=stride)
     try:
-        report = run_one(setup, outputs, RunOptions(should_stop=should_stop,
-                                                    keep_columns=keep_columns,
-                                                    open_at_start=False,
-                                                    estimate=estimate.as_dict(),
-                                                    log_stride=stride), info)
+        return _result(run_one(setup, outputs, options, info))
     finally:
         if outputs is not None:
             outputs.release()
-    return _result(report)
+
+
+def _claimed_outputs(setup: Setup, out: Path, name: str | None, mcap: bool, rrd: bool,
+                     force: bool):
+    """The run's files in ``out``, checked and claimed: the name is this call's until it
+    returns (:meth:`arm_testbed.telemetry.outputs.RunOutputs.claim`)."""
+    from arm_testbed.telemetry.outputs import RunOutputs
+
+    outputs = RunOutputs(out, run_name(setup.scenario, setup.params, setup.seed, name),
+                         mcap=mcap, rrd=rrd, force=force)
+    outputs.check()
+    outputs.claim()
+    return outputs
 
 
 def _with_disturbance(setup: Setup, disturbance, params_file) -> Setup:

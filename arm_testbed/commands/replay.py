@@ -46,17 +46,8 @@ def main(args) -> int:
         raise InputError(str(args.log), None, "an MCAP file, but not an arm-testbed log (no "
                          "arm_testbed.run record, no arm topics)")
     record = log.record or {}
-    if args.verify and args.controller is not None and log.record is not None \
-            and not record.get("controller_plugin"):
-        raise InputError("--controller", None, "the log is not a plug-in run; --verify "
-                         "re-simulates it from the log alone")
+    _check_plugin_flags(args, log)
     dist_arg = getattr(args, "disturbance", None)
-    if getattr(args, "disturbance_params", None) is not None and dist_arg is None:
-        raise InputError("--disturbance-params", None, "needs --disturbance")
-    if args.verify and dist_arg is not None and log.record is not None \
-            and not (log.run_info or {}).get("disturbance"):
-        raise InputError("--disturbance", None, "the log's run had no disturbance plug-in; "
-                         "--verify re-simulates it from the log alone")
     rho = LoggedRun.read(record, log.run_info).rho(math.inf)
     ran = log.summary or {}
     # the settled window the run used (logs written before it existed: the default)
@@ -123,6 +114,23 @@ def main(args) -> int:
     if problems:
         print(f"arm-testbed: {args.log}: {'; '.join(problems)}", file=sys.stderr)
     return code
+
+
+def _check_plugin_flags(args, log) -> None:
+    """``--controller`` and ``--disturbance`` only for a log whose run had that plug-in (and
+    ``--disturbance-params`` only with ``--disturbance``): InputError otherwise."""
+    record = log.record or {}
+    dist_arg = getattr(args, "disturbance", None)
+    if args.verify and args.controller is not None and log.record is not None \
+            and not record.get("controller_plugin"):
+        raise InputError("--controller", None, "the log is not a plug-in run; --verify "
+                         "re-simulates it from the log alone")
+    if getattr(args, "disturbance_params", None) is not None and dist_arg is None:
+        raise InputError("--disturbance-params", None, "needs --disturbance")
+    if args.verify and dist_arg is not None and log.record is not None \
+            and not (log.run_info or {}).get("disturbance"):
+        raise InputError("--disturbance", None, "the log's run had no disturbance plug-in; "
+                         "--verify re-simulates it from the log alone")
 
 
 def _findings(log, match, compared, metrics, ran, verdict) -> tuple[int, list[str]]:

@@ -39,6 +39,16 @@ from arm_testbed.sim.metrics import SETTLED_FROM_S
 DEFAULT_DURATION_S = 30.0
 
 
+def _duration(args, period_s: float) -> float:
+    """The episodes' horizon (s): ``--duration`` or the study's default, at least one control
+    period (InputError otherwise)."""
+    duration = DEFAULT_DURATION_S if args.duration is None else args.duration
+    if math.floor(duration / period_s + 1e-9) < 1:  # the episodes' tick count
+        raise InputError("command line", "--duration", f"horizon {duration:g} s is shorter than "
+                         f"one control period ({period_s:g} s): no episode would tick")
+    return duration
+
+
 def main(args) -> int:
     sc, params = runner.load_setup(args.scenario, args.controller)  # validate before running
     dist = command_disturbance(sc, args)  # imported: the user named it (or its scenario)
@@ -54,10 +64,7 @@ def main(args) -> int:
     chosen = _imperfections(getattr(args, "only", None), getattr(args, "levels", None))
     out = runner.out_dir(args.out)
     seed = sc.seed if args.seed is None else args.seed
-    duration = DEFAULT_DURATION_S if args.duration is None else args.duration
-    if math.floor(duration / params.period_s + 1e-9) < 1:  # the episodes' tick count
-        raise InputError("command line", "--duration", f"horizon {duration:g} s is shorter than "
-                         f"one control period ({params.period_s:g} s): no episode would tick")
+    duration = _duration(args, params.period_s)
     name = args.name or f"robustness_{sc.name}_seed{seed}_n{args.episodes}"
     paths.check_new(out / f"{name}.png", args.force, "pass --force to overwrite it, or --name")
     n_jobs = len(cells(labels, chosen)) * args.episodes

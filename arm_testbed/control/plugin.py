@@ -244,16 +244,18 @@ def episode_arguments(sc, controller):
     return params, controller
 
 
-def to_blob(spec: PluginSpec) -> bytes:
-    """The plug-in as content for a worker without this filesystem (a sweep's work unit): the
-    spec, the arguments, and for a file plug-in the file's bytes (hex) and SHA-256."""
+def spec_blob(spec, what: str) -> bytes:
+    """A plug-in spec (a :class:`PluginSpec`, or a disturbance's spec with the same fields) as
+    content for a worker without this filesystem (a sweep's work unit): the spec, the
+    arguments, and for a file plug-in the file's bytes (hex) and SHA-256; a ready object: its
+    name only (:func:`unpack_blob` refuses it). ``what`` names it in the error ("controller")."""
     if spec.instance is not None:
         return json.dumps({"instance": spec.spec}).encode()
     source = None
     if spec.target.endswith(".py"):
         data = Path(spec.target).read_bytes()
         if hashlib.sha256(data).hexdigest() != spec.sha256:
-            raise InputError(spec.target, None, "the controller file changed since it was loaded")
+            raise InputError(spec.target, None, f"the {what} file changed since it was loaded")
         source = data.hex()
     return json.dumps({"spec": spec.spec, "target": spec.target, "class": spec.class_name,
                        "kwargs": spec.kwargs, "sha256": spec.sha256, "source": source,
@@ -261,22 +263,34 @@ def to_blob(spec: PluginSpec) -> bytes:
                        "params_text": spec.params_text}, sort_keys=True).encode()
 
 
-def from_blob(blob: bytes, folder: Path, physics_dt_s: float | None = None) -> PluginSpec:
-    """The PluginSpec a worker rebuilds from :func:`to_blob`'s bytes (a file plug-in is written
-    into ``folder`` and imported from there; its SHA-256 must match)."""
+def unpack_blob(blob: bytes, folder: Path, what: str, flag: str) -> tuple[dict, str]:
+    """(the fields of :func:`spec_blob`'s bytes, the target to import): a file plug-in is
+    written into ``folder`` first (the caller imports it with the SHA-256 checked on those
+    bytes). A ready object is refused, naming ``flag`` (e.g. "file.py:ClassName")."""
     d = json.loads(blob.decode())
     if "instance" in d:
-        raise InputError(d["instance"], None, "a ready controller object cannot run in another "
-                         "process; name it as a plug-in (file.py:ClassName)")
+        raise InputError(d["instance"], None, f"a ready {what} object cannot run in another "
+                         f"process; name it as a plug-in ({flag})")
+    target = d["target"]
     if d["source"] is not None:
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
-        path = folder / Path(d["target"]).name
+        path = folder / Path(target).name
         path.write_bytes(bytes.fromhex(d["source"]))
-        spec_text = f"{path}:{d['class']}"
-    else:
-        spec_text = f"{d['target']}:{d['class']}"
-    out = load_plugin(spec_text, physics_dt_s=physics_dt_s, kwargs=d["kwargs"],
+        target = str(path)
+    return d, target
+
+
+def to_blob(spec: PluginSpec) -> bytes:
+    """The controller plug-in as content for a worker (:func:`spec_blob`)."""
+    return spec_blob(spec, "controller")
+
+
+def from_blob(blob: bytes, folder: Path, physics_dt_s: float | None = None) -> PluginSpec:
+    """The PluginSpec a worker rebuilds from :func:`to_blob`'s bytes (a file plug-in is written
+    into ``folder`` and imported from there; its SHA-256 must match)."""
+    d, target = unpack_blob(blob, folder, "controller", "file.py:ClassName")
+    out = load_plugin(f"{target}:{d['class']}", physics_dt_s=physics_dt_s, kwargs=d["kwargs"],
                       expect_sha=d["sha256"] or None)  # checked before its code runs
     return PluginSpec(d["spec"], out.target, out.class_name, out.source_path, out.sha256,
                       out.period_s, out.kwargs,

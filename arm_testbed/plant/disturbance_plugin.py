@@ -86,43 +86,18 @@ def load_disturbance(spec: str, params_file: Path | None = None, *, kwargs: dict
 
 
 def to_blob(ds: DisturbanceSpec) -> bytes:
-    """The plug-in as content for a worker without this filesystem (a sweep's work unit): the
-    spec, the arguments and, for a file plug-in, the file's bytes (hex) and SHA-256 (an API
-    caller's ready object: its name only; :func:`from_blob` refuses it)."""
-    import hashlib
-    import json
-
-    if ds.instance is not None:
-        return json.dumps({"instance": ds.spec}).encode()
-    source = None
-    if ds.target.endswith(".py"):
-        data = Path(ds.target).read_bytes()
-        if hashlib.sha256(data).hexdigest() != ds.sha256:
-            raise InputError(ds.target, None, "the disturbance file changed since it was loaded")
-        source = data.hex()
-    return json.dumps({"spec": ds.spec, "target": ds.target, "class": ds.class_name,
-                       "kwargs": ds.kwargs, "sha256": ds.sha256, "source": source,
-                       "params_path": str(ds.params_path) if ds.params_path else None,
-                       "params_text": ds.params_text}, sort_keys=True).encode()
+    """The plug-in as content for a worker without this filesystem (a sweep's work unit):
+    :func:`arm_testbed.control.plugin.spec_blob` (an API caller's ready object: its name only;
+    :func:`from_blob` refuses it)."""
+    return _plugin.spec_blob(ds, "disturbance")
 
 
 def from_blob(blob: bytes, folder: Path) -> DisturbanceSpec:
     """The DisturbanceSpec a worker rebuilds from :func:`to_blob`'s bytes: a file plug-in is
     written into ``folder`` and imported from there (its SHA-256 checked on the bytes that are
     executed); the record keeps the client's spec."""
-    import json
-
-    d = json.loads(blob.decode())
-    if "instance" in d:
-        raise InputError(d["instance"], None, "a ready disturbance object cannot run in another "
-                         "process; name it as a plug-in (--disturbance file.py:ClassName)")
-    target = d["target"]
-    if d["source"] is not None:
-        folder = Path(folder)
-        folder.mkdir(parents=True, exist_ok=True)
-        path = folder / Path(target).name
-        path.write_bytes(bytes.fromhex(d["source"]))
-        target = str(path)
+    d, target = _plugin.unpack_blob(blob, folder, "disturbance",
+                                    "--disturbance file.py:ClassName")
     cls, source, sha = _plugin._load_class(d["spec"], target, d["class"],
                                            expect_sha=d["sha256"] or None)
     ds = DisturbanceSpec(d["spec"], target, d["class"], source, sha, dict(d["kwargs"]),

@@ -34,7 +34,7 @@ JSON); ``arm_testbed.summary`` (metrics, stop reason) is written when the run en
 Speed: messages are encoded a whole block of ticks at a time in compiled code
 (telemetry/mcap_encode.py: protobuf's wire format for fixed-width fields is a fixed byte
 layout), and a block becomes one chunk that is handed to the ``mcap`` library's writer, which
-does the compression (zstd at level :data:`ZSTD_LEVEL`; a small chunk that it does not shrink,
+does the compression (zstd at level ``mcap_compression.ZSTD_LEVEL``; a small chunk that it does not shrink,
 such as the closing log lines, is stored uncompressed), the indexes and the summary. Logs
 written before zstd have LZ4 chunks; the reader takes both (``compression="lz4"`` still writes
 them). Where that writer's internals are
@@ -48,14 +48,10 @@ import json
 import os
 import struct
 import time
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-import lz4.frame
-import mcap.writer
 import numpy as np
-import zstandard
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.Log_pb2 import Log
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
@@ -65,6 +61,12 @@ from mcap.records import MessageIndex
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
+from arm_testbed.telemetry.mcap_compression import (
+    COMPRESSION,
+    COMPRESSION_TYPES,
+    uncompressed_if_no_gain,
+    zstd_at_level,
+)
 from arm_testbed.telemetry.mcap_encode import (
     BlockEncoder,
     ValueLayout,
@@ -82,16 +84,6 @@ LIBRARY = f"arm-testbed/{__version__}; {LIBRARY_IDENTIFIER}"
 #: Metadata record names.
 RUN_METADATA = "arm_testbed.run"
 SUMMARY_METADATA = "arm_testbed.summary"
-
-#: Chunk compression of new logs ("zstd", "lz4" or "none").
-COMPRESSION = "zstd"
-#: zstd level of the chunks. Measured on a 10 s default run (7.5 MB of records, 11 chunks, 2 shared
-#: cores): LZ4 0.643 of the records at 5.8 ms a chunk; zstd 1: 0.555 at 12.7 ms; 3 (the library's
-#: default): 0.551 at 29.9 ms; 9: 0.548 at 64 ms; 19: 0.508 at 1.3 s. Level 1 has nearly all of the
-#: gain at under half the time of 3.
-ZSTD_LEVEL = 1
-_COMPRESSION_TYPES = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
-                      "none": CompressionType.NONE}
 
 #: Per-tick signal topics: (topic, message, ((field, column, kind), ...)); kind is "double",
 #: "fixed32" or "doubles" (a packed repeated double holding a vector column).
@@ -205,9 +197,9 @@ class McapLog:
                  geometry: dict, bulk: bool = True, create_time_ns: int | None = None,
                  compression: str = COMPRESSION, log_stride: int = 1) -> None:
         self.path = Path(path)
-        kind = _COMPRESSION_TYPES[compression]
+        kind = COMPRESSION_TYPES[compression]
         if kind == CompressionType.ZSTD:
-            _zstd_at_level()
+            zstd_at_level()
         self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         self._closed = False
         self._w = Writer(self._file, chunk_size=1 << 40, compression=kind,
@@ -399,7 +391,7 @@ class McapLog:
             self._emit_bulk(data, order, chans, offsets, ns, ev_entries, times)
         else:
             self._emit_slow(data)
-        with _uncompressed_if_no_gain(self._w, data):
+        with uncompressed_if_no_gain(self._w, data):
             self._w.flush()
 
     def _emit_bulk(self, data, order, chans, offsets, ns, ev_entries, times) -> None:
@@ -479,54 +471,6 @@ class McapLog:
                 os.truncate(self.path, size)
         except OSError:
             pass
-
-
-#: Chunks smaller than this (bytes of records) are tried with the compressor first and written
-#: uncompressed when it does not shrink them (a short last block or an events-only chunk: pymcap-cli doctor's
-#: CHUNK_COMPRESSION_INEFFICIENT); a block of ticks always shrinks, and is not tried twice.
-SMALL_CHUNK_BYTES = 1 << 16
-
-
-@contextmanager
-def _uncompressed_if_no_gain(w: Writer, records: bytes):
-    """While the writer finishes the chunk holding ``records``: no compression if it would not
-    make it smaller. The choice depends on the bytes alone (the log stays deterministic); where
-    the writer lacks the private attribute, chunks are compressed as before."""
-    attr = "_Writer__compression"
-    current = getattr(w, attr, None)
-    squeeze = {CompressionType.LZ4: lz4.frame.compress,
-               CompressionType.ZSTD: mcap.writer.zstandard.compress}.get(current)
-    if squeeze is None or len(records) >= SMALL_CHUNK_BYTES or len(squeeze(records)) < len(records):
-        yield
-        return
-    setattr(w, attr, CompressionType.NONE)
-    try:
-        yield
-    finally:
-        setattr(w, attr, current)
-
-
-class _LeveledZstd:
-    """``zstandard`` as ``mcap.writer`` sees it, but compressing at :data:`ZSTD_LEVEL` (the
-    library calls ``zstandard.compress(data)``, its default level 3, and has no level option)."""
-
-    def __init__(self, module) -> None:
-        self._module = module
-
-    def compress(self, data: bytes) -> bytes:
-        return self._module.compress(data, ZSTD_LEVEL)
-
-    def __getattr__(self, name: str):
-        return getattr(self._module, name)
-
-
-def _zstd_at_level() -> None:
-    """Make ``mcap.writer`` compress zstd chunks at :data:`ZSTD_LEVEL` (once, for the process:
-    every writer gets the same level, so bytes never depend on which wrote first). Where the
-    library has no ``zstandard`` global, its own level is used (still zstd, still readable)."""
-    mod = getattr(mcap.writer, "zstandard", None)
-    if mod is zstandard:
-        mcap.writer.zstandard = _LeveledZstd(zstandard)
 
 
 def _writer_internals(w: Writer):
