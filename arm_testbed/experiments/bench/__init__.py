@@ -44,13 +44,13 @@ Rows (keys of the JSON object; modules in parentheses):
   process time against its episode's ``wall_s`` (target 1.5);
 - ``figures_vs_run_figure`` (``redraw``): ``figures LOG`` in a fresh process against the time
   the ``run`` that wrote LOG spent drawing its PNG (its JSON's ``figure_s``; target 2);
+- ``plugin_tick_overhead_us`` (``plugins``): a plug-in episode whose ``step`` returns a constant
+  (``constant_plugin``), µs a control tick beyond that ``step`` called alone (target 10), beside
+  the built-in law's tick;
 - ``gym_vs_inverted_pendulum`` (``gymnasium_envs``): ``MarkovArm-v0`` steps/s against Gymnasium's
   own ``InvertedPendulum-v5`` (both 2 MuJoCo steps a step), same loop, zero action (target ≥ 1);
 - ``gym_vector_steps_per_s`` (``gymnasium_envs``): ``MarkovArmVec-v0`` at N = 64, arm-steps/s,
   against Gymnasium's ``SyncVectorEnv`` of 64 ``MarkovArm-v0`` (the same bits).
-- ``plugin_tick_overhead_us`` (``plugins``): a plug-in episode whose ``step`` returns a constant
-  (``constant_plugin``), µs a control tick beyond that ``step`` called alone (target 10), beside
-  the built-in law's tick.
 
 Timings of repeated measurements are the best of the repeats (the least disturbed by other
 load); every sample is kept in the JSON. Nothing here asserts a time: the targets are reported

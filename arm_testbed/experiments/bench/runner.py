@@ -54,9 +54,9 @@ ROWS: dict[str, Callable[[Context], BenchRow]] = {
     "startup_s": startup.startup_s,
     "main_job_vs_episode": startup.main_job_vs_episode,
     "figures_vs_run_figure": redraw.figures_vs_run_figure,
+    "plugin_tick_overhead_us": plugins.plugin_tick_overhead_us,
     "gym_vs_inverted_pendulum": gymnasium_envs.gym_vs_inverted_pendulum,
     "gym_vector_steps_per_s": gymnasium_envs.gym_vector_steps_per_s,
-    "plugin_tick_overhead_us": plugins.plugin_tick_overhead_us,
 }
 
 
