@@ -23,6 +23,8 @@ metrics, recording, the next block's draws), where it stops, and at its reset.
   ``t`` (s), ``seed``, ``sat_u`` (N·m), ``mode``, ``mode_index``, ``mode_number``; ``stop_reason``
   and ``stop_detail`` where an arm stopped.
 - ``record_dir`` records each arm's episodes as ``<record_name>_arm<III>_ep<NNNN>.mcap``.
+- A disturbance plug-in (``disturbance=``, or the scenario's) is refused with a ValueError: it is
+  a Python call per arm and tick; ``SyncVectorEnv`` of ``MarkovArm-v0`` runs it.
 """
 
 from __future__ import annotations
@@ -56,6 +58,10 @@ class MarkovArmVecEnv(VectorEnv):
         self.envs = [MarkovArmEnv(record_name=f"{record_name}_arm{i:03d}" if N > 1 else
                                   record_name, **kwargs) for i in range(N)]
         e0 = self.envs[0]
+        if e0.disturbance is not None:  # its torque is a Python call per arm and tick
+            raise ValueError("MarkovArmVec-v0 steps its arms in one compiled call and cannot tick "
+                             "a disturbance plug-in: use gymnasium.vector.SyncVectorEnv of "
+                             "MarkovArm-v0(disturbance=...)")
         if e0.n_ticks == 0:
             raise ValueError(f"duration_s = {e0.duration_s} s is shorter than one control period")
         self.render_mode = None

@@ -234,3 +234,12 @@ def test_a_ready_object_stays_in_this_process():
     with pytest.raises(InputError, match="cluster"):
         run_sweep(sc, params, {}, episodes=1, seed=1, duration_s=0.01, cluster="local:1",
                   disturbance=obj)
+
+
+def test_the_vector_env_refuses_a_plugin_it_could_not_tick():
+    """MarkovArmVec-v0 steps every arm in one compiled call: a disturbance plug-in (a Python call
+    per arm and tick) is refused rather than silently left out."""
+    from arm_testbed.gym_vector import MarkovArmVecEnv
+
+    with pytest.raises(ValueError, match="SyncVectorEnv"):
+        MarkovArmVecEnv(2, duration_s=0.1, disturbance=VISCOUS)
