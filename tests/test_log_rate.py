@@ -6,27 +6,26 @@ rate record) still read as full rate."""
 from __future__ import annotations
 
 import json
-from collections import Counter, defaultdict
+from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 import pytest
 from mcap.reader import make_reader
-from mcap.records import Attachment, Channel, Chunk, Message, Metadata, Schema
+from mcap.records import Chunk
 from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
 
 from arm_testbed.cli import main
 from arm_testbed.errors import InputError
 from arm_testbed.telemetry import log_rate
 from arm_testbed.telemetry.mcap_log import (
     LOG_TOPIC,
-    MESSAGE_CLASSES,
     MODE_TOPIC,
     SCENE_TOPIC,
     TICK_TOPICS,
 )
 from arm_testbed.telemetry.mcap_read import read_log
+from tests.mcap_rewrite import command_one_ulp_up, rewrite
 
 DURATION = "2"
 SEED = "3"
@@ -60,33 +59,6 @@ def messages(path: Path) -> dict[str, list[tuple[int, bytes]]]:
 def metadata(path: Path) -> dict[str, dict[str, str]]:
     with open(path, "rb") as fh:
         return {m.name: dict(m.metadata) for m in make_reader(fh).iter_metadata()}
-
-
-def copy(src: Path, dst: Path, *, alter=None, drop_meta=(), compression=CompressionType.LZ4):
-    """Copy an MCAP through mcap's Writer (LZ4 chunks, as logs were written before zstd),
-    letting ``alter(topic, k, data)`` change message k of a topic and leaving out the metadata
-    records named in ``drop_meta``."""
-    schemas, channels, seen = {}, {}, Counter()
-    with open(src, "rb") as fh, open(dst, "wb") as out:
-        w = Writer(out, compression=compression)
-        w.start()
-        for rec in StreamReader(fh).records:
-            if isinstance(rec, Schema):
-                schemas[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
-            elif isinstance(rec, Channel):
-                channels[rec.id] = (w.register_channel(rec.topic, rec.message_encoding,
-                                                       schemas[rec.schema_id]), rec.topic)
-            elif isinstance(rec, Message):
-                cid, topic = channels[rec.channel_id]
-                k = seen[topic]
-                seen[topic] += 1
-                data = alter(topic, k, rec.data) if alter else rec.data
-                w.add_message(cid, rec.log_time, data, rec.publish_time, rec.sequence)
-            elif isinstance(rec, Metadata) and rec.name not in drop_meta:
-                w.add_metadata(rec.name, rec.metadata)
-            elif isinstance(rec, Attachment):
-                w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
-        w.finish()
 
 
 def test_chunks_are_zstd_and_the_full_log_states_its_rate(logs):
@@ -143,17 +115,8 @@ def test_verify_compares_the_logged_ticks(logs, tmp_path, capsys):
     assert main(["replay", str(logs["dec"]["mcap"]), "--verify", "--json"]) == 0
     v = json.loads(capsys.readouterr().out)["verify"]
     assert v["outcome"] == "identical" and v["compared_ticks"] == 200
-    cls = MESSAGE_CLASSES["Command"]
-
-    def alter(topic, k, data):
-        if topic == "/controller/command" and k == 37:
-            m = cls.FromString(data)
-            m.u = float(np.nextafter(m.u, np.inf))  # one ulp
-            return m.SerializeToString()
-        return data
-
     bad = tmp_path / "altered.mcap"
-    copy(logs["dec"]["mcap"], bad, alter=alter)
+    rewrite(logs["dec"]["mcap"], bad, command_one_ulp_up(37))
     assert main(["replay", str(bad), "--verify", "--json"]) == 1
     diff = json.loads(capsys.readouterr().out)["verify"]["first_difference"]
     assert (diff["topic"], diff["field"], diff["tick"]) == ("/controller/command", "u", 370)
@@ -215,7 +178,8 @@ def test_an_old_lz4_log_without_the_rate_reads_as_full_rate(logs, tmp_path, caps
     """A log as written before zstd and the rate record (LZ4 chunks, no arm_testbed.log_rate):
     read at full rate, the same columns, and it still verifies bit for bit."""
     old = tmp_path / "old.mcap"
-    copy(logs["full"]["mcap"], old, drop_meta=(log_rate.LOG_RATE_METADATA,))
+    rewrite(logs["full"]["mcap"], old,
+            alter_meta=lambda name, meta: None if name == log_rate.LOG_RATE_METADATA else meta)
     assert log_rate.LOG_RATE_METADATA not in metadata(old)
     with open(old, "rb") as fh:
         assert {r.compression for r in StreamReader(fh, emit_chunks=True).records

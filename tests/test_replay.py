@@ -15,15 +15,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from mcap.records import Attachment, Channel, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from arm_testbed import paths
 from arm_testbed.cli import main
 from arm_testbed.sim.metrics import METRIC_KEYS
-from arm_testbed.telemetry.mcap_log import MESSAGE_CLASSES
 from arm_testbed.telemetry.mcap_read import read_log
+from tests.mcap_rewrite import command_one_ulp_up, rewrite
 
 CONTROLLER = "controllers/example2_thm4.toml"
 
@@ -124,44 +122,9 @@ def test_verify_passes_on_an_untouched_log(run_log, capsys):
                              "outcome": "identical"}
 
 
-def rewrite(src: Path, dst: Path, alter, alter_meta=None) -> None:
-    """Copy an MCAP record by record through mcap's Writer, letting ``alter(topic, k, data)``
-    change message k of a topic (and ``alter_meta(name, metadata)`` a metadata record)."""
-    schemas, channels, seen = {}, {}, {}
-    with open(src, "rb") as fh, open(dst, "wb") as out:
-        w = Writer(out, compression=CompressionType.LZ4)
-        w.start()
-        for rec in StreamReader(fh).records:
-            if isinstance(rec, Schema):
-                schemas[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
-            elif isinstance(rec, Channel):
-                channels[rec.id] = (w.register_channel(rec.topic, rec.message_encoding,
-                                                       schemas[rec.schema_id]), rec.topic)
-            elif isinstance(rec, Message):
-                cid, topic = channels[rec.channel_id]
-                k = seen.get(topic, 0)
-                seen[topic] = k + 1
-                w.add_message(cid, rec.log_time, alter(topic, k, rec.data), rec.publish_time, rec.sequence)
-            elif isinstance(rec, Metadata):
-                w.add_metadata(rec.name, alter_meta(rec.name, dict(rec.metadata)) if alter_meta
-                               else rec.metadata)
-            elif isinstance(rec, Attachment):
-                w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
-        w.finish()
-
-
 def test_verify_fails_on_one_altered_value(run_log, tmp_path, capsys):
-    cls = MESSAGE_CLASSES["Command"]
-
-    def alter(topic, k, data):
-        if topic == "/controller/command" and k == 1234:
-            m = cls.FromString(data)
-            m.u = float(np.nextafter(m.u, np.inf))  # one ulp
-            return m.SerializeToString()
-        return data
-
     bad = tmp_path / "altered.mcap"
-    rewrite(run_log[1], bad, alter)
+    rewrite(run_log[1], bad, command_one_ulp_up(1234))
     rc, out, err = replay(capsys, str(bad), "--verify", "--json")
     assert rc == 1
     assert out["complete"]  # a valid log, just not what the recorded inputs produce
