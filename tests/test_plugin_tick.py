@@ -16,6 +16,7 @@ from conftest import ROOT
 
 from arm_testbed.sim.episode import run_episode
 from arm_testbed.telemetry.mcap_read import read_log
+from tests.phases import wait_for_part
 
 
 class Keeper:
@@ -112,14 +113,8 @@ def test_sigint_stops_a_plugin_run_within_a_second(tmp_path):
          "--duration", "600", "--out", str(tmp_path), "--name", "p", "--json", "--no-figure",
          "--no-rrd"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    part = tmp_path / "p.mcap.part"
     try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and proc.poll() is None:
-            if part.exists() and part.stat().st_size > 300_000:
-                break
-            time.sleep(0.02)
-        assert proc.poll() is None, proc.communicate()[1]
+        wait_for_part(proc, tmp_path / "p.mcap.part", 300_000)
         sent = time.monotonic()
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=60)

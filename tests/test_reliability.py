@@ -22,7 +22,7 @@ from arm_testbed.cli import main
 from arm_testbed.sim.montecarlo import episode_seeds
 from arm_testbed.telemetry.mcap_read import read_log
 from tests.conftest import ROOT, controller_file, inertia_matrix
-from tests.phases import signal_at_phase
+from tests.phases import signal_at_phase, wait_for_part
 
 I3 = [[[1.0, 0.0], [0.0, 1.0]]] * 3
 ZERO_L = [[0.0, 0.0], [0.0, 0.0]]
@@ -95,20 +95,11 @@ def _start_run(tmp_path: Path, name: str, duration: str = "60") -> subprocess.Po
         cwd=paths.ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def _wait_for_chunks(proc: subprocess.Popen, part: Path, size: int = 900_000) -> None:
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and proc.poll() is None:
-        if part.exists() and part.stat().st_size > size:
-            return
-        time.sleep(0.02)
-    raise AssertionError("the run ended or stalled before the signal could be sent")
-
-
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_signal_closes_files_cleanly(tmp_path, sig, code):
     proc = _start_run(tmp_path, "s")
     try:
-        _wait_for_chunks(proc, tmp_path / "s.mcap.part")
+        wait_for_part(proc, tmp_path / "s.mcap.part")
         sent_at = time.monotonic()
         proc.send_signal(sig)
         out, err = proc.communicate(timeout=120)
@@ -139,7 +130,7 @@ def test_signal_closes_files_cleanly(tmp_path, sig, code):
 def test_sigkill_prefix_is_readable_by_replay(tmp_path, capsys):
     proc = _start_run(tmp_path, "k")
     try:
-        _wait_for_chunks(proc, tmp_path / "k.mcap.part")
+        wait_for_part(proc, tmp_path / "k.mcap.part")
         os.kill(proc.pid, signal.SIGKILL)
     finally:
         proc.wait(timeout=60)
@@ -299,7 +290,7 @@ def test_signal_while_writing_logs_within_a_second(tmp_path):
          str(tmp_path), "--name", "w", "--json", "--no-figure"],
         cwd=paths.ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        _wait_for_chunks(proc, tmp_path / "w.mcap.part")
+        wait_for_part(proc, tmp_path / "w.mcap.part")
         sent = time.monotonic()
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=60)

@@ -5,19 +5,14 @@ composite law and the PID plug-in, one missing cell)."""
 from __future__ import annotations
 
 import json
-import os
-import queue
 import signal
-import subprocess
-import sys
-import threading
-import time
 from pathlib import Path
 
 from conftest import ROOT, cli
 
 from arm_testbed.experiments.scorecard import compute, suite
 from arm_testbed.sim.montecarlo import episode_seeds
+from tests.phases import signal_at_phase
 
 SUITE = ROOT / "tests" / "data" / "suite_test.toml"
 
@@ -97,39 +92,15 @@ def test_sigint_stops_with_a_partial_result(tmp_path):
     partial JSON and in --resume, nothing else written."""
     longer = _suite_copy(tmp_path, **{"duration_s = 2.0": "duration_s = 60.0"})
     res = tmp_path / "resume"
-    proc = subprocess.Popen([sys.executable, "-m", "arm_testbed.cli", "score", "--suite",
-                             str(longer), "--all", "--json", "--resume", str(res), "--out",
-                             str(tmp_path / "out"), "--doc", str(tmp_path / "doc.md")],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=dict(os.environ, ARM_TESTBED_PHASES="1"))
-    lines: queue.Queue = queue.Queue()
-    threading.Thread(target=lambda: [lines.put(x) for x in proc.stderr] + [lines.put(None)],
-                     daemon=True).start()
-    seen, second = [], False
-    try:
-        while True:
-            line = lines.get(timeout=300)
-            assert line is not None, "".join(seen)
-            seen.append(line)
-            second |= line.strip() == "arm-testbed: phase: score nominal / pid"
-            if second and line.strip() == "arm-testbed: phase: sweep episodes":
-                break
-        time.sleep(0.3)
-        sent = time.monotonic()
-        proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=60)
-        elapsed = time.monotonic() - sent
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    time.sleep(0.2)
-    while not lines.empty():
-        seen.append(lines.get() or "")
-    err = "".join(seen)
-    assert proc.returncode == 130, err
+    # the second pair's sweep is running 0.3 s after it is announced
+    rc, elapsed, out, err = signal_at_phase(
+        ["score", "--suite", str(longer), "--all", "--json", "--resume", str(res), "--out",
+         str(tmp_path / "out"), "--doc", str(tmp_path / "doc.md")], "sweep episodes",
+        signal.SIGINT, timeout=300, after_s=0.3, after_phase="score nominal / pid")
+    assert rc == 130, err
     assert elapsed < 1.5, f"{elapsed:.2f} s from SIGINT to the exit"
     assert "Traceback" not in err and "partial" in err
-    d = json.loads(proc.stdout.read())
+    d = json.loads(out)
     assert d["partial"] is True and d["interrupted_by_signal"] == signal.SIGINT
     assert d["computed"] == ["nominal/composite"]
     assert [p.name for p in res.glob("*.json")] == ["nominal__composite.json"]
