@@ -129,15 +129,22 @@ def main(args) -> int:
     return 0
 
 
+def _names(given: str, known, flag: str, what: str, where: str = "") -> list[str]:
+    """The comma-separated names of ``given``, each one of ``known`` (InputError naming
+    ``flag`` otherwise: "unknown {what} 'x'{where} (one of …)")."""
+    names = [n.strip() for n in given.split(",")]
+    for n in names:
+        if n not in known:
+            raise InputError("command line", flag, f"unknown {what} {n!r}{where} (one of "
+                             f"{', '.join(known)})")
+    return names
+
+
 def _labels(known: list[str], given: str | None) -> list[str]:
     """The controllers ``--controllers`` names (default: all ``known``), in the study's order."""
     if given is None:
         return known
-    names = [n.strip() for n in given.split(",")]
-    for n in names:
-        if n not in known:
-            raise InputError("command line", "--controllers", f"unknown controller {n!r} on "
-                             f"this scenario (one of {', '.join(known)})")
+    names = _names(given, known, "--controllers", "controller", " on this scenario")
     return [k for k in known if k in names]
 
 
@@ -148,11 +155,7 @@ def _imperfections(only: str | None, levels: str | None) -> tuple[Imperfection, 
             raise InputError("command line", "--levels", "needs --only naming one uncertainty "
                              f"({', '.join(uncertainty_study.NAMES)})")
         return IMPERFECTIONS
-    names = [n.strip() for n in only.split(",")]
-    for n in names:
-        if n not in BY_NAME:
-            raise InputError("command line", "--only", f"unknown imperfection {n!r} (one of "
-                             f"{', '.join(BY_NAME)})")
+    names = _names(only, BY_NAME, "--only", "imperfection")
     if len(set(names)) != len(names):
         raise InputError("command line", "--only", f"names an imperfection twice: {only!r}")
     chosen = tuple(BY_NAME[n] for n in names)
