@@ -80,8 +80,16 @@ from arm_testbed.harness.setup import (
 )
 from arm_testbed.model import randomize as _randomize
 from arm_testbed.model import scenario as _scenario
+from arm_testbed.plant.disturbance_plugin import torque_value
 from arm_testbed.sim import env_step, kernel
-from arm_testbed.sim.blocks import INTERRUPTED, BlockSink, EpisodeResult, record_stop, switch_events
+from arm_testbed.sim.blocks import (
+    DISTURBANCE_ERROR,
+    INTERRUPTED,
+    BlockSink,
+    EpisodeResult,
+    record_stop,
+    switch_events,
+)
 from arm_testbed.sim.episode import KernelEpisode, draw_exogenous, make_plant
 
 ENV_ID = "arm_testbed/MarkovArm-v0"
@@ -375,9 +383,6 @@ class MarkovArmEnv(gymnasium.Env):
     def _disturb(self, k: int, j: int) -> tuple[str, float, str] | None:
         """Add the plug-in's ``torque(t_k, x_k, r_k)`` (N·m) to tick k's load; the stop when it
         raises or returns no finite number."""
-        from arm_testbed.plant.disturbance_plugin import torque_value
-        from arm_testbed.sim.blocks import DISTURBANCE_ERROR
-
         ep, t = self.ep, k * self.period_s
         try:
             tau = torque_value(self._dist.torque(t, ep.st[kernel.S_X][0].copy(),
