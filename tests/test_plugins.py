@@ -101,7 +101,8 @@ def test_replay_and_verify_need_the_plugin_named(pd_run, capsys):
     assert rc == 2 and "verify: NOT VERIFIED" in text and "DIFFERENT" not in text
     rc, s, _ = cli_json(capsys, "replay", log, "--verify", "--controller", PD, "--json")
     assert rc == 0 and s["verify"] == {"identical": True, "compared_ticks": 1200,
-                                       "first_difference": None, "outcome": "identical"}
+                                       "first_difference": None, "outcome": "identical",
+                                       "resimulated_ticks": 1200}
 
 
 def test_verify_refuses_a_changed_file(tmp_path, capsys):

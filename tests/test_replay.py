@@ -119,7 +119,7 @@ def test_verify_passes_on_an_untouched_log(run_log, capsys):
     rc, out, err = replay(capsys, str(run_log[1]), "--verify", "--json")
     assert rc == 0, err
     assert out["verify"] == {"identical": True, "compared_ticks": 2500, "first_difference": None,
-                             "outcome": "identical"}
+                             "outcome": "identical", "resimulated_ticks": 2500}
 
 
 def test_verify_fails_on_one_altered_value(run_log, tmp_path, capsys):
@@ -289,3 +289,5 @@ def test_sigkill_leaves_a_part_file_that_replays(tmp_path, capsys):
     assert rc == 1 and not out["complete"], err
     assert out["ticks"] >= 1000 and out["ticks"] % 1000 == 0
     assert out["verify"]["identical"] and out["verify"]["compared_ticks"] == out["ticks"]
+    # the re-simulation ends where the log does, not at the 30 s horizon
+    assert out["verify"]["resimulated_ticks"] == out["ticks"]

@@ -74,6 +74,12 @@ class LogPass:
             return parts[0]
         return {c: np.concatenate([p[c] for p in parts]) for c in parts[0] if all(c in p for p in parts)}
 
+    def exhausted(self) -> bool:
+        """Whether every row of the log has been taken (reads ahead to find out)."""
+        while self._have == 0 and self._next():
+            pass
+        return self._have == 0
+
     def drain(self) -> None:
         """Read the rest of the log (rows not taken are dropped)."""
         while self._next():

@@ -15,6 +15,7 @@ import numpy as np
 
 from arm_testbed.commands.replay_pass import LogPass
 from arm_testbed.errors import InputError
+from arm_testbed.sim.blocks import INTERRUPTED
 
 
 def not_verified(reason: str, flag: str | None) -> dict:
@@ -25,13 +26,14 @@ def not_verified(reason: str, flag: str | None) -> dict:
 
 
 def resimulate(record: dict, plugin_arg: str | None = None, plugin_params: Path | None = None,
-               on_block=None, keep_columns: bool = False, disturbance=None):
+               on_block=None, keep_columns: bool = False, disturbance=None, should_stop=None):
     """Run the recorded episode again from the record alone (scenario, mode table, MJCF and
     controller texts, overrides, seed, horizon); a plug-in run with the plug-in the user names
     (``plugin_arg``), with the logged constructor arguments unless ``plugin_params`` is given.
     ``on_block(result, cols)`` gets each block of rows (``run_episode``'s); whole columns are
     kept only with ``keep_columns``. ``disturbance``: the run's disturbance plug-in (a
-    DisturbanceSpec the user named again: :func:`disturbance_for_verify`)."""
+    DisturbanceSpec the user named again: :func:`disturbance_for_verify`). ``should_stop``:
+    run_episode's (the re-simulation ends at its next block when it returns True)."""
     from arm_testbed.control.params import load_controller
     from arm_testbed.model import scenario
     from arm_testbed.sim.episode import run_episode
@@ -68,7 +70,8 @@ def resimulate(record: dict, plugin_arg: str | None = None, plugin_params: Path 
                                      sc.physics_dt_s)
             return run_episode(sc, spec, seed=int(record["seed"]),
                                duration_s=float(record["duration_s"]), on_block=on_block,
-                               keep_columns=keep_columns, disturbance=disturbance)
+                               keep_columns=keep_columns, disturbance=disturbance,
+                               should_stop=should_stop)
         ctrl = d / "controller.toml"
         ctrl.write_text(record["controller_toml"], encoding="utf-8")
         params = load_controller(ctrl, sc.system, sc.physics_dt_s)
@@ -76,7 +79,8 @@ def resimulate(record: dict, plugin_arg: str | None = None, plugin_params: Path 
         if overrides:
             params = dataclasses.replace(params, **overrides)
         return run_episode(sc, params, seed=int(record["seed"]), duration_s=float(record["duration_s"]),
-                           on_block=on_block, keep_columns=keep_columns, disturbance=disturbance)
+                           on_block=on_block, keep_columns=keep_columns, disturbance=disturbance,
+                           should_stop=should_stop)
 
 
 def plugin_for_verify(logged: dict, plugin_arg: str | None, plugin_params: Path | None,
@@ -291,7 +295,7 @@ def verify(passage: LogPass, plugin_arg: str | None = None, plugin_params: Path 
         dist = (disturbance_for_verify(logged_dist, dist_arg, dist_params) if logged_dist
                 else None)
         result = resimulate(record, plugin_arg, plugin_params, on_block=cmp.on_block,
-                            disturbance=dist)
+                            disturbance=dist, should_stop=_past_the_log(passage, cmp))
     except PluginNotGiven as exc:
         passage.drain()
         return not_verified(str(exc), exc.flag)
@@ -305,7 +309,20 @@ def verify(passage: LogPass, plugin_arg: str | None = None, plugin_params: Path 
         diff.update(max_rel_diff=_finite(cmp.max_rel[0]), max_rel_diff_column=cmp.max_rel[1],
                     max_rel_diff_tick=cmp.max_rel[2])
     return {"identical": diff is None, "compared_ticks": cmp.compared, "first_difference": diff,
-            "outcome": "identical" if diff is None else "different"}
+            "outcome": "identical" if diff is None else "different",
+            "resimulated_ticks": cmp.sim_rows}
+
+
+def _past_the_log(passage: LogPass, cmp: _Comparison):
+    """The re-simulation's ``should_stop`` for a log that ends before its horizon: one cut short
+    (a killed run's ``.part``, a damaged file) or a run stopped by a signal. Once every logged
+    tick has been compared there is nothing left to compare, so the re-simulation stops at its
+    next block instead of running the rest of the horizon (a 24 h run stopped after 4 h: 4 h
+    of re-simulation, not 24). None for any other log, which is re-simulated to its end."""
+    log = passage.log
+    if log.complete and (log.stop or {}).get("reason") != INTERRUPTED:
+        return None
+    return lambda: cmp.sim_rows > 0 and passage.exhausted()
 
 
 def _first_difference(cmp: _Comparison, log, result, record: dict, n: int, n_log: int,
@@ -332,13 +349,19 @@ def _first_difference(cmp: _Comparison, log, result, record: dict, n: int, n_log
     if log_sw > sim_sw or (log.complete and log_sw != sim_sw):
         return {"topic": MODE_TOPIC, "field": "number of switches", "t": None, "tick": None,
                 "logged": log_sw, "resimulated": sim_sw}
-    if log.complete:
+    # a run stopped by a signal: the stop came from outside the episode, and the re-simulation
+    # stopped where the log ends (_past_the_log): at the same block, or, for a plug-in run
+    # stopped between two blocks, at the end of that block; so its stop is the signal's and it
+    # holds at least the logged ticks
+    outside = (log.complete and (log.stop or {}).get("reason") == INTERRUPTED
+               and result.stop_reason == INTERRUPTED and n_sim >= n_log)
+    if log.complete and not outside:
         stop = log.stop or {}
         sim_stop = {"reason": result.stop_reason, "t": result.stop_time_s} if result.stop_reason else {}
         if (stop.get("reason"), stop.get("t")) != (sim_stop.get("reason"), sim_stop.get("t")):
             return {"topic": "metadata arm_testbed.summary", "field": "stop", "t": sim_stop.get("t"),
                     "tick": None, "logged": stop or None, "resimulated": sim_stop or None}
-    if log.complete and n_log != n_sim:
+    if log.complete and not outside and n_log != n_sim:
         return {"topic": "(all)", "field": "tick count", "t": None, "tick": None,
                 "logged": n_log, "resimulated": n_sim}
     return None
