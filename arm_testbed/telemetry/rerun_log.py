@@ -28,9 +28,18 @@ import errno
 import os
 import shutil
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
+
+from arm_testbed.telemetry.rerun_columns import (
+    SEND_AFTER_S,
+    SEND_ROWS,
+    Entity,
+    RowBatch,
+    arrow_kinds,
+)
 
 APP_ID = "arm_testbed"
 #: Rerun's (Rust) log filter: its file sink logs a failed write in several lines of its own;
@@ -208,6 +217,10 @@ class RerunLog:
         self._closed = False
         self._n_states = n_states
         self._reference = bool(reference)
+        self._batch: RowBatch | None = None  # rows not yet sent (see _write_rows)
+        self._since = 0.0  # monotonic time of the pending batch's first rows (s)
+        radii = self.geometry.get("payload_radius_m") or [0.05]
+        self._arrow = arrow_kinds(rr, radii, [mode_colour(i + 1) for i in range(len(radii))])
         bp = blueprint(n_states, geometry)
         self.recs = []  # (recording, live)
         if self.path is not None:
@@ -268,65 +281,58 @@ class RerunLog:
         self._events(events)
 
     def _write_rows(self, cols: dict[str, np.ndarray], a: int, b: int) -> None:
-        rr = self.rr
-        t = cols["t"][a:b]
-        ns = np.rint(t * 1e9).astype(np.int64)
-        times = [rr.TimeColumn(TIMELINE, duration=ns.astype("timedelta64[ns]"))]
-        n = b - a
-        batches = []
+        """Copy ticks [a, b) into the pending batch; send the batch when it holds
+        ``SEND_ROWS`` rows or its first rows have waited ``SEND_AFTER_S`` of wall time (and
+        before a block that does not fit, or whose entities differ: a plug-in's signals)."""
+        entities = self._entities(cols)
+        pending = self._batch
+        if pending is not None and (pending.entities != entities
+                                    or pending.n + (b - a) > pending.capacity):
+            self._send()
+        if self._batch is None:
+            self._batch = RowBatch(entities, self._arrow, cols, max(SEND_ROWS, b - a))
+            self._since = time.monotonic()
+        self._batch.add(cols, a, b)
+        self.rows = max(self.rows, b)
+        if self._batch.n >= SEND_ROWS or time.monotonic() - self._since >= SEND_AFTER_S:
+            self._send()
 
-        def scalars(path: str, values: np.ndarray) -> None:
-            batches.append((path, times, rr.Scalars.columns(scalars=np.ascontiguousarray(values))))
-
-        x = cols["x"][a:b]
-        for i in range(x.shape[1]):
-            scalars(f"signals/x/x{i + 1}", x[:, i])
-        if self._reference and "x_ref" in cols:  # the reference beside the state
-            xr = cols["x_ref"][a:b]
-            for i in range(xr.shape[1]):
-                scalars(f"signals/x/x{i + 1}/ref", xr[:, i])
-        mode = cols["mode"][a:b]
-        believed = cols.get("sigma", cols["mode"])[a:b]
-        scalars("signals/mode", np.stack((mode, believed), axis=1).astype(np.float64))
-        scalars("signals/d0", np.stack((cols["d0"][a:b], cols["d0_hat"][a:b]), axis=1))
-        scalars("signals/f", np.stack((cols["f"][a:b], cols["nn"][a:b]), axis=1))
-        scalars("signals/u/u", np.stack((cols["u"][a:b], cols["sat_u"][a:b]), axis=1))
-        scalars("signals/theta_norm", cols["theta_norm"][a:b])
-        scalars("signals/d3", cols["d3"][a:b])
-        scalars("signals/disturbance", np.stack((cols["d1"][a:b], cols["d2"][a:b], cols["F"][a:b]), axis=1))
-        if "d_load" in cols:  # the load torque at the joint (0 where the scenario poses none)
-            scalars("signals/load", cols["d_load"][a:b])
-        for name in ("theta", "z", "omega", "omega_hat"):
-            v = cols[name][a:b]
-            if v.ndim == 2 and v.shape[1]:
-                scalars(f"signals/{name}", v)
-        # -- a plug-in controller's signals(): signals/controller/<key> ----------
+    def _entities(self, cols: dict[str, np.ndarray]) -> list[Entity]:
+        """The time-series entities of a block and the columns of their series."""
         from arm_testbed.telemetry import plugin_signals
 
-        for name in plugin_signals.signal_columns(cols):
-            scalars(f"{plugin_signals.RERUN_PATH}/{plugin_signals.field_name(name)}",
-                    cols[name][a:b])
-        # ±ρ: two points per block draw the limit lines
-        ends = [0, n - 1] if n > 1 else [0]
-        rho_times = [rr.TimeColumn(TIMELINE, duration=ns[ends].astype("timedelta64[ns]"))]
-        batches.append(("signals/u/rho", rho_times,
-                        rr.Scalars.columns(scalars=np.tile([self.rho, -self.rho], (len(ends), 1)))))
-        # 3D: MuJoCo's link orientation (w x y z -> x y z w) and payload position
-        q = cols["link_quat"][a:b]
-        batches.append(("world/link", times, rr.Transform3D.columns(
-            translation=np.zeros((n, 3)), quaternion=np.ascontiguousarray(q[:, [1, 2, 3, 0]]))))
-        radii = np.asarray(self.geometry.get("payload_radius_m") or [0.05], dtype=np.float64)
-        m = np.clip(mode, 1, len(radii)) - 1
-        r = radii[m]
-        colours = np.array([mode_colour(i + 1) for i in range(len(radii))], dtype=np.uint8)[m]
-        batches.append(("world/payload", times, rr.Ellipsoids3D.columns(
-            centers=np.ascontiguousarray(cols["payload_pos"][a:b]),
-            half_sizes=np.repeat(r[:, None], 3, axis=1), colors=colours)))
-        send = rr.send_columns
-        for rec, _ in self.recs:
-            for path, idx, columns in batches:
-                send(path, indexes=idx, columns=columns, recording=rec)
-        self.rows = max(self.rows, b)
+        def width(name: str) -> int:
+            v = cols[name]
+            return v.shape[1] if v.ndim == 2 else 0
+
+        ent: list[Entity] = [(f"signals/x/x{i + 1}", (("x", i),)) for i in range(width("x"))]
+        if self._reference and "x_ref" in cols:  # the reference beside the state
+            ent += [(f"signals/x/x{i + 1}/ref", (("x_ref", i),)) for i in range(width("x_ref"))]
+        ent += [("signals/mode", (("mode", None), ("sigma" if "sigma" in cols else "mode", None))),
+                ("signals/d0", (("d0", None), ("d0_hat", None))),
+                ("signals/f", (("f", None), ("nn", None))),
+                ("signals/u/u", (("u", None), ("sat_u", None))),
+                ("signals/theta_norm", (("theta_norm", None),)),
+                ("signals/d3", (("d3", None),)),
+                ("signals/disturbance", (("d1", None), ("d2", None), ("F", None)))]
+        if "d_load" in cols:  # the load torque at the joint (0 where the scenario poses none)
+            ent.append(("signals/load", (("d_load", None),)))
+        ent += [(f"signals/{name}", ((name, slice(None)),))
+                for name in ("theta", "z", "omega", "omega_hat") if width(name)]
+        # a plug-in controller's signals(): signals/controller/<key>
+        ent += [(f"{plugin_signals.RERUN_PATH}/{plugin_signals.field_name(name)}", ((name, None),))
+                for name in plugin_signals.signal_columns(cols)]
+        return ent
+
+    def _send(self) -> None:
+        """Send the pending batch: one chunk per entity."""
+        batch, self._batch = self._batch, None
+        if batch is None or batch.n == 0:
+            return
+        send = self.rr.send_columns
+        for path, index, columns in batch.chunks(self.rho, TIMELINE):
+            for rec, _ in self.recs:
+                send(path, indexes=index, columns=columns, recording=rec)
 
     def _events(self, events) -> None:
         rr = self.rr
@@ -347,6 +353,16 @@ class RerunLog:
         if self._closed:
             return
         self._closed = True
+        try:
+            self._send()  # the rows still pending
+        finally:
+            error = self._flush()
+        if error is not None:  # the file sink's thread failed (full disk, size limit, ...)
+            raise OSError(errno.EIO, f"Rerun could not write the recording ({error}); disk "
+                          "full or a file-size limit?", str(self.path))
+
+    def _flush(self) -> Exception | None:
+        """Flush and disconnect every recording; the file sink's error, if any."""
         error = None
         for rec, live in self.recs:
             try:
@@ -358,9 +374,7 @@ class RerunLog:
                     error = exc
             finally:
                 rec.disconnect()
-        if error is not None:  # the file sink's thread failed (full disk, size limit, ...)
-            raise OSError(errno.EIO, f"Rerun could not write the recording ({error}); disk "
-                          "full or a file-size limit?", str(self.path))
+        return error
 
 
 def write_rrd(path: Path, cols: dict[str, np.ndarray], events: list[dict], *, geometry: dict,
