@@ -62,6 +62,9 @@ def import_rerun_quietly() -> None:
         if mine:
             os.environ.pop("RUST_LOG", None)
 TIMELINE = "sim_time"
+#: A file recording's flush waits in steps of this (s) while the file grows, at most the limit.
+FLUSH_STEP_S = 2.0
+FLUSH_LIMIT_S = 600.0
 
 _MODE_COLOURS = ((217, 89, 51), (51, 153, 217), (77, 191, 89), (204, 179, 51), (153, 102, 204))
 
@@ -361,12 +364,33 @@ class RerunLog:
             raise OSError(errno.EIO, f"Rerun could not write the recording ({error}); disk "
                           "full or a file-size limit?", str(self.path))
 
+    def _flush_file(self, rec) -> None:
+        """Flush the file's recording in steps of ``FLUSH_STEP_S`` while the file still grows
+        (at most ``FLUSH_LIMIT_S``): a flush queued just before Rerun's file writer stopped on a
+        failed write (full disk, size limit) would otherwise wait out its whole timeout."""
+        size, deadline = -1, time.monotonic() + FLUSH_LIMIT_S
+        while True:
+            try:
+                rec.flush(timeout_sec=FLUSH_STEP_S)
+                return
+            except Exception:
+                try:
+                    now = os.path.getsize(self.path)
+                except OSError:
+                    now = size
+                if now == size or time.monotonic() > deadline:  # the writer has stopped
+                    raise
+                size = now
+
     def _flush(self) -> Exception | None:
         """Flush and disconnect every recording; the file sink's error, if any."""
         error = None
         for rec, live in self.recs:
             try:
-                rec.flush(timeout_sec=5.0 if live else 600.0)
+                if live:
+                    rec.flush(timeout_sec=5.0)
+                else:
+                    self._flush_file(rec)
             except Exception as exc:  # noqa: BLE001
                 if live:
                     print(f"arm-testbed: warning: live Rerun viewer: {exc}", file=sys.stderr)
