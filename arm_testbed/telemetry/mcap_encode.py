@@ -158,79 +158,89 @@ class BlockEncoder:
         n = values.shape[0]
         out = np.empty(max(1, n * self.row_bytes), dtype=np.uint8)
         rec_len = np.zeros((n, len(self.channels)), dtype=np.int64)
-        used = encode_block(np.ascontiguousarray(values), np.ascontiguousarray(ns, dtype=np.uint64),
+        values = np.ascontiguousarray(values, dtype="<f8")
+        raw = values.view(np.uint8).reshape(n, 8 * values.shape[1])
+        used = encode_block(values, raw, np.ascontiguousarray(ns, dtype=np.uint64),
                             self.ops, self.start, self.pool, self.channels,
                             np.ascontiguousarray(seq0, dtype=np.int64), out, rec_len)
         return out[:used].tobytes(), rec_len
 
 
+#: Indexes are unsigned in the compiled loop: numba then drops the negative-index wraparound
+#: check of every byte store and vectorises the copies (4x faster than signed indexes here).
+_U = np.uint64
+
+
 @njit(cache=True, nogil=True, inline="always")
 def _uint(out, pos, v, nbytes):
+    """``nbytes`` little-endian bytes of the unsigned ``v`` at ``out[pos]`` (``pos`` unsigned)."""
     for i in range(nbytes):
-        out[pos + i] = (v >> (8 * i)) & 0xFF
-    return pos + nbytes
+        out[pos + _U(i)] = np.uint8((v >> _U(8 * i)) & _U(0xFF))
+    return pos + _U(nbytes)
 
 
 @njit(cache=True, nogil=True, inline="always")
 def _varint(out, pos, v):
-    while v >= 0x80:
-        out[pos] = (v & 0x7F) | 0x80
-        v >>= 7
-        pos += 1
-    out[pos] = v
-    return pos + 1
+    while v >= _U(0x80):
+        out[pos] = np.uint8((v & _U(0x7F)) | _U(0x80))
+        v >>= _U(7)
+        pos += _U(1)
+    out[pos] = np.uint8(v)
+    return pos + _U(1)
 
 
 @njit(cache=True, nogil=True, inline="always")
 def _varint_len(v):
     n = 1
-    while v >= 0x80:
-        v >>= 7
+    while v >= _U(0x80):
+        v >>= _U(7)
         n += 1
     return n
 
 
 @njit(cache=True, nogil=True)
-def encode_block(values, ns, ops, start, pool, channels, seq0, out, rec_len):
-    """Write the records of every row of ``values`` into ``out``; returns the bytes used."""
+def encode_block(values, raw, ns, ops, start, pool, channels, seq0, out, rec_len):
+    """Write the records of every row of ``values`` into ``out``; returns the bytes used.
+
+    ``raw`` is the same value matrix as bytes (rows, 8 * columns: float64 little-endian), so a
+    double is copied as its 8 bytes."""
     n = values.shape[0]
     C = channels.shape[0]
-    f64 = np.empty(1, dtype=np.float64)
-    f64_bytes = f64.view(np.uint8)
-    pos = 0
+    pos = _U(0)
     for k in range(n):
-        t = np.uint64(ns[k])
+        t = _U(ns[k])
+        row = raw[k]
         for c in range(C):
             head = pos
             out[pos] = OPCODE_MESSAGE
-            pos += 9  # the record's length is filled in below
-            pos = _uint(out, pos, np.uint64(channels[c]), 2)
-            pos = _uint(out, pos, np.uint64((seq0[c] + k) & 0xFFFFFFFF), 4)
+            pos += _U(9)  # the record's length is filled in below
+            pos = _uint(out, pos, _U(channels[c]), 2)
+            pos = _uint(out, pos, _U((seq0[c] + k) & 0xFFFFFFFF), 4)
             pos = _uint(out, pos, t, 8)
             pos = _uint(out, pos, t, 8)
             for o in range(start[c], start[c + 1]):
-                op, a, w = ops[o, 0], ops[o, 1], ops[o, 2]
+                op, a, w = ops[o, 0], _U(ops[o, 1]), _U(ops[o, 2])
                 if op == OP_CONST:
                     for i in range(w):
-                        out[pos + i] = pool[a + i]
+                        out[pos + _U(i)] = pool[a + _U(i)]
                     pos += w
                 elif op == OP_F64 or op == OP_F64S:
-                    for q in range(w if op == OP_F64S else 1):
-                        f64[0] = values[k, a + q]
-                        for i in range(8):
-                            out[pos + i] = f64_bytes[i]
-                        pos += 8
+                    m = _U(8) * (w if op == OP_F64S else _U(1))
+                    first = _U(8) * a
+                    for i in range(m):
+                        out[pos + _U(i)] = row[first + _U(i)]
+                    pos += m
                 elif op == OP_U32:
-                    pos = _uint(out, pos, np.uint64(np.uint32(values[k, a])), 4)
+                    pos = _uint(out, pos, _U(np.uint32(values[k, a])), 4)
                 else:  # OP_TIMESTAMP: key, length, then seconds and nanoseconds as varints
-                    sec = t // np.uint64(1_000_000_000)
-                    nsec = t % np.uint64(1_000_000_000)
-                    pos = _varint(out, pos, np.uint64((a << 3) | 2))
-                    pos = _varint(out, pos, np.uint64(2 + _varint_len(sec) + _varint_len(nsec)))
+                    sec = t // _U(1_000_000_000)
+                    nsec = t % _U(1_000_000_000)
+                    pos = _varint(out, pos, (a << _U(3)) | _U(2))
+                    pos = _varint(out, pos, _U(2 + _varint_len(sec) + _varint_len(nsec)))
                     out[pos] = 0x08
-                    pos = _varint(out, pos + 1, sec)
+                    pos = _varint(out, pos + _U(1), sec)
                     out[pos] = 0x10
-                    pos = _varint(out, pos + 1, nsec)
-            _uint(out, head + 1, np.uint64(pos - head - 9), 8)
-            rec_len[k, c] = pos - head
-    return pos
+                    pos = _varint(out, pos + _U(1), nsec)
+            _uint(out, head + _U(1), pos - head - _U(9), 8)
+            rec_len[k, c] = np.int64(pos - head)
+    return np.int64(pos)
