@@ -13,6 +13,7 @@ component descriptors, the Arrow types and the packed mode colours are taken fro
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import pyarrow as pa
@@ -95,9 +96,16 @@ class _Column:
         return self._array
 
 
+@lru_cache(maxsize=64)
+def _offsets(n: int, k: int) -> pa.Array:
+    """The list offsets of ``n`` lists of ``k`` values (the same for every block of ``n`` rows:
+    made once; Arrow arrays are immutable, so sharing them between chunks is safe)."""
+    return pa.array(np.arange(0, n * k + 1, k, dtype=np.int32))
+
+
 def _lists(values: pa.Array, n: int, k: int) -> pa.ListArray:
     """``n`` lists of ``k`` consecutive values each."""
-    return pa.ListArray.from_arrays(np.arange(0, n * k + 1, k, dtype=np.int32), values)
+    return pa.ListArray.from_arrays(_offsets(n, k), values)
 
 
 class RowBatch:
