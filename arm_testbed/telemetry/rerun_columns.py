@@ -18,12 +18,6 @@ from functools import lru_cache
 import numpy as np
 import pyarrow as pa
 
-#: Rows a batch gathers before it is sent (one block of 1 s at the default 1 kHz control rate:
-#: larger batches cost Rerun's file writer less, but a full disk then hangs its flush).
-SEND_ROWS = 1_000
-#: Wall time (s) after which a batch's first rows are sent whatever its size (a slow run).
-SEND_AFTER_S = 1.0
-
 #: A time-series entity: its path and the columns of its series, each (column name, index):
 #: index None for a 1-D column, an int for one column of a 2-D one, ``slice(None)`` for all.
 Entity = tuple[str, tuple[tuple[str, "int | slice | None"], ...]]

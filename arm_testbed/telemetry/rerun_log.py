@@ -34,8 +34,6 @@ from pathlib import Path
 import numpy as np
 
 from arm_testbed.telemetry.rerun_columns import (
-    SEND_AFTER_S,
-    SEND_ROWS,
     Entity,
     RowBatch,
     arrow_kinds,
@@ -221,7 +219,6 @@ class RerunLog:
         self._n_states = n_states
         self._reference = bool(reference)
         self._batch: RowBatch | None = None  # rows not yet sent (see _write_rows)
-        self._since = 0.0  # monotonic time of the pending batch's first rows (s)
         radii = self.geometry.get("payload_radius_m") or [0.05]
         self._arrow = arrow_kinds(rr, radii, [mode_colour(i + 1) for i in range(len(radii))])
         bp = blueprint(n_states, geometry)
@@ -284,21 +281,14 @@ class RerunLog:
         self._events(events)
 
     def _write_rows(self, cols: dict[str, np.ndarray], a: int, b: int) -> None:
-        """Copy ticks [a, b) into the pending batch; send the batch when it holds
-        ``SEND_ROWS`` rows or its first rows have waited ``SEND_AFTER_S`` of wall time (and
-        before a block that does not fit, or whose entities differ: a plug-in's signals)."""
-        entities = self._entities(cols)
-        pending = self._batch
-        if pending is not None and (pending.entities != entities
-                                    or pending.n + (b - a) > pending.capacity):
-            self._send()
-        if self._batch is None:
-            self._batch = RowBatch(entities, self._arrow, cols, max(SEND_ROWS, b - a))
-            self._since = time.monotonic()
+        """Send ticks [a, b) now, one chunk per entity. Blocks are not gathered into larger
+        sends: fewer, larger chunks cost Rerun's writer less, but once its file writer has
+        stopped on a failed write (full disk, size limit) a large send just before the flush
+        left ``disconnect`` and Rerun's own shutdown waiting for ever (rerun-sdk 0.41)."""
+        self._batch = RowBatch(self._entities(cols), self._arrow, cols, b - a)
         self._batch.add(cols, a, b)
         self.rows = max(self.rows, b)
-        if self._batch.n >= SEND_ROWS or time.monotonic() - self._since >= SEND_AFTER_S:
-            self._send()
+        self._send()
 
     def _entities(self, cols: dict[str, np.ndarray]) -> list[Entity]:
         """The time-series entities of a block and the columns of their series."""
