@@ -1,11 +1,12 @@
-"""The Rerun recording's per-tick rows as Arrow columns, built from a batch of blocks with numpy
-copies into preallocated buffers and one Arrow array per column (no SDK archetype per block).
+"""The Rerun recording's per-tick rows as Arrow columns, built with numpy copies into
+preallocated buffers and one Arrow array per column (no SDK archetype per block).
 
-A :class:`RowBatch` gathers the rows of several ``write`` calls (each call's ticks copied into
-the batch's own arrays, so a caller may reuse its block buffers) and turns them into one chunk
-per entity (:meth:`RowBatch.chunks`), for ``rr.send_columns``. The arrays are exactly those the
-SDK's archetypes build from the same rows (``Scalars``, ``Transform3D``, ``Ellipsoids3D``:
-same descriptors, Arrow types and values; ``tests/test_telemetry.py`` compares them): the
+A :class:`RowBatch` holds the rows of one or more ``write`` calls (each call's ticks copied into
+the batch's own arrays, so a caller may reuse its block buffers; ``RerunLog`` sends every block
+as a batch of its own) and turns them into one chunk per entity (:meth:`RowBatch.chunks`), for
+``rr.send_columns``. The arrays are exactly those the SDK's archetypes build from the same rows
+(``Scalars``, ``Transform3D``, ``Ellipsoids3D``: same descriptors, Arrow types and values;
+``tests/test_rerun_columns.py`` compares them): the
 component descriptors, the Arrow types and the packed mode colours are taken from the SDK once
 (:func:`arrow_kinds`). Buffers are never reused after a send (Rerun may hold them zero-copy).
 """
