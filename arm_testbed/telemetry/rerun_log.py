@@ -28,9 +28,16 @@ import errno
 import os
 import shutil
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
+
+from arm_testbed.telemetry.rerun_columns import (
+    Entity,
+    RowBatch,
+    arrow_kinds,
+)
 
 APP_ID = "arm_testbed"
 #: Rerun's (Rust) log filter: its file sink logs a failed write in several lines of its own;
@@ -53,6 +60,9 @@ def import_rerun_quietly() -> None:
         if mine:
             os.environ.pop("RUST_LOG", None)
 TIMELINE = "sim_time"
+#: A file recording's flush waits in steps of this (s) while the file grows, at most the limit.
+FLUSH_STEP_S = 2.0
+FLUSH_LIMIT_S = 600.0
 
 _MODE_COLOURS = ((217, 89, 51), (51, 153, 217), (77, 191, 89), (204, 179, 51), (153, 102, 204))
 
@@ -208,6 +218,9 @@ class RerunLog:
         self._closed = False
         self._n_states = n_states
         self._reference = bool(reference)
+        self._batch: RowBatch | None = None  # rows not yet sent (see _write_rows)
+        radii = self.geometry.get("payload_radius_m") or [0.05]
+        self._arrow = arrow_kinds(rr, radii, [mode_colour(i + 1) for i in range(len(radii))])
         bp = blueprint(n_states, geometry)
         self.recs = []  # (recording, live)
         if self.path is not None:
@@ -268,65 +281,51 @@ class RerunLog:
         self._events(events)
 
     def _write_rows(self, cols: dict[str, np.ndarray], a: int, b: int) -> None:
-        rr = self.rr
-        t = cols["t"][a:b]
-        ns = np.rint(t * 1e9).astype(np.int64)
-        times = [rr.TimeColumn(TIMELINE, duration=ns.astype("timedelta64[ns]"))]
-        n = b - a
-        batches = []
+        """Send ticks [a, b) now, one chunk per entity. Blocks are not gathered into larger
+        sends: fewer, larger chunks cost Rerun's writer less, but once its file writer has
+        stopped on a failed write (full disk, size limit) a large send just before the flush
+        left ``disconnect`` and Rerun's own shutdown waiting for ever (rerun-sdk 0.41)."""
+        self._batch = RowBatch(self._entities(cols), self._arrow, cols, b - a)
+        self._batch.add(cols, a, b)
+        self.rows = max(self.rows, b)
+        self._send()
 
-        def scalars(path: str, values: np.ndarray) -> None:
-            batches.append((path, times, rr.Scalars.columns(scalars=np.ascontiguousarray(values))))
-
-        x = cols["x"][a:b]
-        for i in range(x.shape[1]):
-            scalars(f"signals/x/x{i + 1}", x[:, i])
-        if self._reference and "x_ref" in cols:  # the reference beside the state
-            xr = cols["x_ref"][a:b]
-            for i in range(xr.shape[1]):
-                scalars(f"signals/x/x{i + 1}/ref", xr[:, i])
-        mode = cols["mode"][a:b]
-        believed = cols.get("sigma", cols["mode"])[a:b]
-        scalars("signals/mode", np.stack((mode, believed), axis=1).astype(np.float64))
-        scalars("signals/d0", np.stack((cols["d0"][a:b], cols["d0_hat"][a:b]), axis=1))
-        scalars("signals/f", np.stack((cols["f"][a:b], cols["nn"][a:b]), axis=1))
-        scalars("signals/u/u", np.stack((cols["u"][a:b], cols["sat_u"][a:b]), axis=1))
-        scalars("signals/theta_norm", cols["theta_norm"][a:b])
-        scalars("signals/d3", cols["d3"][a:b])
-        scalars("signals/disturbance", np.stack((cols["d1"][a:b], cols["d2"][a:b], cols["F"][a:b]), axis=1))
-        if "d_load" in cols:  # the load torque at the joint (0 where the scenario poses none)
-            scalars("signals/load", cols["d_load"][a:b])
-        for name in ("theta", "z", "omega", "omega_hat"):
-            v = cols[name][a:b]
-            if v.ndim == 2 and v.shape[1]:
-                scalars(f"signals/{name}", v)
-        # -- a plug-in controller's signals(): signals/controller/<key> ----------
+    def _entities(self, cols: dict[str, np.ndarray]) -> list[Entity]:
+        """The time-series entities of a block and the columns of their series."""
         from arm_testbed.telemetry import plugin_signals
 
-        for name in plugin_signals.signal_columns(cols):
-            scalars(f"{plugin_signals.RERUN_PATH}/{plugin_signals.field_name(name)}",
-                    cols[name][a:b])
-        # ±ρ: two points per block draw the limit lines
-        ends = [0, n - 1] if n > 1 else [0]
-        rho_times = [rr.TimeColumn(TIMELINE, duration=ns[ends].astype("timedelta64[ns]"))]
-        batches.append(("signals/u/rho", rho_times,
-                        rr.Scalars.columns(scalars=np.tile([self.rho, -self.rho], (len(ends), 1)))))
-        # 3D: MuJoCo's link orientation (w x y z -> x y z w) and payload position
-        q = cols["link_quat"][a:b]
-        batches.append(("world/link", times, rr.Transform3D.columns(
-            translation=np.zeros((n, 3)), quaternion=np.ascontiguousarray(q[:, [1, 2, 3, 0]]))))
-        radii = np.asarray(self.geometry.get("payload_radius_m") or [0.05], dtype=np.float64)
-        m = np.clip(mode, 1, len(radii)) - 1
-        r = radii[m]
-        colours = np.array([mode_colour(i + 1) for i in range(len(radii))], dtype=np.uint8)[m]
-        batches.append(("world/payload", times, rr.Ellipsoids3D.columns(
-            centers=np.ascontiguousarray(cols["payload_pos"][a:b]),
-            half_sizes=np.repeat(r[:, None], 3, axis=1), colors=colours)))
-        send = rr.send_columns
-        for rec, _ in self.recs:
-            for path, idx, columns in batches:
-                send(path, indexes=idx, columns=columns, recording=rec)
-        self.rows = max(self.rows, b)
+        def width(name: str) -> int:
+            v = cols[name]
+            return v.shape[1] if v.ndim == 2 else 0
+
+        ent: list[Entity] = [(f"signals/x/x{i + 1}", (("x", i),)) for i in range(width("x"))]
+        if self._reference and "x_ref" in cols:  # the reference beside the state
+            ent += [(f"signals/x/x{i + 1}/ref", (("x_ref", i),)) for i in range(width("x_ref"))]
+        ent += [("signals/mode", (("mode", None), ("sigma" if "sigma" in cols else "mode", None))),
+                ("signals/d0", (("d0", None), ("d0_hat", None))),
+                ("signals/f", (("f", None), ("nn", None))),
+                ("signals/u/u", (("u", None), ("sat_u", None))),
+                ("signals/theta_norm", (("theta_norm", None),)),
+                ("signals/d3", (("d3", None),)),
+                ("signals/disturbance", (("d1", None), ("d2", None), ("F", None)))]
+        if "d_load" in cols:  # the load torque at the joint (0 where the scenario poses none)
+            ent.append(("signals/load", (("d_load", None),)))
+        ent += [(f"signals/{name}", ((name, slice(None)),))
+                for name in ("theta", "z", "omega", "omega_hat") if width(name)]
+        # a plug-in controller's signals(): signals/controller/<key>
+        ent += [(f"{plugin_signals.RERUN_PATH}/{plugin_signals.field_name(name)}", ((name, None),))
+                for name in plugin_signals.signal_columns(cols)]
+        return ent
+
+    def _send(self) -> None:
+        """Send the pending batch: one chunk per entity."""
+        batch, self._batch = self._batch, None
+        if batch is None or batch.n == 0:
+            return
+        send = self.rr.send_columns
+        for path, index, columns in batch.chunks(self.rho, TIMELINE):
+            for rec, _ in self.recs:
+                send(path, indexes=index, columns=columns, recording=rec)
 
     def _events(self, events) -> None:
         rr = self.rr
@@ -347,10 +346,41 @@ class RerunLog:
         if self._closed:
             return
         self._closed = True
+        try:
+            self._send()  # the rows still pending
+        finally:
+            error = self._flush()
+        if error is not None:  # the file sink's thread failed (full disk, size limit, ...)
+            raise OSError(errno.EIO, f"Rerun could not write the recording ({error}); disk "
+                          "full or a file-size limit?", str(self.path))
+
+    def _flush_file(self, rec) -> None:
+        """Flush the file's recording in steps of ``FLUSH_STEP_S`` while the file still grows
+        (at most ``FLUSH_LIMIT_S``): a flush queued just before Rerun's file writer stopped on a
+        failed write (full disk, size limit) would otherwise wait out its whole timeout."""
+        size, deadline = -1, time.monotonic() + FLUSH_LIMIT_S
+        while True:
+            try:
+                rec.flush(timeout_sec=FLUSH_STEP_S)
+                return
+            except Exception:
+                try:
+                    now = os.path.getsize(self.path)
+                except OSError:
+                    now = size
+                if now == size or time.monotonic() > deadline:  # the writer has stopped
+                    raise
+                size = now
+
+    def _flush(self) -> Exception | None:
+        """Flush and disconnect every recording; the file sink's error, if any."""
         error = None
         for rec, live in self.recs:
             try:
-                rec.flush(timeout_sec=5.0 if live else 600.0)
+                if live:
+                    rec.flush(timeout_sec=5.0)
+                else:
+                    self._flush_file(rec)
             except Exception as exc:  # noqa: BLE001
                 if live:
                     print(f"arm-testbed: warning: live Rerun viewer: {exc}", file=sys.stderr)
@@ -358,9 +388,7 @@ class RerunLog:
                     error = exc
             finally:
                 rec.disconnect()
-        if error is not None:  # the file sink's thread failed (full disk, size limit, ...)
-            raise OSError(errno.EIO, f"Rerun could not write the recording ({error}); disk "
-                          "full or a file-size limit?", str(self.path))
+        return error
 
 
 def write_rrd(path: Path, cols: dict[str, np.ndarray], events: list[dict], *, geometry: dict,
