@@ -15,12 +15,24 @@ from arm_testbed.harness.run_info import RunInfo
 from arm_testbed.interrupt import stop_on_signals
 from arm_testbed.sim import budget
 from arm_testbed.sim.metrics import settled_line
+from arm_testbed.startup_gc import paused
 from arm_testbed.telemetry.outputs import RunOutputs
 
 EXIT_NUMERICAL_FAULT = 3
 
 
 def main(args) -> int:
+    with paused():  # numba's first call (its registries) and the set-up: long-lived objects
+        setup, outputs, png, info, estimate, stride = _prepare(args)
+    try:
+        return _run(args, setup, outputs, png, info, estimate, stride)
+    finally:
+        outputs.release()
+
+
+def _prepare(args):
+    """Everything before the episode: the set-up, the checks, the gain verdict and the claimed
+    name (released by the caller)."""
     setup = runner.setup_from_args(args)  # --disturbance imported there: the user named it
     sc, params, seed, duration = setup.scenario, setup.params, setup.seed, setup.duration_s
     out_dir = runner.out_dir(args.out)
@@ -44,10 +56,7 @@ def main(args) -> int:
         print(f"arm-testbed: warning: running with gains the checker rejects "
               f"({params.path}); --allow-unverified given, recorded in the log", file=sys.stderr)
     outputs, png = _claim(args, outputs, sc, params, seed)  # the name is ours until the end
-    try:
-        return _run(args, setup, outputs, png, info, estimate, stride)
-    finally:
-        outputs.release()
+    return setup, outputs, png, info, estimate, stride
 
 
 def _claim(args, outputs: RunOutputs, sc, params, seed: int) -> tuple[RunOutputs, Path | None]:

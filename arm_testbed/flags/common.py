@@ -47,7 +47,11 @@ class Command:
         self.module = module
 
     def __call__(self, args: argparse.Namespace) -> int:
-        return importlib.import_module(self.module).main(args)
+        from arm_testbed.startup_gc import paused
+
+        with paused():  # the command's imports: long-lived objects only
+            module = importlib.import_module(self.module)
+        return module.main(args)
 
 
 def add_parser(sub, name: str, **kw) -> argparse.ArgumentParser:

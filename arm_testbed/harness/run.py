@@ -137,11 +137,14 @@ def open_telemetry(setup: Setup, outputs, info: RunInfo, *, params=None, spawn: 
     log_stride : int
         Control ticks per logged tick (telemetry/log_rate.py; 1: every tick).
     """
+    from arm_testbed.startup_gc import paused
     from arm_testbed.telemetry.outputs import Telemetry
 
-    return Telemetry(outputs, sc=setup.scenario, params=setup.params if params is None else params,
-                     seed=setup.seed, duration_s=setup.duration_s, overrides=setup.overrides,
-                     run_info=info.as_dict(), spawn=spawn, log_stride=log_stride)
+    with paused():  # the writers' imports (Rerun's: ~10^5 long-lived objects)
+        return Telemetry(outputs, sc=setup.scenario, params=setup.params if params is None else params,
+                         seed=setup.seed, duration_s=setup.duration_s,
+                         overrides=setup.overrides, run_info=info.as_dict(), spawn=spawn,
+                         log_stride=log_stride)
 
 
 def close_telemetry(telemetry, info: RunInfo, result, sc, estimate: dict | None = None) -> dict:
