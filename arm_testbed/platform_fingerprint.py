@@ -118,10 +118,24 @@ def _openblas_config() -> str:
 def _version(dist: str) -> str:
     if dist == "python":
         return platform.python_version()
+    return package_version(dist)
+
+
+@functools.cache
+def package_version(dist: str) -> str:
+    """``importlib.metadata.version(dist)``, or "not installed", once per process; read from
+    the ``Version:`` line of the METADATA's header instead of parsing the whole file as an
+    e-mail message (numpy's and scipy's are ~100 kB: ≈ 5 ms a package)."""
     try:
-        return metadata.version(dist)
+        found = metadata.distribution(dist)
     except metadata.PackageNotFoundError:
         return "not installed"
+    for line in (found.read_text("METADATA") or "").splitlines():
+        if not line.strip():  # the header ends at the first blank line
+            break
+        if line.startswith("Version:"):
+            return line[len("Version:"):].strip()
+    return found.version
 
 
 @functools.cache

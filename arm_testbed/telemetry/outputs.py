@@ -286,8 +286,9 @@ class Telemetry:
         self._opened = True
         out = self.outputs
         exo = result.exogenous
+        # the provenance only the MCAP carries (versions, platform: ~0.1 s to gather)
         self.record = run_record(self.sc, self.params, self.seed, self.duration_s, exo.generator,
-                                 exo.rates_drawn, self.overrides)
+                                 exo.rates_drawn, self.overrides) if out.mcap is not None else None
         self._events_src = result.recorder.events
         # the columns the log carries (the kernel's y, sigma, u_applied_cmd have no topic yet)
         shapes = {k: v for k, v in result.recorder.shapes.items() if k not in UNLOGGED_COLUMNS}

@@ -5,13 +5,12 @@ from __future__ import annotations
 
 import platform
 from datetime import UTC, datetime
-from importlib import metadata
 from pathlib import Path
 
 from arm_testbed import paths
 from arm_testbed.control.params import ControllerParams
 from arm_testbed.model.scenario import Scenario
-from arm_testbed.platform_fingerprint import fingerprint
+from arm_testbed.platform_fingerprint import fingerprint, package_version
 from arm_testbed.version import __version__
 
 PACKAGES = ("mujoco", "numpy", "numba", "scipy", "cvxpy", "clarabel", "rerun-sdk", "mcap")
@@ -20,10 +19,7 @@ PACKAGES = ("mujoco", "numpy", "numba", "scipy", "cvxpy", "clarabel", "rerun-sdk
 def versions() -> dict[str, str]:
     out = {"arm-testbed": __version__, "python": platform.python_version()}
     for name in PACKAGES:
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = "not installed"
+        out[name] = package_version(name)
     return out
 
 
