@@ -224,6 +224,9 @@ def test_startup_rows_consistent(report):
     s = report["startup_s"]
     assert s["startup_s"] == pytest.approx(s["process_s"] - s["episode_wall_s"])
     assert s["met"] == (s["process_s"] <= 1.0)
+    for k in ("numba_import_s", "numba_floor_s", "numba_floor_no_scipy_s"):
+        assert _finite_positive(s[k]) and len(s["floor_samples_s"][k]) == len(s["samples_s"])
+    assert s["beyond_numba_floor_s"] == pytest.approx(s["startup_s"] - s["numba_floor_no_scipy_s"])
     m = report["main_job_vs_episode"]
     assert set(m["files"]) == {"mcap", "rrd", "png"}
     assert m["ratio"] == pytest.approx(m["process_s"] / m["episode_wall_s"])

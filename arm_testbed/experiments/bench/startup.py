@@ -4,7 +4,12 @@ time against its episode's)."""
 
 from __future__ import annotations
 
+import os
+import statistics
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 from arm_testbed.experiments.bench.common import (
     SCENARIO,
@@ -37,22 +42,77 @@ def cli_help_s(ctx: Context) -> BenchRow:
         details={"help_s": top, "run_help_s": run, "bare_python_s": bare, "target_s": 0.3})
 
 
+#: The numba floor's kernel: one cached function, in a module of its own (``cache=True`` needs
+#: a file).
+_FLOOR_MODULE = "from numba import njit\n\n\n@njit(cache=True)\ndef f(x):\n    return x + 1.0\n"
+#: What the floor runs: ``import numba`` and one call of the cached function, then the exit the
+#: CLI takes (``os._exit`` after the flush, cli._exit_done: no module teardown). ``{defer}``: the
+#: CLI's deferral of scipy (arm_testbed/numba_scipy.py) first, or nothing.
+_FLOOR_CODE = ("import os, sys\n{defer}sys.path.insert(0, {folder!r})\nimport numba_floor\n"
+               "numba_floor.f(1.0)\nsys.stdout.flush()\nos._exit(0)\n")
+_DEFER = "import arm_testbed.numba_scipy as d\nd.install()\n"
+
+
+def _python(code: str, env: dict) -> float:
+    """Wall time (s) of ``python -c CODE`` in a fresh process."""
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", code], env=env, check=True, stdout=subprocess.DEVNULL)
+    return time.perf_counter() - t0
+
+
+def _floor_commands(tmp: Path) -> tuple[dict[str, str], dict]:
+    """The floor's scripts (import numba; numba plus one cached call, stock and with scipy
+    deferred) and their environment (a compile cache of their own under ``tmp``)."""
+    folder = tmp / "numba_floor"
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "numba_floor.py").write_text(_FLOOR_MODULE)
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(folder / "cache"), NUMBA_DISABLE_INTEL_SVML="1")
+    scripts = {
+        "numba_import_s": "import os, sys\nimport numba\nsys.stdout.flush()\nos._exit(0)\n",
+        "numba_floor_s": _FLOOR_CODE.format(defer="", folder=str(folder)),
+        "numba_floor_no_scipy_s": _FLOOR_CODE.format(defer=_DEFER, folder=str(folder)),
+    }
+    return scripts, env
+
+
 def startup_s(ctx: Context) -> BenchRow:
     """A 0.01 s run without files in a fresh process (warm compile cache): the process time
-    and the start-up, process time minus the episode's wall time."""
+    and the start-up, process time minus the episode's wall time; beside it, measured in turn
+    with it, numba's floor: a fresh ``python`` that imports numba and calls one cached
+    function (``numba_floor_s``, stock: numba's BLAS check imports scipy.linalg;
+    ``numba_floor_no_scipy_s``, with the CLI's deferral of that import), and ``import numba``
+    alone. What the run spends beyond ``numba_floor_no_scipy_s`` is ours (and MuJoCo's)."""
     argv = ["run", "--scenario", SCENARIO, "--duration", "0.01", "--no-rrd", "--no-mcap",
             "--no-figure", "--json", "--out", str(ctx.tmp)]
+    scripts, env = _floor_commands(ctx.tmp)
     fresh_process(argv)  # warms the compile cache and the page cache
-    samples = [fresh_process(argv) for _ in range(2 if ctx.quick else 5)]
+    for code in scripts.values():
+        _python(code, env)  # the floor's compile cache and page cache
+    n = 2 if ctx.quick else 5
+    samples, floors = [], {k: [] for k in scripts}
+    for _ in range(n):  # interleaved: the same load for each
+        samples.append(fresh_process(argv))
+        for k, code in scripts.items():
+            floors[k].append(_python(code, env))
     wall, js = min(samples, key=lambda w: w[0])
     startup = wall - float(js["wall_s"])
+    med = statistics.median(w for w, _ in samples)
+    floor = {k: min(v) for k, v in floors.items()}
+    floor_med = {k: statistics.median(v) for k, v in floors.items()}
+    ours = wall - float(js["wall_s"]) - floor["numba_floor_no_scipy_s"]
+    log(f"startup_s: process {wall:.2f} s (median {med:.2f}), numba floor "
+        f"{floor['numba_floor_s']:.2f} s stock, {floor['numba_floor_no_scipy_s']:.2f} s without "
+        f"scipy, import numba {floor['numba_import_s']:.2f} s")
     return BenchRow(
         "startup_s", value=ratio(wall, 1.0), target=1.0, met=wall <= 1.0,
         measured=f"process {wall:.2f} s (start-up {startup:.2f} s)",
-        baseline=f"episode {js['wall_s']:.3f} s",
+        baseline=(f"episode {js['wall_s']:.3f} s; numba floor {floor['numba_floor_s']:.2f} s "
+                  f"({floor['numba_floor_no_scipy_s']:.2f} s with scipy deferred)"),
         target_text="process <= 1.0 s with a warm compile cache (ratio: process / 1 s)",
-        details={"process_s": wall, "episode_wall_s": js["wall_s"], "startup_s": startup,
-                 "samples_s": [w for w, _ in samples], "target_s": 1.0})
+        details={"process_s": wall, "process_median_s": med, "episode_wall_s": js["wall_s"],
+                 "startup_s": startup, "samples_s": [w for w, _ in samples], "target_s": 1.0,
+                 **floor, **{k.removesuffix("_s") + "_median_s": v for k, v in floor_med.items()},
+                 "floor_samples_s": floors, "beyond_numba_floor_s": ours})
 
 
 def main_job_vs_episode(ctx: Context) -> BenchRow:
