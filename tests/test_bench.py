@@ -7,6 +7,7 @@ import contextlib
 import io
 import json
 import math
+import statistics
 
 import numpy as np
 import pytest
@@ -226,7 +227,10 @@ def test_startup_rows_consistent(report):
     assert s["met"] == (s["process_s"] <= 1.0)
     for k in ("numba_import_s", "numba_floor_s", "numba_floor_no_scipy_s"):
         assert _finite_positive(s[k]) and len(s["floor_samples_s"][k]) == len(s["samples_s"])
-    assert s["beyond_numba_floor_s"] == pytest.approx(s["startup_s"] - s["numba_floor_no_scipy_s"])
+    turns = zip(s["samples_s"], s["episode_samples_s"],
+                s["floor_samples_s"]["numba_floor_no_scipy_s"], strict=True)
+    assert s["beyond_numba_floor_s"] == pytest.approx(
+        statistics.median(w - e - f for w, e, f in turns))
     m = report["main_job_vs_episode"]
     assert set(m["files"]) == {"mcap", "rrd", "png"}
     assert m["ratio"] == pytest.approx(m["process_s"] / m["episode_wall_s"])

@@ -81,7 +81,8 @@ def startup_s(ctx: Context) -> BenchRow:
     with it, numba's floor: a fresh ``python`` that imports numba and calls one cached
     function (``numba_floor_s``, stock: numba's BLAS check imports scipy.linalg;
     ``numba_floor_no_scipy_s``, with the CLI's deferral of that import), and ``import numba``
-    alone. What the run spends beyond ``numba_floor_no_scipy_s`` is ours (and MuJoCo's)."""
+    alone. What the run spends beyond ``numba_floor_no_scipy_s`` is ours (and MuJoCo's):
+    ``beyond_numba_floor_s``, the median over the turns of process − episode − that floor."""
     argv = ["run", "--scenario", SCENARIO, "--duration", "0.01", "--no-rrd", "--no-mcap",
             "--no-figure", "--json", "--out", str(ctx.tmp)]
     scripts, env = _floor_commands(ctx.tmp)
@@ -99,7 +100,11 @@ def startup_s(ctx: Context) -> BenchRow:
     med = statistics.median(w for w, _ in samples)
     floor = {k: min(v) for k, v in floors.items()}
     floor_med = {k: statistics.median(v) for k, v in floors.items()}
-    ours = wall - float(js["wall_s"]) - floor["numba_floor_no_scipy_s"]
+    # per turn (the same moment's load), then the median: the run's start-up beyond the floor
+    episodes = [float(j["wall_s"]) for _, j in samples]
+    ours = statistics.median(w - e - f for (w, _), e, f in
+                             zip(samples, episodes, floors["numba_floor_no_scipy_s"],
+                                 strict=True))
     log(f"startup_s: process {wall:.2f} s (median {med:.2f}), numba floor "
         f"{floor['numba_floor_s']:.2f} s stock, {floor['numba_floor_no_scipy_s']:.2f} s without "
         f"scipy, import numba {floor['numba_import_s']:.2f} s")
@@ -111,6 +116,7 @@ def startup_s(ctx: Context) -> BenchRow:
         target_text="process <= 1.0 s with a warm compile cache (ratio: process / 1 s)",
         details={"process_s": wall, "process_median_s": med, "episode_wall_s": js["wall_s"],
                  "startup_s": startup, "samples_s": [w for w, _ in samples], "target_s": 1.0,
+                 "episode_samples_s": episodes,
                  **floor, **{k.removesuffix("_s") + "_median_s": v for k, v in floor_med.items()},
                  "floor_samples_s": floors, "beyond_numba_floor_s": ours})
 
