@@ -8,7 +8,8 @@ numba's BLAS-backed functions (``np.dot``, ``np.linalg.*``) import SciPy themsel
 are compiled. :func:`install` answers that one check's import with "not found", and as soon as
 the registry has recorded it, sets numba's flag back to what the check would have found (SciPy
 installed: True), so numba compiles exactly what it would have; only the import moves to the
-first kernel that needs it (in the CLI's commands: none but SciPy's own users).
+first kernel that needs it (in the CLI's commands: none but SciPy's own users). numba's guard
+against a SciPy built for the other LAPACK integer width runs then too, with that import.
 """
 
 from __future__ import annotations
