@@ -87,7 +87,10 @@ def draw_phase(cols, record: dict | None, run_info: dict, path: Path) -> Path:
 
 
 def main(args) -> int:
+    import itertools
+
     from arm_testbed import paths
+    from arm_testbed.startup_gc import paused
     from arm_testbed.telemetry.mcap_read import LogStream
     from arm_testbed.telemetry.recorder import Envelope, Subsample, figure_columns, figure_series
 
@@ -95,12 +98,15 @@ def main(args) -> int:
     stem = args.log.name.removesuffix(".part").removesuffix(".mcap")
     for target in (out / f"{stem}.png", out / f"{stem}_phase.png"):  # before reading the log
         paths.check_new(target, args.force, "pass --force to redraw it, or --out DIR")
-    log = LogStream(args.log)
-    preload_figures()  # matplotlib loads while the log's chunks are decoded (without the GIL)
+    with paused():  # start-up: the log's index and the decoder's first (numba) call
+        log = LogStream(args.log)
+        preload_figures()  # matplotlib loads while the log's chunks are decoded (without the GIL)
+        blocks = log.blocks()
+        first = next(blocks, None)
     # streamed: Fig. 8 from the bounded min/max envelope `run` draws from, the phase plane
     # from a bounded subsample of the trajectory; memory does not grow with the log
     envelope, phase = Envelope(), Subsample()
-    for b in log.blocks():
+    for b in itertools.chain([first] if first is not None else [], blocks):
         if b.ticks:
             envelope.update(b.k0, b.columns["t"],
                             figure_series(b.columns, "x_ref" in log.shapes))  # a tracking run
