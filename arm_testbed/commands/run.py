@@ -79,14 +79,15 @@ def _claim(args, outputs: RunOutputs, sc, params, seed: int) -> tuple[RunOutputs
 
 
 def _run(args, setup, outputs, png, info: RunInfo, estimate, stride: int = 1) -> int:
-    preload = None
     if png is not None:  # matplotlib loads on a thread while the episode's kernel (nogil) runs
-        from arm_testbed.commands.figures import preload_figures as preload
+        from arm_testbed.commands.figures import preload_figures
+
+        preload_figures()
     with stop_on_signals() as stop:
         with interrupt.phase("episode"):
             options = RunOptions(should_stop=stop, settled_from_s=args.settled_from,
                                  spawn=args.spawn, estimate=estimate.as_dict(),
-                                 phases=True, log_stride=stride, on_start=preload)
+                                 phases=True, log_stride=stride)
             report = run_one(setup, outputs, options, info)
     result, summary = report.result, report.summary
     summary["png"] = None

@@ -47,10 +47,6 @@ class RunOptions:
         Name the closing phase (``closing the logs``) for the interrupted message (a command).
     log_stride : int
         Control ticks per logged tick (telemetry/log_rate.py; 1: every tick).
-    on_start : callable, optional
-        Called with no argument once the files are open, just before the episode's kernel
-        starts (``run`` starts matplotlib's import on a thread there, to overlap the kernel,
-        which releases the GIL, rather than the writers' imports, which hold it).
     """
 
     should_stop: Callable[[], bool] | None = None
@@ -62,7 +58,6 @@ class RunOptions:
     estimate: dict | None = None
     phases: bool = False
     log_stride: int = 1
-    on_start: Callable[[], None] | None = None
 
 
 @dataclass
@@ -209,13 +204,11 @@ def run_one(setup: Setup, outputs, options: RunOptions, info: RunInfo) -> RunRep
         if exo is None:  # a huge path is sampled in chunks: a signal acts between them
             with interrupt.chunk_checks("sampling the mode path") as between_chunks:
                 exo = draw_exogenous(sc, seed, duration, between_chunks=between_chunks)
-        on_start = telemetry.start if telemetry is not None and options.open_at_start else None
-        if options.on_start is not None:
-            on_start = _then(on_start, options.on_start)
         result = run_episode(
             sc, setup.params, seed=seed, duration_s=duration, exogenous=exo,
             on_block=telemetry.on_block if telemetry is not None else None,
-            on_start=on_start,
+            on_start=telemetry.start if telemetry is not None and options.open_at_start
+            else None,
             should_stop=options.should_stop, keep_columns=options.keep_columns,
             settled_from_s=options.settled_from_s, disturbance=setup.disturbance)
         with interrupt.phase("closing the logs") if options.phases else nullcontext():
@@ -224,16 +217,6 @@ def run_one(setup: Setup, outputs, options: RunOptions, info: RunInfo) -> RunRep
         if telemetry is not None:
             telemetry.abort()
     return RunReport(info, result, summary)
-
-
-def _then(first, then: Callable[[], None]) -> Callable:
-    """``run_episode``'s ``on_start``: ``first(result)`` (None: nothing), then ``then()``."""
-    def on_start(result) -> None:
-        if first is not None:
-            first(result)
-        then()
-
-    return on_start
 
 
 def size_estimate(setup: Setup, *, mcap: bool, rrd: bool, out_dir, force: bool,
