@@ -16,12 +16,25 @@ import gc
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+#: Set by the CLI (:func:`own_process`), whose process is the testbed's alone. Elsewhere (the
+#: API, the Gymnasium env inside a user's training loop) :func:`paused` changes nothing: a freeze
+#: there would keep the caller's objects, and any cycles they later form, out of every
+#: collection for the rest of the process.
+_OWN_PROCESS = False
+
+
+def own_process() -> None:
+    """Let :func:`paused` pause and freeze: called by the CLI only."""
+    global _OWN_PROCESS
+    _OWN_PROCESS = True
+
 
 @contextmanager
 def paused() -> Iterator[None]:
     """The collector off inside; on leaving, the objects made so far frozen and the collector
-    back on. A no-op where the collector is already off (nested, or turned off by the caller)."""
-    if not gc.isenabled():
+    back on. A no-op outside the CLI's own process (:func:`own_process`), and where the
+    collector is already off (nested, or turned off by the caller)."""
+    if not _OWN_PROCESS or not gc.isenabled():
         yield
         return
     gc.disable()

@@ -59,3 +59,13 @@ def test_the_source_hash_is_the_hash_of_every_source(tmp_path):
     assert compile_cache.source_hash(memo) == _reference_hash()
     memo.write_text("not json")
     assert compile_cache.source_hash(memo) == _reference_hash()
+
+
+def test_the_api_leaves_the_callers_collector_alone(tmp_path):
+    """`simulate` with its files inside a user's program (a notebook, a training loop): no
+    freeze, so the caller's objects stay collectable; the collector's state is the caller's."""
+    code = ("import gc\nimport arm_testbed.api as at\n"
+            f"at.simulate(duration_s=0.05, out={str(tmp_path)!r}, name='a', rrd=False)\n"
+            "print(gc.isenabled(), gc.get_freeze_count())\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert p.stdout.split() == ["True", "0"], p.stderr
