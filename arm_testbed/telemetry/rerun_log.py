@@ -218,7 +218,6 @@ class RerunLog:
         self._closed = False
         self._n_states = n_states
         self._reference = bool(reference)
-        self._batch: RowBatch | None = None  # rows not yet sent (see _write_rows)
         radii = self.geometry.get("payload_radius_m") or [0.05]
         self._arrow = arrow_kinds(rr, radii, [mode_colour(i + 1) for i in range(len(radii))])
         bp = blueprint(n_states, geometry)
@@ -285,10 +284,10 @@ class RerunLog:
         sends: fewer, larger chunks cost Rerun's writer less, but once its file writer has
         stopped on a failed write (full disk, size limit) a large send just before the flush
         left ``disconnect`` and Rerun's own shutdown waiting for ever (rerun-sdk 0.41)."""
-        self._batch = RowBatch(self._entities(cols), self._arrow, cols, b - a)
-        self._batch.add(cols, a, b)
+        batch = RowBatch(self._entities(cols), self._arrow, cols, b - a)
+        batch.add(cols, a, b)
         self.rows = max(self.rows, b)
-        self._send()
+        self._send(batch)
 
     def _entities(self, cols: dict[str, np.ndarray]) -> list[Entity]:
         """The time-series entities of a block and the columns of their series."""
@@ -317,10 +316,9 @@ class RerunLog:
                 for name in plugin_signals.signal_columns(cols)]
         return ent
 
-    def _send(self) -> None:
-        """Send the pending batch: one chunk per entity."""
-        batch, self._batch = self._batch, None
-        if batch is None or batch.n == 0:
+    def _send(self, batch: RowBatch) -> None:
+        """Send ``batch``: one chunk per entity."""
+        if batch.n == 0:
             return
         send = self.rr.send_columns
         for path, index, columns in batch.chunks(self.rho, TIMELINE):
@@ -346,10 +344,7 @@ class RerunLog:
         if self._closed:
             return
         self._closed = True
-        try:
-            self._send()  # the rows still pending
-        finally:
-            error = self._flush()
+        error = self._flush()
         if error is not None:  # the file sink's thread failed (full disk, size limit, ...)
             raise OSError(errno.EIO, f"Rerun could not write the recording ({error}); disk "
                           "full or a file-size limit?", str(self.path))
