@@ -313,6 +313,11 @@ def verify(passage: LogPass, plugin_arg: str | None = None, plugin_params: Path 
             "resimulated_ticks": cmp.sim_rows}
 
 
+def _stopped_by_signal(log) -> bool:
+    """Whether the logged run was stopped by a signal (its summary's stop reason)."""
+    return (log.stop or {}).get("reason") == INTERRUPTED
+
+
 def _past_the_log(passage: LogPass, cmp: _Comparison):
     """The re-simulation's ``should_stop`` for a log that ends before its horizon: one cut short
     (a killed run's ``.part``, a damaged file) or a run stopped by a signal. Once every logged
@@ -320,7 +325,7 @@ def _past_the_log(passage: LogPass, cmp: _Comparison):
     next block instead of running the rest of the horizon (a 24 h run stopped after 4 h: 4 h
     of re-simulation, not 24). None for any other log, which is re-simulated to its end."""
     log = passage.log
-    if log.complete and (log.stop or {}).get("reason") != INTERRUPTED:
+    if log.complete and not _stopped_by_signal(log):
         return None
     return lambda: cmp.sim_rows > 0 and passage.exhausted()
 
@@ -353,8 +358,8 @@ def _first_difference(cmp: _Comparison, log, result, record: dict, n: int, n_log
     # stopped where the log ends (_past_the_log): at the same block, or, for a plug-in run
     # stopped between two blocks, at the end of that block; so its stop is the signal's and it
     # holds at least the logged ticks
-    outside = (log.complete and (log.stop or {}).get("reason") == INTERRUPTED
-               and result.stop_reason == INTERRUPTED and n_sim >= n_log)
+    outside = (log.complete and _stopped_by_signal(log) and result.stop_reason == INTERRUPTED
+               and n_sim >= n_log)
     if log.complete and not outside:
         stop = log.stop or {}
         sim_stop = {"reason": result.stop_reason, "t": result.stop_time_s} if result.stop_reason else {}
