@@ -165,10 +165,11 @@ def fresh_process(argv: list[str]) -> tuple[float, dict | None]:
         return wall, None
 
 
-def timed_python() -> float:
-    """Wall time (s) of a bare ``python -c pass`` (the interpreter's own start-up)."""
+def timed_python(code: str = "pass", env: dict | None = None) -> float:
+    """Wall time (s) of ``python -c CODE`` in a fresh process (``pass``: the interpreter's own
+    start-up); ``env``: its environment (None: this one's)."""
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-c", "pass"], check=False)
+    subprocess.run([sys.executable, "-c", code], env=env, check=True, stdout=subprocess.DEVNULL)
     return time.perf_counter() - t0
 
 

@@ -6,8 +6,6 @@ from __future__ import annotations
 
 import os
 import statistics
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -53,13 +51,6 @@ _FLOOR_CODE = ("import os, sys\n{defer}sys.path.insert(0, {folder!r})\nimport nu
 _DEFER = "import arm_testbed.numba_scipy as d\nd.install()\n"
 
 
-def _python(code: str, env: dict) -> float:
-    """Wall time (s) of ``python -c CODE`` in a fresh process."""
-    t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-c", code], env=env, check=True, stdout=subprocess.DEVNULL)
-    return time.perf_counter() - t0
-
-
 def _floor_commands(tmp: Path) -> tuple[dict[str, str], dict]:
     """The floor's scripts (import numba; numba plus one cached call, stock and with scipy
     deferred) and their environment (a compile cache of their own under ``tmp``)."""
@@ -88,13 +79,13 @@ def startup_s(ctx: Context) -> BenchRow:
     scripts, env = _floor_commands(ctx.tmp)
     fresh_process(argv)  # warms the compile cache and the page cache
     for code in scripts.values():
-        _python(code, env)  # the floor's compile cache and page cache
+        timed_python(code, env)  # the floor's compile cache and page cache
     n = 2 if ctx.quick else 5
     samples, floors = [], {k: [] for k in scripts}
     for _ in range(n):  # interleaved: the same load for each
         samples.append(fresh_process(argv))
         for k, code in scripts.items():
-            floors[k].append(_python(code, env))
+            floors[k].append(timed_python(code, env))
     wall, js = min(samples, key=lambda w: w[0])
     startup = wall - float(js["wall_s"])
     med = statistics.median(w for w, _ in samples)
