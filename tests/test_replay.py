@@ -10,7 +10,6 @@ import re
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +21,7 @@ from arm_testbed.cli import main
 from arm_testbed.sim.metrics import METRIC_KEYS
 from arm_testbed.telemetry.mcap_read import read_log
 from tests.mcap_rewrite import command_one_ulp_up, rewrite
+from tests.phases import wait_for_part
 
 CONTROLLER = "controllers/example2_thm4.toml"
 
@@ -275,12 +275,7 @@ def test_sigkill_leaves_a_part_file_that_replays(tmp_path, capsys):
         cwd=paths.ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     part = tmp_path / "k.mcap.part"
     try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and proc.poll() is None:
-            if part.exists() and part.stat().st_size > 900_000:  # two chunks or more
-                break
-            time.sleep(0.02)
-        assert proc.poll() is None, "the run ended before it could be killed"
+        wait_for_part(proc, part)  # two chunks or more
         os.kill(proc.pid, signal.SIGKILL)
     finally:
         proc.wait(timeout=60)

@@ -8,10 +8,10 @@ import json
 import signal
 import subprocess
 import sys
-import time
 
 from arm_testbed import paths
 from arm_testbed.cli import main
+from tests.phases import wait_for_part
 
 HORIZON_S = 600.0  # long enough that the signal lands well before the end
 PD = "examples/pd_controller.py:PD"
@@ -24,14 +24,8 @@ def _interrupted_run(tmp_path, *extra: str):
         [sys.executable, "-m", "arm_testbed.cli", "run", "--duration", str(HORIZON_S), "--out",
          str(tmp_path), "--name", "s", "--no-rrd", "--no-figure", *extra],
         cwd=paths.ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    part = tmp_path / "s.mcap.part"
     try:
-        deadline = time.monotonic() + 300
-        while time.monotonic() < deadline and proc.poll() is None:
-            if part.exists() and part.stat().st_size > 1_500_000:  # a few chunks
-                break
-            time.sleep(0.02)
-        assert proc.poll() is None, "the run ended before it could be stopped"
+        wait_for_part(proc, tmp_path / "s.mcap.part", 1_500_000)  # a few chunks
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)
     finally:
