@@ -441,14 +441,41 @@ def test_full_disk_while_writing_the_mcap(tmp_path, capsys, threads):
     assert rc == 1 and not out["complete"] and out["ticks"] == 1000  # the first second
 
 
-def test_full_disk_while_writing_the_rrd(tmp_path):
+@pytest.mark.parametrize("attempt", [1, 2, 3])
+def test_full_disk_while_writing_the_rrd(tmp_path, attempt):
     """Rerun's Rust sink reports the failed write only at flush: the run says so in one
-    line naming the .rrd.part, exit 1."""
+    line naming the .rrd.part, exit 1. Three attempts: about one run in eight used to hang in
+    Rerun's disconnect after its file writer stopped (rerun_log.DISCONNECT_LIMIT_S)."""
     r = _run_limited(tmp_path, "--no-mcap")
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 1 and len(lines) == 1, r.stderr
     assert "f.rrd.part" in lines[0] and "Traceback" not in r.stderr
     assert not (tmp_path / "f.rrd").exists()
+
+
+def test_a_call_that_never_returns_is_left_behind():
+    """rerun_log.bounded_call: a library call that waits for ever (Rerun's disconnect after a
+    failed write) is waited for at most its limit and left on a daemon thread; a call that
+    returns is waited for, and what it raises is raised in the caller."""
+    import threading
+
+    from arm_testbed.telemetry.rerun_log import bounded_call
+
+    never = threading.Event()
+    t0 = time.monotonic()
+    assert bounded_call(never.wait, 0.2, "stuck") is False
+    assert 0.2 <= time.monotonic() - t0 < 5.0
+    stuck = [t for t in threading.enumerate() if t.name == "stuck"]
+    assert stuck and all(t.daemon for t in stuck)  # it cannot hold the process up
+    never.set()
+    done = []
+    assert bounded_call(lambda: done.append(1), 5.0, "quick") is True and done == [1]
+
+    def fails():
+        raise OSError("EFBIG")
+
+    with pytest.raises(OSError, match="EFBIG"):
+        bounded_call(fails, 5.0, "fails")
 
 
 def test_full_disk_while_replay_writes_an_rrd(short_log, tmp_path):

@@ -28,6 +28,7 @@ import errno
 import os
 import shutil
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -63,6 +64,11 @@ TIMELINE = "sim_time"
 #: A file recording's flush waits in steps of this (s) while the file grows, at most the limit.
 FLUSH_STEP_S = 2.0
 FLUSH_LIMIT_S = 600.0
+#: How long a recording's ``disconnect`` may take (s) before it is left behind on its thread.
+#: After Rerun's file writer stopped on a failed write, rerun-sdk 0.41's disconnect sometimes
+#: never returns (1 run in 8 of the full-disk case of tests/test_reliability.py, reproduced
+#: 2026-12-17); a healthy one returns in milliseconds, the data being flushed before it.
+DISCONNECT_LIMIT_S = 10.0
 
 _MODE_COLOURS = ((217, 89, 51), (51, 153, 217), (77, 191, 89), (204, 179, 51), (153, 102, 204))
 
@@ -382,8 +388,37 @@ class RerunLog:
                 else:
                     error = exc
             finally:
-                rec.disconnect()
+                if not bounded_call(rec.disconnect, DISCONNECT_LIMIT_S, "rerun-disconnect"):
+                    # Rerun's exit hook disconnects every recording again: it would wait for
+                    # ever on this one, so the process could not exit
+                    self.rr.unregister_shutdown()
+                    if not live and error is None:
+                        error = TimeoutError(f"its writer did not stop within "
+                                             f"{DISCONNECT_LIMIT_S:g} s")
         return error
+
+
+def bounded_call(fn, limit_s: float, name: str) -> bool:
+    """Call ``fn()`` on a daemon thread and wait at most ``limit_s`` seconds for it; False where
+    it had not returned by then (it is left running: a daemon thread does not hold the process
+    up). For a call into a library that releases the GIL while it waits and may wait for ever.
+    A signal still interrupts the wait; what ``fn`` raises is raised here."""
+    raised: list[BaseException] = []
+
+    def call() -> None:
+        try:
+            fn()
+        except BaseException as exc:  # noqa: BLE001 - handed to the caller's thread
+            raised.append(exc)
+
+    t = threading.Thread(target=call, name=name, daemon=True)
+    t.start()
+    t.join(limit_s)
+    if t.is_alive():
+        return False
+    if raised:
+        raise raised[0]
+    return True
 
 
 def write_rrd(path: Path, cols: dict[str, np.ndarray], events: list[dict], *, geometry: dict,
