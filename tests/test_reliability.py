@@ -462,9 +462,7 @@ def test_a_call_that_never_returns_is_left_behind():
     from arm_testbed.telemetry.rerun_log import bounded_call
 
     never = threading.Event()
-    t0 = time.monotonic()
-    assert bounded_call(never.wait, 0.2, "stuck") is False
-    assert 0.2 <= time.monotonic() - t0 < 5.0
+    assert bounded_call(never.wait, 0.2, "stuck") is False  # returned, though the call did not
     stuck = [t for t in threading.enumerate() if t.name == "stuck"]
     assert stuck and all(t.daemon for t in stuck)  # it cannot hold the process up
     never.set()

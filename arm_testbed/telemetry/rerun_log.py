@@ -392,9 +392,12 @@ class RerunLog:
                     # Rerun's exit hook disconnects every recording again: it would wait for
                     # ever on this one, so the process could not exit
                     self.rr.unregister_shutdown()
-                    if not live and error is None:
-                        error = TimeoutError(f"its writer did not stop within "
-                                             f"{DISCONNECT_LIMIT_S:g} s")
+                    stuck = f"its writer did not stop within {DISCONNECT_LIMIT_S:g} s"
+                    if live:
+                        print(f"arm-testbed: warning: live Rerun viewer: {stuck}",
+                              file=sys.stderr)
+                    elif error is None:
+                        error = TimeoutError(stuck)
         return error
 
 
