@@ -297,19 +297,45 @@ def call_interruptibly(fn: Callable[..., T], *args: Any, poll_s: float = 0.05, *
     ``fn``."""
     if threading.current_thread() is not threading.main_thread() or not _STATE.installed:
         return fn(*args, **kw)
+    th, out = _worker(lambda: fn(*args, **kw), "arm-testbed-solve")
+    while th.is_alive():
+        th.join(poll_s)
+        check()
+    return _outcome(out)
+
+
+def call_bounded(fn: Callable[[], Any], limit_s: float, name: str) -> bool:
+    """Call ``fn()`` on a daemon worker thread and wait at most ``limit_s`` seconds for it;
+    False where it had not returned by then (it is left running: a daemon thread does not hold
+    the process up). For a call into a library that releases the GIL while it waits and may
+    wait for ever (Rerun's disconnect after a failed write). Unlike
+    :func:`call_interruptibly` it does not poll for signals (it serves closing files, where
+    they are deferred), from any thread; what ``fn`` raises is raised here."""
+    th, out = _worker(fn, name)
+    th.join(limit_s)
+    if th.is_alive():
+        return False
+    _outcome(out)
+    return True
+
+
+def _worker(fn: Callable[[], Any], name: str) -> tuple[threading.Thread, dict[str, Any]]:
+    """``fn()`` started on a daemon thread; its value or exception lands in the dict."""
     out: dict[str, Any] = {}
 
     def work() -> None:
         try:
-            out["value"] = fn(*args, **kw)
-        except BaseException as exc:  # handed to the main thread
+            out["value"] = fn()
+        except BaseException as exc:  # handed to the waiting thread
             out["error"] = exc
 
-    th = threading.Thread(target=work, name="arm-testbed-solve", daemon=True)
+    th = threading.Thread(target=work, name=name, daemon=True)
     th.start()
-    while th.is_alive():
-        th.join(poll_s)
-        check()
+    return th, out
+
+
+def _outcome(out: dict[str, Any]) -> Any:
+    """A finished worker's value, or its exception raised."""
     if "error" in out:
         raise out["error"]
     return out["value"]

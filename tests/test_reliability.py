@@ -454,26 +454,26 @@ def test_full_disk_while_writing_the_rrd(tmp_path, attempt):
 
 
 def test_a_call_that_never_returns_is_left_behind():
-    """rerun_log.bounded_call: a library call that waits for ever (Rerun's disconnect after a
+    """interrupt.call_bounded: a library call that waits for ever (Rerun's disconnect after a
     failed write) is waited for at most its limit and left on a daemon thread; a call that
     returns is waited for, and what it raises is raised in the caller."""
     import threading
 
-    from arm_testbed.telemetry.rerun_log import bounded_call
+    from arm_testbed.interrupt import call_bounded
 
     never = threading.Event()
-    assert bounded_call(never.wait, 0.2, "stuck") is False  # returned, though the call did not
+    assert call_bounded(never.wait, 0.2, "stuck") is False  # returned, though the call did not
     stuck = [t for t in threading.enumerate() if t.name == "stuck"]
     assert stuck and all(t.daemon for t in stuck)  # it cannot hold the process up
     never.set()
     done = []
-    assert bounded_call(lambda: done.append(1), 5.0, "quick") is True and done == [1]
+    assert call_bounded(lambda: done.append(1), 5.0, "quick") is True and done == [1]
 
     def fails():
         raise OSError("EFBIG")
 
     with pytest.raises(OSError, match="EFBIG"):
-        bounded_call(fails, 5.0, "fails")
+        call_bounded(fails, 5.0, "fails")
 
 
 def test_full_disk_while_replay_writes_an_rrd(short_log, tmp_path):

@@ -28,12 +28,12 @@ import errno
 import os
 import shutil
 import sys
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
+from arm_testbed import interrupt
 from arm_testbed.telemetry.rerun_columns import (
     Entity,
     RowBatch,
@@ -289,7 +289,9 @@ class RerunLog:
         """Send ticks [a, b) now, one chunk per entity. Blocks are not gathered into larger
         sends: fewer, larger chunks cost Rerun's writer less, but once its file writer has
         stopped on a failed write (full disk, size limit) a large send just before the flush
-        left ``disconnect`` and Rerun's own shutdown waiting for ever (rerun-sdk 0.41)."""
+        left ``disconnect`` and Rerun's own shutdown waiting for ever (rerun-sdk 0.41). Sent
+        block by block it still happens, about one run in eight: ``close`` bounds the wait
+        (``DISCONNECT_LIMIT_S``)."""
         batch = RowBatch(self._entities(cols), self._arrow, cols, b - a)
         batch.add(cols, a, b)
         self.rows = max(self.rows, b)
@@ -388,7 +390,8 @@ class RerunLog:
                 else:
                     error = exc
             finally:
-                if not bounded_call(rec.disconnect, DISCONNECT_LIMIT_S, "rerun-disconnect"):
+                if not interrupt.call_bounded(rec.disconnect, DISCONNECT_LIMIT_S,
+                                              "rerun-disconnect"):
                     # Rerun's exit hook disconnects every recording again: it would wait for
                     # ever on this one, so the process could not exit
                     self.rr.unregister_shutdown()
@@ -399,29 +402,6 @@ class RerunLog:
                     elif error is None:
                         error = TimeoutError(stuck)
         return error
-
-
-def bounded_call(fn, limit_s: float, name: str) -> bool:
-    """Call ``fn()`` on a daemon thread and wait at most ``limit_s`` seconds for it; False where
-    it had not returned by then (it is left running: a daemon thread does not hold the process
-    up). For a call into a library that releases the GIL while it waits and may wait for ever.
-    A signal still interrupts the wait; what ``fn`` raises is raised here."""
-    raised: list[BaseException] = []
-
-    def call() -> None:
-        try:
-            fn()
-        except BaseException as exc:  # noqa: BLE001 - handed to the caller's thread
-            raised.append(exc)
-
-    t = threading.Thread(target=call, name=name, daemon=True)
-    t.start()
-    t.join(limit_s)
-    if t.is_alive():
-        return False
-    if raised:
-        raise raised[0]
-    return True
 
 
 def write_rrd(path: Path, cols: dict[str, np.ndarray], events: list[dict], *, geometry: dict,
