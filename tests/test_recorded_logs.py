@@ -11,14 +11,12 @@ simulated bits fails here, and they are then regenerated with the commands in th
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-from arm_testbed import paths
 from arm_testbed import platform_fingerprint as pf
+from tests.conftest import cli
 
 RECORDED = Path(__file__).parent / "data" / "recorded"
 LOGS = sorted(RECORDED.glob("*.mcap"))
@@ -35,9 +33,7 @@ def test_a_log_recorded_elsewhere_verifies_bit_for_bit_here(log: Path, tmp_path:
     differs from the recording's, the report names the fields (and still compares)."""
     copy = tmp_path / log.name  # replay writes nothing next to the log, but keep data read-only
     copy.write_bytes(log.read_bytes())
-    exe = Path(sys.executable).with_name("arm-testbed")
-    out = subprocess.run([str(exe), "replay", str(copy), "--verify", "--json"],
-                         capture_output=True, text=True, timeout=600, cwd=paths.ROOT)
+    out = cli("replay", str(copy), "--verify", "--json", timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     got = json.loads(out.stdout)
     assert got["complete"] and got["metrics_match_run"] is True
