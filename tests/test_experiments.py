@@ -123,15 +123,21 @@ def test_report_quick(tmp_path, capsys):
     assert "5 s, `--seed 1`" in after["realistic_vs_ideal"]  # the short horizon is named
     assert regions.REGION.sub("", filled) == regions.REGION.sub("", shipped)  # the rest is kept
     text = out.read_text()
-    for heading in ("## Gains", "## Example 2", "## Example 1", "## Monte Carlo", "## Ablation"):
+    for heading in ("## Gains", "## Example 2", "## Example 1", "## Monte Carlo", "## Ablation",
+                    "## Network variants", "## Robustness"):
         assert heading in text
+    # the quick robustness study: the first imperfection, the two built-in controllers, 1 seed
+    assert after["robustness"].startswith("`arm-testbed robustness --episodes 1 --duration 3`")
+    assert "| encoder resolution |" in after["robustness"] and "x_final DOBC" in after["robustness"]
+    assert "--scenario example2_cogging --rows network-layout --episodes 2` (5 s" in \
+        after["cogging_layout"]
     assert "rejected" in text and "certified" in text
     assert "example2_design.toml" in text and "paper (Fig. 8)" in text  # side by side
     assert "ever left the certified ellipsoids x'P1i x ≤ c_i: 100.0 % (x(0) = [0.8, 0] is " \
         "outside)" in text  # the sweep's certificate line: x(0) starts outside
     for ref in ("figures/example2_example2_thm4.png", "figures/example2_sweep.png",
                 "figures/example2_example2_design_phase.png",
-                "figures/example1_thm4_fig2_modes.png"):
+                "figures/example1_thm4_fig2_modes.png", "figures/robustness_example2.png"):
         assert ref in text and (out.parent / ref).exists(), ref
 
 
@@ -153,6 +159,14 @@ def test_every_readme_region_has_a_generator_and_its_shape():
     assert body["main_job"].startswith("`example2_design.toml`, seed 1, 70 s: after t ≥ 10 s")
     assert body["design_targets"].startswith("**The design meets the targets on every seed** "
                                              "(8 seeds, 70 s)")
+    for name, rows in (("offset_network", "example2_offset --rows network"),
+                       ("cogging_layout", "example2_cogging --rows network-layout")):
+        assert body[name].startswith(f"`arm-testbed ablate --scenario {rows} --episodes 8` "
+                                     "(70 s, the same seeds in every row"), name
+        assert "| controller | x_final | observer err RMS, t ≥ 10 s |" in body[name], name
+    assert body["robustness"].startswith("`arm-testbed robustness --episodes 4 --duration 30` "
+                                         "(seed 1")
+    assert "| imperfection | level | x_final composite |" in body["robustness"]
 
 
 def test_a_region_without_a_generator_is_refused(tmp_path, capsys):

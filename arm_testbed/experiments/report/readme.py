@@ -10,7 +10,7 @@ from collections.abc import Callable
 
 from arm_testbed.errors import InputError
 from arm_testbed.experiments.ablation import markdown as ablation_markdown
-from arm_testbed.experiments.report.stages import RealisticRun, Report
+from arm_testbed.experiments.report.stages import Ablation, RealisticRun, Report
 
 REGION = re.compile(r"(<!-- report:begin (?P<name>[a-z0-9_]+) -->\n)(?P<body>.*?)"
                     r"(<!-- report:end (?P=name) -->)", re.S)
@@ -111,12 +111,78 @@ def design_targets(rep: Report) -> str:
             f"−{cert['example2_thm4.toml']['observer_decay']:.2g} 1/s.")
 
 
+def _row(a: Ablation, start: str) -> dict:
+    """The row of ``a`` whose label starts with ``start``."""
+    return next(r for r in a.table if r["row"].startswith(start))
+
+
+def _command(a: Ablation) -> str:
+    return (f"`arm-testbed ablate --scenario {a.scenario} --rows {a.row_set} --episodes "
+            f"{a.episodes}` ({a.duration_s:g} s, the same seeds in every row: "
+            f"{', '.join(str(s) for s in a.seeds[:2])}{', …' if len(a.seeds) > 2 else ''})")
+
+
+def _paired(a: Ablation, num: dict, den: dict, key: str) -> str:
+    """The per-seed ratio num / den of ``key``: its mean and range over the seeds."""
+    pairs = [(p[key], q[key]) for p, q in zip(num["per_episode"], den["per_episode"],
+                                              strict=True)
+             if p[key] is not None and q[key]]
+    if not pairs:
+        return "—"
+    r = [p / q for p, q in pairs]
+    return f"{sum(r) / len(r):.2g} ({min(r):.2g}–{max(r):.2g})"
+
+
+def offset_network(rep: Report) -> str:
+    """The network rows on `example2_offset`: the table and the composite against DOBC."""
+    a = rep.offset
+    comp, dobc = _row(a, "designed composite"), _row(a, "DOBC")
+    return (f"{_command(a)}:\n\n{ablation_markdown(a.table)}\n\n"
+            f"The designed composite against DOBC alone: x_final {sci(comp['x_final'])} against "
+            f"{sci(dobc['x_final'])}, x_rms {comp['x_rms']:.4f} against {dobc['x_rms']:.4f} "
+            f"(over the whole run), settled peak ‖x‖ per seed "
+            f"{_paired(a, comp, dobc, 'x_peak_settled')}× DOBC's.")
+
+
+def cogging_layout(rep: Report) -> str:
+    """The network layouts on `example2_cogging`: the table and the set-point network against
+    DOBC."""
+    a = rep.cogging
+    comp, dobc = _row(a, "scenario's composite"), _row(a, "DOBC")
+    disjoint = (comp["x_final_max"] is not None and dobc["x_final_min"] is not None
+                and comp["x_final_max"] < dobc["x_final_min"])
+    return (f"{_command(a)}:\n\n{ablation_markdown(a.table)}\n\n"
+            f"The scenario's composite (one centre at the set point) against DOBC alone: "
+            f"x_final {sci(comp['x_final'])} against {sci(dobc['x_final'])} "
+            f"({_times(dobc['x_final'], comp['x_final'])} closer; ranges "
+            f"{'disjoint' if disjoint else 'overlapping'}), observer error "
+            f"{sci(comp['dob_err_rms_settled'])} against {sci(dobc['dob_err_rms_settled'])}, "
+            f"settled peak ‖x‖ per seed {_paired(a, comp, dobc, 'x_peak_settled')}× DOBC's, "
+            f"x_rms {comp['x_rms']:.5f} against {dobc['x_rms']:.5f}.")
+
+
+def robustness(rep: Report) -> str:
+    """The robustness study's table (mean ± std over the seeds) and its settings."""
+    from arm_testbed.experiments.robustness import markdown
+
+    r = rep.robustness
+    res = r.result
+    head = (f"`arm-testbed robustness --episodes {r.episodes} --duration {r.duration_s:g}` "
+            f"(seed 1: the same {r.episodes} episode seeds in every cell, "
+            f"{', '.join(str(s) for s in res['seeds'])}; {len(res['cells'])} cells; "
+            f"`failures` per controller, out of {r.episodes}):")
+    return f"{head}\n\n{markdown(res)}"
+
+
 #: Each README region and its generator.
 GENERATORS: dict[str, Callable[[Report], str]] = {
     "ablation": lambda rep: ablation_markdown(rep.ablation.table),
     "realistic_vs_ideal": realistic_vs_ideal,
     "main_job": main_job,
     "design_targets": design_targets,
+    "offset_network": offset_network,
+    "cogging_layout": cogging_layout,
+    "robustness": robustness,
 }
 
 

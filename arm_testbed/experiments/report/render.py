@@ -151,11 +151,29 @@ def ablation(rep: Report) -> list[str]:
             "designed gains.", "", ablation_markdown(a.table), ""]
 
 
+def network_variants(rep: Report) -> list[str]:
+    """Does the network pay for itself: the larger unknown torque and the cogging torque."""
+    from arm_testbed.experiments.report import readme
+
+    return ["## Network variants", "",
+            "A larger unknown torque (`example2_offset`: f = 1 N·m · sin x1) and a motor's "
+            "cogging torque (`example2_cogging`, with its own controller).", "",
+            readme.offset_network(rep), "", readme.cogging_layout(rep), ""]
+
+
+def robustness(rep: Report) -> list[str]:
+    from arm_testbed.experiments.report import readme
+
+    return ["## Robustness (Example 2, each imperfection alone)", "", readme.robustness(rep),
+            "", "![degradation curves](figures/robustness_example2.png)", ""]
+
+
 def markdown(rep: Report) -> str:
     """The whole reproduction report (docs/reproduction.md)."""
     lines = [*header(rep), *gains(rep), *example2(rep),
              *example1(rep.example1, rep.claims["example1"]["nn_error"]),
-             *monte_carlo(rep.montecarlo, rep.example2), *ablation(rep)]
+             *monte_carlo(rep.montecarlo, rep.example2), *ablation(rep),
+             *network_variants(rep), *robustness(rep)]
     return "\n".join(lines) + "\n"
 
 
@@ -176,6 +194,10 @@ def draw_figures(rep: Report, fig_dir: Path) -> None:
     for f in dict.fromkeys(r.file for r in rep.example1.runs):
         runs = {r.label: r.columns for r in rep.example1.runs if r.file == f}
         figures.example1_figures(runs, fig_dir, Path(f).stem)
+    from arm_testbed.experiments.robustness import figure
+
+    figure(rep.robustness.result, fig_dir / "robustness_example2.png",
+           title=f"Example 2: each imperfection alone, {rep.robustness.episodes} seeds per cell")
     sw = rep.montecarlo.sweep
     figures.ms_band(sw.t_grid, sw.ms_mean, sw.ms_lo, sw.ms_hi, fig_dir / "example2_sweep.png",
                     title=f"Example 2: E‖x(t)‖² over {rep.montecarlo.episodes} mode paths")

@@ -1,6 +1,7 @@
 """What the reproduction report computes, as typed results: the gain verdicts, the Example-2
-and Example-1 runs, the Monte Carlo sweep, the ablation and the realistic-against-ideal
-comparison. Nothing here writes text; :mod:`.render` and :mod:`.readme` do."""
+and Example-1 runs, the Monte Carlo sweep, the ablation, the realistic-against-ideal
+comparison, the network variants (`example2_offset`, `example2_cogging`) and the robustness
+study. Nothing here writes text; :mod:`.render` and :mod:`.readme` do."""
 
 from __future__ import annotations
 
@@ -45,10 +46,18 @@ class Horizons:
     example1_s: float | None = None
     sweep_episodes: int = 20
     ablation_episodes: int = 8
+    robustness_s: float = 30.0
+    robustness_episodes: int = 4
+    #: The robustness study's imperfections and controllers: None for all of them; the quick
+    #: report keeps the first imperfection and the two built-in controllers.
+    robustness_imperfections: int | None = None
+    robustness_controllers: tuple[str, ...] | None = None
 
     @classmethod
     def quick(cls) -> Horizons:
-        return cls(example2_s=5.0, example1_s=3.0, sweep_episodes=4, ablation_episodes=2)
+        return cls(example2_s=5.0, example1_s=3.0, sweep_episodes=4, ablation_episodes=2,
+                   robustness_s=3.0, robustness_episodes=1, robustness_imperfections=1,
+                   robustness_controllers=("composite", "DOBC"))
 
 
 @dataclass(frozen=True)
@@ -118,6 +127,18 @@ class Ablation:
     episodes: int
     duration_s: float
     table: list[dict]
+    scenario: str = "example2"
+    row_set: str = "components"
+    seeds: tuple[int, ...] = ()
+
+
+@dataclass(frozen=True)
+class Robustness:
+    """`arm-testbed robustness` on `example2` (seed 1): the study's JSON-ready result."""
+
+    episodes: int
+    duration_s: float
+    result: dict[str, Any]
 
 
 @dataclass(frozen=True)
@@ -211,10 +232,29 @@ def monte_carlo(episodes: int, duration_s: float, workers: int | None) -> MonteC
     return MonteCarlo(episodes, sw.summary(), sw)
 
 
-def ablation(episodes: int, duration_s: float, workers: int | None) -> Ablation:
-    """The component ablation on `example2` (seed 1, the same seeds in every row)."""
-    return Ablation(episodes, duration_s, ablate("example2", None, episodes=episodes, seed=1,
-                                                 duration_s=duration_s, workers=workers))
+def ablation(episodes: int, duration_s: float, workers: int | None,
+             scenario: str = "example2", row_set: str = "components") -> Ablation:
+    """A row set of the ablation on ``scenario`` with its own controller (seed 1, the same
+    seeds in every row): what `arm-testbed ablate --scenario S --rows R --episodes N` gives."""
+    from arm_testbed.sim.montecarlo import episode_seeds
+
+    table = ablate(scenario, None, episodes=episodes, seed=1, duration_s=duration_s,
+                   workers=workers, row_set=row_set)
+    return Ablation(episodes, duration_s, table, scenario, row_set,
+                    tuple(episode_seeds(1, episodes)))
+
+
+def robustness(z: Horizons, workers: int | None) -> Robustness:
+    """The robustness study on `example2` (seed 1): what `arm-testbed robustness --episodes N
+    --duration S` gives (the quick report: fewer cells, :class:`Horizons`)."""
+    from arm_testbed.experiments import robustness as study
+
+    imps = study.IMPERFECTIONS[:z.robustness_imperfections]
+    labels = None if z.robustness_controllers is None else list(z.robustness_controllers)
+    res = study.study("example2", None, episodes=z.robustness_episodes, seed=1,
+                      duration_s=z.robustness_s, workers=workers, imperfections=imps,
+                      labels=labels)
+    return Robustness(z.robustness_episodes, z.robustness_s, res)
 
 
 def realistic_vs_ideal(duration_s: float | None) -> list[RealisticRun]:
@@ -244,6 +284,9 @@ class Report:
     montecarlo: MonteCarlo
     ablation: Ablation
     realistic: list[RealisticRun]
+    offset: Ablation  # `ablate --scenario example2_offset --rows network`
+    cogging: Ablation  # `ablate --scenario example2_cogging --rows network-layout`
+    robustness: Robustness
 
 
 def compute(*, quick: bool = False, episodes: int = 20, workers: int | None = None,
@@ -268,5 +311,14 @@ def compute(*, quick: bool = False, episodes: int = 20, workers: int | None = No
     abl = ablation(z.ablation_episodes, z.example2_s or 70.0, workers)
     _stage(log, "report: realistic against ideal arm")
     real = realistic_vs_ideal(z.example2_s)
+    horizon = z.example2_s or 70.0
+    _stage(log, f"report: network rows on example2_offset, {z.ablation_episodes} seeds per row")
+    offset = ablation(z.ablation_episodes, horizon, workers, "example2_offset", "network")
+    _stage(log, f"report: network layouts on example2_cogging, {z.ablation_episodes} seeds "
+                "per row")
+    cogging = ablation(z.ablation_episodes, horizon, workers, "example2_cogging",
+                       "network-layout")
+    _stage(log, f"report: robustness study, {z.robustness_episodes} seeds per cell")
+    rob = robustness(z, workers)
     return Report(quick, datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"), provenance.versions(),
-                  claims, gains, ex2, ex1, mc, abl, real)
+                  claims, gains, ex2, ex1, mc, abl, real, offset, cogging, rob)
