@@ -161,8 +161,9 @@ def _main(argv: list[str] | None) -> int:
     # No command draws with MuJoCo's OpenGL (the Gymnasium env's rgb_array rendering is not a
     # command): without a MUJOCO_GL of the user's, skip loading GLFW with mujoco (~0.1 s).
     os.environ.setdefault("MUJOCO_GL", "disable")
-    from arm_testbed import numba_scipy, startup_gc
+    from arm_testbed import numba_cache_load, numba_scipy, startup_gc
 
+    numba_cache_load.install()  # cached kernels load without numba's registries (~1 s)
     numba_scipy.install()  # numba's registries load without importing scipy.linalg (~0.35 s)
     startup_gc.own_process()  # the collector paused over start-up (not in an API caller's process)
     try:

@@ -14,7 +14,6 @@ against a SciPy built for the other LAPACK integer width runs then too, with tha
 
 from __future__ import annotations
 
-import importlib.abc
 import importlib.util
 import sys
 
@@ -33,9 +32,10 @@ def _in_blas_check() -> bool:
     return False
 
 
-class _DeferScipy(importlib.abc.MetaPathFinder):
+class _DeferScipy:
     """Refuses SciPy to numba's BLAS check once, then restores the check's answer and leaves
-    ``sys.meta_path``."""
+    ``sys.meta_path`` (a meta-path finder by protocol, ``find_spec``; importlib.abc is not
+    imported for it)."""
 
     refused = False
 

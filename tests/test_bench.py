@@ -225,10 +225,10 @@ def test_startup_rows_consistent(report):
     s = report["startup_s"]
     assert s["startup_s"] == pytest.approx(s["process_s"] - s["episode_wall_s"])
     assert s["met"] == (s["process_s"] <= 1.0)
-    for k in ("numba_import_s", "numba_floor_s", "numba_floor_no_scipy_s"):
+    for k in ("numba_import_s", "numba_floor_s", "numba_floor_no_scipy_s", "numba_floor_cli_s"):
         assert _finite_positive(s[k]) and len(s["floor_samples_s"][k]) == len(s["samples_s"])
     turns = zip(s["samples_s"], s["episode_samples_s"],
-                s["floor_samples_s"]["numba_floor_no_scipy_s"], strict=True)
+                s["floor_samples_s"]["numba_floor_cli_s"], strict=True)
     assert s["beyond_numba_floor_s"] == pytest.approx(
         statistics.median(w - e - f for w, e, f in turns))
     m = report["main_job_vs_episode"]

@@ -41,8 +41,9 @@ Rows (keys of the JSON object; modules in parentheses):
 - ``startup_s`` (``startup``): ``run --duration 0.01 --no-rrd --no-mcap --no-figure`` in a fresh
   process with a warm compile cache (target: the process in 1.0 s), measured in turn with
   numba's floor (a fresh ``python`` importing numba and calling one cached function: stock,
-  ``numba_floor_s``, and with scipy deferred as the CLI does, ``numba_floor_no_scipy_s``) and
-  what the run spends beyond it (``beyond_numba_floor_s``);
+  ``numba_floor_s``; with scipy deferred, ``numba_floor_no_scipy_s``; and with the cached
+  functions loaded without numba's registries too, as the CLI does, ``numba_floor_cli_s``) and
+  what the run spends beyond the CLI's floor (``beyond_numba_floor_s``);
 - ``main_job_vs_episode`` (``startup``): the main job with its MCAP, RRD and PNG written, its
   process time against its episode's ``wall_s`` (target 1.5);
 - ``figures_vs_run_figure`` (``redraw``): ``figures LOG`` in a fresh process against the time

@@ -74,6 +74,21 @@ class Context:
         return self._cache[key]
 
 
+def warm_bytecode() -> int:
+    """Write the package's bytecode (``__pycache__``, as a first import would) so that the rows
+    that start fresh processes time a warm start also where ``PYTHONDONTWRITEBYTECODE`` is set
+    (an editable install is not byte-compiled at install time); the number of modules that had
+    none, or a stale one."""
+    import compileall
+    import importlib.util
+
+    pkg = Path(__file__).resolve().parents[2]
+    stale = sum(1 for f in pkg.rglob("*.py")
+                if not Path(importlib.util.cache_from_source(str(f))).exists())
+    compileall.compile_dir(str(pkg), quiet=2)
+    return stale
+
+
 def log(msg: str) -> None:
     """Progress on stderr (stdout is the table or the JSON)."""
     print(f"bench: {msg}", file=sys.stderr, flush=True)

@@ -29,7 +29,14 @@ from arm_testbed.experiments.bench import (
     sweeps,
     synthesis,
 )
-from arm_testbed.experiments.bench.common import FULL, QUICK, Context, log, machine_info
+from arm_testbed.experiments.bench.common import (
+    FULL,
+    QUICK,
+    Context,
+    log,
+    machine_info,
+    warm_bytecode,
+)
 from arm_testbed.experiments.bench.row import BenchResult, BenchRow, RowFailure
 from arm_testbed.flags.bench import KEYS
 
@@ -82,6 +89,9 @@ def run(keys: list[str] | None = None, quick: bool = False) -> BenchResult:
     result = BenchResult(machine=machine_info(), platform=fingerprint(), quick=quick,
                          sizes=dataclasses.asdict(sizes))
     t0 = time.perf_counter()
+    stale = warm_bytecode()  # the start-up rows time what a user's second start does
+    if stale:
+        log(f"wrote the bytecode of {stale} module(s) first")
     with tempfile.TemporaryDirectory(prefix="arm-bench-") as tmp:
         ctx = Context(sizes, quick, Path(tmp))
         for key in KEYS:

@@ -45,10 +45,14 @@ def cli_help_s(ctx: Context) -> BenchRow:
 _FLOOR_MODULE = "from numba import njit\n\n\n@njit(cache=True)\ndef f(x):\n    return x + 1.0\n"
 #: What the floor runs: ``import numba`` and one call of the cached function, then the exit the
 #: CLI takes (``os._exit`` after the flush, cli._exit_done: no module teardown). ``{defer}``: the
-#: CLI's deferral of scipy (arm_testbed/numba_scipy.py) first, or nothing.
+#: CLI's deferral of scipy (arm_testbed/numba_scipy.py) first, or also its cache load without
+#: numba's registries (arm_testbed/numba_cache_load.py), or nothing.
 _FLOOR_CODE = ("import os, sys\n{defer}sys.path.insert(0, {folder!r})\nimport numba_floor\n"
                "numba_floor.f(1.0)\nsys.stdout.flush()\nos._exit(0)\n")
 _DEFER = "import arm_testbed.numba_scipy as d\nd.install()\n"
+_FAST_LOAD = "import arm_testbed.numba_cache_load as c\nc.install()\n" + _DEFER
+#: The floor the CLI stands on (both of its deferrals).
+CLI_FLOOR = "numba_floor_cli_s"
 
 
 def _floor_commands(tmp: Path) -> tuple[dict[str, str], dict]:
@@ -62,6 +66,7 @@ def _floor_commands(tmp: Path) -> tuple[dict[str, str], dict]:
         "numba_import_s": "import os, sys\nimport numba\nsys.stdout.flush()\nos._exit(0)\n",
         "numba_floor_s": _FLOOR_CODE.format(defer="", folder=str(folder)),
         "numba_floor_no_scipy_s": _FLOOR_CODE.format(defer=_DEFER, folder=str(folder)),
+        CLI_FLOOR: _FLOOR_CODE.format(defer=_FAST_LOAD, folder=str(folder)),
     }
     return scripts, env
 
@@ -71,9 +76,10 @@ def startup_s(ctx: Context) -> BenchRow:
     and the start-up, process time minus the episode's wall time; beside it, measured in turn
     with it, numba's floor: a fresh ``python`` that imports numba and calls one cached
     function (``numba_floor_s``, stock: numba's BLAS check imports scipy.linalg;
-    ``numba_floor_no_scipy_s``, with the CLI's deferral of that import), and ``import numba``
-    alone. What the run spends beyond ``numba_floor_no_scipy_s`` is ours (and MuJoCo's):
-    ``beyond_numba_floor_s``, the median over the turns of process − episode − that floor."""
+    ``numba_floor_no_scipy_s``, with the CLI's deferral of that import; ``numba_floor_cli_s``,
+    also with the CLI's cache load without numba's registries), and ``import numba`` alone. What
+    the run spends beyond ``numba_floor_cli_s`` is ours (and MuJoCo's): ``beyond_numba_floor_s``,
+    the median over the turns of process − episode − that floor."""
     argv = ["run", "--scenario", SCENARIO, "--duration", "0.01", "--no-rrd", "--no-mcap",
             "--no-figure", "--json", "--out", str(ctx.tmp)]
     scripts, env = _floor_commands(ctx.tmp)
@@ -94,16 +100,17 @@ def startup_s(ctx: Context) -> BenchRow:
     # per turn (the same moment's load), then the median: the run's start-up beyond the floor
     episodes = [float(j["wall_s"]) for _, j in samples]
     ours = statistics.median(w - e - f for (w, _), e, f in
-                             zip(samples, episodes, floors["numba_floor_no_scipy_s"],
-                                 strict=True))
+                             zip(samples, episodes, floors[CLI_FLOOR], strict=True))
     log(f"startup_s: process {wall:.2f} s (median {med:.2f}), numba floor "
         f"{floor['numba_floor_s']:.2f} s stock, {floor['numba_floor_no_scipy_s']:.2f} s without "
-        f"scipy, import numba {floor['numba_import_s']:.2f} s")
+        f"scipy, {floor[CLI_FLOOR]:.2f} s as the CLI loads, import numba "
+        f"{floor['numba_import_s']:.2f} s")
     return BenchRow(
         "startup_s", value=ratio(wall, 1.0), target=1.0, met=wall <= 1.0,
         measured=f"process {wall:.2f} s (start-up {startup:.2f} s)",
         baseline=(f"episode {js['wall_s']:.3f} s; numba floor {floor['numba_floor_s']:.2f} s "
-                  f"({floor['numba_floor_no_scipy_s']:.2f} s with scipy deferred)"),
+                  f"({floor['numba_floor_no_scipy_s']:.2f} s with scipy deferred, "
+                  f"{floor[CLI_FLOOR]:.2f} s as the CLI loads its cache)"),
         target_text="process <= 1.0 s with a warm compile cache (ratio: process / 1 s)",
         details={"process_s": wall, "process_median_s": med, "episode_wall_s": js["wall_s"],
                  "startup_s": startup, "samples_s": [w for w, _ in samples], "target_s": 1.0,
