@@ -33,7 +33,10 @@ def _python(code: str, **env: str) -> list[str]:
 
 def test_a_run_loads_its_kernels_without_numbas_registries(tmp_path):
     """The run's kernels come from the cache with none of numba's lowering registries
-    imported; a new function compiles afterwards (numba's compiler loads them then)."""
+    imported; a new function compiles afterwards (numba's compiler loads them then). The
+    first call fills the compile cache where it is cold (a cache miss compiles, with the
+    registries); the second is the load under test."""
+    _python(_RUN.format(out=str(tmp_path)))
     out = _python(_RUN.format(out=str(tmp_path)))
     assert out == ["0", "True", "False", "False", "13.0", "True"]
 
