@@ -78,7 +78,7 @@ def warm_bytecode() -> int:
     """Write the package's bytecode (``__pycache__``, as a first import would) so that the rows
     that start fresh processes time a warm start also where ``PYTHONDONTWRITEBYTECODE`` is set
     (an editable install is not byte-compiled at install time); the number of modules that had
-    none, or a stale one."""
+    no bytecode file (a stale one is rewritten too, but not counted)."""
     import compileall
     import importlib.util
 

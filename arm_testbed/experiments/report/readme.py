@@ -122,7 +122,7 @@ def _command(a: Ablation) -> str:
             f"{', '.join(str(s) for s in a.seeds[:2])}{', …' if len(a.seeds) > 2 else ''})")
 
 
-def _paired(a: Ablation, num: dict, den: dict, key: str) -> str:
+def _paired(num: dict, den: dict, key: str) -> str:
     """The per-seed ratio num / den of ``key``: its mean and range over the seeds."""
     pairs = [(p[key], q[key]) for p, q in zip(num["per_episode"], den["per_episode"],
                                               strict=True)
@@ -141,7 +141,7 @@ def offset_network(rep: Report) -> str:
             f"The designed composite against DOBC alone: x_final {sci(comp['x_final'])} against "
             f"{sci(dobc['x_final'])}, x_rms {comp['x_rms']:.4f} against {dobc['x_rms']:.4f} "
             f"(over the whole run), settled peak ‖x‖ per seed "
-            f"{_paired(a, comp, dobc, 'x_peak_settled')}× DOBC's.")
+            f"{_paired(comp, dobc, 'x_peak_settled')}× DOBC's.")
 
 
 def cogging_layout(rep: Report) -> str:
@@ -157,7 +157,7 @@ def cogging_layout(rep: Report) -> str:
             f"({_times(dobc['x_final'], comp['x_final'])} closer; ranges "
             f"{'disjoint' if disjoint else 'overlapping'}), observer error "
             f"{sci(comp['dob_err_rms_settled'])} against {sci(dobc['dob_err_rms_settled'])}, "
-            f"settled peak ‖x‖ per seed {_paired(a, comp, dobc, 'x_peak_settled')}× DOBC's, "
+            f"settled peak ‖x‖ per seed {_paired(comp, dobc, 'x_peak_settled')}× DOBC's, "
             f"x_rms {comp['x_rms']:.5f} against {dobc['x_rms']:.5f}.")
 
 

@@ -129,7 +129,11 @@ class Ablation:
     table: list[dict]
     scenario: str = "example2"
     row_set: str = "components"
-    seeds: tuple[int, ...] = ()
+
+    @property
+    def seeds(self) -> list[int]:
+        """The episode seeds, the same in every row (as `run --seed` takes them)."""
+        return [e["seed"] for e in self.table[0]["per_episode"]] if self.table else []
 
 
 @dataclass(frozen=True)
@@ -236,12 +240,9 @@ def ablation(episodes: int, duration_s: float, workers: int | None,
              scenario: str = "example2", row_set: str = "components") -> Ablation:
     """A row set of the ablation on ``scenario`` with its own controller (seed 1, the same
     seeds in every row): what `arm-testbed ablate --scenario S --rows R --episodes N` gives."""
-    from arm_testbed.sim.montecarlo import episode_seeds
-
     table = ablate(scenario, None, episodes=episodes, seed=1, duration_s=duration_s,
                    workers=workers, row_set=row_set)
-    return Ablation(episodes, duration_s, table, scenario, row_set,
-                    tuple(episode_seeds(1, episodes)))
+    return Ablation(episodes, duration_s, table, scenario, row_set)
 
 
 def robustness(z: Horizons, workers: int | None) -> Robustness:
