@@ -20,6 +20,15 @@ Installed by the CLI only (like :mod:`arm_testbed.numba_scipy`), when ``numba.co
 imported (a command that never imports numba does not import it for this), for the numba
 versions it was read against (:data:`TESTED`); any other version keeps numba's own load. Set
 ``ARM_TESTBED_NUMBA_FULL_LOAD=1`` to keep numba's own load anyway.
+
+The load also rebuilds each loaded function's *environment* (``numba.core.environment``: the
+globals and constants of the module a function came from) without importing that module when
+it is not imported yet. Cached code links numba's own helpers (``numba.np.arrayobj``'s array
+allocation, ``numba.np.random``'s generator), and numba's ``_rebuild_env`` imports their modules
+only to hand their ``__dict__`` to the environment (``numba.np.arrayobj`` alone: 70-130 ms
+here). Only object-mode code reads an environment's globals (``core/pylowering.py``); nopython
+code, every kernel and helper here, reads only its constants, which the cache file carries. An
+environment made so holds a stand-in ``{"__name__": module}`` for globals.
 """
 
 from __future__ import annotations
@@ -47,6 +56,23 @@ def _load_overload(self, sig, target_context):
     # None returned if the `with` block swallows an exception (as numba's own)
 
 
+def _rebuild_env(modname, consts, env_name):
+    """``numba.core.environment._rebuild_env`` (what a cached function's pickled environment
+    calls) without importing ``modname`` when it is not imported yet: nopython code never reads
+    an environment's globals (see the module docstring)."""
+    from numba.core import environment
+
+    env = environment.lookup_environment(env_name)
+    if env is not None:
+        return env
+    mod = sys.modules.get(modname)
+    env = environment.Environment(mod.__dict__ if mod is not None else {"__name__": modname})
+    env.consts[:] = consts
+    env.env_name = env_name
+    environment.Environment._memo[env_name] = env
+    return env
+
+
 def _patch(caching) -> bool:
     """Replace ``caching.Cache.load_overload`` (the module ``numba.core.caching``); False where
     numba's version or its cache class is not the one this was read against."""
@@ -58,7 +84,13 @@ def _patch(caching) -> bool:
     if not all(hasattr(cache, a) for a in ("load_overload", "_load_overload",
                                            "_guard_against_spurious_io_errors")):
         return False
+    from numba.core import environment
+
+    if not callable(getattr(environment, "_rebuild_env", None)) or not hasattr(
+            environment.Environment, "_memo"):
+        return False
     cache.load_overload = _load_overload
+    environment._rebuild_env = _rebuild_env  # what the cache files' pickles name
     _installed = True
     return True
 

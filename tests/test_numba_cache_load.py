@@ -18,10 +18,11 @@ _RUN = ("import sys, contextlib, io\nfrom arm_testbed.cli import main\n"
         " '--no-figure'])\n"
         "from arm_testbed import numba_cache_load\n"
         "print(rc, numba_cache_load.installed(), 'numba.np.arraymath' in sys.modules,"
-        " 'numba.np.npyimpl' in sys.modules)\n"
+        " 'numba.np.npyimpl' in sys.modules, 'numba.np.arrayobj' in sys.modules)\n"
         "import numpy as np\nfrom numba import njit\n"
         "g = njit(lambda a: (np.sort(a)[::-1] * 2.0).sum() + len(str(a.size)))\n"
-        "print(g(np.arange(4.0)), 'numba.np.arraymath' in sys.modules)\n")
+        "print(g(np.arange(4.0)), 'numba.np.arraymath' in sys.modules,"
+        " 'numba.np.arrayobj' in sys.modules)\n")
 
 
 def _python(code: str, **env: str) -> list[str]:
@@ -33,17 +34,19 @@ def _python(code: str, **env: str) -> list[str]:
 
 def test_a_run_loads_its_kernels_without_numbas_registries(tmp_path):
     """The run's kernels come from the cache with none of numba's lowering registries
-    imported; a new function compiles afterwards (numba's compiler loads them then). The
+    imported, nor the modules of numba's helpers they link (``numba.np.arrayobj``: their
+    environments are rebuilt without them); a new function compiles afterwards (numba's
+    compiler loads them then). The
     first call fills the compile cache where it is cold (a cache miss compiles, with the
     registries); the second is the load under test."""
     _python(_RUN.format(out=str(tmp_path)))
     out = _python(_RUN.format(out=str(tmp_path)))
-    assert out == ["0", "True", "False", "False", "13.0", "True"]
+    assert out == ["0", "True", "False", "False", "False", "13.0", "True", "True"]
 
 
 def test_the_full_load_is_kept_on_request(tmp_path):
     out = _python(_RUN.format(out=str(tmp_path)), ARM_TESTBED_NUMBA_FULL_LOAD="1")
-    assert out == ["0", "False", "True", "True", "13.0", "True"]
+    assert out == ["0", "False", "True", "True", "True", "13.0", "True", "True"]
 
 
 def test_a_log_written_with_it_verifies_under_numbas_own_load(tmp_path):
