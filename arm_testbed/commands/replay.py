@@ -29,6 +29,7 @@ from arm_testbed.sim.metrics import (
     SETTLED_KEYS,
     settled_line,
 )
+from arm_testbed.telemetry.log_rate import rate_line
 
 #: Keys of `run --json` that come from the run itself rather than from its signals.
 RUN_KEYS = ("scenario", "controller", "kind", "seed", "duration_s", "physics_dt", "control_dt",
@@ -222,13 +223,3 @@ def _print(s: dict, log) -> None:
         print(f"  verify: {'identical' if v['identical'] else 'DIFFERENT'} "
               f"({v['compared_ticks']} ticks compared bit for bit)"
               + ("" if v["identical"] else f": {_describe_diff(v['first_difference'])}"))
-
-
-def rate_line(log) -> str:
-    """Which rate a log's ticks were read at, in words (``replay``, ``figures``)."""
-    hz = log.log_rate_hz
-    rate = f"{hz:g} Hz" if hz else "?"
-    if log.log_stride == 1:
-        return f"log rate: full ({rate}, every control tick)"
-    return (f"log rate: {rate}, every {log.log_stride}th control tick (sampled, events at full "
-            "rate)")

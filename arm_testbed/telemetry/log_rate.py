@@ -91,3 +91,13 @@ def read(meta: dict[str, str] | None, control_dt_s: float | None) -> tuple[int, 
     except (KeyError, ValueError):
         return 1, control_hz
     return max(stride, 1), hz
+
+
+def rate_line(log) -> str:
+    """Which rate a log's ticks were read at, in words (``replay``, ``figures``)."""
+    hz = log.log_rate_hz
+    rate = f"{hz:g} Hz" if hz else "?"
+    if log.log_stride == 1:
+        return f"log rate: full ({rate}, every control tick)"
+    return (f"log rate: {rate}, every {log.log_stride}th control tick (sampled, events at full "
+            "rate)")

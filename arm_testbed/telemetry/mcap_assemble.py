@@ -10,7 +10,6 @@ Both give the same columns, bit for bit.
 
 from __future__ import annotations
 
-import json
 import struct
 from dataclasses import dataclass
 
@@ -35,6 +34,7 @@ from arm_testbed.telemetry.mcap_log import (
     TICK_TOPICS,
     WORLD_FRAME,
 )
+from arm_testbed.telemetry.mcap_topics import meta_json
 from arm_testbed.telemetry.plugin_signals import SIGNALS_TOPIC
 
 
@@ -341,13 +341,3 @@ def empty_columns(shapes: dict[str, tuple]) -> dict[str, np.ndarray]:
     cols["d_load"] = np.zeros(0)
     cols["x_ref"] = np.zeros_like(cols["x"]) if "x" in cols else np.zeros((0, 2))
     return cols
-
-
-def meta_json(meta: dict[str, str] | None, key: str, default):
-    """A metadata record's JSON value (``default`` where it is missing or not JSON)."""
-    if meta is None:
-        return default
-    try:
-        return json.loads(meta[key])
-    except (KeyError, ValueError, TypeError):
-        return default

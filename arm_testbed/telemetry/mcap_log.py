@@ -74,61 +74,26 @@ from arm_testbed.telemetry.mcap_encode import (
     compile_topic,
 )
 from arm_testbed.telemetry.mcap_scene import PAYLOAD_FRAME, WORLD_FRAME, scene_update
+from arm_testbed.telemetry.mcap_topics import (  # noqa: F401  (this module's names)
+    COLUMN_FIELDS,
+    LOAD_TOPIC,
+    LOG_TOPIC,
+    MODE_TOPIC,
+    OPTIONAL_TOPICS,
+    POSE_TOPIC,
+    REF_TOPIC,
+    RUN_METADATA,
+    SCENE_TOPIC,
+    SIGNAL_TOPICS,
+    SUMMARY_METADATA,
+    TICK_TOPICS,
+)
 from arm_testbed.version import __version__
 
 PACKAGE = "arm_testbed"
 PROTO_FILE = "arm_testbed/telemetry.proto"
 PROFILE = ""  # no MCAP profile: plain protobuf channels
 LIBRARY = f"arm-testbed/{__version__}; {LIBRARY_IDENTIFIER}"
-
-#: Metadata record names.
-RUN_METADATA = "arm_testbed.run"
-SUMMARY_METADATA = "arm_testbed.summary"
-
-#: Per-tick signal topics: (topic, message, ((field, column, kind), ...)); kind is "double",
-#: "fixed32" or "doubles" (a packed repeated double holding a vector column).
-SIGNAL_TOPICS: tuple[tuple[str, str, tuple[tuple[str, str, str], ...]], ...] = (
-    ("/arm/state", "ArmState", (
-        ("t", "t", "double"), ("mode", "mode", "fixed32"), ("x", "x", "doubles"),
-        ("z", "z", "doubles"))),
-    ("/controller/inputs", "ControllerInputs", (
-        ("sigma", "sigma", "fixed32"), ("y", "y", "doubles"))),
-    ("/controller/observer", "Observer", (
-        ("omega_hat", "omega_hat", "doubles"), ("d0_hat", "d0_hat", "double"),
-        ("v", "v", "doubles"))),
-    ("/controller/network", "Network", (
-        ("nn", "nn", "double"), ("theta_norm", "theta_norm", "double"),
-        ("theta", "theta", "doubles"))),
-    ("/controller/command", "Command", (
-        ("u", "u", "double"), ("sat_u", "sat_u", "double"), ("d3", "d3", "double"),
-        ("u_sent", "u_applied_cmd", "double"))),
-    ("/disturbance", "Disturbance", (
-        ("omega", "omega", "doubles"), ("d0", "d0", "double"), ("d1", "d1", "double"),
-        ("d2", "d2", "double"), ("F_t", "F", "double"), ("f_x", "f", "double"))),
-)
-#: The load torque's topic, in SIGNAL_TOPICS' form: written when the log's columns hold
-#: ``d_load`` (a run that poses a load; the others' logs are as they were without it).
-LOAD_TOPIC: tuple[str, str, tuple[tuple[str, str, str], ...]] = (
-    "/disturbance/load", "DisturbanceLoad", (("d_load", "d_load", "double"),))
-#: The reference's topic: written when the log's columns hold ``x_ref`` (a tracking run).
-REF_TOPIC: tuple[str, str, tuple[tuple[str, str, str], ...]] = (
-    "/reference", "Reference", (("x_ref", "x_ref", "doubles"),))
-#: The optional tick topics, in channel order, and the column that poses each.
-OPTIONAL_TOPICS = ((LOAD_TOPIC, "d_load"), (REF_TOPIC, "x_ref"))
-POSE_TOPIC = "/arm/pose"  # foxglove.FrameTransform world -> payload
-MODE_TOPIC = "/arm/mode"
-SCENE_TOPIC = "/arm/scene"
-LOG_TOPIC = "/run/log"
-
-#: (topic, field) of every recorder column, for messages and ``replay --verify``.
-COLUMN_FIELDS: dict[str, tuple[str, str]] = {
-    col: (topic, fld) for topic, _, fields in SIGNAL_TOPICS for fld, col, _ in fields
-}
-COLUMN_FIELDS["payload_pos"] = (POSE_TOPIC, "translation")
-COLUMN_FIELDS["link_quat"] = (POSE_TOPIC, "rotation")
-COLUMN_FIELDS["d_load"] = (LOAD_TOPIC[0], "d_load")
-COLUMN_FIELDS["x_ref"] = (REF_TOPIC[0], "x_ref")
-TICK_TOPICS = tuple(t for t, _, _ in SIGNAL_TOPICS) + (POSE_TOPIC,)
 
 _MODE_SWITCH = ("ModeSwitch", (("t", "double"), ("from_mode", "fixed32"), ("to_mode", "fixed32")))
 
@@ -253,6 +218,7 @@ class McapLog:
             self._w.add_metadata(log_rate.LOG_RATE_METADATA, log_rate.metadata(
                 log_stride, 1.0 / float(dt), ticks, (MODE_TOPIC, SCENE_TOPIC, LOG_TOPIC)))
         now = time.time_ns() if create_time_ns is None else int(create_time_ns)
+        self._create_time_ns = now
         for name, media, text in (
             ("scenario.toml", "application/toml", record.get("scenario_toml", "")),
             ("controller.toml", "application/toml", record.get("controller_toml", "")),
@@ -430,13 +396,18 @@ class McapLog:
                                 publish_time=pub, sequence=seq)
             pos += 9 + length
 
-    def close(self, summary: dict | None = None, stop: dict | None = None) -> None:
-        """Finish the file (summary metadata, indexes, footer). Idempotent. Without a summary
-        (an aborted run) the file is complete as MCAP but ``replay`` reports it incomplete."""
+    def close(self, summary: dict | None = None, stop: dict | None = None,
+              attachments: list[tuple[str, str, bytes]] = ()) -> None:
+        """Finish the file (the ``attachments`` (name, media type, bytes), the summary metadata,
+        indexes, footer). Idempotent. Without a summary (an aborted run) the file is complete as
+        MCAP but ``replay`` reports it incomplete."""
         if self._closed:
             return
         self._closed = True
         try:
+            for name, media, data in attachments:
+                self._w.add_attachment(create_time=self._create_time_ns, log_time=0, name=name,
+                                       media_type=media, data=data)
             if summary is not None:
                 self._w.add_metadata(SUMMARY_METADATA, {
                     "summary": json.dumps(summary),

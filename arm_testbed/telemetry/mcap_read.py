@@ -24,12 +24,21 @@ from mcap.records import Attachment, Channel, Chunk, Footer, Message, Metadata, 
 from mcap.stream_reader import StreamReader
 
 from arm_testbed.errors import InputError
-from arm_testbed.telemetry.mcap_assemble import Assembler, Block, empty_columns
-from arm_testbed.telemetry.mcap_assemble import meta_json as _json
-from arm_testbed.telemetry.mcap_log import RUN_METADATA, SUMMARY_METADATA, TICK_TOPICS
 from arm_testbed.telemetry.mcap_summary import read_indexed, read_summary
+from arm_testbed.telemetry.mcap_topics import RUN_METADATA, SUMMARY_METADATA, TICK_TOPICS
+from arm_testbed.telemetry.mcap_topics import meta_json as _json
 
-__all__ = ["Block", "LogData", "LogStream", "check_complete", "read_log"]
+__all__ = ["LogData", "LogStream", "check_complete", "read_log"]  # and Block (__getattr__)
+
+
+def __getattr__(name: str):
+    """``Block`` from telemetry/mcap_assemble.py, imported when asked for: the decoder (and
+    numba with it) is imported only by what decodes chunks."""
+    if name == "Block":
+        from arm_testbed.telemetry.mcap_assemble import Block
+
+        return Block
+    raise AttributeError(name)
 
 MAGIC = bytes((137, 77, 67, 65, 80, 48, 13, 10))
 
@@ -119,6 +128,8 @@ class LogStream(_ReadExtent):
         self.metadata: dict[str, dict[str, str]] = {}
         self.attachments: dict[str, bytes] = {}
         self.expected_messages: int | None = None
+        self.statistics = None  # the summary's Statistics record (indexed read only)
+        self.data_crc_checked = False  # the data section's CRC was present and matched
         self._chunk_offsets = np.zeros(0, dtype=np.int64)
         try:
             self._open_indexed()
@@ -162,7 +173,7 @@ class LogStream(_ReadExtent):
         """The summary section, read keeping per chunk only its offset and times
         (telemetry/mcap_summary.py), then the metadata and attachments through their indexes."""
         with open(self.path, "rb") as fh:
-            _check_file_crcs(fh)
+            data_crc = _check_file_crcs(fh)
             summary = read_summary(fh)
             if summary is None:
                 raise ValueError("the file has no summary section")
@@ -174,6 +185,8 @@ class LogStream(_ReadExtent):
         self.channels = dict(summary.channels)
         if summary.statistics is not None:
             self.expected_messages = summary.statistics.message_count
+        self.statistics = summary.statistics
+        self.data_crc_checked = data_crc
         self._chunk_offsets = summary.chunk_offset
         self.metadata, self.attachments = metadata, attachments
 
@@ -201,6 +214,8 @@ class LogStream(_ReadExtent):
         if self._done:
             return
         self._done = True
+        from arm_testbed.telemetry.mcap_assemble import Assembler
+
         asm = Assembler(self)
         try:
             if self.reader == "indexed":
@@ -228,7 +243,7 @@ class LogStream(_ReadExtent):
                 fh.seek(off + 1 + 8)
                 yield _chunk_records(Chunk.read(ReadDataStream(fh)))
 
-    def _stream_blocks(self, asm: Assembler, skip: int):
+    def _stream_blocks(self, asm, skip: int):
         """Prefix recovery, second pass: every complete, CRC-valid record up to the first
         damaged one, in batches of STREAM_BATCH messages; the first ``skip`` messages (already
         read from the index) are passed over."""
@@ -308,6 +323,8 @@ def read_log(path: str | Path) -> LogData:
         columns = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]
                    if all(k in p for p in parts)}
     else:
+        from arm_testbed.telemetry.mcap_assemble import empty_columns
+
         columns = empty_columns(log.shapes)
     return LogData(
         path=log.path, columns=columns, events=events, logs=logs, record=log.record,
@@ -327,7 +344,6 @@ def check_complete(path: str | Path) -> bool:
     :func:`read_log`, which holds every tick's columns."""
     from mcap.reader import make_reader
 
-    from arm_testbed.telemetry.mcap_log import SUMMARY_METADATA
 
     try:
         with open(path, "rb") as fh:
@@ -339,10 +355,11 @@ def check_complete(path: str | Path) -> bool:
         m.name == SUMMARY_METADATA for m in summary.metadata_indexes)
 
 
-def _check_file_crcs(fh) -> None:
+def _check_file_crcs(fh) -> bool:
     """Check the data-section CRC (DataEnd) and the summary CRC (Footer) over the whole file, so
     that damage anywhere (message indexes included, which the indexed reader never reads) is
-    found; chunk CRCs are checked as chunks are read."""
+    found; chunk CRCs are checked as chunks are read. True when the data section has a CRC (a
+    writer may leave it 0) and it matched."""
     size = fh.seek(0, os.SEEK_END)
     footer_size = 1 + 8 + 8 + 8 + 4
     if size < len(MAGIC) * 2 + footer_size:
@@ -365,6 +382,7 @@ def _check_file_crcs(fh) -> None:
         if _crc(fh, summary_start, footer_pos + 1 + 8 + 8 + 8) != summary_crc:
             raise ValueError("summary CRC mismatch: the file is damaged")
     fh.seek(0)
+    return bool(data_crc)
 
 
 def _crc(fh, start: int, stop: int) -> int:
