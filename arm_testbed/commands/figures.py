@@ -87,50 +87,156 @@ def draw_phase(cols, record: dict | None, run_info: dict, path: Path) -> Path:
 
 
 def main(args) -> int:
-    import itertools
-
     from arm_testbed import paths
     from arm_testbed.startup_gc import paused
+    from arm_testbed.telemetry import figure_store
+    from arm_testbed.telemetry.log_rate import rate_line
     from arm_testbed.telemetry.mcap_read import LogStream
-    from arm_testbed.telemetry.recorder import Envelope, Subsample, figure_columns, figure_series
 
     out = args.out or args.log.parent
     stem = args.log.name.removesuffix(".part").removesuffix(".mcap")
-    for target in (out / f"{stem}.png", out / f"{stem}_phase.png"):  # before reading the log
+    png_path, phase_path = out / f"{stem}.png", out / f"{stem}_phase.png"
+    for target in (png_path, phase_path):  # before reading the log
         paths.check_new(target, args.force, "pass --force to redraw it, or --out DIR")
     with paused():  # start-up: the log's index and the decoder's first (numba) call
+        preload_figures()  # matplotlib loads while the log is checked (and decoded)
         log = LogStream(args.log)
-        preload_figures()  # matplotlib loads while the log's chunks are decoded (without the GIL)
-        blocks = log.blocks()
-        first = next(blocks, None)
-    # streamed: Fig. 8 from the bounded min/max envelope `run` draws from, the phase plane
-    # from a bounded subsample of the trajectory; memory does not grow with the log
-    envelope, phase = Envelope(), Subsample()
-    for b in itertools.chain([first] if first is not None else [], blocks):
-        if b.ticks:
-            envelope.update(b.k0, b.columns["t"],
-                            figure_series(b.columns, "x_ref" in log.shapes))  # a tracking run
-            phase.update(b.k0, {k: b.columns[k] for k in ("x", "mode", "omega", "omega_hat")
-                                if k in b.columns})  # ω, ω̂: the certified set's V(z)
-    if log.ticks == 0:
+        stored = None if args.decode else figure_store.read(log)
+        if stored is None:
+            blocks = log.blocks()
+            first = next(blocks, None)
+    if stored is not None:  # the series the run stored: the same arrays as decoding gives
+        fig8, phase, ticks = stored
+    else:
+        fig8, phase, ticks = _decoded(log, first, blocks)
+    if ticks == 0:
         print(f"arm-testbed: {args.log}: no control ticks could be read ({log.how_much()})",
               file=sys.stderr)
         return 1
-    png = draw_run(figure_columns(envelope), log.record, log.run_info, out / f"{stem}.png")
-    phase = draw_phase(phase.cols, log.record, log.run_info, out / f"{stem}_phase.png")
+    png, phase_png = _draw_both(fig8, phase, log.record, log.run_info, png_path, phase_path)
+    source = "stored" if stored is not None else "decoded"
     if args.json:
-        print(json.dumps({"log": str(args.log), "png": str(png), "phase_png": str(phase),
-                          "ticks": log.ticks, "complete": log.complete,
-                          "log_rate_hz": log.log_rate_hz, "log_stride": log.log_stride}))
+        print(json.dumps({"log": str(args.log), "png": str(png), "phase_png": str(phase_png),
+                          "ticks": ticks, "complete": log.complete,
+                          "log_rate_hz": log.log_rate_hz, "log_stride": log.log_stride,
+                          "series": source}))
     else:
-        from arm_testbed.commands.replay import rate_line
-
         print(f"figure: {png}" + ("" if log.complete else f" (partial log: {log.how_much()})"))
-        print(f"phase plane: {phase}")
-        print(rate_line(log))
+        print(f"phase plane: {phase_png}")
+        print(rate_line(log) + ("; drawn from the series the log carries (--decode: from its "
+                                "ticks)" if stored is not None else ""))
     if not log.complete:  # the same rule as replay: drawn from what was read, exit 1
         print(f"arm-testbed: {args.log}: damaged or incomplete MCAP log "
               f"({'; '.join(log.problems)}); figures drawn from {log.how_much()}",
               file=sys.stderr)
         return 1
     return 0
+
+
+def _decoded(log, first, blocks) -> tuple[dict, dict, int]:
+    """(Fig. 8's columns, the phase plane's columns, ticks read) from the log's blocks
+    (``first``, then the rest of ``blocks``), streamed: the bounded min/max envelope `run`
+    draws from and a bounded subsample of the trajectory (telemetry/figure_store.py); memory
+    does not grow with the log."""
+    import itertools
+
+    from arm_testbed.telemetry.figure_store import FigureSeries
+
+    series = FigureSeries(reference="x_ref" in log.shapes)  # a tracking run draws x_ref
+    for b in itertools.chain([first] if first is not None else [], blocks):
+        if b.ticks:
+            series.update(b.k0, b.columns)
+    return series.fig8(), series.phase_columns(), log.ticks
+
+
+def _draw_both(fig8: dict, phase: dict, record, run_info: dict, png_path: Path,
+               phase_path: Path) -> tuple[Path, Path]:
+    """Fig. 8 here and the phase plane in a forked child at the same time (two cores: the
+    phase plane costs about half of Fig. 8, and its certificate's numba import hides behind
+    it); one after the other where ``os.fork`` is not offered or not safe (not Linux: macOS'
+    system libraries do not support it after they start threads) or fails. A child that fails
+    reports its error here; a signal that stops this process stops the child too."""
+    import os
+
+    if sys.platform != "linux" or not hasattr(os, "fork"):
+        return (draw_run(fig8, record, run_info, png_path),
+                draw_phase(phase, record, run_info, phase_path))
+    from arm_testbed.experiments import figures  # noqa: F401  (imported once, shared)
+
+    read_end, write_end = os.pipe()
+    try:
+        pid = os.fork()
+    except OSError:
+        os.close(read_end)
+        os.close(write_end)
+        return (draw_run(fig8, record, run_info, png_path),
+                draw_phase(phase, record, run_info, phase_path))
+    if pid == 0:  # the child: draw, report, leave without the parent's exit handlers
+        _child(read_end, write_end, lambda: draw_phase(phase, record, run_info, phase_path))
+    os.close(write_end)
+    try:
+        png = draw_run(fig8, record, run_info, png_path)
+    except BaseException:
+        _reap(pid, read_end, kill=True)
+        raise
+    error = _reap(pid, read_end, kill=False, path=phase_path)
+    if error is not None:
+        raise error
+    return png, phase_path
+
+
+def _child(read_end: int, write_end: int, draw) -> None:
+    """The forked child's whole life: default signal handling (the parent's handlers are its
+    own), ``draw()``, then its error (if any) as "kind\0text" on the pipe; ``os._exit``."""
+    import os
+    import signal
+
+    code = 0
+    try:
+        os.close(read_end)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_DFL)
+        try:
+            draw()
+        except OSError as exc:
+            os.write(write_end, f"os\0{exc}".encode())
+            code = 1
+        except BaseException as exc:  # noqa: BLE001 - reported by the parent
+            os.write(write_end, f"other\0{type(exc).__name__}: {exc}".encode())
+            code = 1
+    finally:
+        os._exit(code)
+
+
+def _reap(pid: int, read_end: int, kill: bool, path: Path | None = None
+          ) -> BaseException | None:
+    """Wait for the child (killed first when ``kill``); the error it reported, as an exception
+    of ours (an OSError writing the PNG: OutputError naming the file), or None."""
+    import os
+    import signal
+
+    from arm_testbed.errors import OutputError
+
+    if kill:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except OSError:
+            pass
+    try:
+        chunks = []
+        while chunk := os.read(read_end, 65536):
+            chunks.append(chunk)
+    finally:
+        os.close(read_end)
+    _, status = os.waitpid(pid, 0)
+    text = b"".join(chunks).decode("utf-8", "replace")
+    if kill:
+        return None
+    kind, _, detail = text.partition("\0")
+    if kind == "os":
+        return OutputError(str(path), f"cannot write the figure: {detail}")
+    if kind == "other":
+        return RuntimeError(f"drawing the phase plane failed: {detail}")
+    if os.waitstatus_to_exitcode(status) != 0:
+        return RuntimeError(f"drawing the phase plane failed (exit status {status})")
+    return None

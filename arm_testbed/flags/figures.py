@@ -19,4 +19,8 @@ def register(sub) -> None:
                    help="folder for the PNGs (default: next to the log)")
     p.add_argument("--force", action="store_true",
                    help="overwrite existing PNGs of that name (e.g. the one `run` drew)")
+    p.add_argument("--decode", action="store_true",
+                   help="draw from the log's tick messages even where the log carries the "
+                   "figure's series (a finished log of >= 32768 logged ticks: the same PNGs, "
+                   "without decoding the log; default: use them)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")

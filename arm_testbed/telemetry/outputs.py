@@ -303,7 +303,8 @@ class Telemetry:
             try:
                 self._add(McapSink(part_path(out.mcap), out.mcap, record=self.record,
                                    run_info=self.run_info, shapes=shapes, geometry=self.geometry,
-                                   overlap=self.overlap, log_stride=self.log_stride))
+                                   overlap=self.overlap, log_stride=self.log_stride,
+                                   figure=self._figure_series(shapes)))
             except SinkFailed as f:
                 self._fail(McapSink.name, part_path(out.mcap), f.message)
         if out.rrd is not None or self.spawn:
@@ -313,6 +314,19 @@ class Telemetry:
                                 rho=self.sc.system.torque_limit, n_states=n,
                                 recording_name=out.name, live=self._live, overlap=self.overlap,
                                 reference=self.sc.reference.posed))
+
+    def _figure_series(self, shapes: dict):
+        """The figure's series the log will carry (telemetry/figure_store.py), for a log of at
+        least ``figure_store.MIN_TICKS`` logged ticks; None for a shorter one."""
+        from arm_testbed.telemetry import figure_store
+
+        try:
+            logged = float(self.duration_s) / self.Tc / self.log_stride
+        except (TypeError, ValueError, ZeroDivisionError):
+            return None
+        if not logged >= figure_store.MIN_TICKS:  # also NaN
+            return None
+        return figure_store.FigureSeries(reference="x_ref" in shapes)
 
     def _add(self, sink: Sink) -> None:
         self.sinks.append(sink)

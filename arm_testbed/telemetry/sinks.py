@@ -184,10 +184,15 @@ class McapSink:
     name = "mcap"
 
     def __init__(self, part: Path, target: Path, *, record: dict, run_info: dict,
-                 shapes: dict, geometry: dict, overlap: bool, log_stride: int = 1) -> None:
+                 shapes: dict, geometry: dict, overlap: bool, log_stride: int = 1,
+                 figure=None) -> None:
         from arm_testbed.telemetry.mcap_log import McapLog
 
         self.part, self.target = part, target
+        # the figure's series of the logged ticks (telemetry/figure_store.py), stored at the end
+        self.figure = figure
+        self._figure_cols = tuple(k for k in _FIGURE_COLUMNS if k in shapes)
+        self._logged = 0  # logged ticks written
         self._kept_t = 0.0  # simulated time up to which the file is complete (s)
         try:
             self.log: McapLog | None = McapLog(part, record=record, run_info=run_info,
@@ -241,6 +246,9 @@ class McapSink:
             log.abandon(self._good)
             raise
         self._good, self._kept_t = good, block.t1
+        if self.figure is not None and block.n:
+            self.figure.update(self._logged, {k: block.cols[k][:block.n] for k in self._figure_cols})
+        self._logged += block.n
 
     def _messages(self, block: TelemetryBlock) -> list[tuple[str, int, bytes]]:
         """The block's event messages: the initial mode, scene and start line with the first
@@ -279,11 +287,25 @@ class McapSink:
                 failed = write_failed(w.error, self._kept_t)
         if self.log is not None:
             try:
-                self.log.close(summary, stop)
+                self.log.close(summary, stop, attachments=self._attachments(summary))
             except OSError as exc:
                 failed = (f"write failed while closing: {describe(exc)}; the chunks before it "
                           "are readable by arm-testbed replay")
         return failed
+
+
+    def _attachments(self, summary: dict | None) -> list[tuple[str, str, bytes]]:
+        """The figure's series (telemetry/figure_store.py), for a log that ends with a summary."""
+        if self.figure is None or summary is None:
+            return []
+        from arm_testbed.telemetry import figure_store
+
+        return [(figure_store.ATTACHMENT, figure_store.MEDIA_TYPE, figure_store.encode(self.figure))]
+
+
+#: The columns telemetry/figure_store.py's series read (those the log carries).
+_FIGURE_COLUMNS = ("t", "mode", "x", "f", "nn", "d0", "d0_hat", "u", "sat_u", "sigma", "x_ref",
+                   "omega", "omega_hat")
 
 
 class RerunSink:

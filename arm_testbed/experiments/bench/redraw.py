@@ -1,6 +1,8 @@
 """The row ``figures_vs_run_figure``: `figures LOG --json` (a whole process: start-up, the log
-decoded, Fig. 8 and the phase plane drawn) against the time the `run` that wrote LOG spent
-drawing its PNG after the episode (its JSON's ``figure_s``), measured side by side."""
+checked and its stored figure series read (telemetry/figure_store.py: a log of at least 32768
+ticks; a shorter one, `--quick`'s, is decoded), Fig. 8 and the phase plane drawn) against the
+time the `run` that wrote LOG spent drawing its PNG after the episode (its JSON's
+``figure_s``), measured side by side."""
 
 from __future__ import annotations
 
@@ -32,7 +34,7 @@ def figures_vs_run_figure(ctx: Context) -> BenchRow:
     log(f"figures_vs_run_figure: warming up on a {z.episode_s:g} s log")
     _timed(run_argv)
     _timed(figures_argv)
-    draws, redraws, runs = [], [], []
+    draws, redraws, runs, sources = [], [], [], set()
     for _ in range(z.repeats):
         wall, js = _timed(run_argv)
         if js.get("figure_s") is None:
@@ -43,13 +45,15 @@ def figures_vs_run_figure(ctx: Context) -> BenchRow:
         if not js.get("complete"):
             raise RuntimeError("figures_vs_run_figure: `figures` read an incomplete log")
         redraws.append(wall)
+        sources.add(str(js.get("series")))
     draw_s, redraw_s = min(draws), min(redraws)
     value = ratio(redraw_s, draw_s)
     return BenchRow(
         "figures_vs_run_figure", value=value, target=TARGET, met=value <= TARGET,
-        measured=f"`figures` {redraw_s:.2f} s (process: start-up, decoding, Fig. 8 + phase "
-                 "plane)",
+        measured=f"`figures` {redraw_s:.2f} s (process: start-up, the log's "
+                 f"{'/'.join(sorted(sources))} series, Fig. 8 + phase plane)",
         baseline=f"`run` drawing its PNG {draw_s:.2f} s (after a {z.episode_s:g} s episode)",
         target_text=f"<= {TARGET:g} (figures process / run's figure_s)",
         details={"episode_s": z.episode_s, "figures_s": redraw_s, "run_figure_s": draw_s,
+                 "series": sorted(sources),
                  "samples": {"figures_s": redraws, "run_figure_s": draws, "run_s": runs}})
