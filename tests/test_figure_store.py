@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,6 +20,7 @@ from arm_testbed.commands import figures as figures_cmd
 from arm_testbed.errors import OutputError
 from arm_testbed.telemetry import figure_store
 from arm_testbed.telemetry.mcap_read import LogStream
+from tests.phases import signal_at_phase
 
 LONG_S = "33"  # 33 000 ticks at 1 kHz: at least figure_store.MIN_TICKS
 
@@ -138,26 +141,63 @@ def test_malformed_attachments_are_refused(long_log):
 
 def test_the_phase_plane_child_reports_a_failed_write(tmp_path):
     """_draw_both's child: its error comes back as ours (a full disk: OutputError naming the
-    file), a clean exit as None, and a child still drawing is killed when the parent fails."""
+    file), a clean exit as None, and a child still drawing is killed and reaped when the parent
+    stops, its half-written .part.png removed."""
     def forked(draw):
         r, w = os.pipe()
         pid = os.fork()
         if pid == 0:
             figures_cmd._child(r, w, draw)
         os.close(w)
-        return pid, r
+        return pid, [r]
 
     def full_disk():
         raise OSError(28, "No space left on device")
 
     target = tmp_path / "x_phase.png"
     pid, r = forked(full_disk)
-    err = figures_cmd._reap(pid, r, kill=False, path=target)
+    err = figures_cmd._reap(pid, r, path=target)
     assert isinstance(err, OutputError) and str(target) in str(err)
     assert "No space left on device" in str(err)
     pid, r = forked(lambda: None)
-    assert figures_cmd._reap(pid, r, kill=False, path=target) is None
-    pid, r = forked(lambda: time.sleep(60))
+    assert figures_cmd._reap(pid, r, path=target) is None
+    part = tmp_path / "x_phase.png.part.png"
+    pid, r = forked(lambda: (part.write_bytes(b"half"), time.sleep(60)))
+    while not part.exists():
+        time.sleep(0.01)
     t0 = time.monotonic()
-    assert figures_cmd._reap(pid, r, kill=True, path=target) is None
-    assert time.monotonic() - t0 < 10
+    figures_cmd._kill(pid, r, target)
+    assert time.monotonic() - t0 < 10 and not part.exists()
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, os.WNOHANG)  # reaped: no zombie left
+
+
+@pytest.mark.parametrize("sig, phase", [
+    (signal.SIGINT, "drawing the figures"),  # matplotlib's import (no child yet)
+    (signal.SIGTERM, "drawing Fig. 8 beside the phase plane's process"),  # the child drawing
+    (signal.SIGINT, "drawing Fig. 8 beside the phase plane's process")])
+def test_a_signal_while_drawing_stops_both_processes(long_log, tmp_path, sig, phase):
+    """SIGINT/SIGTERM (to the command's process only, as `kill` sends it) while the PNGs are
+    drawn: the command exits within a second with the signal's code and one line, the forked
+    child is gone (killed and reaped, not left running on its own), and no half-written PNG is
+    left."""
+    out = tmp_path / "out"
+    rc, elapsed, _, err = signal_at_phase(
+        ["figures", str(long_log / "long.mcap"), "--out", str(out), "--json"], phase, sig,
+        after_s=0.1)
+    assert rc == 128 + sig, err
+    assert elapsed < 1.0 and "Traceback" not in err and f"interrupted by signal {sig}" in err
+    assert not list(out.glob("*.part.png")) if out.exists() else True
+    # the child was stopped: it did not finish its PNG (≥ 0.5 s of work after the fork) after
+    # the command had ended, and no process of the command is left
+    assert not (out / "long_phase.png").exists()
+    left = [d for d in Path("/proc").iterdir() if d.name.isdigit()
+            and str(out).encode() in _cmdline(d)]
+    assert not left, left
+
+
+def _cmdline(proc_dir: Path) -> bytes:
+    try:
+        return (proc_dir / "cmdline").read_bytes()
+    except OSError:  # ended meanwhile
+        return b""

@@ -113,7 +113,10 @@ def main(args) -> int:
         print(f"arm-testbed: {args.log}: no control ticks could be read ({log.how_much()})",
               file=sys.stderr)
         return 1
-    png, phase_png = _draw_both(fig8, phase, log.record, log.run_info, png_path, phase_path)
+    from arm_testbed import interrupt
+
+    with interrupt.phase("drawing the figures"):
+        png, phase_png = _draw_both(fig8, phase, log.record, log.run_info, png_path, phase_path)
     source = "stored" if stored is not None else "decoded"
     if args.json:
         print(json.dumps({"log": str(args.log), "png": str(png), "phase_png": str(phase_png),
@@ -174,12 +177,18 @@ def _draw_both(fig8: dict, phase: dict, record, run_info: dict, png_path: Path,
     if pid == 0:  # the child: draw, report, leave without the parent's exit handlers
         _child(read_end, write_end, lambda: draw_phase(phase, record, run_info, phase_path))
     os.close(write_end)
+    from arm_testbed import interrupt
+
+    interrupt.enter_phase("drawing Fig. 8 beside the phase plane's process")
+    pipe = [read_end]  # emptied when closed (once: its number may be reused after)
+    reaped = False
     try:
         png = draw_run(fig8, record, run_info, png_path)
-    except BaseException:
-        _reap(pid, read_end, kill=True)
-        raise
-    error = _reap(pid, read_end, kill=False, path=phase_path)
+        error = _reap(pid, pipe, path=phase_path)
+        reaped = True
+    finally:
+        if not reaped:  # this process is stopping (a signal, an error): so is the child
+            _kill(pid, pipe, phase_path)
     if error is not None:
         raise error
     return png, phase_path
@@ -208,31 +217,26 @@ def _child(read_end: int, write_end: int, draw) -> None:
         os._exit(code)
 
 
-def _reap(pid: int, read_end: int, kill: bool, path: Path | None = None
-          ) -> BaseException | None:
-    """Wait for the child (killed first when ``kill``); the error it reported, as an exception
-    of ours (an OSError writing the PNG: OutputError naming the file), or None."""
+def _close_pipe(pipe: list[int]) -> None:
     import os
-    import signal
+
+    while pipe:
+        os.close(pipe.pop())
+
+
+def _reap(pid: int, pipe: list[int], path: Path) -> BaseException | None:
+    """Wait for the child; the error it reported, as an exception of ours (an OSError writing
+    the PNG: OutputError naming the file), or None. ``pipe``: [the read end], closed here."""
+    import os
 
     from arm_testbed.errors import OutputError
 
-    if kill:
-        try:
-            os.kill(pid, signal.SIGKILL)
-        except OSError:
-            pass
-    try:
-        chunks = []
-        while chunk := os.read(read_end, 65536):
-            chunks.append(chunk)
-    finally:
-        os.close(read_end)
+    chunks = []
+    while chunk := os.read(pipe[0], 65536):  # until the child's end closes (it exited)
+        chunks.append(chunk)
+    _close_pipe(pipe)
     _, status = os.waitpid(pid, 0)
-    text = b"".join(chunks).decode("utf-8", "replace")
-    if kill:
-        return None
-    kind, _, detail = text.partition("\0")
+    kind, _, detail = b"".join(chunks).decode("utf-8", "replace").partition("\0")
     if kind == "os":
         return OutputError(str(path), f"cannot write the figure: {detail}")
     if kind == "other":
@@ -240,3 +244,18 @@ def _reap(pid: int, read_end: int, kill: bool, path: Path | None = None
     if os.waitstatus_to_exitcode(status) != 0:
         return RuntimeError(f"drawing the phase plane failed (exit status {status})")
     return None
+
+
+def _kill(pid: int, pipe: list[int], path: Path) -> None:
+    """Stop the child and wait for it, whatever state the parent's wait was left in; the
+    ``.part.png`` it may have left is removed (the PNG itself is written only by a rename)."""
+    import os
+    import signal
+
+    for step in (lambda: os.kill(pid, signal.SIGKILL), lambda: _close_pipe(pipe),
+                 lambda: os.waitpid(pid, 0)):
+        try:
+            step()
+        except OSError:  # already done (ChildProcessError, EBADF, ESRCH)
+            pass
+    path.with_name(path.name + ".part.png").unlink(missing_ok=True)

@@ -344,7 +344,6 @@ def check_complete(path: str | Path) -> bool:
     :func:`read_log`, which holds every tick's columns."""
     from mcap.reader import make_reader
 
-
     try:
         with open(path, "rb") as fh:
             _check_file_crcs(fh)
