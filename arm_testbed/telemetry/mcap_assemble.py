@@ -20,11 +20,11 @@ from mcap_protobuf.decoder import DecoderFactory
 
 from arm_testbed.telemetry import plugin_signals
 from arm_testbed.telemetry.mcap_decode import OK, TickDecoder
-from arm_testbed.telemetry.mcap_log import (
+from arm_testbed.telemetry.mcap_scene import PAYLOAD_FRAME, WORLD_FRAME
+from arm_testbed.telemetry.mcap_topics import (  # the log's layout: what the writer wrote
     LOAD_TOPIC,
     LOG_TOPIC,
     MODE_TOPIC,
-    PAYLOAD_FRAME,
     POSE_TOPIC,
     REF_TOPIC,
     RUN_METADATA,
@@ -32,9 +32,8 @@ from arm_testbed.telemetry.mcap_log import (
     SIGNAL_TOPICS,
     SUMMARY_METADATA,
     TICK_TOPICS,
-    WORLD_FRAME,
+    meta_json,
 )
-from arm_testbed.telemetry.mcap_topics import meta_json
 from arm_testbed.telemetry.plugin_signals import SIGNALS_TOPIC
 
 
