@@ -18,9 +18,10 @@ summary's count of ``/arm/state`` messages. Anything else (a ``.part`` file, dam
 written before, a short log) is decoded as before.
 
 Which logs carry it: those whose expected logged ticks reach :data:`MIN_TICKS` (32.8 s at
-1 kHz). The attachment is bounded (0.35 MB for the 70 s main job, at most about 0.7 MB whatever
-the horizon: 1.7 % of the main job's 37 MB log); below that length decoding is fast and the
-attachment would be a large share of the file.
+1 kHz). The attachment is bounded whatever the horizon: at most ≈ 8 190 envelope points and
+8 192 phase-plane rows, ≈ 1.3 MB before compression (0.35 MB compressed for the 70 s main job,
+1 % of its 37 MB log); below that length decoding is fast and the attachment would be a large
+share of the file.
 
 Format (little-endian, nothing executed on reading): :data:`MAGIC`, then one zstd frame of: the
 header's length (8 bytes), a JSON header ``{"format": 1, "ticks": N, "arrays": [[name, dtype,
@@ -58,7 +59,7 @@ PHASE_COLUMNS = ("x", "mode", "omega", "omega_hat")
 FIG8_REQUIRED = ("t", "mode", "x", "f", "nn", "d0", "d0_hat", "u", "sat_u")
 PHASE_REQUIRED = ("x", "mode")
 _DTYPES = ("<f8", "<i8")
-#: The most bytes an attachment may decompress to (its arrays are bounded: ~0.7 MB).
+#: The most bytes an attachment may decompress to (its arrays are bounded: ≈ 1.3 MB).
 MAX_BYTES = 64 << 20
 _LEVEL = 3  # zstd level: 630 kB -> 355 kB for the main job, in ~5 ms
 _STATE_TOPIC = "/arm/state"  # one message per logged tick
