@@ -13,7 +13,13 @@ import numpy as np
 
 from arm_testbed.sim.metrics import COLUMNS as METRIC_COLUMNS
 from arm_testbed.sim.metrics import SETTLED_FROM_S, MetricsStream
-from arm_testbed.telemetry.recorder import Envelope, Recorder, figure_columns, figure_series
+from arm_testbed.telemetry.recorder import (
+    FIGURE_COLUMNS,
+    Envelope,
+    Recorder,
+    figure_columns,
+    figure_series,
+)
 
 #: Stop reasons (``EpisodeResult.stop_reason``; None: the episode ran to its horizon).
 NONFINITE = "nonfinite"
@@ -86,8 +92,7 @@ class EpisodeResult:
 
 
 #: The columns the metrics stream and the figure's envelope read.
-SINK_COLUMNS = tuple(dict.fromkeys((*METRIC_COLUMNS, "t", "mode", "x", "f", "nn", "d0", "d0_hat",
-                                    "u", "sat_u", "sigma", "x_ref")))
+SINK_COLUMNS = tuple(dict.fromkeys((*METRIC_COLUMNS, *FIGURE_COLUMNS)))
 
 
 class BlockSink:

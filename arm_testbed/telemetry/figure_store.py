@@ -40,6 +40,7 @@ import zstandard
 
 from arm_testbed.telemetry.recorder import (
     ENVELOPE_BUCKETS,
+    FIGURE_COLUMNS,
     Envelope,
     Subsample,
     figure_columns,
@@ -55,6 +56,8 @@ FORMAT = 1
 MIN_TICKS = 8 * ENVELOPE_BUCKETS
 #: The columns the phase plane reads (ω, ω̂: the certified set's V(z)), where the log has them.
 PHASE_COLUMNS = ("x", "mode", "omega", "omega_hat")
+#: Every column :meth:`FigureSeries.update` reads (where the log has it).
+COLUMNS = tuple(dict.fromkeys((*FIGURE_COLUMNS, *PHASE_COLUMNS)))
 #: The columns Fig. 8's drawing needs (figure_columns), and those the phase plane needs.
 FIG8_REQUIRED = ("t", "mode", "x", "f", "nn", "d0", "d0_hat", "u", "sat_u")
 PHASE_REQUIRED = ("x", "mode")

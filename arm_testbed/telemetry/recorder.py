@@ -191,6 +191,10 @@ class Envelope:
         return t, {k: np.stack([self.lo[k], self.hi[k]], axis=1).ravel() for k in self.lo}
 
 
+#: The columns :func:`figure_series` (and an :class:`Envelope`'s times) read from a block.
+FIGURE_COLUMNS = ("t", "mode", "x", "f", "nn", "d0", "d0_hat", "u", "sat_u", "sigma", "x_ref")
+
+
 def figure_series(cols: dict[str, np.ndarray], reference: bool | None = None
                   ) -> dict[str, np.ndarray]:
     """The 1-D series of Fig. 8 that an :class:`Envelope` keeps, from a block of columns

@@ -189,9 +189,11 @@ class McapSink:
         from arm_testbed.telemetry.mcap_log import McapLog
 
         self.part, self.target = part, target
+        from arm_testbed.telemetry.figure_store import COLUMNS
+
         # the figure's series of the logged ticks (telemetry/figure_store.py), stored at the end
         self.figure = figure
-        self._figure_cols = tuple(k for k in _FIGURE_COLUMNS if k in shapes)
+        self._figure_cols = tuple(k for k in COLUMNS if k in shapes)
         self._logged = 0  # logged ticks written
         self._kept_t = 0.0  # simulated time up to which the file is complete (s)
         try:
@@ -302,10 +304,6 @@ class McapSink:
 
         return [(figure_store.ATTACHMENT, figure_store.MEDIA_TYPE, figure_store.encode(self.figure))]
 
-
-#: The columns telemetry/figure_store.py's series read (those the log carries).
-_FIGURE_COLUMNS = ("t", "mode", "x", "f", "nn", "d0", "d0_hat", "u", "sat_u", "sigma", "x_ref",
-                   "omega", "omega_hat")
 
 
 class RerunSink:
