@@ -161,9 +161,12 @@ def _draw_both(fig8: dict, phase: dict, record, run_info: dict, png_path: Path,
     reports its error here; a signal that stops this process stops the child too."""
     import os
 
-    if sys.platform != "linux" or not hasattr(os, "fork"):
+    def one_after_the_other() -> tuple[Path, Path]:
         return (draw_run(fig8, record, run_info, png_path),
                 draw_phase(phase, record, run_info, phase_path))
+
+    if sys.platform != "linux" or not hasattr(os, "fork"):
+        return one_after_the_other()
     from arm_testbed.experiments import figures  # noqa: F401  (imported once, shared)
 
     read_end, write_end = os.pipe()
@@ -172,8 +175,7 @@ def _draw_both(fig8: dict, phase: dict, record, run_info: dict, png_path: Path,
     except OSError:
         os.close(read_end)
         os.close(write_end)
-        return (draw_run(fig8, record, run_info, png_path),
-                draw_phase(phase, record, run_info, phase_path))
+        return one_after_the_other()
     if pid == 0:  # the child: draw, report, leave without the parent's exit handlers
         _child(read_end, write_end, lambda: draw_phase(phase, record, run_info, phase_path))
     os.close(write_end)
